@@ -1,0 +1,213 @@
+"""SQLAlchemy 2.0 models of a study's database.
+
+Types are kept portable (SQLite and PostgreSQL): JSON columns use the generic
+``JSON`` type, times are stored as UTC ``DateTime`` for bookkeeping plus
+float seconds or milliseconds where latency is measured. Sample-like tables
+use 64-bit integer keys on PostgreSQL and SQLite's ``INTEGER PRIMARY KEY``.
+
+Trial ids are UUID hex strings made by the session runtime, so that every
+runtime write (the trial row, its samples, its status updates) can go
+through the batched writer in order without a round trip for an id.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+BigId = BigInteger().with_variant(Integer(), "sqlite")
+"""64-bit key on PostgreSQL; SQLite needs exactly INTEGER for its rowid alias."""
+
+TRIAL_STATUSES = ("running", "paused", "interrupted", "completed", "timeout", "collision")
+"""Every value of ``trials.status``."""
+
+
+def utcnow() -> dt.datetime:
+    """Timezone-aware now in UTC."""
+    return dt.datetime.now(dt.UTC)
+
+
+class Base(DeclarativeBase):
+    """Declarative base of every table."""
+
+
+class Study(Base):
+    """A study groups sessions under one name."""
+
+    __tablename__ = "studies"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(120), unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Participant(Base):
+    """A participant, known only by the lab's code (no personal data here)."""
+
+    __tablename__ = "participants"
+    __table_args__ = (UniqueConstraint("study_id", "code"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"))
+    code: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class SessionRow(Base):
+    """One participant's visit: the link token, the condition order and where they are."""
+
+    __tablename__ = "sessions"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    token: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"))
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"))
+    condition_order: Mapped[list[str]] = mapped_column(JSON)
+    gamma: Mapped[float] = mapped_column(Float)
+    phase: Mapped[str] = mapped_column(String(32), default="created")
+    current_step: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
+
+
+class Trial(Base):
+    """One drive of one condition."""
+
+    __tablename__ = "trials"
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    index: Mapped[int] = mapped_column(Integer)
+    condition: Mapped[str] = mapped_column(String(32))
+    controller: Mapped[str] = mapped_column(String(32))
+    gamma: Mapped[float] = mapped_column(Float)
+    seed: Mapped[int] = mapped_column(BigInteger)
+    status: Mapped[str] = mapped_column(String(16))
+    end_reason: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    started_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True))
+    ended_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    sim_hz: Mapped[float] = mapped_column(Float)
+    ticks: Mapped[int] = mapped_column(Integer, default=0)
+    missed_deadlines: Mapped[int] = mapped_column(Integer, default=0)
+
+
+class Sample(Base):
+    """One vehicle's state at one tick."""
+
+    __tablename__ = "samples"
+    __table_args__ = (Index("ix_samples_trial_tick", "trial_id", "tick"),)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trial_id: Mapped[str] = mapped_column(ForeignKey("trials.id"))
+    tick: Mapped[int] = mapped_column(Integer)
+    t_s: Mapped[float] = mapped_column(Float)
+    vid: Mapped[str] = mapped_column(String(16))
+    role: Mapped[str] = mapped_column(String(8))
+    x_m: Mapped[float] = mapped_column(Float)
+    y_m: Mapped[float] = mapped_column(Float)
+    speed_mps: Mapped[float] = mapped_column(Float)
+    accel_mps2: Mapped[float] = mapped_column(Float)
+    jerk_mps3: Mapped[float] = mapped_column(Float)
+    heading_rad: Mapped[float] = mapped_column(Float)
+    lane: Mapped[int] = mapped_column(Integer)
+    target_lane: Mapped[int] = mapped_column(Integer)
+    blinker: Mapped[int] = mapped_column(Integer)
+
+
+class Decision(Base):
+    """One SV decision: the summary columns plus the long-format record rows."""
+
+    __tablename__ = "decisions"
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trial_id: Mapped[str] = mapped_column(ForeignKey("trials.id"), index=True)
+    tick: Mapped[int] = mapped_column(Integer)
+    t_s: Mapped[float] = mapped_column(Float)
+    p_j: Mapped[float] = mapped_column(Float)
+    gamma: Mapped[float] = mapped_column(Float)
+    controller: Mapped[str] = mapped_column(String(32))
+    chosen_action: Mapped[str] = mapped_column(String(64))
+    chosen_gap: Mapped[str] = mapped_column(String(64))
+    accel_mps2: Mapped[float] = mapped_column(Float)
+    lane_change: Mapped[bool] = mapped_column(Boolean)
+    blinker: Mapped[int] = mapped_column(Integer)
+    override: Mapped[str] = mapped_column(String(128))
+    rows: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+
+
+class InputMessage(Base):
+    """One input message from the browser, as received, and the tick that applied it."""
+
+    __tablename__ = "inputs"
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    trial_id: Mapped[str | None] = mapped_column(ForeignKey("trials.id"), nullable=True, index=True)
+    recv_unix_ms: Mapped[float] = mapped_column(Float)
+    client_ts_ms: Mapped[float | None] = mapped_column(Float, nullable=True)
+    seq: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    held: Mapped[list[str]] = mapped_column(JSON)
+    throttle: Mapped[float | None] = mapped_column(Float, nullable=True)
+    brake: Mapped[float | None] = mapped_column(Float, nullable=True)
+    applied_tick: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    applied_unix_ms: Mapped[float | None] = mapped_column(Float, nullable=True)
+    raw: Mapped[str] = mapped_column(Text)
+
+
+class EventRow(Base):
+    """A trial event: the library's (start, blinker_on, merge_done, ...) and the runtime's (pause, resume, ...)."""
+
+    __tablename__ = "events"
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trial_id: Mapped[str] = mapped_column(ForeignKey("trials.id"), index=True)
+    tick: Mapped[int] = mapped_column(Integer)
+    t_s: Mapped[float] = mapped_column(Float)
+    kind: Mapped[str] = mapped_column(String(32))
+    vid: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    detail: Mapped[str | None] = mapped_column(Text, nullable=True)
+    unix_ms: Mapped[float] = mapped_column(Float)
+
+
+class TickTiming(Base):
+    """How late each tick started against its deadline."""
+
+    __tablename__ = "tick_timing"
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    trial_id: Mapped[str] = mapped_column(ForeignKey("trials.id"), index=True)
+    tick: Mapped[int] = mapped_column(Integer)
+    lateness_ms: Mapped[float] = mapped_column(Float)
+    work_ms: Mapped[float] = mapped_column(Float)
+    missed_deadlines: Mapped[int] = mapped_column(Integer)
+
+
+class Response(Base):
+    """A questionnaire submission for one step of a session (one per session and step)."""
+
+    __tablename__ = "responses"
+    __table_args__ = (UniqueConstraint("session_id", "step_index"),)
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id"), index=True)
+    trial_id: Mapped[str | None] = mapped_column(ForeignKey("trials.id"), nullable=True)
+    step_index: Mapped[int] = mapped_column(Integer)
+    instrument: Mapped[str] = mapped_column(String(64))
+    answers: Mapped[dict[str, Any]] = mapped_column(JSON)
+    scores: Mapped[dict[str, Any]] = mapped_column(JSON)
+    submitted_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AdminCredential(Base):
+    """An admin login; only the scrypt hash of the password is kept."""
+
+    __tablename__ = "admin_credentials"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    username: Mapped[str] = mapped_column(String(64), unique=True)
+    password_hash: Mapped[str] = mapped_column(String(255))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -1,0 +1,77 @@
+"""Server settings: one pydantic-settings class read from ``TGLD_*`` variables and ``.env``.
+
+Nothing here runs at import time; ``Settings()`` is built by the entry point
+(``tgld serve``) or by a test and handed to ``create_app(settings)``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+"""The checkout (or install) root: ``server/`` sits directly below it."""
+
+DEFAULT_DATABASE_PATH = REPO_ROOT / "data" / "tgld.db"
+"""The embedded default database, resolved from the package location, not the cwd."""
+
+PLACEHOLDER_SECRETS = frozenset(
+    {
+        "changeme", "change-me", "change_me", "password", "admin", "secret",
+        "default", "test", "tgld", "123456", "12345678",
+    }
+)
+"""Passwords refused outright: they appear in templates and word lists."""
+
+MIN_ADMIN_PASSWORD_CHARS = 8
+"""Shortest admin password accepted."""
+
+
+class Settings(BaseSettings):
+    """Every knob of the server. Rates left unset come from the scenario file."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="TGLD_", env_file=(REPO_ROOT / ".env", ".env"), env_file_encoding="utf-8", extra="ignore"
+    )
+
+    database_url: str = Field(default=f"sqlite:///{DEFAULT_DATABASE_PATH}", description="SQLAlchemy URL")
+    host: str = Field(default="127.0.0.1", description="address the HTTP server binds to")
+    port: int = Field(default=8000, ge=1, le=65535, description="HTTP port")
+    viser_port_base: int = Field(default=8100, ge=1024, le=65000, description="first port tried for viser views")
+    sim_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="physics/log rate override [Hz]")
+    decision_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="SV decision rate override [Hz]")
+    trust_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="trust update rate override [Hz]")
+    render_hz: float | None = Field(default=None, gt=0.0, le=240.0, description="view update rate; default sim rate")
+    admin_user: str = Field(default="admin", min_length=1, description="HTTP Basic user of the admin API")
+    admin_password: SecretStr | None = Field(default=None, description="admin password; generated when unset")
+    scenario_path: Path | None = Field(default=None, description="scenario TOML; the shipped default when unset")
+    deadman_timeout_s: float = Field(default=0.5, gt=0.0, le=5.0, description="release keys after this silence [s]")
+    flush_interval_s: float = Field(default=0.5, gt=0.0, le=1.0, description="max age of unflushed rows [s]")
+    conditions: tuple[str, ...] = Field(
+        default=("tgld", "baseline"), min_length=1, description="SV controllers the trials alternate between"
+    )
+    trials_per_condition: int = Field(default=2, ge=1, le=50, description="trials of each condition per session")
+    max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
+    pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")
+    enable_view: bool = Field(default=True, description="create a viser driving view per connected session")
+    default_gamma: float = Field(default=0.5, ge=0.0, le=1.0, description="HV style factor until the protocol sets it")
+
+    @field_validator("admin_password")
+    @classmethod
+    def _refuse_placeholder(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is None:
+            return None
+        raw = v.get_secret_value()
+        if raw.strip().lower() in PLACEHOLDER_SECRETS:
+            raise ValueError("TGLD_ADMIN_PASSWORD is a placeholder; set a real secret or unset it to generate one")
+        if len(raw) < MIN_ADMIN_PASSWORD_CHARS:
+            raise ValueError(f"TGLD_ADMIN_PASSWORD must have at least {MIN_ADMIN_PASSWORD_CHARS} characters")
+        return v
+
+    @property
+    def base_url(self) -> str:
+        """The URL participants and admins use to reach this server."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "::") else self.host
+        return f"http://{host}:{self.port}"

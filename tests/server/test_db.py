@@ -1,0 +1,54 @@
+"""The migration matches the models; SQLite runs in WAL mode with foreign keys."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from sqlalchemy import inspect, text
+from sqlalchemy.exc import IntegrityError
+
+from server.db import make_engine, table_names, upgrade_head
+from server.models import Base
+
+
+def test_migration_creates_exactly_the_model_tables(tmp_path: Path) -> None:
+    eng = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
+    upgrade_head(eng)
+    assert table_names(eng) == set(Base.metadata.tables)
+    insp = inspect(eng)
+    for name, table in Base.metadata.tables.items():
+        db_cols = {c["name"] for c in insp.get_columns(name)}
+        assert db_cols == {c.name for c in table.columns}, name
+    eng.dispose()
+
+
+def test_migration_is_idempotent_and_autogenerate_finds_no_drift(tmp_path: Path) -> None:
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    eng = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
+    upgrade_head(eng)
+    upgrade_head(eng)
+    with eng.connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    assert diff == []
+    eng.dispose()
+
+
+def test_sqlite_is_wal_with_foreign_keys(engine) -> None:
+    with engine.connect() as conn:
+        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
+        with pytest.raises(IntegrityError):
+            conn.execute(
+                text("INSERT INTO events (trial_id, tick, t_s, kind, unix_ms) VALUES ('nope', 0, 0.0, 'start', 0.0)")
+            )
+
+
+def test_default_database_is_in_repo_data_folder() -> None:
+    from server.settings import REPO_ROOT, Settings
+
+    s = Settings(_env_file=None)
+    assert s.database_url == f"sqlite:///{REPO_ROOT / 'data' / 'tgld.db'}"
+    assert (REPO_ROOT / "server" / "settings.py").is_file()
