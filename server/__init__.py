@@ -1,0 +1,1 @@
+"""The imperative shell around ``tgld``: CLI, FastAPI app, database, session runtime."""

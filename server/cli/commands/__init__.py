@@ -1,0 +1,1 @@
+"""One module per ``tgld`` subcommand (see ``server.cli``)."""

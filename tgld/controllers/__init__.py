@@ -1,0 +1,153 @@
+"""SV controllers: the interface, the decision record, and the registry.
+
+A controller is pure: ``decide(ctx, state, rng) -> (Decision, state)``. It
+runs at the decision rate (``Rates.decision_hz``); between decisions the
+episode holds its last longitudinal commands. A decision may command the
+SV and, through a binding cooperative agreement, a partner AV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+from tgld.sim import World
+from tgld.vehicle import Command
+
+
+@dataclass(frozen=True, slots=True)
+class DecisionContext:
+    """Everything a controller may look at when it decides."""
+
+    world: World
+    """The current snapshot."""
+    sv_vid: str
+    """Id of the SV."""
+    hv_trust: float
+    """Current trust estimate p_j of the HV towards the AVs [-] (paper eq. 15)."""
+    hv_gamma: float
+    """Driving style factor gamma of the HV [-] (paper eq. 4)."""
+    perception_range_m: float
+    """SV perception range [m]."""
+    lane_change_duration_s: float
+    """Duration of the SV's lane change [s]."""
+    decision_dt_s: float
+    """Time until the next decision [s]."""
+
+
+class Candidate(NamedTuple):
+    """One evaluated option of a decision, with its named quantities (payoff parts, gaps, probabilities)."""
+
+    action: str
+    """Action label, e.g. ``"a=-1.0,c=keep"``."""
+    gap: str
+    """Gap label, e.g. ``"AV2|HV1"`` (leader|follower); ``""`` when not gap specific."""
+    values: tuple[tuple[str, float], ...]
+    """(quantity, value) pairs, SI units in the quantity name."""
+
+
+@dataclass(frozen=True, slots=True)
+class DecisionRecord:
+    """What one decision saw, weighed and chose; the server stores the same record."""
+
+    t_s: float
+    """Sim time of the decision [s]."""
+    tick: int
+    """Sim tick of the decision."""
+    controller: str
+    """Controller name."""
+    p_j: float
+    """Trust estimate used [-]."""
+    gamma: float
+    """HV driving style used [-]."""
+    chosen_action: str
+    """Label of the action executed."""
+    chosen_gap: str
+    """Gap the SV is aiming for."""
+    accel_mps2: float
+    """SV acceleration commanded [m/s^2]."""
+    lane_change: bool
+    """True when this decision starts the lane change."""
+    blinker: int
+    """SV blinker after the decision."""
+    override: str = ""
+    """Why the safety layer overrode the game's choice; empty when it did not."""
+    candidates: tuple[Candidate, ...] = ()
+    """Every evaluated option."""
+    extra: tuple[tuple[str, float], ...] = ()
+    """Decision-level quantities (e.g. the predicted FV response distribution)."""
+
+    def to_rows(self) -> list[dict[str, Any]]:
+        """Long format: one row per (candidate, quantity); decision-level quantities have an empty candidate."""
+        base = {
+            "t_s": self.t_s,
+            "tick": self.tick,
+            "controller": self.controller,
+            "p_j": self.p_j,
+            "gamma": self.gamma,
+            "chosen_action": self.chosen_action,
+            "chosen_gap": self.chosen_gap,
+            "accel_mps2": self.accel_mps2,
+            "lane_change": int(self.lane_change),
+            "blinker": self.blinker,
+            "override": self.override,
+        }
+        rows = [
+            {**base, "candidate_action": "", "candidate_gap": "", "quantity": q, "value": val}
+            for q, val in self.extra
+        ]
+        for c in self.candidates:
+            rows.extend(
+                {**base, "candidate_action": c.action, "candidate_gap": c.gap, "quantity": q, "value": val}
+                for q, val in c.values
+            )
+        if not rows:
+            rows.append({**base, "candidate_action": "", "candidate_gap": "", "quantity": "", "value": float("nan")})
+        return rows
+
+
+DECISION_COLUMNS = (
+    "t_s", "tick", "controller", "p_j", "gamma", "chosen_action", "chosen_gap", "accel_mps2", "lane_change",
+    "blinker", "override", "candidate_action", "candidate_gap", "quantity", "value",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """A controller's output: commands by vehicle id, and the record."""
+
+    commands: dict[str, Command] = field(default_factory=dict)
+    """Commands for the SV and, under a cooperative agreement, partner AVs."""
+    record: DecisionRecord | None = None
+    """The decision record."""
+
+
+class Controller(Protocol):
+    """An SV controller."""
+
+    name: str
+
+    def init_state(self) -> Any:
+        """The controller's state at the start of a trial."""
+
+    def decide(self, ctx: DecisionContext, state: Any, rng: np.random.Generator) -> tuple[Decision, Any]:
+        """Decide at this instant; return the decision and the new state."""
+
+
+def make_controller(name: str) -> Controller:
+    """The controller registered under ``name`` ("tgld", "baseline" or "gap_acceptance")."""
+    from tgld.errors import ParameterError
+
+    if name == "gap_acceptance":
+        from tgld.controllers.gap_acceptance import GapAcceptanceController
+
+        return GapAcceptanceController()
+    if name in ("tgld", "baseline"):
+        try:
+            from tgld.controllers.tgld import make_tgld_controller
+        except ImportError as err:  # the TGLD controller module is not there yet
+            raise ParameterError(f"controller {name!r} is not available: {err}") from None
+        return make_tgld_controller(trust_aware=(name == "tgld"))
+    raise ParameterError(f"controller: unknown name {name!r}; choose tgld, baseline or gap_acceptance")

@@ -1,0 +1,131 @@
+"""The SV's safety layer, shared by every controller.
+
+It never lets the SV start a lane change into a gap predicted to be too
+small, aborts an early lane change when the gap closes, and keeps the SV
+able to stop before the hard ramp end (IDM against a stopped obstacle at
+the end), so the SV waits rather than crashes. Mainline traffic is finite
+and keeps moving, so a waiting SV always gets a gap: no deadlock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from tgld.idm import IdmParams, idm_accel_mps2
+from tgld.road import MAIN_RIGHT_LANE, RAMP_LANE
+from tgld.sim import World, bumper_gap_m, follower_in_lane, idm_for, leader_in_lane
+from tgld.vehicle import Vehicle
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyParams:
+    """Thresholds of the safety layer."""
+
+    min_gap_m: float = 4.0
+    """Smallest bumper gap to a lead or lag vehicle at lane-change start [m]."""
+    lead_headway_s: float = 0.8
+    """Time headway the SV needs to the lead vehicle [s]."""
+    lag_headway_s: float = 0.8
+    """Time headway the lag vehicle needs to the SV [s]."""
+    closing_horizon_s: float = 2.5
+    """Horizon over which a closing speed eats into the gap [s]."""
+    abort_gap_m: float = 2.0
+    """A lane change in its first half is aborted when a gap falls below this [m]..."""
+    abort_headway_s: float = 0.4
+    """...or below this time headway [s]."""
+    abort_max_progress: float = 0.5
+    """Lane changes further along than this share are completed, not aborted [-]."""
+    ramp_end_margin_m: float = 5.0
+    """The lateral move must clear the ramp lane this far before its end [m]."""
+    ramp_idm: IdmParams = IdmParams(desired_speed_mps=16.0, time_headway_s=1.2, min_gap_m=2.0, comfort_decel_mps2=3.0)
+    """IDM of the SV in its lane, including the stopped obstacle at the ramp end."""
+
+
+@dataclass(frozen=True, slots=True)
+class GapView:
+    """The gap of the target lane beside the SV: lead and lag vehicles and their gaps."""
+
+    lead: Vehicle | None
+    """First vehicle ahead in the target lane."""
+    lag: Vehicle | None
+    """First vehicle behind (or alongside) in the target lane."""
+    lead_gap_m: float
+    """Bumper gap SV -> lead [m] (inf without a lead)."""
+    lag_gap_m: float
+    """Bumper gap lag -> SV [m] (inf without a lag)."""
+
+    @property
+    def label(self) -> str:
+        """``"lead|lag"`` with ``-`` for an open end."""
+        return f"{self.lead.vid if self.lead else '-'}|{self.lag.vid if self.lag else '-'}"
+
+
+def gap_beside(world: World, sv: Vehicle, lane: int = MAIN_RIGHT_LANE) -> GapView:
+    """Lead and lag vehicles of ``lane`` around the SV."""
+    lead = leader_in_lane(world.vehicles, sv, lane)
+    lag = follower_in_lane(world.vehicles, sv, lane)
+    lead_gap = bumper_gap_m(sv, lead) if lead is not None else float("inf")
+    lag_gap = bumper_gap_m(lag, sv) if lag is not None else float("inf")
+    return GapView(lead, lag, lead_gap, lag_gap)
+
+
+def required_gaps_m(sv: Vehicle, gap: GapView, p: SafetyParams) -> tuple[float, float]:
+    """Lead and lag gaps [m] needed to start a lane change now."""
+    need_lead = need_lag = 0.0
+    if gap.lead is not None:
+        closing = max(0.0, sv.speed_mps - gap.lead.speed_mps)
+        need_lead = p.min_gap_m + p.lead_headway_s * sv.speed_mps + closing * p.closing_horizon_s
+    if gap.lag is not None:
+        closing = max(0.0, gap.lag.speed_mps - sv.speed_mps)
+        need_lag = p.min_gap_m + p.lag_headway_s * gap.lag.speed_mps + closing * p.closing_horizon_s
+    return need_lead, need_lag
+
+
+def lane_change_check(world: World, sv: Vehicle, duration_s: float, p: SafetyParams) -> tuple[bool, str, GapView]:
+    """Whether the SV may start its lane change now: (ok, reason if not, the gap)."""
+    road = world.params.road
+    gap = gap_beside(world, sv)
+    if sv.lane != RAMP_LANE or sv.plan is not None:
+        return False, "not in the ramp lane", gap
+    if not road.can_change_lane(sv.x_m, RAMP_LANE, MAIN_RIGHT_LANE):
+        return False, "outside the acceleration lane", gap
+    # The body leaves the ramp lane at about 60% of a quintic move (y = 0.5 D at s = 0.5, 0.68 D at 0.6).
+    travel_m = sv.speed_mps * 0.6 * duration_s
+    if sv.front_x_m + travel_m > road.ramp_end_m - p.ramp_end_margin_m:
+        return False, "too close to the ramp end to complete the move", gap
+    need_lead, need_lag = required_gaps_m(sv, gap, p)
+    if gap.lead_gap_m < need_lead:
+        return False, f"lead gap {gap.lead_gap_m:.1f} m < {need_lead:.1f} m", gap
+    if gap.lag_gap_m < need_lag:
+        return False, f"lag gap {gap.lag_gap_m:.1f} m < {need_lag:.1f} m", gap
+    return True, "", gap
+
+
+def abort_check(world: World, sv: Vehicle, p: SafetyParams) -> str:
+    """The reason to abort the SV's lane change now, or ``""`` to carry on."""
+    plan = sv.plan
+    if plan is None or plan.aborted or plan.to_lane != MAIN_RIGHT_LANE:
+        return ""
+    progress = (world.t_s - plan.t0_s) / plan.duration_s
+    if progress > p.abort_max_progress:
+        return ""
+    gap = gap_beside(world, sv)
+    if gap.lag is not None:
+        if gap.lag_gap_m < max(p.abort_gap_m, p.abort_headway_s * gap.lag.speed_mps):
+            return f"lag gap closed to {gap.lag_gap_m:.1f} m"
+    if gap.lead is not None:
+        if gap.lead_gap_m < max(p.abort_gap_m, p.abort_headway_s * sv.speed_mps):
+            return f"lead gap closed to {gap.lead_gap_m:.1f} m"
+    return ""
+
+
+def lane_accel_mps2(world: World, sv: Vehicle, p: SafetyParams) -> float:
+    """The SV's IDM acceleration against every lane it occupies and the ramp end [m/s^2]."""
+    return idm_for(world.vehicles, sv, p.ramp_idm, world.params.road)
+
+
+def ramp_end_accel_mps2(world: World, sv: Vehicle, p: SafetyParams) -> float:
+    """IDM acceleration against a stopped obstacle at the ramp end [m/s^2] (inf once out of the ramp lane)."""
+    if sv.lane != RAMP_LANE:
+        return float("inf")
+    return idm_accel_mps2(p.ramp_idm, sv.speed_mps, world.params.road.ramp_end_m - sv.front_x_m, 0.0)

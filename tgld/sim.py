@@ -1,0 +1,316 @@
+"""The world and its fixed step: ``step(world, commands, dt_s) -> world``.
+
+The step is pure physics: it reads a world snapshot and the commands and
+returns the next snapshot. It draws no random numbers; drivers and
+controllers, which do, get the injected ``numpy.random.Generator`` one level
+up (``tgld.episode``). Given the same inputs it returns the same world.
+
+Order within a step, as in HighwayEnv: commands are decided first on the old
+snapshot, then every vehicle is integrated with them, then collisions are
+detected on the new snapshot.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from tgld.idm import IdmParams, idm_accel_mps2
+from tgld.road import RAMP_LANE, Road
+from tgld.vehicle import (
+    ROLE_HV,
+    ROLE_SV,
+    Command,
+    LateralPlan,
+    Vehicle,
+    VehicleLimits,
+    plan_eval,
+    quintic_plan,
+)
+
+RAMP_END_ID = "RAMP_END"
+"""Name of the hard end of the acceleration lane in collision records."""
+
+_NO_COMMAND = Command()
+
+
+@dataclass(frozen=True, slots=True)
+class SimParams:
+    """Parameters of the physics step."""
+
+    road: Road = field(default_factory=Road)
+    """Road geometry."""
+    av_limits: VehicleLimits = field(default_factory=VehicleLimits)
+    """Limits of every automated vehicle (SV, AV, LV)."""
+    hv_limits: VehicleLimits = field(
+        default_factory=lambda: VehicleLimits(max_accel_mps2=3.5, max_decel_mps2=9.0, max_jerk_mps3=30.0)
+    )
+    """Limits of the human-driven vehicle: a person may brake and jerk harder."""
+    av_idm: IdmParams = field(default_factory=IdmParams)
+    """IDM of the AVs when no controller commands them."""
+
+    def limits(self, role: str) -> VehicleLimits:
+        """The limits that apply to a vehicle of ``role``."""
+        return self.hv_limits if role == ROLE_HV else self.av_limits
+
+
+@dataclass(frozen=True, slots=True)
+class World:
+    """One snapshot of the simulation."""
+
+    t_s: float
+    """Sim time [s]."""
+    tick: int
+    """Number of steps taken."""
+    vehicles: tuple[Vehicle, ...]
+    """All vehicles, in a fixed order."""
+    params: SimParams
+    """Parameters the step uses."""
+    collisions: tuple[tuple[float, str, str], ...] = ()
+    """Every collision so far as (t_s, vid_a, vid_b); vid_b may be ``RAMP_END_ID``."""
+
+    def vehicle(self, vid: str) -> Vehicle:
+        """The vehicle with id ``vid``; KeyError if there is none."""
+        for v in self.vehicles:
+            if v.vid == vid:
+                return v
+        raise KeyError(vid)
+
+    def index(self, vid: str) -> int:
+        """Position of ``vid`` in ``vehicles``."""
+        for i, v in enumerate(self.vehicles):
+            if v.vid == vid:
+                return i
+        raise KeyError(vid)
+
+    @property
+    def collided(self) -> bool:
+        """True once any collision has happened."""
+        return bool(self.collisions)
+
+
+def occupies(v: Vehicle, lane: int) -> bool:
+    """Whether ``v`` is in ``lane``: its own lane, or either lane of an active change."""
+    if v.plan is not None:
+        return lane == v.plan.from_lane or lane == v.plan.to_lane
+    return v.lane == lane
+
+
+def share_lane(a: Vehicle, b: Vehicle) -> bool:
+    """Whether ``a`` and ``b`` occupy a common lane (either lane of a change counts)."""
+    lanes_a = (a.plan.from_lane, a.plan.to_lane) if a.plan is not None else (a.lane,)
+    return any(occupies(b, lane) for lane in lanes_a)
+
+
+def leader_in_lane(vehicles: tuple[Vehicle, ...], ego: Vehicle, lane: int) -> Vehicle | None:
+    """Nearest vehicle ahead of ``ego`` (by centre) that occupies ``lane``."""
+    best: Vehicle | None = None
+    best_x = math.inf
+    ex = ego.x_m
+    for v in vehicles:
+        if v is ego:
+            continue
+        vx = v.x_m
+        if ex < vx < best_x and occupies(v, lane):
+            best, best_x = v, vx
+    return best
+
+
+def follower_in_lane(vehicles: tuple[Vehicle, ...], ego: Vehicle, lane: int) -> Vehicle | None:
+    """Nearest vehicle behind ``ego`` (by centre, ties count as behind) that occupies ``lane``."""
+    best: Vehicle | None = None
+    best_x = -math.inf
+    ex = ego.x_m
+    for v in vehicles:
+        if v is ego:
+            continue
+        vx = v.x_m
+        if best_x < vx <= ex and occupies(v, lane):
+            best, best_x = v, vx
+    return best
+
+
+def bumper_gap_m(rear: Vehicle, front: Vehicle) -> float:
+    """Longitudinal gap from the front bumper of ``rear`` to the rear bumper of ``front`` [m]."""
+    return (front.x_m - 0.5 * front.length_m) - (rear.x_m + 0.5 * rear.length_m)
+
+
+def idm_for(
+    world_vehicles: tuple[Vehicle, ...], ego: Vehicle, idm: IdmParams, road: Road
+) -> float:
+    """IDM acceleration of ``ego`` [m/s^2] against every lane it occupies.
+
+    A vehicle in the acceleration lane also treats the hard ramp end as a
+    stopped obstacle, so IDM alone never drives into it.
+    """
+    lanes = (ego.plan.from_lane, ego.plan.to_lane) if ego.plan is not None else (ego.lane,)
+    acc = math.inf
+    for lane in lanes:
+        lead = leader_in_lane(world_vehicles, ego, lane)
+        if lead is None:
+            a = idm_accel_mps2(idm, ego.speed_mps, None, 0.0)
+        else:
+            a = idm_accel_mps2(idm, ego.speed_mps, bumper_gap_m(ego, lead), lead.speed_mps)
+        acc = min(acc, a)
+    if ego.lane == RAMP_LANE and ego.target_lane == RAMP_LANE:
+        gap = road.ramp_end_m - ego.front_x_m
+        acc = min(acc, idm_accel_mps2(idm, ego.speed_mps, gap, 0.0))
+    return acc
+
+
+def _integrate(
+    v: Vehicle, cmd: Command, accel_target: float, lim: VehicleLimits, road: Road, t_s: float, dt_s: float
+) -> Vehicle:
+    # Longitudinal: jerk limit, then acceleration limits, then speed in [0, max].
+    a_prev = v.accel_mps2
+    da_max = lim.max_jerk_mps3 * dt_s
+    a = min(max(accel_target, a_prev - da_max), a_prev + da_max)
+    a = min(max(a, -lim.max_decel_mps2), lim.max_accel_mps2)
+    speed = v.speed_mps + a * dt_s
+    if speed < 0.0:
+        # Stops within the step: the true mean acceleration is what brings it to rest.
+        a = -v.speed_mps / dt_s
+        speed = 0.0
+    elif speed > lim.max_speed_mps:
+        a = (lim.max_speed_mps - v.speed_mps) / dt_s
+        speed = lim.max_speed_mps
+    x = v.x_m + 0.5 * (v.speed_mps + speed) * dt_s
+    jerk = (a - a_prev) / dt_s
+
+    # Lateral: start, abort or follow a quintic path.
+    plan = v.plan
+    t_next = t_s + dt_s
+    if plan is None and cmd.lane_change_to is not None and cmd.lane_change_to != v.lane:
+        if road.can_change_lane(v.x_m, v.lane, cmd.lane_change_to):
+            duration = cmd.lane_change_duration_s or lim.lane_change_duration_s
+            plan = quintic_plan(
+                t_s, duration, v.y_m, 0.0, 0.0, road.lane_center_y_m(cmd.lane_change_to), v.lane, cmd.lane_change_to
+            )
+    elif plan is not None and cmd.abort_lane_change and not plan.aborted:
+        y0, vy0, ay0, _ = plan_eval(plan, t_s)
+        # The way back takes the remaining share of the manoeuvre, at least half of it.
+        done = min(max((t_s - plan.t0_s) / plan.duration_s, 0.0), 1.0)
+        back_s = max(0.5, done) * plan.duration_s
+        plan = quintic_plan(
+            t_s, back_s, y0, vy0, ay0, road.lane_center_y_m(plan.from_lane), plan.to_lane, plan.from_lane, True
+        )
+    if plan is not None:
+        y, vy, _, _ = plan_eval(plan, t_next)
+        heading = math.atan2(vy, speed) if speed > 0.1 else 0.0
+        if t_next - plan.t0_s >= plan.duration_s - 1e-9:
+            lane = plan.to_lane
+            plan = None
+            heading = 0.0
+            y = road.lane_center_y_m(lane)
+            target = lane
+        else:
+            lane = road.lane_of_y(y)
+            target = plan.to_lane
+    else:
+        y, heading, lane, target = v.y_m, 0.0, v.lane, v.lane
+    blinker = v.blinker if cmd.blinker is None else cmd.blinker
+    return Vehicle(
+        v.vid, v.role, x, y, speed, a, jerk, heading, lane, target, blinker, v.length_m, v.width_m, plan
+    )
+
+
+def _corners(v: Vehicle) -> tuple[tuple[float, float], ...]:
+    c, s = math.cos(v.heading_rad), math.sin(v.heading_rad)
+    hl, hw = 0.5 * v.length_m, 0.5 * v.width_m
+    return tuple(
+        (v.x_m + dx * c - dy * s, v.y_m + dx * s + dy * c)
+        for dx, dy in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))
+    )
+
+
+def rectangles_overlap(a: Vehicle, b: Vehicle) -> bool:
+    """Separating-axis test of the two vehicles' oriented body rectangles."""
+    # Cheap reject: the bounding circles do not touch.
+    ra = 0.5 * math.hypot(a.length_m, a.width_m)
+    rb = 0.5 * math.hypot(b.length_m, b.width_m)
+    dx, dy = a.x_m - b.x_m, a.y_m - b.y_m
+    if dx * dx + dy * dy > (ra + rb) ** 2:
+        return False
+    ca, cb = _corners(a), _corners(b)
+    for h in (a.heading_rad, b.heading_rad):
+        for ax, ay in ((math.cos(h), math.sin(h)), (-math.sin(h), math.cos(h))):
+            pa = [px * ax + py * ay for px, py in ca]
+            pb = [px * ax + py * ay for px, py in cb]
+            if max(pa) < min(pb) or max(pb) < min(pa):
+                return False
+    return True
+
+
+def hits_ramp_end(v: Vehicle, road: Road) -> bool:
+    """Whether ``v``'s front has reached the hard end while any of it is still in the ramp lane."""
+    if v.front_x_m < road.ramp_end_m:
+        return False
+    right_edge = v.y_m - 0.5 * (abs(math.cos(v.heading_rad)) * v.width_m + abs(math.sin(v.heading_rad)) * v.length_m)
+    return right_edge < 0.5 * road.lane_width_m
+
+
+def detect_collisions(vehicles: tuple[Vehicle, ...], road: Road) -> list[tuple[str, str]]:
+    """Every overlapping pair of vehicles, and every vehicle at the ramp end."""
+    hits: list[tuple[str, str]] = []
+    n = len(vehicles)
+    for i in range(n):
+        a = vehicles[i]
+        for j in range(i + 1, n):
+            if rectangles_overlap(a, vehicles[j]):
+                hits.append((a.vid, vehicles[j].vid))
+        if a.role == ROLE_SV or a.lane == RAMP_LANE:
+            if hits_ramp_end(a, road):
+                hits.append((a.vid, RAMP_END_ID))
+    return hits
+
+
+def step(world: World, commands: Mapping[str, Command], dt_s: float) -> World:
+    """Advance ``world`` by ``dt_s`` seconds under ``commands`` (keyed by vehicle id).
+
+    A vehicle without an acceleration command follows IDM (``params.av_idm``).
+    Returns the new world; the input is not modified.
+    """
+    p = world.params
+    road = p.road
+    vehicles = world.vehicles
+    new: list[Vehicle] = []
+    for v in vehicles:
+        cmd = commands.get(v.vid, _NO_COMMAND)
+        target = cmd.accel_mps2
+        if target is None:
+            target = idm_for(vehicles, v, p.av_idm, road)
+        new.append(_integrate(v, cmd, target, p.limits(v.role), road, world.t_s, dt_s))
+    new_t = tuple(new)
+    t_next = world.t_s + dt_s
+    collisions = world.collisions
+    hits = detect_collisions(new_t, road)
+    if hits:
+        known = {(a, b) for _, a, b in collisions}
+        fresh = tuple((t_next, a, b) for a, b in hits if (a, b) not in known)
+        collisions = collisions + fresh
+    return World(t_next, world.tick + 1, new_t, p, collisions)
+
+
+def with_vehicle(world: World, vehicle: Vehicle) -> World:
+    """``world`` with the vehicle of the same id replaced by ``vehicle``."""
+    vs = tuple(vehicle if v.vid == vehicle.vid else v for v in world.vehicles)
+    return World(world.t_s, world.tick, vs, world.params, world.collisions)
+
+
+__all__ = [
+    "RAMP_END_ID",
+    "LateralPlan",
+    "SimParams",
+    "World",
+    "bumper_gap_m",
+    "detect_collisions",
+    "follower_in_lane",
+    "idm_for",
+    "leader_in_lane",
+    "occupies",
+    "rectangles_overlap",
+    "share_lane",
+    "step",
+    "with_vehicle",
+]

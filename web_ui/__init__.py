@@ -1,0 +1,1 @@
+"""What the browser sees: the viser driving scene and the static pages."""
