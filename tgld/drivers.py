@@ -122,13 +122,9 @@ def make_driver(gamma: float, trust: float) -> DriverParams:
     if not 0.0 <= trust <= 1.0:
         raise ParameterError(f"trust: must be in [0, 1], got {trust!r}")
     idm = style_idm(gamma)
-    pass_idm = replace(
-        idm, time_headway_s=0.5 * idm.time_headway_s, desired_speed_mps=idm.desired_speed_mps + 3.0
-    )
+    pass_idm = replace(idm, time_headway_s=0.5 * idm.time_headway_s, desired_speed_mps=idm.desired_speed_mps + 3.0)
     # Aggressive drivers want the SV further ahead before they give way.
-    return DriverParams(
-        gamma=gamma, trust=trust, idm=idm, yield_margin_m=20.0 * (gamma - 0.5), pass_idm=pass_idm
-    )
+    return DriverParams(gamma=gamma, trust=trust, idm=idm, yield_margin_m=20.0 * (gamma - 0.5), pass_idm=pass_idm)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,7 +183,9 @@ def driver_step(
         elif noticed is None:
             if sv.blinker == BLINKER_LEFT and abs(sv.x_m - hv.x_m) <= p.notice_range_m:
                 noticed = t
-                delay = (p.reaction_base_s + p.reaction_trust_s * (1.0 - p.trust)) * math.exp(0.2 * rng.standard_normal())
+                delay = (p.reaction_base_s + p.reaction_trust_s * (1.0 - p.trust)) * math.exp(
+                    0.2 * rng.standard_normal()
+                )
                 react_at = t + delay
         elif response == RESPONSE_NONE:
             if react_at is not None and t >= react_at:

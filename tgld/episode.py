@@ -154,7 +154,9 @@ class TickOutput:
     """The decision taken this tick, if any."""
 
 
-def start_episode(cfg: EpisodeConfig, rng: np.random.Generator | None = None, world: World | None = None) -> EpisodeState:
+def start_episode(
+    cfg: EpisodeConfig, rng: np.random.Generator | None = None, world: World | None = None
+) -> EpisodeState:
     """A new trial: the scenario's start (jittered when ``rng`` is given), or ``world``."""
     w = world if world is not None else initial_world(cfg.scenario, rng)
     sv = next(v for v in w.vehicles if v.role == ROLE_SV)
@@ -259,14 +261,25 @@ def _events(ep: EpisodeState, old: World, new: World) -> tuple[list[Event], floa
         if merge_t is None and after.plan is None and after.lane == MAIN_RIGHT_LANE:
             merge_t = t
             events.append(Event(t, "merge_done", after.vid, f"x_m={after.x_m:.2f}"))
-    for ct, a, b in new.collisions[len(old.collisions):]:
+    for ct, a, b in new.collisions[len(old.collisions) :]:
         events.append(Event(ct, "collision", a, b))
     return events, bl_t, lc_t, merge_t
 
 
 SAMPLE_COLUMNS = (
-    "tick", "t_s", "vid", "role", "x_m", "y_m", "speed_mps", "accel_mps2", "jerk_mps3", "heading_rad",
-    "lane", "target_lane", "blinker",
+    "tick",
+    "t_s",
+    "vid",
+    "role",
+    "x_m",
+    "y_m",
+    "speed_mps",
+    "accel_mps2",
+    "jerk_mps3",
+    "heading_rad",
+    "lane",
+    "target_lane",
+    "blinker",
 )
 
 
@@ -274,9 +287,19 @@ def sample_rows(world: World) -> list[dict[str, Any]]:
     """One row per vehicle of ``world``: the stored sample."""
     return [
         {
-            "tick": world.tick, "t_s": world.t_s, "vid": v.vid, "role": v.role, "x_m": v.x_m, "y_m": v.y_m,
-            "speed_mps": v.speed_mps, "accel_mps2": v.accel_mps2, "jerk_mps3": v.jerk_mps3,
-            "heading_rad": v.heading_rad, "lane": v.lane, "target_lane": v.target_lane, "blinker": v.blinker,
+            "tick": world.tick,
+            "t_s": world.t_s,
+            "vid": v.vid,
+            "role": v.role,
+            "x_m": v.x_m,
+            "y_m": v.y_m,
+            "speed_mps": v.speed_mps,
+            "accel_mps2": v.accel_mps2,
+            "jerk_mps3": v.jerk_mps3,
+            "heading_rad": v.heading_rad,
+            "lane": v.lane,
+            "target_lane": v.target_lane,
+            "blinker": v.blinker,
         }
         for v in world.vehicles
     ]

@@ -38,9 +38,7 @@ class IdmParams:
             raise ParameterError(f"min_gap_m: must be a finite number >= 0, got {self.min_gap_m!r}")
 
 
-def idm_accel_mps2(
-    p: IdmParams, speed_mps: float, gap_m: float | None, leader_speed_mps: float
-) -> float:
+def idm_accel_mps2(p: IdmParams, speed_mps: float, gap_m: float | None, leader_speed_mps: float) -> float:
     """IDM acceleration [m/s^2] for a follower ``gap_m`` behind its leader (bumper to bumper).
 
     ``gap_m=None`` means a free road.

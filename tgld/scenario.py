@@ -266,7 +266,9 @@ def _check_vehicles(m: _ScenarioModel) -> list[str]:
         if v.role == "sv" and v.lane != RAMP_LANE:
             problems.append(f"vehicles[{i}].lane: the SV starts on the ramp (lane 0), got {v.lane}")
         if v.lane == RAMP_LANE and not road.ramp_start_m <= v.x_m + 0.5 * v.length_m < road.ramp_end_m:
-            problems.append(f"vehicles[{i}].x_m: {v.x_m} m puts it off the ramp ({road.ramp_start_m}..{road.ramp_end_m} m)")
+            problems.append(
+                f"vehicles[{i}].x_m: {v.x_m} m puts it off the ramp ({road.ramp_start_m}..{road.ramp_end_m} m)"
+            )
         if not 0.0 <= v.x_m <= road.length_m:
             problems.append(f"vehicles[{i}].x_m: {v.x_m} m is off the road (0..{road.length_m} m)")
     roles = [v.role for v in vs]
@@ -344,8 +346,20 @@ def with_controller(scenario: Scenario, controller: str) -> Scenario:
 
 def _vehicle_from_spec(s: VehicleSpec, x_m: float, speed_mps: float, road: Road) -> Vehicle:
     return Vehicle(
-        s.vid, s.role, x_m, road.lane_center_y_m(s.lane), speed_mps, 0.0, 0.0, 0.0, s.lane, s.lane, 0,
-        s.length_m, s.width_m, None,
+        s.vid,
+        s.role,
+        x_m,
+        road.lane_center_y_m(s.lane),
+        speed_mps,
+        0.0,
+        0.0,
+        0.0,
+        s.lane,
+        s.lane,
+        0,
+        s.length_m,
+        s.width_m,
+        None,
     )
 
 
@@ -364,7 +378,10 @@ def initial_world(scenario: Scenario, rng: np.random.Generator | None = None) ->
     else:
         for _ in range(100):
             xs = [s.x_m + rng.uniform(-scenario.position_jitter_m, scenario.position_jitter_m) for s in specs]
-            vs = [max(0.0, s.speed_mps + rng.uniform(-scenario.speed_jitter_mps, scenario.speed_jitter_mps)) for s in specs]
+            vs = [
+                max(0.0, s.speed_mps + rng.uniform(-scenario.speed_jitter_mps, scenario.speed_jitter_mps))
+                for s in specs
+            ]
             if _spaced(specs, xs, road):
                 break
         else:  # pragma: no cover - needs a pathological scenario
@@ -384,4 +401,3 @@ def _spaced(specs: tuple[VehicleSpec, ...], xs: list[float], road: Road) -> bool
             if a.lane == b.lane and abs(xs[i] - xs[j]) < 0.5 * (a.length_m + b.length_m) + 2.0:
                 return False
     return True
-

@@ -136,9 +136,7 @@ def bumper_gap_m(rear: Vehicle, front: Vehicle) -> float:
     return (front.x_m - 0.5 * front.length_m) - (rear.x_m + 0.5 * rear.length_m)
 
 
-def idm_for(
-    world_vehicles: tuple[Vehicle, ...], ego: Vehicle, idm: IdmParams, road: Road
-) -> float:
+def idm_for(world_vehicles: tuple[Vehicle, ...], ego: Vehicle, idm: IdmParams, road: Road) -> float:
     """IDM acceleration of ``ego`` [m/s^2] against every lane it occupies.
 
     A vehicle in the acceleration lane also treats the hard ramp end as a
@@ -210,17 +208,14 @@ def _integrate(
     else:
         y, heading, lane, target = v.y_m, 0.0, v.lane, v.lane
     blinker = v.blinker if cmd.blinker is None else cmd.blinker
-    return Vehicle(
-        v.vid, v.role, x, y, speed, a, jerk, heading, lane, target, blinker, v.length_m, v.width_m, plan
-    )
+    return Vehicle(v.vid, v.role, x, y, speed, a, jerk, heading, lane, target, blinker, v.length_m, v.width_m, plan)
 
 
 def _corners(v: Vehicle) -> tuple[tuple[float, float], ...]:
     c, s = math.cos(v.heading_rad), math.sin(v.heading_rad)
     hl, hw = 0.5 * v.length_m, 0.5 * v.width_m
     return tuple(
-        (v.x_m + dx * c - dy * s, v.y_m + dx * s + dy * c)
-        for dx, dy in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))
+        (v.x_m + dx * c - dy * s, v.y_m + dx * s + dy * c) for dx, dy in ((hl, hw), (hl, -hw), (-hl, -hw), (-hl, hw))
     )
 
 

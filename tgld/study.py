@@ -162,8 +162,13 @@ def run_trial(
         collision=ep.world.collided,
     )
     return TrialResult(
-        metrics, samples, decisions, tuple(events), ep.end_reason,
-        ep.p_j if p_j_at_merge is None else p_j_at_merge, ep.world.tick,
+        metrics,
+        samples,
+        decisions,
+        tuple(events),
+        ep.end_reason,
+        ep.p_j if p_j_at_merge is None else p_j_at_merge,
+        ep.world.tick,
     )
 
 

@@ -73,9 +73,7 @@ def quintic_plan(
     c3 = (20.0 * h - 12.0 * vy0_mps * t - 3.0 * ay0_mps2 * t * t) / (2.0 * t**3)
     c4 = (-30.0 * h + 16.0 * vy0_mps * t + 3.0 * ay0_mps2 * t * t) / (2.0 * t**4)
     c5 = (12.0 * h - 6.0 * vy0_mps * t - ay0_mps2 * t * t) / (2.0 * t**5)
-    return LateralPlan(
-        t0_s, duration_s, (y0_m, vy0_mps, 0.5 * ay0_mps2, c3, c4, c5), from_lane, to_lane, aborted
-    )
+    return LateralPlan(t0_s, duration_s, (y0_m, vy0_mps, 0.5 * ay0_mps2, c3, c4, c5), from_lane, to_lane, aborted)
 
 
 def plan_eval(plan: LateralPlan, t_s: float) -> tuple[float, float, float, float]:

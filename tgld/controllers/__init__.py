@@ -95,8 +95,7 @@ class DecisionRecord:
             "override": self.override,
         }
         rows = [
-            {**base, "candidate_action": "", "candidate_gap": "", "quantity": q, "value": val}
-            for q, val in self.extra
+            {**base, "candidate_action": "", "candidate_gap": "", "quantity": q, "value": val} for q, val in self.extra
         ]
         for c in self.candidates:
             rows.extend(
@@ -109,8 +108,21 @@ class DecisionRecord:
 
 
 DECISION_COLUMNS = (
-    "t_s", "tick", "controller", "p_j", "gamma", "chosen_action", "chosen_gap", "accel_mps2", "lane_change",
-    "blinker", "override", "candidate_action", "candidate_gap", "quantity", "value",
+    "t_s",
+    "tick",
+    "controller",
+    "p_j",
+    "gamma",
+    "chosen_action",
+    "chosen_gap",
+    "accel_mps2",
+    "lane_change",
+    "blinker",
+    "override",
+    "candidate_action",
+    "candidate_gap",
+    "quantity",
+    "value",
 )
 
 

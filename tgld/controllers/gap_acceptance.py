@@ -94,8 +94,18 @@ class GapAcceptanceController:
 
         def record(action: str, gap: str, accel: float, lc: bool, blinker: int, override: str = "", cands=()):
             return DecisionRecord(
-                world.t_s, world.tick, self.name, ctx.hv_trust, ctx.hv_gamma, action, gap, accel, lc, blinker,
-                override, tuple(cands),
+                world.t_s,
+                world.tick,
+                self.name,
+                ctx.hv_trust,
+                ctx.hv_gamma,
+                action,
+                gap,
+                accel,
+                lc,
+                blinker,
+                override,
+                tuple(cands),
             )
 
         if sv.lane == MAIN_RIGHT_LANE and sv.plan is None:
@@ -111,7 +121,9 @@ class GapAcceptanceController:
                 rec = record("abort", "", a, False, BLINKER_OFF, override=f"abort: {reason}")
                 return Decision({sv.vid: cmd}, rec), GapAcceptanceState(None)
             blinker = BLINKER_LEFT if not sv.plan.aborted else BLINKER_OFF
-            return Decision({sv.vid: Command(accel_mps2=a, blinker=blinker)}, record("changing", "", a, False, blinker)), state
+            return Decision(
+                {sv.vid: Command(accel_mps2=a, blinker=blinker)}, record("changing", "", a, False, blinker)
+            ), state
 
         # On the ramp.
         blinker_t = state.blinker_on_t_s
@@ -133,7 +145,11 @@ class GapAcceptanceController:
             needed = sv.length_m + 2.0 * p.safety.min_gap_m + 2.0 * p.safety.lead_headway_s * sv.speed_mps
             mid = 0.5 * (lead_x + lag_x)
             v_gap = np.mean([v.speed_mps for v in (lead, lag) if v is not None]) if (lead or lag) else sv.speed_mps
-            cands.append(Candidate("seek", label, (("gap_size_m", size), ("gap_needed_m", needed), ("gap_mid_rel_m", mid - sv.x_m))))
+            cands.append(
+                Candidate(
+                    "seek", label, (("gap_size_m", size), ("gap_needed_m", needed), ("gap_mid_rel_m", mid - sv.x_m))
+                )
+            )
             if size >= needed and (best is None or abs(mid - sv.x_m) < abs(best[1] - sv.x_m)):
                 best = (label, mid, float(v_gap))
         lo, hi = p.accel_bounds_mps2
@@ -142,13 +158,28 @@ class GapAcceptanceController:
         else:
             target = best[0]
             a_seek = min(max(p.k_pos_per_s2 * (best[1] - sv.x_m) + p.k_speed_per_s * (best[2] - sv.speed_mps), lo), hi)
-        cands.append(Candidate("accept_check", gap.label, (("lead_gap_m", gap.lead_gap_m), ("lag_gap_m", gap.lag_gap_m), ("accept", float(ok)))))
+        cands.append(
+            Candidate(
+                "accept_check",
+                gap.label,
+                (("lead_gap_m", gap.lead_gap_m), ("lag_gap_m", gap.lag_gap_m), ("accept", float(ok))),
+            )
+        )
         if ok and signalled:
             a = min(a_lane, max(a_seek, 0.0))
-            cmd = Command(accel_mps2=a, lane_change_to=MAIN_RIGHT_LANE, blinker=BLINKER_LEFT,
-                          lane_change_duration_s=ctx.lane_change_duration_s)
-            return Decision({sv.vid: cmd}, record("merge", gap.label, a, True, BLINKER_LEFT, cands=cands)), GapAcceptanceState(blinker_t)
+            cmd = Command(
+                accel_mps2=a,
+                lane_change_to=MAIN_RIGHT_LANE,
+                blinker=BLINKER_LEFT,
+                lane_change_duration_s=ctx.lane_change_duration_s,
+            )
+            return Decision(
+                {sv.vid: cmd}, record("merge", gap.label, a, True, BLINKER_LEFT, cands=cands)
+            ), GapAcceptanceState(blinker_t)
         a = min(a_seek, a_ramp, a_lane)
         override = "" if a == a_seek else "ramp end: stop before the hard end" if a == a_ramp else "lane leader"
         cmd = Command(accel_mps2=a, blinker=blinker)
-        return Decision({sv.vid: cmd}, record("wait" if sv.x_m >= road.merge_start_m else "approach", target, a, False, blinker, override, cands)), GapAcceptanceState(blinker_t)
+        return Decision(
+            {sv.vid: cmd},
+            record("wait" if sv.x_m >= road.merge_start_m else "approach", target, a, False, blinker, override, cands),
+        ), GapAcceptanceState(blinker_t)
