@@ -1,0 +1,85 @@
+"""Shared file helpers: a YAML loader that refuses duplicate keys, and readable
+pydantic error messages that name the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import ValidationError
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects duplicate mapping keys.
+
+    Plain ``safe_load`` keeps the last of two equal keys silently, which hides
+    copy-paste mistakes in hand-edited instrument and protocol files.
+    """
+
+
+def _construct_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def read_yaml(path: Path, error_cls: type[ValueError], what: str) -> Any:
+    """Parse one YAML file; raise ``error_cls`` naming the file on any I/O or syntax problem."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error_cls(f"cannot read {what} file {path}: {exc.strerror or exc}") from exc
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise error_cls(f"invalid YAML in {what} file {path}: {exc}") from exc
+
+
+def _format_loc(loc: tuple[object, ...], raw: Any) -> str:
+    """Render a pydantic location as ``items[2] (id 'q03').reverse``.
+
+    The item id is looked up in the raw data because a list index alone is hard
+    to find in a long file.
+    """
+    out = ""
+    node = raw
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+            node = node[part] if isinstance(node, list) and 0 <= part < len(node) else None
+            if isinstance(node, dict) and isinstance(node.get("id"), str):
+                kind = f", type {node['type']}" if isinstance(node.get("type"), str) else ""
+                out += f" (id {node['id']!r}{kind})"
+        elif isinstance(node, dict) and part not in node and node.get("type") == part:
+            # pydantic puts the discriminated-union tag ('likert') in the path; the id note above names it
+            continue
+        else:
+            node = node.get(part) if isinstance(node, dict) else None
+            out += ("." if out else "") + str(part)
+    return out or "<top level>"
+
+
+def format_validation_error(err: ValidationError, raw: Any, source: str, what: str) -> str:
+    """One line per problem: the field path and the reason."""
+    lines = []
+    for e in err.errors():
+        loc = _format_loc(tuple(e["loc"]), raw)
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "missing":
+            msg = "required key is missing"
+        elif e["type"] == "finite_number":
+            msg = f"must be a finite number, got {e.get('input')!r}"
+        elif msg.startswith("Value error, "):
+            msg = msg.removeprefix("Value error, ")
+        lines.append(f"{loc}: {msg}")
+    return f"invalid {what} {source}:\n  " + "\n  ".join(lines)
