@@ -1,0 +1,237 @@
+"""The viser driving view: scene geometry (pure) and the SessionView server."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import urllib.request
+
+import numpy as np
+import pytest
+
+from tgld.road import Road
+from tgld.scenario import initial_world, load_scenario
+from tgld.sim import World, with_vehicle
+from tgld.vehicle import BLINKER_LEFT, ROLE_AV, ROLE_HV, ROLE_LV, ROLE_SV
+from web_ui.view import (
+    BLINK_HZ,
+    LAMP_LIT_RGB,
+    LAMP_OFF_RGB,
+    ROLE_COLORS_RGB,
+    SessionView,
+    blink_on,
+    chase_camera,
+    hud_html,
+    indicator_instances,
+    road_meshes,
+    vehicle_instances,
+)
+from web_ui.viser_client import viser_client_dir, viser_client_url
+
+
+@pytest.fixture
+def world() -> World:
+    """The shipped scenario's start world."""
+    return initial_world(load_scenario())
+
+
+@pytest.fixture
+def view(world: World):
+    """A running SessionView on a free port, closed afterwards."""
+    v = SessionView(world.params.road)
+    yield v
+    v.close()
+
+
+def _with_time(world: World, t_s: float) -> World:
+    return World(t_s, world.tick, world.vehicles, world.params, world.collisions)
+
+
+# ---- pure geometry ----------------------------------------------------------
+
+
+def test_vehicle_bodies_have_role_colours_and_real_size(world: World) -> None:
+    inst = vehicle_instances(world.vehicles)
+    n = len(world.vehicles)
+    assert inst.positions_m.shape == (2 * n, 3)
+    for i, v in enumerate(world.vehicles):
+        assert tuple(inst.colors_rgb[i]) == ROLE_COLORS_RGB[v.role]
+        assert inst.scales_m[i, 0] == pytest.approx(v.length_m)
+        assert inst.scales_m[i, 1] == pytest.approx(v.width_m)
+        assert inst.positions_m[i, :2] == pytest.approx((v.x_m, v.y_m))
+        # Every cabin is a darker shade of its body and sits on top of it.
+        assert (inst.colors_rgb[n + i] < inst.colors_rgb[i]).any()
+        assert inst.positions_m[n + i, 2] > inst.positions_m[i, 2]
+    assert {ROLE_SV, ROLE_HV, ROLE_AV, ROLE_LV} <= {v.role for v in world.vehicles}
+
+
+def test_heading_turns_the_body_about_z(world: World) -> None:
+    sv = world.vehicle("SV")._replace(heading_rad=0.2)
+    inst = vehicle_instances((sv,))
+    w, x, y, z = inst.wxyzs[0]
+    assert (x, y) == (0.0, 0.0)
+    assert 2.0 * np.arctan2(z, w) == pytest.approx(0.2, abs=1e-6)
+
+
+def test_blink_runs_at_the_blink_rate() -> None:
+    period_s = 1.0 / BLINK_HZ
+    ts = np.arange(0.0, 10.0, 0.01)
+    on = np.array([blink_on(t) for t in ts])
+    switches_on = np.count_nonzero(on[1:] & ~on[:-1])
+    assert switches_on == pytest.approx(10.0 / period_s, abs=1.0)
+    assert on.mean() == pytest.approx(0.5, abs=0.02)
+
+
+def test_only_the_left_lamps_of_a_left_blinker_light(world: World) -> None:
+    sv = world.vehicle("SV")._replace(blinker=BLINKER_LEFT)
+    hv = world.vehicle("HV1")
+    t_on = 0.1
+    assert blink_on(t_on)
+    lamps = indicator_instances((sv, hv), t_on)
+    colors = [tuple(c) for c in lamps.colors_rgb]
+    # Order per vehicle: front-left, rear-left, front-right, rear-right.
+    assert colors[:4] == [LAMP_LIT_RGB, LAMP_LIT_RGB, LAMP_OFF_RGB, LAMP_OFF_RGB]
+    assert colors[4:] == [LAMP_OFF_RGB] * 4
+    # Left lamps sit on the SV's left side (+y), at its front and rear.
+    assert lamps.positions_m[0, 1] > sv.y_m and lamps.positions_m[2, 1] < sv.y_m
+    assert lamps.positions_m[0, 0] > sv.x_m > lamps.positions_m[1, 0]
+    t_off = 0.5 / BLINK_HZ + 0.05
+    assert not blink_on(t_off)
+    dark = indicator_instances((sv,), t_off)
+    assert {tuple(c) for c in dark.colors_rgb} == {LAMP_OFF_RGB}
+
+
+def test_road_has_markings_barrier_and_hard_end() -> None:
+    road = Road(lane_width_m=3.5, n_mainline_lanes=2, length_m=800.0, merge_start_m=100.0, ramp_end_m=350.0)
+    meshes = road_meshes(road)
+    assert {"/road/asphalt", "/road/markings", "/road/barrier", "/road/hard_end"} <= set(meshes)
+    barrier = meshes["/road/barrier"].vertices
+    # The barrier ends where the merge area starts, on the ramp / lane 1 boundary.
+    assert barrier[:, 0].max() == pytest.approx(road.merge_start_m)
+    assert barrier[:, 1].min() < 0.5 * road.lane_width_m < barrier[:, 1].max()
+    end = meshes["/road/hard_end"].vertices
+    assert end[:, 0].min() == pytest.approx(road.ramp_end_m)
+    # The hard end blocks the ramp lane (centre y = 0) but not lane 1.
+    assert end[:, 1].min() < 0.0 < end[:, 1].max() < road.lane_width_m
+    marks = meshes["/road/markings"]
+    assert marks.faces.max() < len(marks.vertices)
+    # The ramp / lane 1 boundary is broken along the merge area: paint and gaps alternate there.
+    y_b = 0.5 * road.lane_width_m
+    on_boundary = marks.vertices[np.abs(marks.vertices[:, 1] - y_b) < 0.1]
+    in_merge = on_boundary[(on_boundary[:, 0] > road.merge_start_m) & (on_boundary[:, 0] < road.ramp_end_m)]
+    assert len(in_merge) >= 8 * 5
+
+
+def test_no_barrier_when_the_merge_area_starts_at_the_ramp_start() -> None:
+    meshes = road_meshes(Road(ramp_start_m=0.0, merge_start_m=0.0, ramp_end_m=250.0))
+    assert "/road/barrier" not in meshes
+
+
+def test_chase_camera_is_behind_and_above_the_hv(world: World) -> None:
+    hv = world.vehicle("HV1")
+    position, look_at = chase_camera(hv)
+    assert position[0] < hv.x_m < look_at[0]
+    assert position[1] == pytest.approx(hv.y_m) and look_at[1] == pytest.approx(hv.y_m)
+    assert position[2] > look_at[2] > 0.0
+
+
+def test_hud_shows_speed_in_both_units_and_escapes_text(world: World) -> None:
+    hv = world.vehicle("HV1")._replace(speed_mps=25.0)
+    content = hud_html((hv,), {"trial": "Trial 2 of 4", "phase": "Drive", "message": "<b>Pull over</b>"})
+    assert "90 km/h" in content and "25.0 m/s" in content
+    assert "Trial 2 of 4" in content and "Drive" in content
+    assert "&lt;b&gt;Pull over&lt;/b&gt;" in content and "<b>Pull" not in content
+
+
+# ---- the server ---------------------------------------------------------------
+
+
+def test_view_listens_on_loopback_and_serves_the_client(view: SessionView) -> None:
+    assert view.server.get_host() == "127.0.0.1"
+    assert view.port > 0
+    with urllib.request.urlopen(f"http://127.0.0.1:{view.port}/", timeout=5) as r:
+        assert r.status == 200
+        assert b"<html" in r.read(2000).lower()
+
+
+def test_update_draws_every_vehicle_in_its_role_colour(view: SessionView, world: World) -> None:
+    world = with_vehicle(world, world.vehicle("SV")._replace(blinker=BLINKER_LEFT))
+    view.update(world, {"trial": "Trial 1", "phase": "Drive"})
+    mesh = view.vehicle_mesh
+    assert mesh is not None
+    n = len(world.vehicles)
+    colors = np.asarray(mesh.batched_colors)
+    assert [tuple(c) for c in colors[:n]] == [ROLE_COLORS_RGB[v.role] for v in world.vehicles]
+    assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m for v in world.vehicles])
+    assert "Trial 1" in view.hud_content and "km/h" in view.hud_content
+
+    # The next tick moves the same batched node rather than adding nodes.
+    moved = World(world.t_s + 0.1, world.tick + 1,
+                  tuple(v._replace(x_m=v.x_m + 1.0) for v in world.vehicles), world.params)  # fmt: skip
+    view.update(moved, {})
+    assert view.vehicle_mesh is mesh
+    assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m + 1.0 for v in world.vehicles])
+
+
+def test_indicator_colours_follow_the_blink(view: SessionView, world: World) -> None:
+    world = with_vehicle(world, world.vehicle("SV")._replace(blinker=BLINKER_LEFT))
+    sv_i = world.index("SV")
+    view.update(_with_time(world, 0.1), {})
+    assert view.indicator_mesh is not None
+    assert tuple(view.indicator_mesh.batched_colors[4 * sv_i]) == LAMP_LIT_RGB
+    view.update(_with_time(world, 0.5 / BLINK_HZ + 0.05), {})
+    assert tuple(view.indicator_mesh.batched_colors[4 * sv_i]) == LAMP_OFF_RGB
+
+
+def test_busy_port_moves_and_port_reports_the_real_one(world: World) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        v = SessionView(world.params.road, port=busy)
+        try:
+            assert v.port != busy
+            with urllib.request.urlopen(f"http://127.0.0.1:{v.port}/", timeout=5) as r:
+                assert r.status == 200
+        finally:
+            v.close()
+
+
+def test_close_stops_the_server_and_later_updates_are_ignored(world: World) -> None:
+    v = SessionView(world.params.road)
+    port = v.port
+    v.update(world, {})
+    v.close()
+    v.close()  # idempotent
+    with pytest.raises(OSError):
+        socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    v.update(world, {})  # no error after close
+
+
+def test_updates_from_another_thread_while_closing(world: World) -> None:
+    v = SessionView(world.params.road)
+    errors: list[BaseException] = []
+    started = threading.Event()
+
+    def loop() -> None:
+        try:
+            for i in range(300):
+                v.update(_with_time(world, i / 60.0), {"phase": "Drive"})
+                started.set()
+        except BaseException as err:  # the test reports it below
+            errors.append(err)
+
+    t = threading.Thread(target=loop)
+    t.start()
+    started.wait(5.0)
+    v.close()
+    t.join(10.0)
+    assert not t.is_alive()
+    assert errors == []
+
+
+def test_viser_client_dir_has_the_offline_client() -> None:
+    d = viser_client_dir()
+    text = (d / "index.html").read_text(encoding="utf-8", errors="replace")[:5000].lower()
+    assert "<html" in text
+    assert viser_client_url(8123, "localhost") == "/viser-client/?websocket=ws://localhost:8123"

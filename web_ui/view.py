@@ -1,0 +1,473 @@
+"""The viser driving view of one participant session.
+
+``SessionView`` owns one ``viser.ViserServer`` on 127.0.0.1 and draws the
+road, the vehicles (one batched mesh for all of them), the blinking
+indicators, a chase camera behind the HV per client and a HUD. The session
+runtime calls ``update(world, hud)`` from its own loop thread; viser runs
+its own thread, so our state is guarded by a lock.
+
+The scene geometry is built by pure functions (``road_meshes``,
+``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
+``hud_html``) beside the stateful class, so it can be tested without a
+server. Frame: tgld x (along the road) is viser x, tgld y (lateral, +left)
+is viser y, z is up.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import math
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from tgld.road import RAMP_LANE, Road
+from tgld.sim import World
+from tgld.vehicle import BLINKER_LEFT, BLINKER_RIGHT, ROLE_AV, ROLE_HV, ROLE_LV, ROLE_SV, Vehicle
+
+logger = logging.getLogger(__name__)
+
+ROLE_COLORS_RGB: dict[str, tuple[int, int, int]] = {
+    ROLE_SV: (245, 115, 0),  # orange, as in the paper's Fig. 1
+    ROLE_HV: (30, 100, 230),  # blue
+    ROLE_AV: (140, 60, 200),  # purple
+    ROLE_LV: (40, 170, 70),  # green
+}
+"""Body colour of each vehicle role (the paper's colours)."""
+UNKNOWN_ROLE_RGB = (150, 150, 150)
+
+BLINK_HZ = 1.5
+"""Indicator blink frequency [Hz] (road rules ask for 1-2 Hz)."""
+LAMP_LIT_RGB = (255, 190, 0)
+LAMP_OFF_RGB = (70, 55, 30)
+
+BODY_HEIGHT_M = 0.85
+"""Height of the lower body box [m]."""
+BODY_CLEARANCE_M = 0.3
+"""Ground clearance under the body [m]."""
+CABIN_HEIGHT_M = 0.55
+"""Height of the cabin box on top of the body [m]."""
+LAMP_SIZE_M = (0.35, 0.12, 0.22)
+"""Indicator lamp box (length, width, height) [m]."""
+
+ASPHALT_RGB = (70, 72, 78)
+GRASS_RGB = (120, 150, 95)
+MARKING_RGB = (245, 245, 245)
+BARRIER_RGB = (170, 170, 165)
+HARD_END_RGB = (220, 30, 30)
+
+MARKING_WIDTH_M = 0.15
+"""Width of a painted lane marking [m]."""
+DASH_LENGTH_M = 6.0
+"""Length of one dash of a broken lane line [m] (German motorway standard)."""
+DASH_GAP_M = 12.0
+"""Gap between two dashes [m]."""
+
+CHASE_BACK_M = 15.0
+"""Camera distance behind the HV's centre [m]."""
+CHASE_HEIGHT_M = 5.5
+"""Camera height above the road [m]."""
+CHASE_AHEAD_M = 30.0
+"""Distance ahead of the HV the camera looks at [m]."""
+CAMERA_NEAR_M = 0.5
+"""Near clip plane [m]; far larger than viser's 0.01 so distant markings do not z-fight."""
+CAMERA_FAR_M = 1500.0
+"""Far clip plane [m]."""
+
+SKY_TOP_RGB = (120, 170, 225)
+SKY_HORIZON_RGB = (215, 228, 240)
+
+DEFAULT_INSTRUCTIONS = "↑ / W accelerate · ↓ / S brake · ← → / A D change lane"
+
+
+def sky_image(height_px: int = 64) -> np.ndarray:
+    """A vertical sky gradient (height_px, 2, 3) uint8, blue at the top, pale at the horizon."""
+    f = np.linspace(0.0, 1.0, height_px)[:, None]
+    rgb = (1.0 - f) * np.array(SKY_TOP_RGB) + f * np.array(SKY_HORIZON_RGB)
+    return np.repeat(rgb[:, None, :], 2, axis=1).round().astype(np.uint8)
+
+
+@dataclass(frozen=True, slots=True)
+class FlatMesh:
+    """A triangle mesh of one colour: vertices (V, 3) [m] and faces (F, 3)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    color_rgb: tuple[int, int, int]
+
+
+def _boxes_mesh(boxes: Sequence[tuple[float, float, float, float, float, float]], color_rgb) -> FlatMesh:
+    """Axis-aligned boxes given as (x0, x1, y0, y1, z0, z1) [m], merged into one mesh."""
+    corners = np.array(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], dtype=np.float64
+    )
+    # Outward winding, so the default front-face culling keeps the visible side.
+    quads = np.array([[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [2, 3, 7, 6], [1, 2, 6, 5], [3, 0, 4, 7]])
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    verts, faces = [], []
+    for i, (x0, x1, y0, y1, z0, z1) in enumerate(boxes):
+        lo = np.array([x0, y0, z0])
+        hi = np.array([x1, y1, z1])
+        verts.append(lo + corners * (hi - lo))
+        faces.append(tri + 8 * i)
+    return FlatMesh(np.concatenate(verts).astype(np.float32), np.concatenate(faces).astype(np.uint32), color_rgb)
+
+
+def _dashes(x0_m: float, x1_m: float) -> list[tuple[float, float]]:
+    """(start, end) of the dashes of a broken line from ``x0_m`` to ``x1_m`` [m]."""
+    out = []
+    x = x0_m
+    while x < x1_m:
+        out.append((x, min(x + DASH_LENGTH_M, x1_m)))
+        x += DASH_LENGTH_M + DASH_GAP_M
+    return out
+
+
+def road_meshes(road: Road) -> dict[str, FlatMesh]:
+    """Static road geometry: ground, asphalt, markings, barrier and the ramp's hard end.
+
+    Keys are scene node names. Lane ``k``'s centre is at y = k * lane_width_m,
+    so lane boundaries sit at half-lane offsets.
+    """
+    w = road.lane_width_m
+    n = road.n_mainline_lanes
+    length = road.length_m
+    half = 0.5 * MARKING_WIDTH_M
+    top_y = (n + 0.5) * w  # left edge of the mainline
+    main_right_y = 0.5 * w  # boundary between the ramp and lane 1
+    ramp_right_y = -0.5 * w
+
+    ground = _boxes_mesh([(-200.0, length + 400.0, -60.0, top_y + 60.0, -0.3, -0.05)], GRASS_RGB)
+    asphalt = _boxes_mesh(
+        [
+            (0.0, length + 300.0, main_right_y, top_y, -0.05, 0.0),
+            (road.ramp_start_m, road.ramp_end_m, ramp_right_y, main_right_y, -0.05, 0.0),
+        ],
+        ASPHALT_RGB,
+    )
+
+    z0, z1 = 0.0, 0.02  # paint sits just above the asphalt
+    marks: list[tuple[float, float, float, float, float, float]] = []
+
+    def solid(x0: float, x1: float, y: float) -> None:
+        marks.append((x0, x1, y - half, y + half, z0, z1))
+
+    def broken(x0: float, x1: float, y: float) -> None:
+        for a, b in _dashes(x0, x1):
+            marks.append((a, b, y - half, y + half, z0, z1))
+
+    solid(0.0, length + 300.0, top_y - 0.3)  # left edge line, inset from the asphalt edge
+    for k in range(1, n):  # broken lines between mainline lanes
+        broken(0.0, length + 300.0, (k + 0.5) * w)
+    # Right edge of lane 1: solid beside the barrier and after the ramp's end, broken along the merge area.
+    solid(0.0, road.merge_start_m, main_right_y)
+    broken(road.merge_start_m, road.ramp_end_m, main_right_y)
+    solid(road.ramp_end_m, length + 300.0, main_right_y + 0.3)
+    solid(road.ramp_start_m, road.ramp_end_m, ramp_right_y + 0.3)  # right edge of the ramp
+    markings = _boxes_mesh(marks, MARKING_RGB)
+
+    meshes = {"/road/ground": ground, "/road/asphalt": asphalt, "/road/markings": markings}
+    if road.merge_start_m > road.ramp_start_m:
+        # Before the merge area a barrier separates the ramp from lane 1.
+        meshes["/road/barrier"] = _boxes_mesh(
+            [(road.ramp_start_m, road.merge_start_m, main_right_y - 0.25, main_right_y + 0.25, 0.0, 0.9)], BARRIER_RGB
+        )
+    meshes["/road/hard_end"] = _boxes_mesh(
+        [(road.ramp_end_m, road.ramp_end_m + 1.0, ramp_right_y - 0.5, main_right_y - 0.1, 0.0, 1.4)], HARD_END_RGB
+    )
+    return meshes
+
+
+def _heading_wxyz(heading_rad: np.ndarray) -> np.ndarray:
+    """Quaternions (N, 4) of rotations by ``heading_rad`` about +z."""
+    half = 0.5 * heading_rad
+    out = np.zeros((heading_rad.shape[0], 4), dtype=np.float32)
+    out[:, 0] = np.cos(half)
+    out[:, 3] = np.sin(half)
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Instances:
+    """Per-instance arrays of one batched mesh of unit cubes."""
+
+    positions_m: np.ndarray
+    """Centres (N, 3) [m]."""
+    wxyzs: np.ndarray
+    """Orientations (N, 4)."""
+    scales_m: np.ndarray
+    """Box sizes (N, 3): length, width, height [m]."""
+    colors_rgb: np.ndarray
+    """Colours (N, 3), uint8."""
+
+
+def vehicle_instances(vehicles: Sequence[Vehicle]) -> Instances:
+    """Boxes of every vehicle: bodies first (instance i is vehicle i), then cabins.
+
+    Each body has the vehicle's real length and width and its role colour;
+    the cabin is a narrower, shorter box in a darker shade so the front of a
+    car reads at a glance.
+    """
+    n = len(vehicles)
+    x = np.array([v.x_m for v in vehicles], dtype=np.float64)
+    y = np.array([v.y_m for v in vehicles], dtype=np.float64)
+    h = np.array([v.heading_rad for v in vehicles], dtype=np.float64)
+    length = np.array([v.length_m for v in vehicles], dtype=np.float64)
+    width = np.array([v.width_m for v in vehicles], dtype=np.float64)
+    body_rgb = np.array([ROLE_COLORS_RGB.get(v.role, UNKNOWN_ROLE_RGB) for v in vehicles], dtype=np.float64)
+    body_rgb = body_rgb.reshape(n, 3)
+
+    # The cabin sits a little behind the centre, as on a real car.
+    cabin_back_m = -0.1 * length
+    c, s = np.cos(h), np.sin(h)
+    body_pos = np.stack([x, y, np.full(n, BODY_CLEARANCE_M + 0.5 * BODY_HEIGHT_M)], axis=1)
+    cabin_z_m = np.full(n, BODY_CLEARANCE_M + BODY_HEIGHT_M + 0.5 * CABIN_HEIGHT_M)
+    cabin_pos = np.stack([x + cabin_back_m * c, y + cabin_back_m * s, cabin_z_m], axis=1)
+    body_scale = np.stack([length, width, np.full(n, BODY_HEIGHT_M)], axis=1)
+    cabin_scale = np.stack([0.5 * length, 0.85 * width, np.full(n, CABIN_HEIGHT_M)], axis=1)
+    wxyz = _heading_wxyz(h)
+    return Instances(
+        positions_m=np.concatenate([body_pos, cabin_pos]).astype(np.float32),
+        wxyzs=np.concatenate([wxyz, wxyz]),
+        scales_m=np.concatenate([body_scale, cabin_scale]).astype(np.float32),
+        colors_rgb=np.concatenate([body_rgb, 0.55 * body_rgb]).round().astype(np.uint8),
+    )
+
+
+def blink_on(t_s: float) -> bool:
+    """Whether a blinking indicator is lit at world time ``t_s`` [s] (``BLINK_HZ``, 50 % duty)."""
+    return (t_s * BLINK_HZ) % 1.0 < 0.5
+
+
+def indicator_instances(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
+    """Four indicator lamps per vehicle (front-left, rear-left, front-right, rear-right).
+
+    A lamp is lit when the vehicle's blinker points to its side and the blink
+    phase at ``t_s`` is on; otherwise it shows its dark off colour.
+    """
+    lit = blink_on(t_s)
+    pos, wx, colors = [], [], []
+    for v in vehicles:
+        c, s = math.cos(v.heading_rad), math.sin(v.heading_rad)
+        dx_front = 0.5 * v.length_m - 0.5 * LAMP_SIZE_M[0]
+        dy = 0.5 * v.width_m  # flush with the side so the lamp is seen from behind and beside
+        z = BODY_CLEARANCE_M + 0.7 * BODY_HEIGHT_M
+        for side, sign in ((BLINKER_LEFT, 1.0), (BLINKER_RIGHT, -1.0)):
+            on = lit and v.blinker == side
+            for dx in (dx_front, -dx_front):
+                lx, ly = dx, sign * dy
+                pos.append((v.x_m + lx * c - ly * s, v.y_m + lx * s + ly * c, z))
+                colors.append(LAMP_LIT_RGB if on else LAMP_OFF_RGB)
+        wx.append(v.heading_rad)
+    n = 4 * len(vehicles)
+    return Instances(
+        positions_m=np.array(pos, dtype=np.float32).reshape(n, 3),
+        wxyzs=_heading_wxyz(np.repeat(np.array(wx, dtype=np.float64), 4)),
+        scales_m=np.tile(np.array(LAMP_SIZE_M, dtype=np.float32), (n, 1)),
+        colors_rgb=np.array(colors, dtype=np.uint8).reshape(n, 3),
+    )
+
+
+def chase_camera(hv: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Camera (position, look_at) [m] behind and above the HV, looking down the road.
+
+    The camera follows the road direction, not the HV's heading, so a lane
+    change does not swing the whole view.
+    """
+    position = np.array([hv.x_m - CHASE_BACK_M, hv.y_m, CHASE_HEIGHT_M])
+    look_at = np.array([hv.x_m + CHASE_AHEAD_M, hv.y_m, 0.8])
+    return position, look_at
+
+
+def find_role(vehicles: Sequence[Vehicle], role: str) -> Vehicle | None:
+    """The first vehicle of ``role``, or None."""
+    for v in vehicles:
+        if v.role == role:
+            return v
+    return None
+
+
+def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
+    """HTML of the HUD: HV speed in km/h and m/s, trial and phase text, instructions.
+
+    ``hud`` keys (all optional): ``trial`` (e.g. "Trial 2 of 6"), ``phase``
+    (e.g. "Drive"), ``message`` (a notice such as "Pull over"), and
+    ``instructions`` (replaces the default key help). Text is escaped.
+    """
+    hv = find_role(vehicles, ROLE_HV)
+    speed_mps = hv.speed_mps if hv is not None else 0.0
+    sv = find_role(vehicles, ROLE_SV)
+
+    def text(key: str) -> str:
+        value = hud.get(key)
+        return html.escape(str(value)) if value not in (None, "") else ""
+
+    parts = [
+        '<div style="font-family: system-ui, sans-serif; line-height: 1.3">',
+        f'<div class="tgld-speed" style="font-size: 2.2em; font-weight: 700">{speed_mps * 3.6:.0f} km/h</div>',
+        f'<div class="tgld-speed-mps" style="opacity: 0.75">{speed_mps:.1f} m/s</div>',
+    ]
+    trial, phase, message = text("trial"), text("phase"), text("message")
+    if trial or phase:
+        title = " · ".join(p for p in (trial, phase) if p)
+        parts.append(f'<div class="tgld-phase" style="margin-top: 0.4em; font-weight: 600">{title}</div>')
+    if message:
+        parts.append(f'<div style="margin-top: 0.3em; color: #b45309; font-weight: 600">{message}</div>')
+    if sv is not None and sv.blinker == BLINKER_LEFT and sv.lane == RAMP_LANE:
+        parts.append('<div style="margin-top: 0.3em; color: #c2410c">Orange car signals to merge</div>')
+    instructions = text("instructions") or html.escape(DEFAULT_INSTRUCTIONS)
+    parts.append(f'<div style="margin-top: 0.4em; font-size: 0.85em; opacity: 0.8">{instructions}</div>')
+    parts.append("</div>")
+    return "".join(parts)
+
+
+_UNIT_CUBE_VERTICES = np.array(
+    [[-0.5, -0.5, -0.5], [0.5, -0.5, -0.5], [0.5, 0.5, -0.5], [-0.5, 0.5, -0.5],
+     [-0.5, -0.5, 0.5], [0.5, -0.5, 0.5], [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5]],
+    dtype=np.float32,
+)  # fmt: skip
+_UNIT_CUBE_FACES = _boxes_mesh([(0, 1, 0, 1, 0, 1)], (0, 0, 0)).faces
+
+
+class SessionView:
+    """One viser scene for one participant session.
+
+    Starts its own ``viser.ViserServer`` on ``host`` (127.0.0.1 by default;
+    viser itself would bind 0.0.0.0). ``port`` 0 takes a free port; a busy
+    port silently moves to the next one, so always read ``.port``.
+    """
+
+    def __init__(self, road: Road, host: str = "127.0.0.1", port: int = 0) -> None:
+        self._road = road
+        self._lock = threading.Lock()
+        self._closed = False
+        self._world: World | None = None
+        self._hud_content = ""
+        self._n_vehicles = -1
+        self.vehicle_mesh: viser.BatchedMeshHandle | None = None
+        """The batched mesh of all vehicle bodies and cabins (None before the first update)."""
+        self.indicator_mesh: viser.BatchedMeshHandle | None = None
+        """The batched mesh of all indicator lamps (None before the first update)."""
+
+        self._server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.port: int = self._server.get_port()
+        """The port viser really listens on."""
+        self.host = host
+        self._server.gui.configure_theme(
+            control_layout="floating", control_width="medium", show_logo=False, show_share_button=False
+        )
+        scene = self._server.scene
+        scene.set_up_direction("+z")
+        # Shadows cost a lot under software rendering and add little to a flat road.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # viser's default environment light washes the role colours out; dim it.
+        scene.configure_environment_map("city", environment_intensity=0.35)
+        scene.set_background_image(sky_image())
+        scene.configure_fog(250.0, 900.0, color=SKY_HORIZON_RGB)
+        for name, mesh in road_meshes(road).items():
+            scene.add_mesh_simple(
+                name, mesh.vertices, mesh.faces, color=mesh.color_rgb, flat_shading=True,
+                cast_shadow=False, receive_shadow=False,
+            )
+        self.gui_hud = self._server.gui.add_html(hud_html((), {}))
+        self._server.on_client_connect(self._on_client_connect)
+        logger.info("session view listening on %s:%d", host, self.port)
+
+    @property
+    def server(self) -> viser.ViserServer:
+        """The underlying viser server."""
+        return self._server
+
+    @property
+    def hud_content(self) -> str:
+        """The HUD HTML last sent."""
+        return self._hud_content
+
+    def client_count(self) -> int:
+        """Number of browsers connected to this view."""
+        return len(self._server.get_clients())
+
+    def _on_client_connect(self, client: viser.ClientHandle) -> None:
+        # Runs on viser's thread pool: read the world under the lock.
+        with self._lock:
+            if self._closed:
+                return
+            client.camera.near = CAMERA_NEAR_M
+            client.camera.far = CAMERA_FAR_M
+            hv = find_role(self._world.vehicles, ROLE_HV) if self._world is not None else None
+            if hv is not None:
+                self._set_camera(client, hv)
+
+    @staticmethod
+    def _set_camera(client: viser.ClientHandle, hv: Vehicle) -> None:
+        position, look_at = chase_camera(hv)
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = position
+        # look_at last: setting position shifts look_at along with it.
+        client.camera.look_at = look_at
+
+    def update(self, world: World, hud: Mapping[str, object] | None = None) -> None:
+        """Draw ``world`` and the HUD. Thread-safe; call at up to the render rate."""
+        hud = hud or {}
+        vehicles = world.vehicles
+        bodies = vehicle_instances(vehicles)
+        lamps = indicator_instances(vehicles, world.t_s)
+        content = hud_html(vehicles, hud)
+        hv = find_role(vehicles, ROLE_HV)
+        with self._lock:
+            if self._closed:
+                return
+            self._world = world
+            server = self._server
+            with server.atomic():
+                if self._n_vehicles != len(vehicles):
+                    self._create_vehicle_meshes(bodies, lamps)
+                    self._n_vehicles = len(vehicles)
+                    if hv is not None:
+                        position, look_at = chase_camera(hv)
+                        server.initial_camera.position = position
+                        server.initial_camera.look_at = look_at
+                else:
+                    vm, im = self.vehicle_mesh, self.indicator_mesh
+                    assert vm is not None and im is not None
+                    vm.batched_positions = bodies.positions_m
+                    vm.batched_wxyzs = bodies.wxyzs
+                    im.batched_positions = lamps.positions_m
+                    im.batched_wxyzs = lamps.wxyzs
+                    if not np.array_equal(im.batched_colors, lamps.colors_rgb):
+                        im.batched_colors = lamps.colors_rgb
+                if content != self._hud_content:
+                    self.gui_hud.content = content
+                    self._hud_content = content
+                if hv is not None:
+                    for client in server.get_clients().values():
+                        self._set_camera(client, hv)
+
+    def _create_vehicle_meshes(self, bodies: Instances, lamps: Instances) -> None:
+        # A changed vehicle count needs new instance buffers: replace the nodes.
+        scene = self._server.scene
+        self.vehicle_mesh = scene.add_batched_meshes_simple(
+            "/vehicles/bodies", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
+            batched_wxyzs=bodies.wxyzs, batched_positions=bodies.positions_m,
+            batched_scales=bodies.scales_m, batched_colors=bodies.colors_rgb,
+            lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
+        )  # fmt: skip
+        self.indicator_mesh = scene.add_batched_meshes_simple(
+            "/vehicles/indicators", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
+            batched_wxyzs=lamps.wxyzs, batched_positions=lamps.positions_m,
+            batched_scales=lamps.scales_m, batched_colors=lamps.colors_rgb,
+            lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        """Stop the viser server. Safe to call twice; later updates are ignored."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._server.stop()
+        logger.info("session view on port %d closed", self.port)
