@@ -16,12 +16,27 @@ Instruments (``questionnaires/instruments/*.yaml``)::
 show each message next to its item. A problem with the whole submission is
 under ``FORM_ERROR_KEY``. ``score`` re-validates, and raises ``InstrumentError``
 for an unscored instrument (check ``ins.is_scored``).
+
+Protocol (``data/protocols/default.yaml``)::
+
+    p = load_protocol()                          # or load_protocol(path)
+    steps = expand_steps(p, participant_index)   # list[Step], index 0..n-1
+    resume_step(steps, completed_indices)        # first step not completed, or None
+    condition_order(p, participant_index)        # ('tgld', 'baseline') or reversed
+    trust_group(p, s.normalised)                 # 'high' | 'low'
+    gamma_from_scale(p, s.normalised)            # 0.3 | 0.5 | 0.7 (default bands)
+    style_from_scale(p, s.normalised)            # 'defensive' | 'normal' | 'aggressive'
+    step_after_interruption(p, step, attempts)   # index to run next after a disconnect
+
+``participant_index`` is the 0-based position of the participant in the study
+(for example the number of sessions created before theirs); AB/BA alternates on it.
 """
 
 from questionnaires.errors import (
     FORM_ERROR_KEY,
     AnswerValidationError,
     InstrumentError,
+    ProtocolError,
     QuestionnaireError,
 )
 from questionnaires.instrument import (
@@ -32,9 +47,24 @@ from questionnaires.instrument import (
     list_instruments,
     load_instrument,
 )
+from questionnaires.protocol import (
+    DEFAULT_PROTOCOL_PATH,
+    Protocol,
+    Step,
+    condition_order,
+    expand_steps,
+    gamma_from_scale,
+    load_protocol,
+    resume_step,
+    step_after_interruption,
+    style_from_scale,
+    tertile_cut_points,
+    trust_group,
+)
 from questionnaires.scoring import Answer, Score, score, validate_answers
 
 __all__ = [
+    "DEFAULT_PROTOCOL_PATH",
     "FORM_ERROR_KEY",
     "INSTRUMENTS_DIR",
     "STATUS_DRAFT",
@@ -43,10 +73,22 @@ __all__ = [
     "AnswerValidationError",
     "Instrument",
     "InstrumentError",
+    "Protocol",
+    "ProtocolError",
     "QuestionnaireError",
     "Score",
+    "Step",
+    "condition_order",
+    "expand_steps",
+    "gamma_from_scale",
     "list_instruments",
     "load_instrument",
+    "load_protocol",
+    "resume_step",
     "score",
+    "step_after_interruption",
+    "style_from_scale",
+    "tertile_cut_points",
+    "trust_group",
     "validate_answers",
 ]

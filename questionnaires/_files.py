@@ -44,7 +44,7 @@ def read_yaml(path: Path, error_cls: type[ValueError], what: str) -> Any:
 
 
 def _format_loc(loc: tuple[object, ...], raw: Any) -> str:
-    """Render a pydantic location as ``items[2] (id 'q03').reverse``.
+    """Render a pydantic location as ``items[2] (id 'q03', type likert).reverse``.
 
     The item id is looked up in the raw data because a list index alone is hard
     to find in a long file.
@@ -55,10 +55,11 @@ def _format_loc(loc: tuple[object, ...], raw: Any) -> str:
         if isinstance(part, int):
             out += f"[{part}]"
             node = node[part] if isinstance(node, list) and 0 <= part < len(node) else None
-            if isinstance(node, dict) and isinstance(node.get("id"), str):
-                kind = f", type {node['type']}" if isinstance(node.get("type"), str) else ""
-                out += f" (id {node['id']!r}{kind})"
-        elif isinstance(node, dict) and part not in node and node.get("type") == part:
+            if isinstance(node, dict):
+                notes = [f"id {node['id']!r}"] if isinstance(node.get("id"), str) else []
+                notes += [f"{tag} {node[tag]}" for tag in ("type", "kind") if isinstance(node.get(tag), str)]
+                out += f" ({', '.join(notes)})" if notes else ""
+        elif isinstance(node, dict) and part not in node and part in (node.get("type"), node.get("kind")):
             # pydantic puts the discriminated-union tag ('likert') in the path; the id note above names it
             continue
         else:
