@@ -40,13 +40,15 @@ trust:
 style:
   instrument: dbq_aggressive_violations
   # gamma (eq. 4): 0.3 defensive, 0.5 normal, 0.7 aggressive, as in the paper.
-  # No standard cut-off exists for the DBQ aggressive violations. The default
-  # splits the normalised score range into equal thirds; because these scores
-  # usually sit low in the range, most drivers will be classed defensive. Replace
-  # the cut points with your pilot sample's tertiles
-  # (questionnaires.tertile_cut_points), or use one cut point and gammas [0.3, 0.7]
-  # for the paper's two groups.
-  cut_points_normalised: [0.3333, 0.6667]
+  # No standard cut-off exists for the DBQ aggressive violations. The default cuts
+  # at 0.3 and 0.7 (item means 2.5 and 4.5): near-equal thirds of the range,
+  # symmetric about the midpoint, and between the 16 scores three items can give
+  # (k/15), so no score sits on a cut point: item sums 3-7 defensive, 8-13 normal,
+  # 14-18 aggressive. These scores usually sit low in the range, so most drivers
+  # will be classed defensive. Replace the cut points with your pilot sample's
+  # tertiles (questionnaires.tertile_cut_points), or use one cut point and gammas
+  # [0.3, 0.7] for the paper's two groups.
+  cut_points_normalised: [0.3, 0.7]
   gammas: [0.3, 0.5, 0.7]
   labels: [defensive, normal, aggressive]
 

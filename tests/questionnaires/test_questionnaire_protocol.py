@@ -152,14 +152,33 @@ def test_trust_group_threshold_is_inclusive_midpoint() -> None:
 def test_gamma_bands() -> None:
     assert DEFAULT.style.gammas == [0.3, 0.5, 0.7]
     assert gamma_from_scale(DEFAULT, 0.0) == 0.3
-    assert gamma_from_scale(DEFAULT, 0.3332) == 0.3
-    assert gamma_from_scale(DEFAULT, 0.3333) == 0.5  # a cut point belongs to the upper band
-    assert gamma_from_scale(DEFAULT, 0.6667) == 0.7
+    assert gamma_from_scale(DEFAULT, 0.2999) == 0.3
+    assert gamma_from_scale(DEFAULT, 0.3) == 0.5  # a cut point belongs to the upper band
+    assert gamma_from_scale(DEFAULT, 0.6999) == 0.5
+    assert gamma_from_scale(DEFAULT, 0.7) == 0.7
     assert gamma_from_scale(DEFAULT, 1.0) == 0.7
     assert style_from_scale(DEFAULT, 0.1) == "defensive" and style_from_scale(DEFAULT, 0.9) == "aggressive"
+
+
+def test_default_bands_split_every_possible_dbq_score_symmetrically() -> None:
+    # Three items on 1..6 give item sums 3..18; the default cut points must not
+    # sit on any of them and must treat both ends of the scale alike.
     dbq = load_instrument("dbq_aggressive_violations")
-    never = score(dbq, {"horn_annoyance": 1, "anger_chase": 1, "anger_hostility": 1})
-    assert gamma_from_scale(DEFAULT, never.normalised) == 0.3
+    ids = [i.id for i in dbq.items]
+    by_sum = {}
+    for total in range(3, 19):
+        values = [1, 1, 1]
+        rest = total - 3
+        for k in range(3):
+            add = min(5, rest)
+            values[k] += add
+            rest -= add
+        s = score(dbq, dict(zip(ids, values, strict=True)))
+        assert all(abs(s.normalised - c) > 1e-6 for c in DEFAULT.style.cut_points_normalised)
+        by_sum[total] = gamma_from_scale(DEFAULT, s.normalised)
+    assert [t for t, g in by_sum.items() if g == 0.3] == list(range(3, 8))
+    assert [t for t, g in by_sum.items() if g == 0.5] == list(range(8, 14))
+    assert [t for t, g in by_sum.items() if g == 0.7] == list(range(14, 19))
 
 
 @given(st.floats(0.0, 1.0), st.floats(0.0, 1.0))
