@@ -303,8 +303,14 @@ def expand_steps(protocol: Protocol, participant_index: int) -> list[Step]:
     """The participant's flat page sequence, numbered from 0."""
     order = condition_order(protocol, participant_index)
     steps: list[Step] = []
+    seen: dict[str, int] = {}
 
     def add(kind: StepKind, key: str, **fields: object) -> int:
+        # A page listed twice (say, the trust checklist before and after the blocks)
+        # gets ':2', ':3' appended, so keys stay unique and stable.
+        seen[key] = seen.get(key, 0) + 1
+        if seen[key] > 1:
+            key = f"{key}:{seen[key]}"
         steps.append(Step(index=len(steps), kind=kind, key=key, **fields))  # type: ignore[arg-type]
         return len(steps) - 1
 
@@ -341,10 +347,6 @@ def expand_steps(protocol: Protocol, participant_index: int) -> list[Step]:
                     )
         else:
             add("end", "end")
-    keys = [s.key for s in steps]
-    if len(set(keys)) != len(keys):
-        # Only possible if the same questionnaire page is listed twice; the keys must stay unique for resume.
-        raise ProtocolError(f"protocol {protocol.id!r}: the sequence lists the same page twice")
     return steps
 
 

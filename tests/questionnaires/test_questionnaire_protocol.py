@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from questionnaires import (
     DEFAULT_PROTOCOL_PATH,
+    Instrument,
     Protocol,
     ProtocolError,
     condition_order,
@@ -266,3 +267,23 @@ def test_rated_practice_adds_a_questionnaire_per_drive(tmp_path: Path) -> None:
         ("practice", 2, None),
         ("questionnaire", 2, 5),
     ]
+
+
+def test_a_page_listed_twice_gets_unique_keys(tmp_path: Path) -> None:
+    def edit(raw):
+        # pre- and post-study trust ratings, beside the per-trial ones
+        raw["sequence"].insert(3, {"kind": "questionnaire", "instrument": "jian_trust"})
+        raw["sequence"].insert(-1, {"kind": "questionnaire", "instrument": "jian_trust"})
+        raw["sequence"].insert(-1, {"kind": "practice", "drives": 1, "condition": "tgld"})
+
+    steps = expand_steps(variant(tmp_path, edit), 0)
+    keys = [s.key for s in steps]
+    assert len(set(keys)) == len(keys)
+    assert keys.count("questionnaire:jian_trust") == 1 and "questionnaire:jian_trust:2" in keys
+    assert "practice:1:2" in keys
+
+
+def test_protocol_and_instrument_snapshots_round_trip_through_json() -> None:
+    assert Protocol.model_validate_json(DEFAULT.model_dump_json()) == DEFAULT
+    jian = load_instrument("jian_trust")
+    assert Instrument.model_validate_json(jian.model_dump_json()) == jian
