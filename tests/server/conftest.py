@@ -53,3 +53,9 @@ def clock() -> FakeClock:
 def rng() -> np.random.Generator:
     """A seeded generator."""
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def admin_auth() -> tuple[str, str]:
+    """HTTP Basic credentials of the admin in ``settings``."""
+    return ("admin", ADMIN_PASSWORD)

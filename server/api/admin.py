@@ -1,0 +1,58 @@
+"""Admin API under ``/api/admin``: every route needs HTTP Basic credentials."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi.responses import StreamingResponse
+
+from server import crud, export
+from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
+from server.schemas import SessionCreate, SessionCreated, SessionPublic
+
+router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)])
+
+
+@router.post("/sessions", response_model=SessionCreated, status_code=status.HTTP_201_CREATED)
+def create_session(body: SessionCreate, db: SessionDep, state: StateDep, _admin: AdminDep) -> SessionCreated:
+    """A new session; the participant opens ``link``."""
+    s = state.settings
+    row = crud.create_session(
+        db=db,
+        participant_code=body.participant_code,
+        study_name=body.study,
+        condition_order=crud.alternating_order(s.conditions, s.trials_per_condition),
+        gamma=s.default_gamma,
+    )
+    link = f"/p/{row.token}"
+    return SessionCreated(session_id=row.id, token=row.token, link=link, url=f"{s.base_url}{link}")
+
+
+@router.get("/sessions", response_model=list[SessionPublic])
+def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
+    """Every session, newest first, with its live phase when active."""
+    out = []
+    for row, code, study in crud.list_sessions(db=db):
+        rt = manager.get(row.token)
+        out.append(SessionPublic(
+            session_id=row.id, participant_code=code, study=study, link=f"/p/{row.token}",
+            phase=rt.phase if rt is not None else row.phase,
+            current_step=rt.step_index if rt is not None else row.current_step,
+            condition_order=list(row.condition_order), gamma=row.gamma,
+            created_at=row.created_at, updated_at=row.updated_at, active=rt is not None,
+        ))
+    return out
+
+
+@router.get("/export/{table}.csv", response_class=StreamingResponse)
+def export_table(table: str, state: StateDep) -> StreamingResponse:
+    """One export table as CSV (``dictionary`` gives the data dictionary)."""
+    if table not in export.TABLES and table != export.DICTIONARY_NAME:
+        raise HTTPException(
+            status_code=404, detail=f"no export table {table!r}; choose one of {sorted(export.TABLES)} or dictionary"
+        )
+    state.writer.flush()
+    return StreamingResponse(
+        export.iter_csv(state.engine, table),
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{table}.csv"'},
+    )

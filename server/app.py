@@ -1,0 +1,135 @@
+"""``create_app(settings) -> FastAPI``: the wiring of settings, database, writer, runtimes and routes.
+
+Nothing is created at import time. The lifespan migrates the database,
+makes sure an admin can log in, starts the batched writer and the runtime
+registry, and on shutdown (Ctrl-C included) stops every session loop, marks
+running trials interrupted and flushes every buffered row before the engine
+is closed.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server import crud
+from server.api import admin, health, participant
+from server.clock import Clock, RealClock
+from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+from server.deps import AppState
+from server.errors import SessionStateError, UnknownSessionError
+from server.manager import RuntimeManager, make_view_factory, recover_interrupted
+from server.persistence import BatchWriter
+from server.runtime import RuntimeParams, ViewFactory, scenario_with_rates
+from server.settings import Settings
+from tgld.errors import TgldError
+from tgld.scenario import Scenario, load_scenario
+
+logger = logging.getLogger(__name__)
+
+_DEFAULT = object()
+
+
+def load_settings_scenario(settings: Settings) -> Scenario:
+    """The scenario of ``settings`` with its rate overrides."""
+    scenario = load_scenario(settings.scenario_path)
+    return scenario_with_rates(scenario, settings.sim_hz, settings.decision_hz, settings.trust_hz)
+
+
+def runtime_params(settings: Settings, scenario: Scenario) -> RuntimeParams:
+    """The ``tgld``-free parameter record of the session loops."""
+    render_hz = settings.render_hz or scenario.rates.sim_hz
+    return RuntimeParams(
+        deadman_timeout_s=settings.deadman_timeout_s,
+        max_catchup_ticks=settings.max_catchup_ticks,
+        pull_over_decel_mps2=settings.pull_over_decel_mps2,
+        render_every_ticks=max(1, round(scenario.rates.sim_hz / render_hz)),
+    )
+
+
+def create_app(
+    settings: Settings,
+    *,
+    clock_factory: Callable[[], Clock] = RealClock,
+    view_factory: ViewFactory | None | object = _DEFAULT,
+    autostart_runtimes: bool = True,
+) -> FastAPI:
+    """The app. Tests pass a fake ``clock_factory`` and ``autostart_runtimes=False`` to step loops themselves."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        scenario = load_settings_scenario(settings)
+        engine = make_engine(settings.database_url)
+        upgrade_head(engine)
+        sessions = make_sessionmaker(engine)
+        with session_scope(sessions) as db:
+            n = recover_interrupted(db=db)
+            if n:
+                logger.warning("marked %d trials interrupted that a crash left running", n)
+            pw = settings.admin_password.get_secret_value() if settings.admin_password is not None else None
+            generated = crud.ensure_admin(db=db, username=settings.admin_user, password=pw)
+        if generated is not None:
+            # Normally `tgld serve` has generated and shown it before the app starts.
+            logger.warning("generated admin password for %r: %s", settings.admin_user, generated)
+        writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
+        writer.start()
+        if view_factory is _DEFAULT:
+            views = make_view_factory(settings.host, settings.viser_port_base) if settings.enable_view else None
+        else:
+            views = view_factory  # type: ignore[assignment]
+        manager = RuntimeManager(
+            sessions=sessions, writer=writer, scenario=scenario, params=runtime_params(settings, scenario),
+            clock_factory=clock_factory, view_factory=views, autostart=autostart_runtimes,
+        )
+        app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario)
+        logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
+        try:
+            yield
+        finally:
+            manager.stop_all()
+            writer.stop()
+            engine.dispose()
+            logger.info("TGLD Lab stopped; %d rows written", writer.stats.rows_written)
+
+    app = FastAPI(
+        title="TGLD Lab",
+        description="Human-in-the-loop experiment server for the trust-aware game-theoretic lane-changing controller.",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    app.include_router(health.router)
+    app.include_router(admin.router)
+    app.include_router(participant.router)
+
+    @app.exception_handler(UnknownSessionError)
+    async def _unknown_session(_req: Request, err: UnknownSessionError) -> JSONResponse:
+        return JSONResponse(status_code=404, content={"detail": str(err)})
+
+    @app.exception_handler(SessionStateError)
+    async def _state_error(_req: Request, err: SessionStateError) -> JSONResponse:
+        return JSONResponse(status_code=409, content={"detail": str(err)})
+
+    @app.exception_handler(TgldError)
+    async def _domain_error(_req: Request, err: TgldError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": str(err)})
+
+    _mount_static(app)
+    return app
+
+
+def _mount_static(app: FastAPI) -> None:
+    try:
+        from web_ui.viser_client import STATIC_DIR, VISER_CLIENT_MOUNT, viser_client_dir
+    except ImportError as err:
+        logger.warning("web_ui is not importable (%s); no static files are served", err)
+        return
+    app.mount("/static", StaticFiles(directory=STATIC_DIR, check_dir=False), name="static")
+    try:
+        app.mount(VISER_CLIENT_MOUNT, StaticFiles(directory=viser_client_dir(), html=True), name="viser-client")
+    except FileNotFoundError as err:
+        logger.warning("no viser client to serve: %s", err)

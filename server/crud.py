@@ -1,0 +1,113 @@
+"""Database reads and writes of the API and the CLI. Keyword-only arguments throughout."""
+
+from __future__ import annotations
+
+import logging
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.errors import UnknownSessionError
+from server.models import AdminCredential, Participant, SessionRow, Study
+from server.security import generate_password, hash_password, new_session_token, verify_password
+
+logger = logging.getLogger(__name__)
+
+
+def get_or_create_study(*, db: Session, name: str) -> Study:
+    """The study called ``name``, created when missing."""
+    study = db.scalar(select(Study).where(Study.name == name))
+    if study is None:
+        study = Study(name=name)
+        db.add(study)
+        db.flush()
+    return study
+
+
+def get_or_create_participant(*, db: Session, study: Study, code: str) -> Participant:
+    """The participant ``code`` of ``study``, created when missing."""
+    p = db.scalar(select(Participant).where(Participant.study_id == study.id, Participant.code == code))
+    if p is None:
+        p = Participant(study_id=study.id, code=code)
+        db.add(p)
+        db.flush()
+    return p
+
+
+def alternating_order(conditions: tuple[str, ...], trials_per_condition: int) -> list[str]:
+    """Conditions in turn, ``trials_per_condition`` rounds (the protocol replaces this with counterbalancing)."""
+    return [c for _ in range(trials_per_condition) for c in conditions]
+
+
+def create_session(
+    *, db: Session, participant_code: str, study_name: str, condition_order: list[str], gamma: float
+) -> SessionRow:
+    """A new session with a fresh unguessable token."""
+    study = get_or_create_study(db=db, name=study_name)
+    participant = get_or_create_participant(db=db, study=study, code=participant_code)
+    row = SessionRow(
+        token=new_session_token(),
+        participant_id=participant.id,
+        study_id=study.id,
+        condition_order=condition_order,
+        gamma=gamma,
+        phase="ready",
+        current_step=0,
+    )
+    db.add(row)
+    db.flush()
+    logger.info("session %d created for participant %s in study %s", row.id, participant_code, study_name)
+    return row
+
+
+def get_session_by_token(*, db: Session, token: str) -> SessionRow:
+    """The session of ``token``; ``UnknownSessionError`` when there is none."""
+    row = db.scalar(select(SessionRow).where(SessionRow.token == token))
+    if row is None:
+        raise UnknownSessionError("no session has this link; check the link you were given")
+    return row
+
+
+def list_sessions(*, db: Session) -> list[tuple[SessionRow, str, str]]:
+    """Every session with its participant code and study name, newest first."""
+    q = (
+        select(SessionRow, Participant.code, Study.name)
+        .join(Participant, Participant.id == SessionRow.participant_id)
+        .join(Study, Study.id == SessionRow.study_id)
+        .order_by(SessionRow.id.desc())
+    )
+    return [(r, code, study) for r, code, study in db.execute(q).all()]
+
+
+def ensure_admin(*, db: Session, username: str, password: str | None) -> str | None:
+    """Make sure ``username`` can log in.
+
+    With ``password``, its hash is stored (replacing an older one). Without,
+    an existing credential is kept, or a password is generated, stored and
+    returned so that the caller can show it once. Returns the generated
+    password, else None.
+    """
+    cred = db.scalar(select(AdminCredential).where(AdminCredential.username == username))
+    if password is not None:
+        if cred is None:
+            db.add(AdminCredential(username=username, password_hash=hash_password(password)))
+        elif not verify_password(password, cred.password_hash):
+            cred.password_hash = hash_password(password)
+        db.flush()
+        return None
+    if cred is not None:
+        return None
+    generated = generate_password()
+    db.add(AdminCredential(username=username, password_hash=hash_password(generated)))
+    db.flush()
+    return generated
+
+
+def check_admin(*, db: Session, username: str, password: str) -> bool:
+    """Whether the credentials are valid."""
+    cred = db.scalar(select(AdminCredential).where(AdminCredential.username == username))
+    if cred is None:
+        # Hash anyway so that a wrong user name costs as long as a wrong password.
+        verify_password(password, hash_password("x"))
+        return False
+    return verify_password(password, cred.password_hash)

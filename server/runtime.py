@@ -1,0 +1,588 @@
+"""The live session runtime: one fixed-step loop per active session.
+
+Concurrency: each session runs in its own **thread**, not an asyncio task.
+A tick is CPU work in pure Python (the controller, the physics); on the
+event loop it would delay every websocket of every session, and asyncio's
+timers are coarser than ``time.sleep``. The thread paces itself to an
+injected ``Clock``; the asyncio side talks to it only through thread-safe
+calls (``submit_input`` appends to a deque; ``connect``, ``disconnect`` and
+``request_next`` take the session lock for a state change).
+
+Pacing and catch-up policy (``TickPacer``): tick k is due at
+``t0 + k * dt``. The loop sleeps until the deadline and measures the
+lateness ``now - deadline``; every tick's lateness is stored (``tick_timing``).
+A tick that is late by up to ``max_catchup_ticks`` periods runs at once, so a
+short stall is made up by running at most that many ticks back to back. A
+tick later than that drops the deadlines it missed: they are counted
+(``missed_deadlines``), the schedule is re-based after them, and the
+simulation simply advances one ``dt`` per tick. Sim time then falls behind
+wall time by the dropped periods; the simulation never jumps and never runs
+faster than real time for more than ``max_catchup_ticks`` ticks.
+
+Trial flow (``phase``): ``ready`` (waiting for the participant) -> ``driving``
+-> ``pull_over`` (the trial has ended: merge done and settled, timeout or
+collision; the HV brakes to a stop while the others drive on under IDM) ->
+``trial_end`` (the end-of-trial screen; the participant continues with
+``request_next``) -> ``driving`` of the next trial ... -> ``done``.
+
+Disconnects: when the last connection of a session closes during
+``driving`` or ``pull_over``, the phase becomes ``paused`` and the loop stops
+stepping: the world is frozen, no ticks and no samples are made, and the
+trial's status is ``paused``. Reconnecting with the same link resumes the
+same trial from the frozen world; the schedule is re-based so the pause is
+not "caught up". A server shutdown marks a running or paused trial
+``interrupted``; after a restart the session is ``ready`` at the same step
+and the participant's next connection starts that step's trial afresh.
+
+Inputs: every message is stored with its server receive time and the first
+tick that applied it. Between two ticks all messages are applied in order
+(a lane-change key pressed and released within one tick still counts). The
+dead-man releases every key and pedal when no message has come for
+``deadman_timeout_s`` (the page sends a 10 Hz heartbeat).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import secrets
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from server.clock import Clock
+from server.persistence import BatchWriter
+from tgld.episode import EpisodeConfig, EpisodeState, advance, sample_rows, start_episode, start_events
+from tgld.hv_input import PedalParams, PedalState, hv_command, lane_request, update_pedals
+from tgld.scenario import Rates, Scenario
+from tgld.sim import World, step
+from tgld.vehicle import ROLE_HV, Command
+
+logger = logging.getLogger(__name__)
+
+PHASES = ("ready", "driving", "paused", "pull_over", "trial_end", "done")
+"""Every session phase, in the order a session meets them."""
+STEPPING_PHASES = frozenset({"driving", "pull_over"})
+"""Phases in which the loop ticks."""
+
+END_REASON_STATUS = {"merged": "completed", "timeout": "timeout", "collision": "collision"}
+"""Trial status for each of the library's end reasons."""
+
+STOPPED_SPEED_MPS = 0.05
+"""The HV counts as stopped below this speed [m/s]."""
+MAX_PULL_OVER_S = 15.0
+"""Longest pull-over before the end screen shows anyway [s]."""
+IDLE_WAKE_S = 0.05
+"""How often an idle (not stepping) loop looks for work [s]."""
+
+
+class View(Protocol):
+    """The driving view of one session (``web_ui.view.SessionView``)."""
+
+    port: int
+
+    def update(self, world: World, hud: dict[str, Any]) -> None:
+        """Show ``world`` and the HUD values."""
+
+    def close(self) -> None:
+        """Release the view's server."""
+
+
+ViewFactory = Callable[[Scenario], View]
+"""Makes a session's view for a scenario."""
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeParams:
+    """Timing and behaviour of a session loop."""
+
+    deadman_timeout_s: float = 0.5
+    """Release all keys after this long without an input message [s]."""
+    max_catchup_ticks: int = 3
+    """Late ticks run back to back before missed deadlines are dropped."""
+    pull_over_decel_mps2: float = 3.0
+    """Deceleration applied to the HV after a trial ends [m/s^2]."""
+    render_every_ticks: int = 1
+    """Push the world to the view every this many ticks."""
+    pedals: PedalParams = field(default_factory=PedalParams)
+    """Keyboard pedal ramps and pedal-to-acceleration map."""
+
+
+def scenario_with_rates(
+    scenario: Scenario, sim_hz: float | None, decision_hz: float | None, trust_hz: float | None
+) -> Scenario:
+    """``scenario`` with any given rate replaced (the scenario's own otherwise)."""
+    r = scenario.rates
+    rates = Rates(sim_hz or r.sim_hz, decision_hz or r.decision_hz, trust_hz or r.trust_hz)
+    for name, hz in (("decision_hz", rates.decision_hz), ("trust_hz", rates.trust_hz)):
+        ratio = rates.sim_hz / hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            from tgld.errors import ParameterError
+
+            raise ParameterError(f"{name}: {hz} Hz must divide sim_hz {rates.sim_hz} Hz into whole ticks")
+    return replace(scenario, rates=rates)
+
+
+@dataclass(frozen=True, slots=True)
+class TickTiming:
+    """When a tick ran against its deadline."""
+
+    deadline_s: float
+    """Deadline on the clock [s]."""
+    start_s: float
+    """When the tick started [s]."""
+    missed: int
+    """Deadlines dropped just before this tick."""
+
+    @property
+    def lateness_s(self) -> float:
+        """Start minus deadline [s]."""
+        return self.start_s - self.deadline_s
+
+
+class TickPacer:
+    """Fixed-rate deadlines on a clock, with the bounded catch-up described in the module docstring."""
+
+    def __init__(self, clock: Clock, rate_hz: float, max_catchup_ticks: int) -> None:
+        self.clock = clock
+        self.dt_s = 1.0 / rate_hz
+        self.max_catchup_ticks = max_catchup_ticks
+        self.missed_total = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Make the next tick due now (after a pause: no catching up)."""
+        # Deadlines are base + k * dt, not a running sum, so they do not drift by rounding.
+        self._base_s = self.clock.now()
+        self._k = 0
+
+    @property
+    def next_deadline_s(self) -> float:
+        """When the next tick is due [s]."""
+        return self._base_s + self._k * self.dt_s
+
+    def wait(self) -> TickTiming:
+        """Sleep until the next deadline; return the timing of the tick about to run."""
+        deadline = self.next_deadline_s
+        self.clock.sleep_until(deadline)
+        now = self.clock.now()
+        late_s = now - deadline
+        missed = 0
+        if late_s > self.max_catchup_ticks * self.dt_s:
+            missed = int(late_s // self.dt_s)
+            self.missed_total += missed
+        self._k += missed + 1
+        return TickTiming(deadline, now, missed)
+
+
+@dataclass(frozen=True, slots=True)
+class InputMsg:
+    """One input message as received (validated by the route)."""
+
+    held: frozenset[str]
+    """Key codes held (``KeyboardEvent.code``)."""
+    throttle: float | None
+    """Analog throttle in [0, 1], or None for the keyboard ramp."""
+    brake: float | None
+    """Analog brake in [0, 1], or None."""
+    client_ts_ms: float | None
+    """The page's timestamp (epoch ms)."""
+    seq: int | None
+    """The page's sequence number."""
+    raw: str
+    """The message text."""
+    recv_clock_s: float = 0.0
+    """Receive time on the runtime clock [s]."""
+    recv_unix_ms: float = 0.0
+    """Receive time (epoch ms)."""
+
+
+@dataclass(slots=True)
+class _TrialState:
+    trial_id: str
+    index: int
+    condition: str
+    cfg: EpisodeConfig
+    rng: np.random.Generator
+    ep: EpisodeState
+    world: World
+    missed: int = 0
+    pull_over_start_t_s: float | None = None
+    status: str = "running"
+
+
+class SessionRuntime:
+    """One session's mutable state and its loop thread."""
+
+    def __init__(
+        self,
+        *,
+        session_id: int,
+        token: str,
+        scenario: Scenario,
+        condition_order: list[str],
+        gamma: float,
+        writer: BatchWriter,
+        clock: Clock,
+        params: RuntimeParams,
+        start_step: int = 0,
+        done: bool = False,
+        view_factory: ViewFactory | None = None,
+        wall_ms: Callable[[], float] = lambda: time.time() * 1e3,
+    ) -> None:
+        self.session_id = session_id
+        self.token = token
+        self.scenario = scenario
+        self.condition_order = list(condition_order)
+        self.gamma = gamma
+        self.writer = writer
+        self.clock = clock
+        self.params = params
+        self._wall_ms = wall_ms
+        self._view_factory = view_factory
+        self.view: View | None = None
+        self.dt_s = scenario.rates.dt_s
+        self.pacer = TickPacer(clock, scenario.rates.sim_hz, params.max_catchup_ticks)
+
+        self._lock = threading.RLock()
+        self._inputs: deque[InputMsg] = deque()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._resync = True
+
+        self.phase = "done" if done or start_step >= len(self.condition_order) else "ready"
+        self.step_index = start_step
+        self.connections = 0
+        self.trial: _TrialState | None = None
+        self.version = 0
+        """Bumped on every phase change, so pushers know when to send a new state."""
+
+        self._held: frozenset[str] = frozenset()
+        self._throttle: float | None = None
+        self._brake: float | None = None
+        self._pedals = PedalState()
+        self._last_input_s: float | None = None
+        self._deadman_released = True
+        self.ticks = 0
+        """Ticks run by this runtime (all trials)."""
+
+    # -- calls from the web side (any thread) ----------------------------------------
+
+    def submit_input(self, msg: InputMsg) -> None:
+        """Queue an input message for the next tick; never blocks on the loop."""
+        self._inputs.append(replace(msg, recv_clock_s=self.clock.now(), recv_unix_ms=self._wall_ms()))
+
+    def connect(self) -> None:
+        """A participant connection opened: start, or resume, the current trial."""
+        with self._lock:
+            self.connections += 1
+            if self.view is None and self._view_factory is not None:
+                self.view = self._view_factory(self.scenario)
+            if self.phase == "ready":
+                self._start_trial()
+            elif self.phase == "paused":
+                self._resume()
+        self._wake.set()
+
+    def disconnect(self) -> None:
+        """A participant connection closed: pause a running trial when it was the last one."""
+        with self._lock:
+            self.connections = max(0, self.connections - 1)
+            if self.connections == 0 and self.phase in STEPPING_PHASES:
+                self._pause()
+
+    def request_next(self) -> bool:
+        """The participant continues from the end-of-trial screen; False when not at that screen."""
+        with self._lock:
+            if self.phase != "trial_end":
+                return False
+            self.step_index += 1
+            if self.step_index >= len(self.condition_order):
+                self._set_phase("done")
+            elif self.connections > 0:
+                self._start_trial()
+            else:
+                self._set_phase("ready")
+        self._wake.set()
+        return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """What the participant page needs to know, as JSON-ready values."""
+        with self._lock:
+            tr = self.trial
+            hv = _hv(tr.world) if tr is not None else None
+            return {
+                "phase": self.phase,
+                "step_index": self.step_index,
+                "n_trials": len(self.condition_order),
+                "trial_index": tr.index if tr is not None else None,
+                "trial_id": tr.trial_id if tr is not None else None,
+                "condition": self.condition_order[self.step_index] if self.step_index < len(self.condition_order)
+                else None,
+                "t_s": tr.world.t_s if tr is not None else None,
+                "speed_mps": hv.speed_mps if hv is not None else None,
+                "viser_port": self.view.port if self.view is not None else None,
+                "connections": self.connections,
+                "version": self.version,
+            }
+
+    # -- the loop ----------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the loop thread."""
+        if self._thread is not None:
+            raise RuntimeError("runtime already started")
+        self._thread = threading.Thread(target=self.run, name=f"tgld-session-{self.session_id}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop, mark a running or paused trial interrupted, close the view."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        with self._lock:
+            self._apply_inputs_idle()
+            if self.trial is not None and self.phase in (*STEPPING_PHASES, "paused"):
+                if self.trial.status in ("running", "paused"):
+                    self._event("interrupt", detail="server shutdown")
+                    self._finish_trial("interrupted", "server shutdown")
+                    self.trial = None
+                    self._set_phase("ready")
+                else:  # ended, stopped during the pull-over: the end screen is next
+                    self._event("stopped", detail="server shutdown during pull-over")
+                    self._set_phase("trial_end")
+            if self.view is not None:
+                self.view.close()
+                self.view = None
+
+    def run(self, until_s: float | None = None) -> None:
+        """The loop: tick while stepping, idle otherwise, until stopped or until the clock reaches ``until_s``.
+
+        With ``until_s`` (tests, fake clock) an idle session returns instead of waiting.
+        """
+        while not self._stop.is_set():
+            with self._lock:
+                stepping = self.phase in STEPPING_PHASES
+                if not stepping:
+                    self._apply_inputs_idle()
+            if not stepping:
+                if until_s is not None:
+                    return
+                self._resync = True
+                self._wake.wait(IDLE_WAKE_S)
+                self._wake.clear()
+                continue
+            if self._resync:
+                self.pacer.reset()
+                self._resync = False
+            if until_s is not None and self.pacer.next_deadline_s >= until_s:
+                return
+            timing = self.pacer.wait()
+            with self._lock:
+                if self.phase in STEPPING_PHASES:
+                    self._tick(timing)
+
+    # -- inside the lock ------------------------------------------------------------
+
+    def _set_phase(self, phase: str) -> None:
+        self.phase = phase
+        self.version += 1
+        self.writer.update("sessions", self.session_id, {"phase": phase, "current_step": self.step_index})
+        self._render(force=True)
+
+    def _start_trial(self) -> None:
+        index = self.step_index
+        condition = self.condition_order[index]
+        seed = secrets.randbits(63)
+        rng = np.random.default_rng(seed)
+        cfg = EpisodeConfig.from_scenario(self.scenario, controller=condition, hv_gamma=self.gamma)
+        ep = start_episode(cfg, rng)
+        tid = uuid.uuid4().hex
+        self.trial = _TrialState(tid, index, condition, cfg, rng, ep, ep.world)
+        self.writer.insert("trials", {
+            "id": tid, "session_id": self.session_id, "index": index, "condition": condition,
+            "controller": cfg.controller.name, "gamma": self.gamma, "seed": seed, "status": "running",
+            "end_reason": None, "started_at": _utc(self._wall_ms()), "ended_at": None,
+            "sim_hz": self.scenario.rates.sim_hz, "ticks": 0, "missed_deadlines": 0,
+        })
+        self._pedals = PedalState()
+        self._held, self._throttle, self._brake = frozenset(), None, None
+        self._deadman_released = True
+        self._last_input_s = None
+        self.writer.insert_many("samples", [{**r, "trial_id": tid} for r in sample_rows(ep.world)])
+        for e in start_events(ep):
+            self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
+        self._resync = True
+        self._set_phase("driving")
+        logger.info("session %d: trial %d (%s) started", self.session_id, index, condition)
+
+    def _pause(self) -> None:
+        tr = self.trial
+        assert tr is not None
+        self._paused_from = self.phase
+        if tr.status == "running":  # a trial that has ended keeps its final status through a pause
+            tr.status = "paused"
+            self.writer.update("trials", tr.trial_id, {"status": "paused"})
+        self._event("pause", detail=f"participant disconnected during {self.phase}")
+        self._set_phase("paused")
+
+    def _resume(self) -> None:
+        tr = self.trial
+        assert tr is not None
+        if tr.status == "paused":
+            tr.status = "running"
+            self.writer.update("trials", tr.trial_id, {"status": "running"})
+        self._event("resume")
+        self._resync = True
+        self._set_phase(getattr(self, "_paused_from", "driving"))
+
+    def _finish_trial(self, status: str, reason: str) -> None:
+        tr = self.trial
+        assert tr is not None
+        tr.status = status
+        self.writer.update("trials", tr.trial_id, {
+            "status": status, "end_reason": reason, "ended_at": _utc(self._wall_ms()),
+            "ticks": tr.world.tick, "missed_deadlines": tr.missed,
+        })
+
+    def _event(self, kind: str, *, vid: str = "", detail: str = "", t_s: float | None = None) -> None:
+        tr = self.trial
+        assert tr is not None
+        self.writer.insert("events", {
+            "trial_id": tr.trial_id, "tick": tr.world.tick, "t_s": tr.world.t_s if t_s is None else t_s,
+            "kind": kind, "vid": vid or None, "detail": detail or None, "unix_ms": self._wall_ms(),
+        })
+
+    def _input_row(self, m: InputMsg, tick: int | None, applied_ms: float | None) -> dict[str, Any]:
+        return {
+            "session_id": self.session_id, "trial_id": self.trial.trial_id if self.trial is not None else None,
+            "recv_unix_ms": m.recv_unix_ms, "client_ts_ms": m.client_ts_ms, "seq": m.seq,
+            "held": sorted(m.held), "throttle": m.throttle, "brake": m.brake,
+            "applied_tick": tick, "applied_unix_ms": applied_ms, "raw": m.raw,
+        }
+
+    def _apply_inputs_idle(self) -> None:
+        """Store messages that arrive while no trial steps (nothing applies them)."""
+        rows = []
+        while self._inputs:
+            m = self._inputs.popleft()
+            self._held, self._throttle, self._brake = m.held, m.throttle, m.brake
+            self._last_input_s = m.recv_clock_s
+            rows.append(self._input_row(m, None, None))
+        self.writer.insert_many("inputs", rows)
+
+    def _tick(self, timing: TickTiming) -> None:
+        tr = self.trial
+        assert tr is not None
+        t_work0 = self.clock.now()
+        now_ms = self._wall_ms()
+        tick = tr.world.tick + 1  # the tick whose state these inputs shape
+        lane_req = 0
+        rows = []
+        prev = self._held
+        while self._inputs:
+            m = self._inputs.popleft()
+            lr = lane_request(prev, m.held)
+            lane_req = lane_req or lr
+            prev = m.held
+            self._throttle, self._brake = m.throttle, m.brake
+            self._last_input_s = m.recv_clock_s
+            rows.append(self._input_row(m, tick, now_ms))
+        self._held = prev
+        if rows:
+            self._deadman_released = False
+        elif (
+            not self._deadman_released
+            and self._last_input_s is not None
+            and timing.start_s - self._last_input_s > self.params.deadman_timeout_s
+        ):
+            self._held, self._throttle, self._brake = frozenset(), None, None
+            self._deadman_released = True
+            self._event("deadman_release", detail=f"no input for {self.params.deadman_timeout_s} s")
+        self.writer.insert_many("inputs", rows)
+
+        tr.missed += timing.missed
+        if self.phase == "driving":
+            self._pedals = update_pedals(
+                self._pedals, self._held, self._throttle, self._brake, self.dt_s, self.params.pedals
+            )
+            cmd = hv_command(self._pedals, lane_req, tr.ep.world, self.params.pedals)
+            tr.ep, out = advance(tr.ep, tr.cfg, cmd, tr.rng)
+            tr.world = tr.ep.world
+            for e in out.events:
+                self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
+            if out.decision is not None:
+                self._decision(out.decision)
+        else:  # pull over: the HV brakes to a stop, everyone else follows IDM
+            hv = _hv(tr.world)
+            tr.world = step(tr.world, {hv.vid: Command(accel_mps2=-self.params.pull_over_decel_mps2)}, self.dt_s)
+
+        self.writer.insert_many("samples", [{**r, "trial_id": tr.trial_id} for r in sample_rows(tr.world)])
+        self.ticks += 1
+        work_ms = (self.clock.now() - t_work0) * 1e3
+        self.writer.insert("tick_timing", {
+            "trial_id": tr.trial_id, "tick": tr.world.tick, "lateness_ms": timing.lateness_s * 1e3,
+            "work_ms": work_ms, "missed_deadlines": timing.missed,
+        })
+
+        if self.phase == "driving" and tr.ep.ended:
+            reason = tr.ep.end_reason
+            self._finish_trial(END_REASON_STATUS.get(reason, reason), reason)
+            tr.pull_over_start_t_s = tr.world.t_s
+            self._event("pull_over")
+            self._set_phase("pull_over")
+        elif self.phase == "pull_over":
+            hv = _hv(tr.world)
+            assert tr.pull_over_start_t_s is not None
+            if hv.speed_mps <= STOPPED_SPEED_MPS or tr.world.t_s - tr.pull_over_start_t_s >= MAX_PULL_OVER_S:
+                self._event("stopped", vid=hv.vid, detail=f"speed_mps={hv.speed_mps:.3f}")
+                self.writer.update("trials", tr.trial_id, {"ticks": tr.world.tick, "missed_deadlines": tr.missed})
+                self._set_phase("trial_end")
+                return
+        if tr.world.tick % self.params.render_every_ticks == 0:
+            self._render()
+
+    def _decision(self, d: Any) -> None:
+        tr = self.trial
+        assert tr is not None
+        self.writer.insert("decisions", {
+            "trial_id": tr.trial_id, "tick": d.tick, "t_s": d.t_s, "p_j": d.p_j, "gamma": d.gamma,
+            "controller": d.controller, "chosen_action": d.chosen_action, "chosen_gap": d.chosen_gap,
+            "accel_mps2": d.accel_mps2, "lane_change": bool(d.lane_change), "blinker": d.blinker,
+            "override": d.override, "rows": [_json_safe(r) for r in d.to_rows()],
+        })
+
+    def _render(self, force: bool = False) -> None:
+        if self.view is None or self.trial is None:
+            return
+        hv = _hv(self.trial.world)
+        hud = {
+            "phase": self.phase, "speed_mps": hv.speed_mps, "t_s": self.trial.world.t_s,
+            "trial_index": self.trial.index, "n_trials": len(self.condition_order),
+            "throttle": self._pedals.throttle, "brake": self._pedals.brake,
+        }
+        self.view.update(self.trial.world, hud)
+
+
+def _hv(world: World) -> Any:
+    return next(v for v in world.vehicles if v.role == ROLE_HV)
+
+
+def _utc(unix_ms: float):  # noqa: ANN202 - datetime
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(unix_ms / 1e3, dt.UTC)
+
+
+def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
+    """NaN and infinities become None: PostgreSQL's JSON refuses them."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}

@@ -1,0 +1,197 @@
+"""The HTTP and websocket API on an isolated DB, with session loops stepped by the test on a fake clock."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, select
+from sqlalchemy.orm import Session
+from starlette.websockets import WebSocketDisconnect
+
+from server.app import create_app
+from server.clock import FakeClock
+from server.models import EventRow, InputMessage, Sample, SessionRow, Trial
+
+ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
+AUTH = ("admin", ADMIN_PASSWORD)
+
+
+@pytest.fixture
+def client(settings):
+    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app) as c:
+        yield c
+
+
+def _new_session(client: TestClient, code: str = "P001") -> dict:
+    r = client.post("/api/admin/sessions", json={"participant_code": code, "study": "pilot"}, auth=AUTH)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _db(client: TestClient) -> Session:
+    state = client.app.state.tgld
+    state.writer.flush()
+    return state.sessions()
+
+
+def _until_pong(ws, data: str = "x") -> list[dict]:
+    ws.send_text(json.dumps({"type": "ping", "data": data}))
+    seen = []
+    while True:
+        m = ws.receive_json()
+        seen.append(m)
+        if m["type"] == "pong" and m["data"] == data:
+            return seen
+
+
+def test_healthz(client: TestClient) -> None:
+    r = client.get("/healthz")
+    assert r.status_code == 200
+    body = r.json()
+    assert body["db_ok"] is True and body["active_sessions"] == 0 and body["status"] == "ok"
+
+
+def test_openapi_docs_are_served(client: TestClient) -> None:
+    assert client.get("/docs").status_code == 200
+    paths = client.get("/openapi.json").json()["paths"]
+    assert "/api/admin/sessions" in paths and "/api/p/{token}/state" in paths
+
+
+@pytest.mark.parametrize(
+    ("method", "path"),
+    [("get", "/api/admin/sessions"), ("post", "/api/admin/sessions"), ("get", "/api/admin/export/samples.csv")],
+)
+def test_admin_refuses_without_valid_credentials(client: TestClient, method: str, path: str) -> None:
+    for auth in (None, ("admin", "wrong-password"), ("root", ADMIN_PASSWORD)):
+        r = client.request(method, path, auth=auth, json={"participant_code": "P1"})
+        assert r.status_code == 401, (auth, r.text)
+        assert r.headers["www-authenticate"].startswith("Basic")
+
+
+def test_create_and_list_sessions(client: TestClient) -> None:
+    a = _new_session(client, "P001")
+    b = _new_session(client, "P002")
+    assert a["link"] == f"/p/{a['token']}" and a["url"].endswith(a["link"])
+    assert a["token"] != b["token"] and len(a["token"]) >= 32
+    listed = client.get("/api/admin/sessions", auth=AUTH).json()
+    assert [s["participant_code"] for s in listed] == ["P002", "P001"]
+    assert listed[0]["phase"] == "ready" and listed[0]["study"] == "pilot"
+    assert listed[0]["condition_order"] == ["gap_acceptance"] * 4
+
+
+def test_create_session_validates_the_code(client: TestClient) -> None:
+    r = client.post("/api/admin/sessions", json={"participant_code": "a b/c"}, auth=AUTH)
+    assert r.status_code == 422
+
+
+def test_made_up_token_is_refused_everywhere(client: TestClient) -> None:
+    _new_session(client)
+    bad = "not-a-real-token-0123456789abcdef"
+    for r in (client.get(f"/p/{bad}"), client.get(f"/api/p/{bad}/state"), client.post(f"/api/p/{bad}/next")):
+        assert r.status_code == 404
+        assert "no session" in r.json()["detail"]
+    with client.websocket_connect(f"/ws/p/{bad}") as ws, pytest.raises(WebSocketDisconnect) as exc:
+        ws.receive_json()
+    assert exc.value.code == 4404 and "no session" in exc.value.reason
+
+
+def test_state_of_a_new_session(client: TestClient) -> None:
+    s = _new_session(client)
+    body = client.get(f"/api/p/{s['token']}/state").json()
+    assert body["phase"] == "ready" and body["n_trials"] == 4 and body["viser_port"] is None
+
+
+def test_participant_page_is_served_for_a_real_token(client: TestClient) -> None:
+    from web_ui.viser_client import participant_html_path
+
+    s = _new_session(client)
+    r = client.get(s["link"])
+    if participant_html_path().is_file():
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    else:
+        assert r.status_code == 503
+
+
+def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) -> None:
+    s = _new_session(client)
+    manager = client.app.state.tgld.manager
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        first = ws.receive_json()
+        assert first["type"] == "state" and first["phase"] == "driving"
+        rt = manager.get(s["token"])
+        rt.run(until_s=0.5)  # 30 ticks without input
+        ws.send_text(json.dumps(
+            {"type": "input", "held": ["ArrowUp"], "throttle": None, "brake": None, "client_ts_ms": 1234.5, "seq": 1}
+        ))
+        ws.send_text(json.dumps({"type": "input", "held": "not a list", "seq": 2}))
+        msgs = _until_pong(ws)
+        assert any(m["type"] == "error" and "bad input" in m["message"] for m in msgs)
+        rt.run(until_s=1.0)  # before the dead-man (0.5 s after the message) would release the key
+    with _db(client) as db:
+        (inp,) = db.scalars(select(InputMessage)).all()
+        assert inp.seq == 1 and inp.held == ["ArrowUp"] and inp.client_ts_ms == 1234.5
+        assert inp.applied_tick == 31, "the first tick after the message arrived"
+        assert inp.trial_id is not None and json.loads(inp.raw)["seq"] == 1
+        hv = db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.tick)).all()
+        assert hv[-1].tick == 60
+        assert hv[30].speed_mps < hv[0].speed_mps, "without input the HV coasts"
+        assert hv[-1].speed_mps > hv[30].speed_mps + 0.2, "holding ArrowUp speeds the HV up"
+        assert hv[-1].accel_mps2 > 1.0
+
+
+def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
+    s = _new_session(client)
+    manager = client.app.state.tgld.manager
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        ws.receive_json()
+        rt = manager.get(s["token"])
+        rt.run(until_s=1.0)
+        assert rt.ticks == 60
+    assert rt.phase == "paused"
+    rt.clock.advance(30.0)
+    rt.run(until_s=60.0)
+    assert rt.ticks == 60, "a paused trial does not step"
+    assert client.get(f"/api/p/{s['token']}/state").json()["phase"] == "paused"
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        assert ws.receive_json()["phase"] == "driving"
+        t = rt.clock.now()
+        rt.run(until_s=t + 0.5)
+        assert rt.ticks == 90, "resumed from the same world; the 30 s pause is not caught up"
+        trial_id = rt.trial.trial_id
+    with _db(client) as db:
+        kinds = [e.kind for e in db.scalars(select(EventRow).order_by(EventRow.id))]
+        assert kinds[:1] == ["start"] and "pause" in kinds and "resume" in kinds
+        assert kinds.index("pause") < kinds.index("resume")
+        assert db.get(Trial, trial_id).status == "paused"  # disconnected again at the end of the block
+        ticks = [r.tick for r in db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.id))]
+        assert ticks == list(range(91)), "one sample per tick, no gap and no repeat across the pause"
+
+
+def test_shutdown_flushes_and_marks_running_trial_interrupted(settings) -> None:
+    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app) as c:
+        s = _new_session(c)
+        with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
+            ws.receive_json()
+            rt = app.state.tgld.manager.get(s["token"])
+            rt.run(until_s=0.5)
+            assert app.state.tgld.writer.pending_rows > 0 or app.state.tgld.writer.stats.rows_written > 0
+    eng = create_engine(settings.database_url)
+    with Session(eng) as db:
+        (trial,) = db.scalars(select(Trial)).all()
+        assert trial.status == "interrupted" and trial.ticks == 30
+        assert db.scalar(select(SessionRow.phase)) == "ready"
+        n_samples = len(db.scalars(select(Sample)).all())
+        assert n_samples == 31 * 4, "every tick of every vehicle, the start included"
+    eng.dispose()
+
+
+def test_next_is_refused_while_driving(client: TestClient) -> None:
+    s = _new_session(client)
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        ws.receive_json()
+        r = client.post(f"/api/p/{s['token']}/next")
+        assert r.status_code == 409 and "driving" in r.json()["detail"]
