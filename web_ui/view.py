@@ -32,7 +32,7 @@ from tgld.vehicle import BLINKER_LEFT, BLINKER_RIGHT, ROLE_AV, ROLE_HV, ROLE_LV,
 logger = logging.getLogger(__name__)
 
 ROLE_COLORS_RGB: dict[str, tuple[int, int, int]] = {
-    ROLE_SV: (245, 115, 0),  # orange, as in the paper's Fig. 1
+    ROLE_SV: (235, 90, 0),  # orange, as in the paper's Fig. 1
     ROLE_HV: (30, 100, 230),  # blue
     ROLE_AV: (140, 60, 200),  # purple
     ROLE_LV: (40, 170, 70),  # green
@@ -291,27 +291,51 @@ def find_role(vehicles: Sequence[Vehicle], role: str) -> Vehicle | None:
     return None
 
 
+PHASE_LABELS = {
+    "ready": "Get ready",
+    "driving": "Drive",
+    "paused": "Paused",
+    "pull_over": "Pulling over",
+    "trial_end": "Trial finished",
+    "done": "All done",
+}
+"""What the participant reads for each runtime phase."""
+PHASE_MESSAGES = {
+    "pull_over": "Trial over: your car brakes to a stop",
+    "paused": "Paused: reconnecting to the server",
+}
+"""A notice shown in a phase when the runtime gives no message of its own."""
+
+
 def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
     """HTML of the HUD: HV speed in km/h and m/s, trial and phase text, instructions.
 
-    ``hud`` keys (all optional): ``trial`` (e.g. "Trial 2 of 6"), ``phase``
-    (e.g. "Drive"), ``message`` (a notice such as "Pull over"), and
-    ``instructions`` (replaces the default key help). Text is escaped.
+    ``hud`` keys (all optional): ``trial`` (text such as "Trial 2 of 6"; else
+    built from ``trial_index``, counted from 0, and ``n_trials``), ``phase``
+    (a runtime phase, shown by its label), ``message`` (a notice) and
+    ``instructions`` (replaces the default key help). Text is escaped. The
+    condition is never shown: participants stay blind to it.
     """
     hv = find_role(vehicles, ROLE_HV)
     speed_mps = hv.speed_mps if hv is not None else 0.0
     sv = find_role(vehicles, ROLE_SV)
 
-    def text(key: str) -> str:
-        value = hud.get(key)
+    def text(value: object) -> str:
         return html.escape(str(value)) if value not in (None, "") else ""
+
+    trial = text(hud.get("trial"))
+    index, n_trials = hud.get("trial_index"), hud.get("n_trials")
+    if not trial and isinstance(index, int):
+        trial = f"Trial {index + 1}" + (f" of {n_trials}" if isinstance(n_trials, int) else "")
+    phase_key = hud.get("phase")
+    phase = text(PHASE_LABELS.get(phase_key, phase_key) if isinstance(phase_key, str) else phase_key)
+    message = text(hud.get("message") or (PHASE_MESSAGES.get(phase_key) if isinstance(phase_key, str) else None))
 
     parts = [
         '<div style="font-family: system-ui, sans-serif; line-height: 1.3">',
         f'<div class="tgld-speed" style="font-size: 2.2em; font-weight: 700">{speed_mps * 3.6:.0f} km/h</div>',
         f'<div class="tgld-speed-mps" style="opacity: 0.75">{speed_mps:.1f} m/s</div>',
     ]
-    trial, phase, message = text("trial"), text("phase"), text("message")
     if trial or phase:
         title = " · ".join(p for p in (trial, phase) if p)
         parts.append(f'<div class="tgld-phase" style="margin-top: 0.4em; font-weight: 600">{title}</div>')
@@ -319,7 +343,7 @@ def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
         parts.append(f'<div style="margin-top: 0.3em; color: #b45309; font-weight: 600">{message}</div>')
     if sv is not None and sv.blinker == BLINKER_LEFT and sv.lane == RAMP_LANE:
         parts.append('<div style="margin-top: 0.3em; color: #c2410c">Orange car signals to merge</div>')
-    instructions = text("instructions") or html.escape(DEFAULT_INSTRUCTIONS)
+    instructions = text(hud.get("instructions")) or html.escape(DEFAULT_INSTRUCTIONS)
     parts.append(f'<div style="margin-top: 0.4em; font-size: 0.85em; opacity: 0.8">{instructions}</div>')
     parts.append("</div>")
     return "".join(parts)
@@ -362,10 +386,17 @@ class SessionView:
         )
         scene = self._server.scene
         scene.set_up_direction("+z")
-        # Shadows cost a lot under software rendering and add little to a flat road.
-        scene.configure_default_lights(enabled=True, cast_shadow=False)
-        # viser's default environment light washes the role colours out; dim it.
-        scene.configure_environment_map("city", environment_intensity=0.35)
+        # Our own lights: the chase camera sees the cars' rear faces, which
+        # viser's default lights leave dark. A sun from behind and above plus
+        # sky fill keeps every face near its role colour. No shadows: they
+        # cost a lot under software rendering and add little to a flat road.
+        scene.configure_default_lights(enabled=False, cast_shadow=False)
+        scene.add_light_ambient("/lights/ambient", intensity=0.9)
+        scene.add_light_hemisphere("/lights/sky", sky_color=(235, 242, 255), ground_color=(150, 150, 140), intensity=0.8)
+        scene.add_light_directional("/lights/sun", intensity=1.6, position=(-60.0, 25.0, 100.0))
+        # No environment map: viser's default one washes the role colours out,
+        # and it loads asynchronously, so the first frames would look different.
+        scene.configure_environment_map(None)
         scene.set_background_image(sky_image())
         scene.configure_fog(250.0, 900.0, color=SKY_HORIZON_RGB)
         for name, mesh in road_meshes(road).items():

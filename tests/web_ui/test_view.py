@@ -143,6 +143,13 @@ def test_hud_shows_speed_in_both_units_and_escapes_text(world: World) -> None:
     assert "&lt;b&gt;Pull over&lt;/b&gt;" in content and "<b>Pull" not in content
 
 
+def test_hud_builds_trial_text_from_the_runtime_fields(world: World) -> None:
+    hv = world.vehicle("HV1")
+    content = hud_html((hv,), {"phase": "pull_over", "trial_index": 1, "n_trials": 4, "condition": "baseline"})
+    assert "Trial 2 of 4" in content and "Pulling over" in content and "brakes to a stop" in content
+    assert "baseline" not in content  # participants stay blind to the condition
+
+
 # ---- the server ---------------------------------------------------------------
 
 

@@ -67,19 +67,13 @@
   };
 
   const PHASE_LABELS = {
-    waiting: "Get ready",
     ready: "Get ready",
-    countdown: "Get ready",
     driving: "Drive",
-    drive: "Drive",
-    running: "Drive",
-    pull_over: "Pull over",
-    stopping: "Pull over",
+    pull_over: "Pulling over",
     paused: "Paused",
     trial_end: "Trial finished",
     questionnaire: "Questionnaire",
     done: "All done — thank you!",
-    finished: "All done — thank you!",
   };
 
   const keysHeld = new Set();
@@ -123,7 +117,8 @@
     const phase = s.phase ?? "";
     ui.phase.textContent = PHASE_LABELS[phase] ?? phase.replace(/_/g, " ");
     // trial_index counts from 0; the participant never sees the condition (blinding).
-    ui.trial.textContent = Number.isInteger(s.trial_index) ? `Trial ${s.trial_index + 1}` : "";
+    const ofN = Number.isInteger(s.n_trials) ? ` of ${s.n_trials}` : "";
+    ui.trial.textContent = Number.isInteger(s.trial_index) ? `Trial ${s.trial_index + 1}${ofN}` : "";
     const msg = s.message ?? "";
     ui.message.textContent = msg;
     ui.message.hidden = msg === "" || phase === "trial_end";
@@ -382,8 +377,11 @@
         return;
       }
       if (!r.ok) throw new Error((await refusalText(r)) || `server answered ${r.status}`);
+      // The server answers {accepted, state}; a refused continue keeps the panel.
       const body = await r.json().catch(() => null);
-      if (body && typeof body.phase === "string") applyState(body);
+      const next = body && body.state && typeof body.state.phase === "string" ? body.state : null;
+      if (body && body.accepted === false) throw new Error("the session is not ready to continue yet");
+      if (next) applyState(next);
       else ui.trialEnd.hidden = true;
     } catch (err) {
       continuePending = false;

@@ -1,0 +1,200 @@
+"""Fixtures of the browser tests: Debian Chromium through Playwright, and a live server.
+
+The browser is the system's Chromium (``/usr/bin/chromium``), never a
+downloaded build. The live server is the real app (``server.app.create_app``)
+under uvicorn on 127.0.0.1, on a free port, with its own SQLite file.
+"""
+
+from __future__ import annotations
+
+import base64
+import importlib
+import json
+import socket
+import threading
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+CHROMIUM_PATH = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-angle=swiftshader",  # software WebGL: there is no GPU here
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+ADMIN_USER = "admin"
+ADMIN_PASSWORD = "e2e-admin-pw-4b8d2f"
+ARTIFACTS_DIR = Path(__file__).resolve().parents[2] / "test-artifacts"
+"""Screenshots kept by the browser tests (git-ignored)."""
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    """A headless Debian Chromium."""
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM_PATH).exists():
+        pytest.fail(f"{CHROMIUM_PATH} is missing: apt-get install -y chromium (never `playwright install`)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM_PATH, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser: Any) -> Iterator[Any]:
+    """A fresh page of 1280 x 720 px that echoes the page's console errors into the test log."""
+    context = browser.new_context(viewport={"width": 1280, "height": 720})
+    pg = context.new_page()
+    pg.on("console", lambda m: print(f"[browser {m.type}] {m.text[:300]}") if m.type in ("error", "warning") else None)
+    pg.on("pageerror", lambda e: print(f"[browser pageerror] {e}"))
+    yield pg
+    context.close()
+
+
+@pytest.fixture
+def artifacts_dir() -> Path:
+    """``test-artifacts/``, created on demand."""
+    ARTIFACTS_DIR.mkdir(parents=True, exist_ok=True)
+    return ARTIFACTS_DIR
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class LiveServer:
+    """A running app: its base URL, settings and database URL."""
+
+    base_url: str
+    settings: Any
+    database_url: str
+
+    def _request(self, method: str, path: str, body: dict | None = None, admin: bool = False) -> tuple[int, Any]:
+        data = json.dumps(body).encode() if body is not None else None
+        req = urllib.request.Request(self.base_url + path, data=data, method=method)
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        if admin:
+            cred = base64.b64encode(f"{ADMIN_USER}:{ADMIN_PASSWORD}".encode()).decode()
+            req.add_header("Authorization", f"Basic {cred}")
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as err:
+            raw = err.read()
+            try:
+                return err.code, json.loads(raw or b"null")
+            except json.JSONDecodeError:
+                return err.code, raw.decode(errors="replace")
+
+    def get(self, path: str, admin: bool = False) -> tuple[int, Any]:
+        """GET ``path``; returns (status, JSON body)."""
+        return self._request("GET", path, admin=admin)
+
+    def post(self, path: str, body: dict | None = None, admin: bool = False) -> tuple[int, Any]:
+        """POST JSON to ``path``; returns (status, JSON body)."""
+        return self._request("POST", path, body, admin=admin)
+
+    def create_session(self, participant_code: str) -> dict:
+        """A new session through the admin API; returns its ``SessionCreated`` body."""
+        status, body = self.post("/api/admin/sessions", {"participant_code": participant_code}, admin=True)
+        assert status in (200, 201), (status, body)
+        return body
+
+
+@pytest.fixture
+def live_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """The real app under uvicorn on 127.0.0.1 with a fresh SQLite DB; stopped (and flushed) afterwards."""
+    try:
+        app_module = importlib.import_module("server.app")
+    except ImportError as err:
+        pytest.skip(f"server.app cannot be imported yet ({err}); the live-server browser tests need it")
+    import uvicorn
+
+    from server.settings import Settings
+
+    db_url = f"sqlite:///{tmp_path / 'tgld.db'}"
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    settings = Settings(
+        _env_file=None,
+        database_url=db_url,
+        host="127.0.0.1",
+        port=port,
+        admin_user=ADMIN_USER,
+        admin_password=ADMIN_PASSWORD,
+        viser_port_base=_free_port(),
+        enable_view=True,
+        # The rule-based SV merges reliably within a trial, so the test's wait is short and bounded.
+        conditions=("gap_acceptance",),
+        trials_per_condition=2,
+    )
+    app = app_module.create_app(settings)
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, name="e2e-uvicorn", daemon=True)
+    thread.start()
+    started = threading.Event()
+
+    def _wait_started() -> None:
+        # uvicorn sets .started once the lifespan has run and it accepts connections.
+        while thread.is_alive() and not server.started:
+            started.wait(0.02)
+
+    _wait_started()
+    if not server.started:
+        sock.close()
+        pytest.fail("uvicorn did not start the app (see the log above)")
+    try:
+        yield LiveServer(f"http://127.0.0.1:{port}", settings, db_url)
+    finally:
+        server.should_exit = True
+        thread.join(30.0)
+        sock.close()
+        assert not thread.is_alive(), "the app did not shut down within 30 s"
+
+
+def _screen_stats(png: bytes) -> dict[str, float]:
+    """Pixel statistics of a screenshot: grey-level std, and the share of pixels of each role's hue.
+
+    The role tests are hue rules loose enough for shaded faces (the rear of a
+    car facing the chase camera is dark) but excluding the sky, grass and
+    asphalt colours of web_ui.view: the sky is blue too, but bright (r > 110).
+    """
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    n = float(r.size)
+    grey = rgb.mean(axis=2)
+    asphalt = (np.abs(r - b) < 20) & (np.abs(r - g) < 20) & (grey > 40) & (grey < 130)
+    return {
+        "std": float(grey.std()),
+        "hv_blue": float(np.count_nonzero((b - r > 60) & (b - g > 30) & (r < 90))) / n,
+        "sv_orange": float(np.count_nonzero((r - b > 120) & (g < r) & (g > b))) / n,
+        "lv_green": float(np.count_nonzero((g - r > 45) & (g - b > 25) & (r < 100))) / n,
+        "asphalt": float(np.count_nonzero(asphalt)) / n,
+    }
+
+
+@pytest.fixture
+def screen_stats():
+    """``stats(png_bytes) -> dict``: grey-level std and role-colour pixel shares of a screenshot."""
+    return _screen_stats
