@@ -151,6 +151,7 @@ class TickPacer:
 
     def __init__(self, clock: Clock, rate_hz: float, max_catchup_ticks: int) -> None:
         self.clock = clock
+        self.rate_hz = rate_hz
         self.dt_s = 1.0 / rate_hz
         self.max_catchup_ticks = max_catchup_ticks
         self.missed_total = 0
@@ -158,14 +159,14 @@ class TickPacer:
 
     def reset(self) -> None:
         """Make the next tick due now (after a pause: no catching up)."""
-        # Deadlines are base + k * dt, not a running sum, so they do not drift by rounding.
+        # Deadlines are base + k / rate, not a running sum, so they do not drift by rounding.
         self._base_s = self.clock.now()
         self._k = 0
 
     @property
     def next_deadline_s(self) -> float:
         """When the next tick is due [s]."""
-        return self._base_s + self._k * self.dt_s
+        return self._base_s + self._k / self.rate_hz
 
     def wait(self) -> TickTiming:
         """Sleep until the next deadline; return the timing of the tick about to run."""

@@ -1,0 +1,162 @@
+"""The session loop on a fake clock: rate, lateness, catch-up, dead-man, trial flow. No test sleeps."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.clock import FakeClock
+from server.models import EventRow, InputMessage, Sample, TickTiming, Trial
+from server.persistence import BatchWriter
+from server.runtime import InputMsg, RuntimeParams, SessionRuntime, TickPacer
+from tgld.scenario import load_scenario
+
+DT_S = 1.0 / 60.0
+
+
+def _seed_session(engine) -> int:
+    from server import crud
+    from server.db import make_sessionmaker, session_scope
+
+    with session_scope(make_sessionmaker(engine)) as db:
+        return crud.create_session(
+            db=db, participant_code="P1", study_name="s", condition_order=["gap_acceptance"] * 2, gamma=0.5
+        ).id
+
+
+def _runtime(engine, clock, *, scenario=None, **params) -> tuple[SessionRuntime, BatchWriter]:
+    sid = _seed_session(engine)
+    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    rt = SessionRuntime(
+        session_id=sid, token="tok", scenario=scenario or load_scenario(),
+        condition_order=["gap_acceptance", "gap_acceptance"], gamma=0.5, writer=writer, clock=clock,
+        params=RuntimeParams(**params),
+    )
+    return rt, writer
+
+
+def _msg(held: tuple[str, ...], seq: int) -> InputMsg:
+    return InputMsg(frozenset(held), None, None, 1000.0 + seq, seq, f'{{"seq": {seq}}}')
+
+
+def test_pacer_runs_exactly_the_ticks_of_the_simulated_time() -> None:
+    clock = FakeClock(start_s=100.0)
+    pacer = TickPacer(clock, 60.0, max_catchup_ticks=3)
+    timings = []
+    while pacer.next_deadline_s < 100.0 + 10.0:
+        timings.append(pacer.wait())
+    assert len(timings) == 600
+    assert all(t.lateness_s == 0.0 and t.missed == 0 for t in timings)
+    assert timings[-1].deadline_s == pytest.approx(100.0 + 599 * DT_S)
+
+
+def test_pacer_catches_up_a_short_stall_and_drops_a_long_one() -> None:
+    clock = FakeClock()
+    pacer = TickPacer(clock, 60.0, max_catchup_ticks=3)
+    pacer.wait()
+    clock.advance(2.5 * DT_S)  # a tick that worked 2.5 periods: within the catch-up budget
+    late = [pacer.wait() for _ in range(3)]
+    assert [t.missed for t in late] == [0, 0, 0]
+    assert late[0].lateness_s == pytest.approx(1.5 * DT_S)
+    assert late[1].lateness_s == pytest.approx(0.5 * DT_S), "run back to back until on time"
+    assert late[2].lateness_s == 0.0
+    clock.advance(0.1)  # a 100 ms stall: more than 3 periods late
+    t = pacer.wait()
+    assert t.missed == 5 and pacer.missed_total == 5
+    nxt = pacer.wait()
+    assert nxt.lateness_s < DT_S, "after the skip the schedule is on time again"
+    assert nxt.deadline_s - t.deadline_s == pytest.approx(6 * DT_S)
+
+
+def test_loop_keeps_its_rate_and_stores_every_ticks_lateness(engine) -> None:
+    # The OS wakes the thread 1 ms late on the first 30 ticks, on time afterwards.
+    clock = FakeClock(wake_delays_s=[0.001] * 30)
+    rt, writer = _runtime(engine, clock)
+    rt.connect()
+    rt.run(until_s=10.0)
+    writer.flush()
+    assert rt.ticks == 600
+    with Session(engine) as db:
+        rows = db.scalars(select(TickTiming).order_by(TickTiming.tick)).all()
+        assert [r.tick for r in rows] == list(range(1, 601))
+        assert [round(r.lateness_ms, 6) for r in rows[:30]] == [1.0] * 30
+        assert all(r.lateness_ms == 0.0 for r in rows[30:])
+        assert sum(r.missed_deadlines for r in rows) == 0
+        n = db.scalar(select(func.count()).select_from(Sample))
+        assert n == 601 * 4, "every vehicle at every tick plus the start"
+
+
+def test_dead_man_releases_keys_after_half_a_second_of_silence(engine) -> None:
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock)
+    rt.connect()
+    rt.submit_input(_msg(("ArrowUp",), 1))
+    rt.run(until_s=0.5)
+    assert rt._held == frozenset({"ArrowUp"})
+    rt.run(until_s=0.52)
+    assert rt._held == frozenset(), "released once the last message is older than 0.5 s"
+    writer.flush()
+    with Session(engine) as db:
+        (ev,) = db.scalars(select(EventRow).where(EventRow.kind == "deadman_release")).all()
+        assert 0.5 < ev.t_s <= 0.5 + 2 * DT_S
+
+
+def test_heartbeat_keeps_the_keys_held(engine) -> None:
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock)
+    rt.connect()
+    seq = 0
+    for k in range(20):  # 10 Hz heartbeat for 2 s
+        seq += 1
+        rt.submit_input(_msg(("ArrowUp",), seq))
+        rt.run(until_s=(k + 1) / 10)
+    assert rt._held == frozenset({"ArrowUp"})
+    writer.flush()
+    with Session(engine) as db:
+        assert db.scalar(select(func.count()).where(EventRow.kind == "deadman_release")) == 0
+        assert db.scalar(select(func.count()).select_from(InputMessage)) == 20
+        ticks = db.scalars(select(InputMessage.applied_tick).order_by(InputMessage.seq)).all()
+        assert ticks == [1 + 6 * k for k in range(20)], "each message is applied by the next tick"
+
+
+def test_a_key_pressed_and_released_within_one_tick_still_changes_lane(engine) -> None:
+    clock = FakeClock()
+    rt, _ = _runtime(engine, clock)
+    rt.connect()
+    rt.run(until_s=0.1)
+    rt.submit_input(_msg(("ArrowLeft",), 1))
+    rt.submit_input(_msg((), 2))
+    rt.run(until_s=0.2)
+    hv = next(v for v in rt.trial.world.vehicles if v.role == "hv")
+    assert hv.plan is not None and hv.target_lane == hv.plan.to_lane == 2
+
+
+def test_trial_flow_timeout_pull_over_end_screen_next_done(engine) -> None:
+    scenario = dataclasses.replace(load_scenario(), timeout_s=2.0)
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock, scenario=scenario)
+    rt.connect()
+    assert rt.phase == "driving"
+    rt.run(until_s=2.0 + 0.5 * DT_S)
+    assert rt.phase == "pull_over"
+    rt.run(until_s=30.0)
+    assert rt.phase == "trial_end", "the HV stopped and the loop idles"
+    hv = next(v for v in rt.trial.world.vehicles if v.role == "hv")
+    assert hv.speed_mps <= 0.05
+    ticks_at_end = rt.ticks
+    rt.run(until_s=40.0)
+    assert rt.ticks == ticks_at_end, "nothing steps on the end screen"
+    assert rt.request_next() and rt.phase == "driving" and rt.trial.index == 1
+    assert not rt.request_next(), "no continue while driving"
+    rt.run(until_s=clock.now() + 20.0)
+    assert rt.phase == "trial_end"
+    assert rt.request_next() and rt.phase == "done"
+    writer.flush()
+    with Session(engine) as db:
+        trials = db.scalars(select(Trial).order_by(Trial.index)).all()
+        assert [(t.index, t.status, t.end_reason) for t in trials] == [(0, "timeout", "timeout"), (1, "timeout", "timeout")]
+        kinds = [e.kind for e in db.scalars(select(EventRow).where(EventRow.trial_id == trials[0].id).order_by(EventRow.id))]
+        assert kinds[0] == "start" and kinds[-3:] == ["end", "pull_over", "stopped"]
