@@ -196,8 +196,10 @@ def driver_step(
             elif rng.random() < p.hesitation_rate_per_s * dt_s:
                 response, response_t = _choose_response(p, sv.x_m, hv.x_m, rng), t
         if response == RESPONSE_YIELD and sv.x_m > hv.x_m:
-            # Give way: follow the SV as if it were already the leader.
+            # Give way: follow the SV as if it were already the leader, braking no harder than
+            # comfortably (a yield is a courtesy; emergencies come from the real leader's IDM).
             a_yield = idm_accel_mps2(p.idm, hv.speed_mps, bumper_gap_m(hv, sv), sv.speed_mps)
+            a_yield = max(a_yield, -p.idm.comfort_decel_mps2)
             a = min(a, (1.0 - p.decisiveness) * a + p.decisiveness * a_yield)
         elif response == RESPONSE_PASS:
             # Press on: close up to the real leader with a shorter headway and a higher speed.

@@ -109,11 +109,11 @@ def leader_in_lane(vehicles: tuple[Vehicle, ...], ego: Vehicle, lane: int) -> Ve
     best_x = math.inf
     ex = ego.x_m
     for v in vehicles:
-        if v is ego:
-            continue
         vx = v.x_m
-        if ex < vx < best_x and occupies(v, lane):
-            best, best_x = v, vx
+        if ex < vx < best_x and v is not ego:
+            p = v.plan  # inlined ``occupies``: this runs for every vehicle pair every tick
+            if (v.lane == lane) if p is None else (lane == p.from_lane or lane == p.to_lane):
+                best, best_x = v, vx
     return best
 
 
@@ -123,11 +123,11 @@ def follower_in_lane(vehicles: tuple[Vehicle, ...], ego: Vehicle, lane: int) -> 
     best_x = -math.inf
     ex = ego.x_m
     for v in vehicles:
-        if v is ego:
-            continue
         vx = v.x_m
-        if best_x < vx <= ex and occupies(v, lane):
-            best, best_x = v, vx
+        if best_x < vx <= ex and v is not ego:
+            p = v.plan
+            if (v.lane == lane) if p is None else (lane == p.from_lane or lane == p.to_lane):
+                best, best_x = v, vx
     return best
 
 
@@ -251,10 +251,17 @@ def detect_collisions(vehicles: tuple[Vehicle, ...], road: Road) -> list[tuple[s
     n = len(vehicles)
     for i in range(n):
         a = vehicles[i]
+        ax, ay, ra = a.x_m, a.y_m, a.length_m + a.width_m
         for j in range(i + 1, n):
-            if rectangles_overlap(a, vehicles[j]):
-                hits.append((a.vid, vehicles[j].vid))
-        if a.role == ROLE_SV or a.lane == RAMP_LANE:
+            b = vehicles[j]
+            # Cheap reject: a half-diagonal is at most (L + W) / 2, so farther centres cannot touch.
+            lim = 0.5 * (ra + b.length_m + b.width_m)
+            dx = ax - b.x_m
+            if -lim < dx < lim:
+                dy = ay - b.y_m
+                if -lim < dy < lim and rectangles_overlap(a, b):
+                    hits.append((a.vid, b.vid))
+        if (a.role == ROLE_SV or a.lane == RAMP_LANE) and ax + 0.5 * a.length_m >= road.ramp_end_m:
             if hits_ramp_end(a, road):
                 hits.append((a.vid, RAMP_END_ID))
     return hits

@@ -144,7 +144,8 @@ class GapAcceptanceController:
             size = lead_x - lag_x
             needed = sv.length_m + 2.0 * p.safety.min_gap_m + 2.0 * p.safety.lead_headway_s * sv.speed_mps
             mid = 0.5 * (lead_x + lag_x)
-            v_gap = np.mean([v.speed_mps for v in (lead, lag) if v is not None]) if (lead or lag) else sv.speed_mps
+            speeds = [v.speed_mps for v in (lead, lag) if v is not None]
+            v_gap = sum(speeds) / len(speeds) if (lead or lag) else sv.speed_mps
             cands.append(
                 Candidate(
                     "seek", label, (("gap_size_m", size), ("gap_needed_m", needed), ("gap_mid_rel_m", mid - sv.x_m))

@@ -10,6 +10,7 @@ and keeps moving, so a waiting SV always gets a gap: no deadlock.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 from tgld.idm import IdmParams, idm_accel_mps2
 from tgld.road import MAIN_RIGHT_LANE, RAMP_LANE
@@ -35,8 +36,13 @@ class SafetyParams:
     """...or below this time headway [s]."""
     abort_max_progress: float = 0.5
     """Lane changes further along than this share are completed, not aborted [-]."""
-    ramp_end_margin_m: float = 5.0
+    ramp_end_margin_m: float = 3.0
     """The lateral move must clear the ramp lane this far before its end [m]."""
+    ramp_stop_margin_m: float = 12.0
+    """A waiting SV stops this far before the ramp end, so it can still move over from rest [m]."""
+    lc_accel_cap_mps2: float = 1.0
+    """Acceleration cap while any of the body is still in the ramp lane during a lane change [m/s^2];
+    the ramp-end check assumes it."""
     ramp_idm: IdmParams = IdmParams(desired_speed_mps=16.0, time_headway_s=1.2, min_gap_m=2.0, comfort_decel_mps2=3.0)
     """IDM of the SV in its lane, including the stopped obstacle at the ramp end."""
 
@@ -89,8 +95,10 @@ def lane_change_check(world: World, sv: Vehicle, duration_s: float, p: SafetyPar
         return False, "not in the ramp lane", gap
     if not road.can_change_lane(sv.x_m, RAMP_LANE, MAIN_RIGHT_LANE):
         return False, "outside the acceleration lane", gap
-    # The body leaves the ramp lane at about 60% of a quintic move (y = 0.5 D at s = 0.5, 0.68 D at 0.6).
-    travel_m = sv.speed_mps * 0.6 * duration_s
+    # Distance covered until the whole body is out of the ramp lane, accelerating at most
+    # at the cap that ``lane_accel_mps2`` enforces meanwhile.
+    t_out_s = ramp_exit_fraction(road.lane_width_m, sv.width_m) * duration_s
+    travel_m = sv.speed_mps * t_out_s + 0.5 * p.lc_accel_cap_mps2 * t_out_s**2
     if sv.front_x_m + travel_m > road.ramp_end_m - p.ramp_end_margin_m:
         return False, "too close to the ramp end to complete the move", gap
     need_lead, need_lag = required_gaps_m(sv, gap, p)
@@ -99,6 +107,24 @@ def lane_change_check(world: World, sv: Vehicle, duration_s: float, p: SafetyPar
     if gap.lag_gap_m < need_lag:
         return False, f"lag gap {gap.lag_gap_m:.1f} m < {need_lag:.1f} m", gap
     return True, "", gap
+
+
+@lru_cache(maxsize=64)
+def ramp_exit_fraction(lane_width_m: float, width_m: float) -> float:
+    """Share of a rest-to-rest quintic lane change after which the body has left the ramp lane.
+
+    The right edge (y - width/2) must pass the lane boundary at lane_width/2:
+    y/D = (lane_width + width) / (2 lane_width); bisection on 10s^3 - 15s^4 + 6s^5.
+    """
+    target = min((lane_width_m + width_m) / (2.0 * lane_width_m), 1.0)
+    lo, hi = 0.0, 1.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if mid**3 * (10.0 - 15.0 * mid + 6.0 * mid * mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 def abort_check(world: World, sv: Vehicle, p: SafetyParams) -> str:
@@ -120,12 +146,24 @@ def abort_check(world: World, sv: Vehicle, p: SafetyParams) -> str:
 
 
 def lane_accel_mps2(world: World, sv: Vehicle, p: SafetyParams) -> float:
-    """The SV's IDM acceleration against every lane it occupies and the ramp end [m/s^2]."""
-    return idm_for(world.vehicles, sv, p.ramp_idm, world.params.road)
+    """The SV's IDM acceleration against every lane it occupies and the ramp end [m/s^2].
+
+    While any of the body is still in the ramp lane the hard end counts as a
+    stopped obstacle, during a lane change too: braking then buys lateral
+    progress before the end.
+    """
+    road = world.params.road
+    a = idm_for(world.vehicles, sv, p.ramp_idm, road)
+    if sv.y_m - 0.5 * sv.width_m < 0.5 * road.lane_width_m and sv.x_m < road.ramp_end_m:
+        a = min(a, idm_accel_mps2(p.ramp_idm, sv.speed_mps, road.ramp_end_m - sv.front_x_m, 0.0))
+        if sv.plan is not None:
+            a = min(a, p.lc_accel_cap_mps2)
+    return a
 
 
 def ramp_end_accel_mps2(world: World, sv: Vehicle, p: SafetyParams) -> float:
     """IDM acceleration against a stopped obstacle at the ramp end [m/s^2] (inf once out of the ramp lane)."""
     if sv.lane != RAMP_LANE:
         return float("inf")
-    return idm_accel_mps2(p.ramp_idm, sv.speed_mps, world.params.road.ramp_end_m - sv.front_x_m, 0.0)
+    gap_m = world.params.road.ramp_end_m - p.ramp_stop_margin_m - sv.front_x_m
+    return idm_accel_mps2(p.ramp_idm, sv.speed_mps, gap_m, 0.0)

@@ -1,0 +1,265 @@
+"""``tgld simulate``: the whole study, headless, with synthetic drivers.
+
+Runs ``tgld.study`` (the same ``advance`` the live server runs) and writes
+``trials.csv``, ``samples.csv``, ``decisions.csv``, ``events.csv``,
+``summary.json`` and ``figures/*.png`` to ``--out``. The same seed gives the
+same files, byte for byte: trials are seeded from (seed, participant, trial)
+only, results are written in design order whatever ``--jobs`` is, and floats
+are written with ``repr``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tgld.controllers import DECISION_COLUMNS
+from tgld.drivers import make_driver
+from tgld.episode import SAMPLE_COLUMNS
+from tgld.metrics import TrialMetrics
+from tgld.scenario import CONTROLLERS, Scenario, load_scenario
+from tgld.study import StudyTrial, run_trial, study_design
+
+NAME = "simulate"
+HELP = "Run the study headless with synthetic drivers and write CSV, JSON and figures."
+logger = logging.getLogger(__name__)
+
+TRIAL_COLUMNS = (
+    "trial_id",
+    "participant",
+    "participant_index",
+    "style",
+    "gamma",
+    "trust_latent",
+    "trust_group",
+    "group",
+    "controller",
+    "trial",
+    "seed",
+    "end_reason",
+    "final_p_j",
+    "ticks",
+    *TrialMetrics.__dataclass_fields__.keys(),
+)
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Options of ``tgld simulate``."""
+    parser.add_argument("--participants", type=int, default=8, help="number of synthetic participants (default 8)")
+    parser.add_argument(
+        "--trials-per-condition", type=int, default=2, help="trials per controller per participant (default 2)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory (created)")
+    parser.add_argument(
+        "--controllers",
+        default=None,
+        help=f"comma-separated SV controllers from {', '.join(CONTROLLERS)} (default: tgld,baseline)",
+    )
+    parser.add_argument(
+        "--scenario", type=Path, default=None, help="scenario TOML (default: the shipped on-ramp merge)"
+    )
+    parser.add_argument(
+        "--sample-every",
+        type=int,
+        default=6,
+        help="write every Nth tick to samples.csv (default 6 = 10 Hz at 60 Hz; metrics always use every tick)",
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return str(int(v))
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    return str(v)
+
+
+def _run_cell(cell) -> StudyTrial:
+    scenario, p, c, k, seq, trust, sample_every, trust_factory = cell
+    driver = make_driver(p.gamma, trust)
+    tm = trust_factory(c) if trust_factory else None
+    return StudyTrial(p, c, k, trust, run_trial(scenario, c, driver, seq, trust_model=tm, sample_every=sample_every))
+
+
+def default_trust_factory():
+    """The online trust estimator when it is installed, else None (constant p_j = 0.5)."""
+    try:
+        from tgld.trust import make_trust_model  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    return make_trust_model
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    out: Path,
+    participants: int,
+    trials_per_condition: int,
+    controllers: tuple[str, ...],
+    seed: int,
+    sample_every: int = 6,
+    jobs: int = 1,
+    progress: bool = True,
+) -> dict:
+    """Run the study and write its files; returns the summary."""
+    if participants < 1 or trials_per_condition < 1:
+        raise ValueError("--participants and --trials-per-condition must be >= 1")
+    if sample_every < 1:
+        raise ValueError("--sample-every must be >= 1")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "figures").mkdir(exist_ok=True)
+    trust_factory = default_trust_factory()
+    cells = [
+        (scenario, p, c, k, seq, trust, sample_every, trust_factory)
+        for p, c, k, seq, trust in study_design(participants, trials_per_condition, controllers, seed)
+    ]
+    bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
+    trial_rows = []
+    first_samples: list[dict] = []
+    with (
+        open(out / "samples.csv", "w", newline="") as f_s,
+        open(out / "decisions.csv", "w", newline="") as f_d,
+        open(out / "events.csv", "w", newline="") as f_e,
+    ):
+        ws, wd, we = csv.writer(f_s), csv.writer(f_d), csv.writer(f_e)
+        ws.writerow(("trial_id", *SAMPLE_COLUMNS))
+        wd.writerow(("trial_id", *DECISION_COLUMNS))
+        we.writerow(("trial_id", "t_s", "kind", "vid", "detail"))
+        if jobs > 1:
+            pool = ProcessPoolExecutor(max_workers=jobs)
+            it = pool.map(_run_cell, cells, chunksize=1)
+        else:
+            pool = None
+            it = map(_run_cell, cells)
+        try:
+            for trial_id, st in enumerate(it):
+                res = st.result
+                for r in res.samples:
+                    ws.writerow((trial_id, *(_fmt(r[c]) for c in SAMPLE_COLUMNS)))
+                for r in res.decisions:
+                    wd.writerow((trial_id, *(_fmt(r[c]) for c in DECISION_COLUMNS)))
+                for e in res.events:
+                    we.writerow((trial_id, _fmt(e.t_s), e.kind, e.vid, e.detail))
+                row = {
+                    "trial_id": trial_id,
+                    "participant": st.participant.code,
+                    "participant_index": st.participant.index,
+                    "style": st.participant.style,
+                    "gamma": st.participant.gamma,
+                    "trust_latent": st.trust,
+                    "trust_group": st.trust_group,
+                    "group": st.group,
+                    "controller": st.controller,
+                    "trial": st.trial,
+                    "seed": seed,
+                    "end_reason": res.end_reason,
+                    "final_p_j": res.final_p_j,
+                    "ticks": res.ticks,
+                    **res.metrics.as_row(),
+                }
+                trial_rows.append(row)
+                if trial_id == 0:
+                    first_samples = res.samples
+                bar.update(1)
+        finally:
+            if pool is not None:
+                pool.shutdown()
+            bar.close()
+    with open(out / "trials.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TRIAL_COLUMNS)
+        for row in trial_rows:
+            w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
+    summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    from server.cli.sim_figures import write_first_figures
+
+    write_first_figures(out / "figures", trial_rows, first_samples)
+    return summary
+
+
+def _finite_median(values) -> float | None:
+    a = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
+    return float(np.median(a)) if a.size else None
+
+
+def summarise(rows: list[dict], *, scenario: Scenario, controllers: tuple[str, ...], seed: int) -> dict:
+    """Counts and medians by controller (JSON-safe: no NaN or inf)."""
+    by_ctrl = {}
+    for c in controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        by_ctrl[c] = {
+            "trials": len(rs),
+            "collisions": sum(1 for r in rs if r["collision"]),
+            "merged": sum(1 for r in rs if r["merge_completed"]),
+            "timeouts": sum(1 for r in rs if r["end_reason"] == "timeout"),
+            "median": {
+                k: _finite_median(r[k] for r in rs)
+                for k in (
+                    "min_thw_s",
+                    "min_distance_m",
+                    "avg_speed_hv_mps",
+                    "avg_speed_sv_mps",
+                    "max_jerk_hv_mps3",
+                    "max_jerk_sv_mps3",
+                    "merge_time_s",
+                )
+            },
+        }
+    return {
+        "scenario": scenario.name,
+        "seed": seed,
+        "trials": len(rows),
+        "participants": len({r["participant"] for r in rows}),
+        "controllers": by_ctrl,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``tgld simulate``."""
+    scenario = load_scenario(args.scenario)
+    names = tuple(n.strip() for n in (args.controllers or "tgld,baseline").split(",") if n.strip())
+    for n in names:
+        if n not in CONTROLLERS:
+            print(
+                f"tgld simulate: error: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}", file=sys.stderr
+            )
+            return 2
+    try:
+        summary = simulate(
+            scenario,
+            out=args.out,
+            participants=args.participants,
+            trials_per_condition=args.trials_per_condition,
+            controllers=names,
+            seed=args.seed,
+            sample_every=args.sample_every,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+        )
+    except ValueError as err:
+        print(f"tgld simulate: error: {err}", file=sys.stderr)
+        return 2
+    for c, s in summary["controllers"].items():
+        print(
+            f"{c}: {s['trials']} trials, {s['merged']} merged, {s['collisions']} collisions, {s['timeouts']} timeouts"
+        )
+    print(f"wrote {args.out}/trials.csv, samples.csv, decisions.csv, events.csv, summary.json, figures/")
+    return 0

@@ -1,0 +1,71 @@
+"""``tgld simulate`` writes the contract's files, the same bytes for the same seed."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+
+from server.cli import main
+
+
+def _digest(d):
+    return {
+        p.relative_to(d).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(d.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path):
+    args = [
+        "simulate",
+        "--participants",
+        "2",
+        "--trials-per-condition",
+        "1",
+        "--controllers",
+        "gap_acceptance",
+        "--seed",
+        "4",
+        "--no-progress",
+    ]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert main([*args, "--out", str(tmp_path / "b"), "--jobs", "2"]) == 0
+    da, db = _digest(tmp_path / "a"), _digest(tmp_path / "b")
+    assert set(da) >= {
+        "trials.csv",
+        "samples.csv",
+        "decisions.csv",
+        "events.csv",
+        "summary.json",
+        "figures/trajectories_trial0.png",
+        "figures/speed_by_group.png",
+    }
+    assert da == db
+    rows = list(csv.DictReader(open(tmp_path / "a" / "trials.csv")))
+    assert len(rows) == 2 and {r["group"][0] for r in rows} == {"D", "A"}
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["controllers"]["gap_acceptance"]["trials"] == 2
+
+
+def test_a_different_seed_gives_different_trials(tmp_path):
+    base = [
+        "simulate",
+        "--participants",
+        "1",
+        "--trials-per-condition",
+        "1",
+        "--controllers",
+        "gap_acceptance",
+        "--no-progress",
+    ]
+    main([*base, "--seed", "1", "--out", str(tmp_path / "a")])
+    main([*base, "--seed", "2", "--out", str(tmp_path / "b")])
+    assert (tmp_path / "a" / "trials.csv").read_bytes() != (tmp_path / "b" / "trials.csv").read_bytes()
+
+
+def test_bad_arguments_are_refused(tmp_path, capsys):
+    assert main(["simulate", "--participants", "0", "--out", str(tmp_path), "--controllers", "gap_acceptance"]) == 2
+    assert main(["simulate", "--out", str(tmp_path), "--controllers", "nope"]) == 2
+    assert "unknown controller" in capsys.readouterr().err

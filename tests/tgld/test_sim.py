@@ -1,0 +1,98 @@
+"""Physics tests of the step: limits, collisions, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tgld.road import Road
+from tgld.sim import RAMP_END_ID, SimParams, World, rectangles_overlap, step
+from tgld.vehicle import ROLE_AV, ROLE_SV, Command, Vehicle, VehicleLimits
+
+
+def _car(vid, x, y=3.5, v=15.0, heading=0.0, role=ROLE_AV, lane=1, length=4.8, width=1.9):
+    return Vehicle(vid, role, x, y, v, 0.0, 0.0, heading, lane, lane, 0, length, width, None)
+
+
+def test_rectangles_of_real_size():
+    a = _car("A", 100.0)
+    assert rectangles_overlap(a, _car("B", 104.7))  # 4.8 m cars, centres 4.7 m apart: bumpers touch
+    assert not rectangles_overlap(a, _car("B", 104.9))
+    assert not rectangles_overlap(a, _car("B", 100.0, y=3.5 + 1.95))  # side by side, 5 cm apart
+    assert rectangles_overlap(a, _car("B", 100.0, y=3.5 + 1.85))
+
+
+def test_a_rotated_rectangle_reaches_further_sideways():
+    a = _car("A", 100.0)
+    b_straight = _car("B", 102.0, y=3.5 + 2.0)
+    b_rotated = _car("B", 102.0, y=3.5 + 2.0, heading=0.5)
+    assert not rectangles_overlap(a, b_straight)
+    assert rectangles_overlap(a, b_rotated)
+
+
+def test_rear_end_collision_is_detected_and_recorded_once():
+    road = Road()
+    lead = _car("L", 200.0, v=0.0)
+    foll = _car("F", 190.0, v=20.0)
+    w = World(0.0, 0, (foll, lead), SimParams(road=road))
+    cmds = {"F": Command(accel_mps2=0.0), "L": Command(accel_mps2=0.0)}
+    for _ in range(120):
+        w = step(w, cmds, 1 / 60)
+    assert [(a, b) for _, a, b in w.collisions] == [("F", "L")]
+
+
+def test_sv_driving_into_the_ramp_end_collides_with_it():
+    road = Road(ramp_end_m=350.0)
+    sv = _car("SV", 340.0, y=0.0, v=10.0, role=ROLE_SV, lane=0)
+    w = World(0.0, 0, (sv,), SimParams(road=road))
+    for _ in range(120):
+        w = step(w, {"SV": Command(accel_mps2=0.0)}, 1 / 60)
+    assert w.collisions and w.collisions[0][2] == RAMP_END_ID
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-20.0, 20.0), st.floats(0.0, 30.0), st.floats(-20.0, 20.0))
+def test_limits_hold_for_any_command(a0, v0, cmd):
+    lim = VehicleLimits(max_accel_mps2=3.0, max_decel_mps2=8.0, max_jerk_mps3=10.0)
+    car = _car("A", 100.0, v=v0)._replace(accel_mps2=max(-8.0, min(3.0, a0)))
+    w = World(0.0, 0, (car,), SimParams(av_limits=lim))
+    dt = 1 / 60
+    prev = w.vehicles[0]
+    for _ in range(30):
+        w = step(w, {"A": Command(accel_mps2=cmd)}, dt)
+        v = w.vehicles[0]
+        assert v.speed_mps >= 0.0
+        stopping = v.speed_mps == 0.0  # a stop within the step may end the braking at once
+        if not stopping:
+            assert -lim.max_decel_mps2 - 1e-9 <= v.accel_mps2 <= lim.max_accel_mps2 + 1e-9
+            assert abs(v.accel_mps2 - prev.accel_mps2) <= lim.max_jerk_mps3 * dt + 1e-9
+        assert v.x_m >= prev.x_m
+        prev = v
+
+
+def test_step_is_pure_and_deterministic(scenario):
+    from tgld.scenario import initial_world
+
+    w0 = initial_world(scenario, np.random.default_rng(3))
+    snapshot = repr(w0)
+    a = b = w0
+    for _ in range(600):
+        a = step(a, {}, 1 / 60)
+        b = step(b, {}, 1 / 60)
+    assert a == b
+    assert repr(w0) == snapshot  # the input is never modified
+
+
+def test_idm_traffic_of_the_default_start_does_not_collide(scenario):
+    from tgld.scenario import initial_world
+
+    for seed in range(20):
+        w = initial_world(scenario, np.random.default_rng(seed))
+        for _ in range(60 * 20):
+            w = step(w, {}, 1 / 60)
+        mainline = [v for v in w.vehicles if v.lane >= 1]
+        assert not any(b != RAMP_END_ID for _, _, b in w.collisions), seed
+        assert all(math.isfinite(v.x_m) for v in mainline)
