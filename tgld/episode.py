@@ -15,7 +15,7 @@ lane change) are applied on the tick of the decision only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -112,9 +112,8 @@ class EpisodeConfig:
         return self.scenario.rates.dt_s
 
 
-@dataclass(frozen=True, slots=True)
-class EpisodeState:
-    """A trial in progress."""
+class EpisodeState(NamedTuple):
+    """A trial in progress (a named tuple: one is built every tick, and tuples build fastest)."""
 
     world: World
     """Current snapshot."""
@@ -154,6 +153,9 @@ class TickOutput:
     """The decision taken this tick, if any."""
 
 
+_NO_OUTPUT = TickOutput()
+
+
 def start_episode(
     cfg: EpisodeConfig, rng: np.random.Generator | None = None, world: World | None = None
 ) -> EpisodeState:
@@ -190,10 +192,9 @@ def advance(
     if tick % rates.ticks_per_trust_update == 0:
         p_j, trust_state = cfg.trust_model.update(trust_state, world, rng)
 
-    held = dict(ep.held)
+    held = ep.held
     ctrl_state = ep.ctrl_state
     decision_rec = None
-    commands: dict[str, Command] = {}
     if tick % rates.ticks_per_decision == 0:
         ctx = DecisionContext(
             world=world,
@@ -206,10 +207,12 @@ def advance(
         )
         decision, ctrl_state = cfg.controller.decide(ctx, ctrl_state, rng)
         decision_rec = decision.record
-        commands.update(decision.commands)
-        held = {vid: c._replace(lane_change_to=None, abort_lane_change=False) for vid, c in decision.commands.items()}
+        commands = dict(decision.commands)
+        held = tuple(
+            (vid, c._replace(lane_change_to=None, abort_lane_change=False)) for vid, c in decision.commands.items()
+        )
     else:
-        commands.update(held)
+        commands = dict(held)
     commands[ep.hv_vid] = hv_command
 
     new_world = step(world, commands, cfg.dt_s)
@@ -231,7 +234,7 @@ def advance(
         ctrl_state=ctrl_state,
         trust_state=trust_state,
         p_j=p_j,
-        held=tuple(held.items()),
+        held=held,
         blinker_on_t_s=bl_t,
         lane_change_t_s=lc_t,
         merge_t_s=merge_t,
@@ -239,6 +242,8 @@ def advance(
         end_reason=reason,
         last_decision=decision_rec or ep.last_decision,
     )
+    if not events and decision_rec is None:
+        return new_ep, _NO_OUTPUT
     return new_ep, TickOutput(tuple(events), decision_rec)
 
 

@@ -276,13 +276,14 @@ def step(world: World, commands: Mapping[str, Command], dt_s: float) -> World:
     p = world.params
     road = p.road
     vehicles = world.vehicles
+    av_lim, hv_lim, t_s = p.av_limits, p.hv_limits, world.t_s
     new: list[Vehicle] = []
     for v in vehicles:
         cmd = commands.get(v.vid, _NO_COMMAND)
         target = cmd.accel_mps2
         if target is None:
             target = idm_for(vehicles, v, p.av_idm, road)
-        new.append(_integrate(v, cmd, target, p.limits(v.role), road, world.t_s, dt_s))
+        new.append(_integrate(v, cmd, target, hv_lim if v.role == ROLE_HV else av_lim, road, t_s, dt_s))
     new_t = tuple(new)
     t_next = world.t_s + dt_s
     collisions = world.collisions
