@@ -284,12 +284,16 @@ class SessionRuntime:
         """A participant connection opened: start, or resume, the current trial."""
         with self._lock:
             self.connections += 1
-            if self.view is None and self._view_factory is not None:
-                self.view = self._view_factory(self.scenario)
-            if self.phase == "ready":
-                self._start_trial()
-            elif self.phase == "paused":
-                self._resume()
+            try:
+                if self.view is None and self._view_factory is not None:
+                    self.view = self._view_factory(self.scenario)
+                if self.phase == "ready":
+                    self._start_trial()
+                elif self.phase == "paused":
+                    self._resume()
+            except BaseException:
+                self.connections -= 1  # the caller refuses this connection
+                raise
         self._wake.set()
 
     def disconnect(self) -> None:

@@ -22,12 +22,15 @@ from server.errors import UnknownSessionError
 from server.manager import PHASE_MESSAGES
 from server.runtime import InputMsg, SessionRuntime
 from server.schemas import InputMessage, ParticipantState
+from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
 router = APIRouter(tags=["participant"])
 
 WS_CLOSE_UNKNOWN_TOKEN = 4404
 """Close code of a websocket whose token no session has."""
+WS_CLOSE_CANNOT_START = 1011
+"""Close code when the session's trial cannot start (a server-side configuration problem)."""
 STATE_PUSH_INTERVAL_S = 0.2
 """How often the websocket pushes the state (speed for the page's HUD) [s]."""
 MAX_MESSAGE_CHARS = 4096
@@ -103,9 +106,14 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
     try:
         rt = await asyncio.to_thread(manager.load, token)
     except UnknownSessionError as err:
-        await websocket.close(code=WS_CLOSE_UNKNOWN_TOKEN, reason=str(err))
+        await websocket.close(code=WS_CLOSE_UNKNOWN_TOKEN, reason=_close_reason(str(err)))
         return
-    await asyncio.to_thread(rt.connect)
+    try:
+        await asyncio.to_thread(rt.connect)
+    except TgldError as err:
+        logger.error("session %d cannot start its trial: %s", rt.session_id, err)
+        await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the drive: {err}"))
+        return
     pusher = asyncio.create_task(_push_state(websocket, rt))
     try:
         while True:
@@ -135,6 +143,12 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
         # Called directly, not in a worker thread: a cancelled handler could not await it. It only
         # waits for the session lock, which a tick holds for about a millisecond.
         rt.disconnect()
+
+
+def _close_reason(text: str) -> str:
+    """A close reason within the protocol's 123 bytes."""
+    raw = text.encode()
+    return text if len(raw) <= 123 else raw[:120].decode(errors="ignore") + "..."
 
 
 def _kind(text: str) -> str | None:

@@ -195,3 +195,34 @@ def test_next_is_refused_while_driving(client: TestClient) -> None:
         ws.receive_json()
         r = client.post(f"/api/p/{s['token']}/next")
         assert r.status_code == 409 and "driving" in r.json()["detail"]
+
+
+def test_export_api_serves_the_same_tables(client: TestClient) -> None:
+    s = _new_session(client, "P7")
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        ws.receive_json()
+        client.app.state.tgld.manager.get(s["token"]).run(until_s=0.2)
+    r = client.get("/api/admin/export/samples.csv", auth=AUTH)
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    lines = r.text.strip().splitlines()
+    assert lines[0].startswith("study,participant_code,session_id,trial_id,trial_index,condition,tick,t_s,vid")
+    assert len(lines) == 1 + 13 * 4 and lines[1].startswith("pilot,P7,")
+    assert client.get("/api/admin/export/dictionary.csv", auth=AUTH).status_code == 200
+    assert client.get("/api/admin/export/nope.csv", auth=AUTH).status_code == 404
+
+
+def test_admin_password_is_generated_once_when_unset(db_url: str) -> None:
+    from server import crud
+    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+
+    eng = make_engine(db_url)
+    upgrade_head(eng)
+    factory = make_sessionmaker(eng)
+    with session_scope(factory) as db:
+        pw = crud.ensure_admin(db=db, username="admin", password=None)
+    assert pw is not None and len(pw) >= 20
+    with session_scope(factory) as db:
+        assert crud.ensure_admin(db=db, username="admin", password=None) is None
+        assert crud.check_admin(db=db, username="admin", password=pw)
+        assert not crud.check_admin(db=db, username="admin", password=pw + "x")
+    eng.dispose()

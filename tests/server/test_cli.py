@@ -1,0 +1,76 @@
+"""``tgld session``, ``tgld export`` and the settings they read."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+from sqlalchemy import create_engine, select
+from sqlalchemy.orm import Session
+
+from server.cli import main
+from server.models import Participant, SessionRow, Study
+from server.settings import Settings
+
+
+@pytest.fixture
+def env_db(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+    url = f"sqlite:///{tmp_path / 'cli.db'}"
+    monkeypatch.setenv("TGLD_DATABASE_URL", url)
+    monkeypatch.delenv("TGLD_ADMIN_PASSWORD", raising=False)
+    return url
+
+
+def test_session_create_prints_the_link_and_stores_the_session(env_db: str, capsys) -> None:
+    assert main(["session", "create", "--participant", "P042", "--study", "pilot"]) == 0
+    link = capsys.readouterr().out.strip()
+    assert link.startswith("http://127.0.0.1:8000/p/")
+    token = link.rsplit("/", 1)[1]
+    eng = create_engine(env_db)
+    with Session(eng) as db:
+        row = db.scalar(select(SessionRow).where(SessionRow.token == token))
+        assert row is not None and row.phase == "ready"
+        assert db.get(Participant, row.participant_id).code == "P042"
+        assert db.get(Study, row.study_id).name == "pilot"
+    eng.dispose()
+    assert main(["session", "list"]) == 0
+    assert token in capsys.readouterr().out
+
+
+def test_session_create_refuses_a_bad_code(env_db: str, capsys) -> None:
+    assert main(["session", "create", "--participant", "no spaces"]) == 2
+    assert "invalid participant code" in capsys.readouterr().err
+
+
+def test_export_writes_every_table_with_its_dictionary(env_db: str, tmp_path: Path, capsys) -> None:
+    from server import export
+
+    assert main(["session", "create", "--participant", "P1"]) == 0
+    out = tmp_path / "out"
+    assert main(["export", "--out", str(out)]) == 0
+    with (out / "dictionary.csv").open() as f:
+        described = {(r["table"], r["column"]) for r in csv.DictReader(f)}
+    for name in export.TABLES:
+        with (out / f"{name}.csv").open() as f:
+            header = next(csv.reader(f))
+        assert {(name, c) for c in header} <= described, name
+    with (out / "sessions.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["participant_code"] for r in rows] == ["P1"]
+
+
+@pytest.mark.parametrize("pw", ["changeme", "password", "short"])
+def test_settings_refuse_placeholder_or_short_admin_password(pw: str) -> None:
+    with pytest.raises(ValidationError, match="TGLD_ADMIN_PASSWORD"):
+        Settings(_env_file=None, admin_password=pw)
+
+
+def test_settings_read_tgld_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TGLD_PORT", "9123")
+    monkeypatch.setenv("TGLD_SIM_HZ", "120")
+    s = Settings(_env_file=None)
+    assert s.port == 9123 and s.sim_hz == 120.0 and s.host == "127.0.0.1"
+    with pytest.raises(ValidationError):
+        Settings(_env_file=None, flush_interval_s=2.0)
