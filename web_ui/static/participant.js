@@ -56,8 +56,6 @@
     phase: $("phase"),
     gamepad: $("gamepad"),
     message: $("message"),
-    speedKmh: $("speed-kmh"),
-    speedMps: $("speed-mps"),
     trialEnd: $("trial-end"),
     trialEndText: $("trial-end-text"),
     continueBtn: $("continue"),
@@ -119,13 +117,10 @@
     // trial_index counts from 0; the participant never sees the condition (blinding).
     const ofN = Number.isInteger(s.n_trials) ? ` of ${s.n_trials}` : "";
     ui.trial.textContent = Number.isInteger(s.trial_index) ? `Trial ${s.trial_index + 1}${ofN}` : "";
+    // The speed is on the viser HUD (60 Hz); the 5 Hz state is not repeated here.
     const msg = s.message ?? "";
     ui.message.textContent = msg;
     ui.message.hidden = msg === "" || phase === "trial_end";
-    if (typeof s.speed_mps === "number" && Number.isFinite(s.speed_mps)) {
-      ui.speedKmh.textContent = (s.speed_mps * 3.6).toFixed(0);
-      ui.speedMps.textContent = s.speed_mps.toFixed(1) + " m/s";
-    }
     const ended = phase === "trial_end";
     ui.trialEnd.hidden = !ended;
     if (ended) {
@@ -377,9 +372,10 @@
         return;
       }
       if (!r.ok) throw new Error((await refusalText(r)) || `server answered ${r.status}`);
-      // The server answers {accepted, state}; a refused continue keeps the panel.
+      // The answer is the new state, flat or as {accepted, state}; a refused continue keeps the panel.
       const body = await r.json().catch(() => null);
-      const next = body && body.state && typeof body.state.phase === "string" ? body.state : null;
+      const next = body && typeof body.phase === "string" ? body
+        : body && body.state && typeof body.state.phase === "string" ? body.state : null;
       if (body && body.accepted === false) throw new Error("the session is not ready to continue yet");
       if (next) applyState(next);
       else ui.trialEnd.hidden = true;
