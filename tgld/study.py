@@ -217,11 +217,14 @@ def run_study(
     controllers: tuple[str, ...],
     seed: int,
     sample_every: int = 6,
-    trust_model_factory: Callable[[str], TrustModel | None] | None = None,
+    trust_model_factory: Callable[[str, float], TrustModel | None] | None = None,
 ) -> Iterator[StudyTrial]:
-    """Run the study lazily, one trial at a time (so callers can show progress)."""
+    """Run the study lazily, one trial at a time (so callers can show progress).
+
+    ``trust_model_factory(controller, gamma)`` gives each trial its trust model.
+    """
     for p, c, k, seq, trust in study_design(n_participants, trials_per_condition, controllers, seed):
         driver = make_driver(p.gamma, trust)
-        tm = trust_model_factory(c) if trust_model_factory else None
+        tm = trust_model_factory(c, p.gamma) if trust_model_factory else None
         res = run_trial(scenario, c, driver, seq, trust_model=tm, sample_every=sample_every)
         yield StudyTrial(p, c, k, trust, res)

@@ -29,6 +29,8 @@ def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path):
         "--seed",
         "4",
         "--no-progress",
+        "--trust",
+        "constant",
     ]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b"), "--jobs", "2"]) == 0
@@ -59,6 +61,8 @@ def test_a_different_seed_gives_different_trials(tmp_path):
         "--controllers",
         "gap_acceptance",
         "--no-progress",
+        "--trust",
+        "constant",
     ]
     main([*base, "--seed", "1", "--out", str(tmp_path / "a")])
     main([*base, "--seed", "2", "--out", str(tmp_path / "b")])
@@ -66,6 +70,21 @@ def test_a_different_seed_gives_different_trials(tmp_path):
 
 
 def test_bad_arguments_are_refused(tmp_path, capsys):
-    assert main(["simulate", "--participants", "0", "--out", str(tmp_path), "--controllers", "gap_acceptance"]) == 2
+    assert (
+        main(
+            [
+                "simulate",
+                "--participants",
+                "0",
+                "--out",
+                str(tmp_path),
+                "--controllers",
+                "gap_acceptance",
+                "--trust",
+                "constant",
+            ]
+        )
+        == 2
+    )
     assert main(["simulate", "--out", str(tmp_path), "--controllers", "nope"]) == 2
     assert "unknown controller" in capsys.readouterr().err

@@ -28,6 +28,7 @@ from tgld.episode import SAMPLE_COLUMNS
 from tgld.metrics import TrialMetrics
 from tgld.scenario import CONTROLLERS, Scenario, load_scenario
 from tgld.study import StudyTrial, run_trial, study_design
+from tgld.trust import TRUST_MODELS, make_trust_model
 
 NAME = "simulate"
 HELP = "Run the study headless with synthetic drivers and write CSV, JSON and figures."
@@ -74,6 +75,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         default=6,
         help="write every Nth tick to samples.csv (default 6 = 10 Hz at 60 Hz; metrics always use every tick)",
     )
+    parser.add_argument(
+        "--trust",
+        choices=TRUST_MODELS,
+        default="mc_lstm",
+        help="online trust estimator: mc_lstm (the paper's, shipped weights) or constant (p_j = 0.5)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -91,19 +98,11 @@ def _fmt(v) -> str:
 
 
 def _run_cell(cell) -> StudyTrial:
-    scenario, p, c, k, seq, trust, sample_every, trust_factory = cell
+    scenario, p, c, k, seq, trust, sample_every, trust_name = cell
     driver = make_driver(p.gamma, trust)
-    tm = trust_factory(c) if trust_factory else None
+    # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
+    tm = make_trust_model(trust_name, p.gamma)
     return StudyTrial(p, c, k, trust, run_trial(scenario, c, driver, seq, trust_model=tm, sample_every=sample_every))
-
-
-def default_trust_factory():
-    """The online trust estimator when it is installed, else None (constant p_j = 0.5)."""
-    try:
-        from tgld.trust import make_trust_model  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return make_trust_model
 
 
 def simulate(
@@ -117,6 +116,7 @@ def simulate(
     sample_every: int = 6,
     jobs: int = 1,
     progress: bool = True,
+    trust: str = "mc_lstm",
 ) -> dict:
     """Run the study and write its files; returns the summary."""
     if participants < 1 or trials_per_condition < 1:
@@ -125,10 +125,10 @@ def simulate(
         raise ValueError("--sample-every must be >= 1")
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
-    trust_factory = default_trust_factory()
+    make_trust_model(trust, 0.5)  # fail fast on a bad name or bad weights, before any trial runs
     cells = [
-        (scenario, p, c, k, seq, trust, sample_every, trust_factory)
-        for p, c, k, seq, trust in study_design(participants, trials_per_condition, controllers, seed)
+        (scenario, p, c, k, seq, tau, sample_every, trust)
+        for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
     ]
     bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
     trial_rows = []
@@ -188,6 +188,7 @@ def simulate(
         for row in trial_rows:
             w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
     summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
+    summary["trust_model"] = trust
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
 
@@ -253,6 +254,7 @@ def run(args: argparse.Namespace) -> int:
             sample_every=args.sample_every,
             jobs=args.jobs,
             progress=not args.no_progress,
+            trust=args.trust,
         )
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
