@@ -1,0 +1,231 @@
+"""The TGLD controller and its no-trust baseline: decisions, safety layer, and seeded episodes."""
+
+from __future__ import annotations
+
+from multiprocessing import Pool
+
+import numpy as np
+import pytest
+
+from tgld.controllers import DecisionContext, make_controller
+from tgld.controllers.tgld import KIND_AV, TgldState, make_tgld_controller
+from tgld.drivers import make_driver
+from tgld.episode import END_MERGED, END_TIMEOUT, EpisodeConfig, advance, start_episode
+from tgld.scenario import initial_world, load_scenario
+from tgld.sim import World, with_vehicle
+from tgld.study import run_trial, trial_seed
+from tgld.vehicle import BLINKER_LEFT
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+def ctx_for(world: World, scenario, trust: float = 0.5, gamma: float = 0.3) -> DecisionContext:
+    return DecisionContext(
+        world=world,
+        sv_vid="SV",
+        hv_trust=trust,
+        hv_gamma=gamma,
+        perception_range_m=scenario.perception_range_m,
+        lane_change_duration_s=scenario.sv_lane_change_duration_s,
+        decision_dt_s=0.1,
+    )
+
+
+def extra(rec) -> dict[str, float]:
+    return dict(rec.extra)
+
+
+def test_registry_names_and_baseline_weights():
+    tg, bl = make_controller("tgld"), make_controller("baseline")
+    assert (tg.name, bl.name) == ("tgld", "baseline")
+    assert tg.params.weights.sv.k_trust > 0.0
+    assert bl.params.weights.sv.k_trust == 0.0 and not bl.params.trust_aware
+
+
+def test_first_decision_records_gaps_payoffs_and_blinker(scenario, rng):
+    world = initial_world(scenario)
+    ctrl = make_tgld_controller(True)
+    dec, st = ctrl.decide(ctx_for(world, scenario), ctrl.init_state(), rng)
+    rec = dec.record
+    assert rec.controller == "tgld" and rec.p_j == 0.5 and rec.gamma == 0.3
+    # The SV sees the acceleration lane within its horizon: the intention forms, blinker on.
+    assert rec.blinker == BLINKER_LEFT and st.blinker_on_t_s == 0.0
+    gaps = {c.gap for c in rec.candidates}
+    assert {"AV2|HV1", "HV1|AV3", "AV3|-", "-|AV2"} <= gaps
+    names = {q for q, _ in rec.candidates[0].values}
+    assert {"u_safe_sv", "u_eff_sv", "u_com_sv", "u_trust1", "u_trust2", "u_fv", "value"} <= names
+    # Before the acceleration lane opens (x < 100 m) no lane change is feasible.
+    assert all(dict(c.values)["feasible"] == 0.0 for c in rec.candidates if c.action.endswith("left"))
+    assert not rec.lane_change
+    assert len(rec.to_rows()) > 0
+
+
+def test_predicted_fv_distribution_is_recorded_and_sums_to_one(scenario, rng):
+    world = initial_world(scenario)
+    for trust in (0.1, 0.9):
+        ctrl = make_tgld_controller(True)
+        rec = ctrl.decide(ctx_for(world, scenario, trust), ctrl.init_state(), rng)[0].record
+        probs = [v for q, v in rec.extra if q.startswith("p_fv_a=")]
+        assert len(probs) == 5 and sum(probs) == pytest.approx(1.0)
+        assert extra(rec)["p_j_coalition"] == trust
+
+
+def test_baseline_puts_no_trust_in_the_coalition(scenario, rng):
+    world = initial_world(scenario)
+    ctrl = make_tgld_controller(False)
+    rec = ctrl.decide(ctx_for(world, scenario, 0.9), ctrl.init_state(), rng)[0].record
+    assert extra(rec)["p_j_coalition"] == 0.0 and extra(rec)["k_trust"] == 0.0
+    assert all(dict(c.values)["u_trust2"] == 0.0 for c in rec.candidates)
+
+
+def _moved(world: World, vid: str, **kw) -> World:
+    return with_vehicle(world, world.vehicle(vid)._replace(**kw))
+
+
+def test_never_starts_a_lane_change_into_an_occupied_gap(scenario, rng):
+    # SV in the acceleration lane with the HV right beside it: no lane change may start.
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=150.0)
+    w = _moved(w, "HV1", x_m=151.0)
+    w = _moved(w, "AV2", x_m=190.0)
+    w = _moved(w, "AV3", x_m=120.0)
+    ctrl = make_tgld_controller(True)
+    state = TgldState(blinker_on_t_s=-5.0)
+    dec = ctrl.decide(ctx_for(w, scenario), state, rng)[0]
+    assert not dec.record.lane_change
+    assert dec.commands["SV"].lane_change_to is None
+
+
+def test_merges_into_a_clear_gap_beside(scenario, rng):
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=200.0)
+    ctrl = make_tgld_controller(True)
+    dec = ctrl.decide(ctx_for(w, scenario), TgldState(blinker_on_t_s=-5.0), rng)[0]
+    assert dec.record.lane_change and dec.commands["SV"].lane_change_to == 1
+
+
+def test_blinker_must_be_on_before_the_lateral_move(scenario, rng):
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=200.0)
+    w = World(10.0, 600, w.vehicles, w.params, ())
+    ctrl = make_tgld_controller(True)
+    dec = ctrl.decide(ctx_for(w, scenario), TgldState(blinker_on_t_s=9.9), rng)[0]
+    assert not dec.record.lane_change and "blinker" in dec.record.override
+
+
+def test_stops_before_the_ramp_end(scenario, rng):
+    # Fast SV near the hard end, mainline beside it blocked: it must brake at least as IDM demands.
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=320.0, speed_mps=14.0)
+    w = _moved(w, "HV1", x_m=321.0)
+    w = _moved(w, "AV2", x_m=340.0)
+    w = _moved(w, "AV3", x_m=300.0)
+    ctrl = make_tgld_controller(True)
+    dec = ctrl.decide(ctx_for(w, scenario), TgldState(blinker_on_t_s=0.0, accel_cmd_mps2=0.0), rng)[0]
+    assert dec.commands["SV"].accel_mps2 < -1.0
+    assert not dec.record.lane_change
+
+
+def _run_logged(scenario, controller, driver, seed):
+    cfg = EpisodeConfig.from_scenario(scenario, controller, hv_gamma=driver.gamma)
+    rng = np.random.default_rng(seed)
+    ep = start_episode(cfg, None)
+    from tgld.drivers import DriverState, driver_step
+
+    ds = DriverState()
+    recs, partner_cmds = [], 0
+    orig = cfg.controller.decide
+
+    def spy(ctx, state, r):
+        nonlocal partner_cmds
+        dec, st = orig(ctx, state, r)
+        partner_cmds += int("AV3" in dec.commands)
+        return dec, st
+
+    cfg = EpisodeConfig(scenario, _Spy(cfg.controller, spy), hv_gamma=driver.gamma)
+    while not ep.ended:
+        cmd, ds = driver_step(driver, ds, ep.world, cfg.dt_s, rng)
+        ep, out = advance(ep, cfg, cmd, rng)
+        if out.decision is not None:
+            recs.append(out.decision)
+    return ep, recs, partner_cmds
+
+
+class _Spy:
+    def __init__(self, inner, decide):
+        self.name = inner.name
+        self._inner = inner
+        self.decide = decide
+
+    def init_state(self):
+        return self._inner.init_state()
+
+
+def test_cooperative_agreement_is_executed_by_the_partner_av(scenario):
+    # Default start: the SV is beside the HV1|AV3 gap, whose follower AV3 can cooperate.
+    ep, recs, partner_cmds = _run_logged(scenario, "tgld", make_driver(0.3, 0.8), 3)
+    assert ep.end_reason == END_MERGED
+    kinds = {extra(r).get("game_kind") for r in recs if r.candidates}
+    assert float(KIND_AV) in kinds
+    agreed = [r for r in recs if extra(r).get("agreement") == 1.0]
+    assert agreed and partner_cmds > 0
+
+
+def test_stackelberg_subgame_weighs_the_hv_by_trust(scenario, rng):
+    # SV beside the AV2|HV1 gap, HV1 behind it: a Stackelberg sub-game against the HV.
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=160.0)
+    w = _moved(w, "HV1", x_m=150.0)
+    w = _moved(w, "AV2", x_m=190.0)
+    w = _moved(w, "AV3", x_m=60.0)
+
+    def hv_values(controller, trust):
+        rec = controller.decide(ctx_for(w, scenario, trust), TgldState(blinker_on_t_s=-5.0), rng)[0].record
+        return {c.action: dict(c.values) for c in rec.candidates if c.gap == "AV2|HV1"}
+
+    tg_lo, tg_hi = hv_values(make_tgld_controller(True), 0.1), hv_values(make_tgld_controller(True), 0.9)
+    bl_lo, bl_hi = hv_values(make_tgld_controller(False), 0.1), hv_values(make_tgld_controller(False), 0.9)
+    assert tg_lo and set(tg_lo) == set(tg_hi)
+    # The HV's predicted response varies with what the SV does (it is a Stackelberg follower).
+    assert len({round(v["fv_response_mps2"], 6) for v in tg_lo.values()}) > 1
+    # p_j weighs the HV's payoff into v(Omega) in TGLD; the baseline ignores it.
+    assert any(abs(tg_lo[a]["value"] - tg_hi[a]["value"]) > 1e-9 for a in tg_lo if np.isfinite(tg_lo[a]["value"]))
+    assert all(bl_lo[a]["value"] == bl_hi[a]["value"] for a in bl_lo)
+
+
+def _episode(args):
+    controller, i = args
+    scenario = load_scenario()
+    rng = np.random.default_rng([17, i])
+    gamma = (0.3, 0.5, 0.7)[i % 3]
+    trust = float(rng.uniform(0.0, 1.0))
+    res = run_trial(
+        scenario, controller, make_driver(gamma, trust), trial_seed(2024, i, 0), sample_every=10_000, randomise=i > 0
+    )
+    return controller, i, res.metrics.collision, res.end_reason
+
+
+def _check_episodes(n: int, processes: int) -> None:
+    jobs = [(c, i) for c in ("tgld", "baseline") for i in range(n)]
+    if processes > 1:
+        with Pool(processes) as pool:
+            out = pool.map(_episode, jobs, chunksize=8)
+    else:
+        out = [_episode(j) for j in jobs]
+    collisions = [o for o in out if o[2]]
+    deadlocks = [o for o in out if o[3] == END_TIMEOUT]
+    assert not collisions, collisions
+    assert not deadlocks, deadlocks
+    assert all(o[3] == END_MERGED for o in out)
+
+
+def test_quick_episodes_no_collision_no_deadlock():
+    _check_episodes(15, processes=1)
+
+
+@pytest.mark.slow
+def test_500_episodes_per_controller_no_collision_no_deadlock():
+    _check_episodes(500, processes=2)
