@@ -25,9 +25,9 @@ from server.deps import AppState
 from server.errors import SessionStateError, UnknownSessionError
 from server.manager import RuntimeManager, make_view_factory, recover_interrupted
 from server.persistence import BatchWriter
-from server.runtime import RuntimeParams, ViewFactory, scenario_with_rates
+from server.runtime import RuntimeParams, TrustFactory, ViewFactory, scenario_with_rates, warm_up
 from server.settings import Settings
-from tgld.errors import TgldError
+from tgld.errors import ModelWeightsError, TgldError
 from tgld.scenario import Scenario, load_scenario
 
 logger = logging.getLogger(__name__)
@@ -50,6 +50,25 @@ def runtime_params(settings: Settings, scenario: Scenario) -> RuntimeParams:
         pull_over_decel_mps2=settings.pull_over_decel_mps2,
         render_every_ticks=max(1, round(scenario.rates.sim_hz / render_hz)),
     )
+
+
+def make_trust_factory(settings: Settings) -> TrustFactory | None:
+    """The trust model factory of ``settings``; None means the library's constant p_j = 0.5.
+
+    When the shipped LSTM weights are missing the server still starts, with a
+    warning, on the constant model; every trial row records the model it used.
+    """
+    if settings.trust_model == "constant":
+        return None
+    from tgld.trust import load_predictor, make_trust_model
+
+    try:
+        load_predictor()
+    except ModelWeightsError as err:
+        logger.warning("trust model %s unavailable (%s); trials run with constant p_j = 0.5", settings.trust_model, err)
+        return None
+    name = settings.trust_model
+    return lambda gamma: make_trust_model(name, gamma)
 
 
 def create_app(
@@ -76,6 +95,8 @@ def create_app(
         if generated is not None:
             # Normally `tgld serve` has generated and shown it before the app starts.
             logger.warning("generated admin password for %r: %s", settings.admin_user, generated)
+        trust_factory = make_trust_factory(settings)
+        warm_up(scenario, settings.conditions, trust_factory, ticks=scenario.rates.ticks_per_decision + 1)
         writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
         writer.start()
         if view_factory is _DEFAULT:
@@ -84,7 +105,8 @@ def create_app(
             views = view_factory  # type: ignore[assignment]
         manager = RuntimeManager(
             sessions=sessions, writer=writer, scenario=scenario, params=runtime_params(settings, scenario),
-            clock_factory=clock_factory, view_factory=views, autostart=autostart_runtimes,
+            clock_factory=clock_factory, view_factory=views, trust_factory=trust_factory,
+            autostart=autostart_runtimes,
         )
         app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)

@@ -14,7 +14,7 @@ from server import crud
 from server.clock import Clock
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
-from server.runtime import PHASES, RuntimeParams, SessionRuntime, View, ViewFactory
+from server.runtime import PHASES, RuntimeParams, SessionRuntime, TrustFactory, View, ViewFactory
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
@@ -85,6 +85,7 @@ class RuntimeManager:
         params: RuntimeParams,
         clock_factory: Callable[[], Clock],
         view_factory: ViewFactory | None,
+        trust_factory: TrustFactory | None = None,
         autostart: bool = True,
     ) -> None:
         self._sessions = sessions
@@ -93,6 +94,7 @@ class RuntimeManager:
         self.params = params
         self._clock_factory = clock_factory
         self._view_factory = view_factory
+        self._trust_factory = trust_factory
         self._autostart = autostart
         self._runtimes: dict[str, SessionRuntime] = {}
         self._lock = threading.Lock()
@@ -133,6 +135,7 @@ class RuntimeManager:
                 start_step=row.current_step,
                 done=row.phase == "done",
                 view_factory=self._view_factory,
+                trust_factory=self._trust_factory,
             )
             if row.phase == "trial_end":
                 rt.phase = "trial_end"

@@ -92,6 +92,7 @@ class Trial(Base):
     condition: Mapped[str] = mapped_column(String(32))
     controller: Mapped[str] = mapped_column(String(32))
     gamma: Mapped[float] = mapped_column(Float)
+    trust_model: Mapped[str] = mapped_column(String(32))
     seed: Mapped[int] = mapped_column(BigInteger)
     status: Mapped[str] = mapped_column(String(16))
     end_reason: Mapped[str | None] = mapped_column(String(64), nullable=True)

@@ -96,6 +96,8 @@ class View(Protocol):
 
 ViewFactory = Callable[[Scenario], View]
 """Makes a session's view for a scenario."""
+TrustFactory = Callable[[float], Any]
+"""Makes the trust model (``tgld.episode.TrustModel``) for an HV of style gamma."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,6 +237,7 @@ class SessionRuntime:
         start_step: int = 0,
         done: bool = False,
         view_factory: ViewFactory | None = None,
+        trust_factory: TrustFactory | None = None,
         wall_ms: Callable[[], float] = lambda: time.time() * 1e3,
     ) -> None:
         self.session_id = session_id
@@ -247,6 +250,7 @@ class SessionRuntime:
         self.params = params
         self._wall_ms = wall_ms
         self._view_factory = view_factory
+        self._trust_factory = trust_factory
         self.view: View | None = None
         self.dt_s = scenario.rates.dt_s
         self.pacer = TickPacer(clock, scenario.rates.sim_hz, params.max_catchup_ticks)
@@ -409,13 +413,14 @@ class SessionRuntime:
         condition = self.condition_order[index]
         seed = secrets.randbits(63)
         rng = np.random.default_rng(seed)
-        cfg = EpisodeConfig.from_scenario(self.scenario, controller=condition, hv_gamma=self.gamma)
+        trust = self._trust_factory(self.gamma) if self._trust_factory is not None else None
+        cfg = EpisodeConfig.from_scenario(self.scenario, controller=condition, hv_gamma=self.gamma, trust_model=trust)
         ep = start_episode(cfg, rng)
         tid = uuid.uuid4().hex
         self.trial = _TrialState(tid, index, condition, cfg, rng, ep, ep.world)
         self.writer.insert("trials", {
             "id": tid, "session_id": self.session_id, "index": index, "condition": condition,
-            "controller": cfg.controller.name, "gamma": self.gamma, "seed": seed, "status": "running",
+            "controller": cfg.controller.name, "gamma": self.gamma, "trust_model": cfg.trust_model.name, "seed": seed, "status": "running",
             "end_reason": None, "started_at": _utc(self._wall_ms()), "ended_at": None,
             "sim_hz": self.scenario.rates.sim_hz, "ticks": 0, "missed_deadlines": 0,
         })
@@ -576,6 +581,25 @@ class SessionRuntime:
             "throttle": self._pedals.throttle, "brake": self._pedals.brake,
         }
         self.view.update(self.trial.world, hud)
+
+
+def warm_up(scenario: Scenario, conditions: tuple[str, ...], trust_factory: TrustFactory | None, ticks: int) -> None:
+    """Import and exercise every controller (and the trust model) once, before any session runs.
+
+    Lazy imports and first-call set-up (torch, the controller modules) would
+    otherwise land inside the first live ticks and hold the GIL for hundreds
+    of milliseconds.
+    """
+    from tgld.hv_input import PedalParams as _P
+
+    for condition in dict.fromkeys(conditions):
+        trust = trust_factory(0.5) if trust_factory is not None else None
+        cfg = EpisodeConfig.from_scenario(scenario, controller=condition, hv_gamma=0.5, trust_model=trust)
+        rng = np.random.default_rng(0)
+        ep = start_episode(cfg, rng)
+        for _ in range(ticks):
+            ep, _out = advance(ep, cfg, hv_command(PedalState(), 0, ep.world, _P()), rng)
+            sample_rows(ep.world)
 
 
 def _hv(world: World) -> Any:

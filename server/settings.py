@@ -52,6 +52,14 @@ class Settings(BaseSettings):
     conditions: tuple[str, ...] = Field(
         default=("tgld", "baseline"), min_length=1, description="SV controllers the trials alternate between"
     )
+    trust_model: str = Field(
+        default="mc_lstm", pattern="^(mc_lstm|constant)$",
+        description="online trust estimator: mc_lstm (shipped LSTM weights) or constant (p_j = 0.5)",
+    )
+    gil_switch_interval_s: float = Field(
+        default=0.0005, gt=0.0, le=0.05,
+        description="Python thread switch interval set by `tgld serve`; short so a waking loop gets the GIL soon",
+    )
     trials_per_condition: int = Field(default=2, ge=1, le=50, description="trials of each condition per session")
     max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
     pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")

@@ -31,6 +31,7 @@ def settings(db_url: str) -> Settings:
         enable_view=False,
         conditions=("gap_acceptance", "gap_acceptance"),
         flush_interval_s=0.2,
+        trust_model="constant",
     )
 
 

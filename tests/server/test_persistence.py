@@ -32,7 +32,7 @@ def _seed_session(engine) -> int:
 def _trial(session_id: int, tid: str = "t1") -> dict:
     return {
         "id": tid, "session_id": session_id, "index": 0, "condition": "x", "controller": "x", "gamma": 0.5,
-        "seed": 1, "status": "running", "started_at": dt.datetime.now(dt.UTC), "sim_hz": 60.0,
+        "trust_model": "constant", "seed": 1, "status": "running", "started_at": dt.datetime.now(dt.UTC), "sim_hz": 60.0,
         "ticks": 0, "missed_deadlines": 0,
     }
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
 from server.settings import Settings
 
@@ -114,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  demo participant link: {base}{demo_link}")
     print(f"  database: {settings.database_url}")
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
+    # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
+    sys.setswitchinterval(settings.gil_switch_interval_s)
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, ws="websockets-sansio")
     return 0

@@ -67,6 +67,7 @@ def upgrade() -> None:
     sa.Column('condition', sa.String(length=32), nullable=False),
     sa.Column('controller', sa.String(length=32), nullable=False),
     sa.Column('gamma', sa.Float(), nullable=False),
+    sa.Column('trust_model', sa.String(length=32), nullable=False),
     sa.Column('seed', sa.BigInteger(), nullable=False),
     sa.Column('status', sa.String(length=16), nullable=False),
     sa.Column('end_reason', sa.String(length=64), nullable=True),

@@ -1,0 +1,304 @@
+"""``tgld bench server``: N concurrent headless sessions over real websockets, timed.
+
+For each N the bench starts ``tgld serve`` (no views) as a child process on
+127.0.0.1, a free port and a fresh SQLite file in a temporary folder;
+creates N sessions through the admin API; drives each over its own
+websocket with a synthetic driver (the held-key set changes every 0.2-0.6 s,
+plus the page's 10 Hz heartbeat), for ``seconds``; then stops the server
+with SIGINT (so it flushes), and reads the figures from the database it
+wrote:
+
+- tick lateness (start minus deadline) p50, p99 and max, and the deadlines
+  dropped by the catch-up policy;
+- key-to-state latency: from a key change's client timestamp to the start
+  of the first tick that applied it (client and server share this host's
+  clock), p50 and p99, with the tick period for comparison.
+
+The bench only stops the child it started, by its PID; every wait is
+bounded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+HELP = "N concurrent headless sessions over real websockets: tick lateness and key-to-state latency."
+
+STARTUP_TIMEOUT_S = 60.0
+"""Longest wait for the child server to answer /healthz [s]."""
+SHUTDOWN_TIMEOUT_S = 30.0
+"""Longest wait for the child to flush and exit after SIGINT [s]."""
+HEARTBEAT_S = 0.1
+"""The page's heartbeat period [s]."""
+MAX_SESSIONS = 64
+"""Refuse larger N: this is a 2-core machine."""
+MAX_SECONDS = 600.0
+"""Refuse longer runs."""
+
+
+@dataclass(frozen=True, slots=True)
+class BenchRow:
+    """Figures for one N."""
+
+    n_sessions: int
+    rate_hz: float
+    seconds: float
+    ticks: int
+    ticks_per_session_per_s: float
+    lateness_p50_ms: float
+    lateness_p99_ms: float
+    lateness_max_ms: float
+    missed_deadlines: int
+    work_p50_ms: float
+    work_p99_ms: float
+    key_changes: int
+    key_to_state_p50_ms: float
+    key_to_state_p99_ms: float
+    key_to_state_max_ms: float
+    tick_period_ms: float
+    inputs_stored: int
+    inputs_sent: int
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pick_conditions() -> tuple[str, ...]:
+    """tgld/baseline when the TGLD controller exists, else the rule-based controller."""
+    from tgld.controllers import make_controller
+    from tgld.errors import ParameterError
+
+    try:
+        make_controller("tgld")
+        make_controller("baseline")
+    except ParameterError:
+        return ("gap_acceptance",)
+    return ("tgld", "baseline")
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int]) -> None:
+    import websockets
+
+    rng = np.random.default_rng(seed)
+    held: list[str] = []
+    seq = 0
+    async with websockets.connect(url, max_queue=None) as ws:
+
+        async def reader() -> None:
+            async for raw in ws:
+                msg = json.loads(raw)
+                if msg.get("type") == "state" and msg.get("phase") == "trial_end":
+                    await ws.send(json.dumps({"type": "next"}))
+
+        async def send() -> None:
+            nonlocal seq
+            seq += 1
+            await ws.send(json.dumps({
+                "type": "input", "held": held, "throttle": None, "brake": None,
+                "client_ts_ms": time.time() * 1e3, "seq": seq,
+            }))
+            counters["sent"] += 1
+
+        read_task = asyncio.create_task(reader())
+        t_end = time.monotonic() + seconds
+        next_change = time.monotonic() + rng.uniform(0.2, 0.6)
+        next_beat = time.monotonic()
+        try:
+            while (now := time.monotonic()) < t_end:
+                if now >= next_change:
+                    # Mostly throttle on/off, sometimes a brake tap; lane keys only rarely.
+                    r = rng.uniform()
+                    held = ["ArrowUp"] if not held and r < 0.8 else (["ArrowDown"] if r < 0.9 and not held else [])
+                    next_change = now + rng.uniform(0.2, 0.6)
+                    await send()
+                    next_beat = now + HEARTBEAT_S
+                elif now >= next_beat:
+                    await send()
+                    next_beat = now + HEARTBEAT_S
+                await asyncio.sleep(max(0.0, min(next_change, next_beat) - time.monotonic()))
+        finally:
+            read_task.cancel()
+
+
+def _wait_healthy(base: str, proc: subprocess.Popen) -> None:
+    import httpx
+
+    t_end = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the bench server exited early with code {proc.returncode}")
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass  # not listening yet
+        time.sleep(0.1)
+    raise TimeoutError(f"the bench server did not answer /healthz within {STARTUP_TIMEOUT_S} s")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        logger.error("bench server %d did not stop after SIGINT; killing it", proc.pid)
+        proc.kill()
+        proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
+
+
+def bench_one(n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path) -> BenchRow:
+    """Run one N and read its figures from the database the server wrote."""
+    import httpx
+    from sqlalchemy import create_engine, select
+
+    from server.models import InputMessage, TickTiming, Trial
+
+    port = _free_port()
+    db_path = workdir / f"bench_{n_sessions}.db"
+    password = secrets.token_urlsafe(18)
+    env = {
+        **os.environ,
+        "TGLD_DATABASE_URL": f"sqlite:///{db_path}",
+        "TGLD_HOST": "127.0.0.1",
+        "TGLD_PORT": str(port),
+        "TGLD_ADMIN_PASSWORD": password,
+        "TGLD_ENABLE_VIEW": "false",
+        "TGLD_SIM_HZ": str(rate_hz),
+        "TGLD_CONDITIONS": json.dumps(list(_pick_conditions())),
+        "TGLD_TRIALS_PER_CONDITION": "50",
+    }
+    # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
+    if rate_hz % 10.0:
+        env["TGLD_DECISION_HZ"] = env["TGLD_TRUST_HZ"] = str(rate_hz)
+    cmd = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main(['serve', '--no-view']))"]
+    log_path = workdir / f"bench_{n_sessions}.log"
+    base = f"http://127.0.0.1:{port}"
+    counters = {"sent": 0}
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            _wait_healthy(base, proc)
+            tokens = []
+            for i in range(n_sessions):
+                r = httpx.post(f"{base}/api/admin/sessions", json={"participant_code": f"B{i:03d}", "study": "bench"},
+                               auth=("admin", password), timeout=10.0)
+                r.raise_for_status()
+                tokens.append(r.json()["token"])
+
+            async def drive_all() -> None:
+                await asyncio.wait_for(
+                    asyncio.gather(*(
+                        _drive(f"ws://127.0.0.1:{port}/ws/p/{t}", seconds, seed=i, counters=counters)
+                        for i, t in enumerate(tokens)
+                    )),
+                    timeout=seconds + 30.0,
+                )
+
+            asyncio.run(drive_all())
+        finally:
+            _stop(proc)
+
+    eng = create_engine(f"sqlite:///{db_path}")
+    try:
+        with eng.connect() as c:
+            timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines)
+                               .join(Trial, Trial.id == TickTiming.trial_id)).all()
+            inputs = c.execute(select(InputMessage.session_id, InputMessage.seq, InputMessage.held,
+                                      InputMessage.client_ts_ms, InputMessage.applied_unix_ms)
+                               .order_by(InputMessage.session_id, InputMessage.seq)).all()
+    finally:
+        eng.dispose()
+    lateness = [t.lateness_ms for t in timing]
+    work = [t.work_ms for t in timing]
+    k2s: list[float] = []
+    prev: dict[int, list[str]] = {}
+    for row in inputs:
+        changed = prev.get(row.session_id) != row.held
+        prev[row.session_id] = row.held
+        if changed and row.applied_unix_ms is not None and row.client_ts_ms is not None:
+            k2s.append(row.applied_unix_ms - row.client_ts_ms)
+    return BenchRow(
+        n_sessions=n_sessions, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        ticks_per_session_per_s=len(timing) / n_sessions / seconds,
+        lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
+        lateness_max_ms=max(lateness) if lateness else float("nan"),
+        missed_deadlines=sum(t.missed_deadlines for t in timing),
+        work_p50_ms=_pct(work, 50), work_p99_ms=_pct(work, 99),
+        key_changes=len(k2s), key_to_state_p50_ms=_pct(k2s, 50), key_to_state_p99_ms=_pct(k2s, 99),
+        key_to_state_max_ms=max(k2s) if k2s else float("nan"),
+        tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
+    )
+
+
+def run_bench(
+    n_sessions_list: tuple[int, ...] = (1, 2, 4, 8), seconds: float = 10.0, rate_hz: float = 60.0
+) -> list[BenchRow]:
+    """Bench every N in turn and print a table; returns the rows."""
+    if not 0.0 < seconds <= MAX_SECONDS:
+        raise ValueError(f"seconds must be in (0, {MAX_SECONDS}], got {seconds}")
+    if any(not 1 <= n <= MAX_SESSIONS for n in n_sessions_list):
+        raise ValueError(f"every N must be in 1..{MAX_SESSIONS}, got {n_sessions_list}")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
+        for n in n_sessions_list:
+            row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp))
+            rows.append(row)
+            _print_row(row, header=len(rows) == 1)
+    print(f"conditions: {', '.join(_pick_conditions())}; key-to-state target p99 <= "
+          f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
+    return rows
+
+
+def _print_row(r: BenchRow, header: bool) -> None:
+    if header:
+        print(f"{'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
+              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7}   (ms; ticks/s per session)")
+    print(f"{r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+          f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
+          f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
+          f"{r.key_to_state_max_ms:>7.2f}", flush=True)
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Options of ``tgld bench server``."""
+    parser.add_argument("--sessions", default="1,2,4,8", help="comma-separated session counts (default 1,2,4,8)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
+    parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the bench from parsed arguments."""
+    counts = tuple(int(x) for x in args.sessions.split(",") if x.strip())
+    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz)
+    if args.json is not None:
+        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+    return 0
+
+
