@@ -1,0 +1,224 @@
+"""The online trust estimator (paper Sec. II-D) as a ``tgld.episode.TrustModel``.
+
+One update (at the trust rate, 10 Hz):
+
+1. observe the HV's feature vector and push it into the history window
+   (the window starts filled with copies of the first observation);
+2. residual of the previous one-step prediction, e = a_t - a*_t, updates
+   the inverse-gamma posterior of W (``tgld.trust.noise``);
+3. the LSTM encodes the history once and returns a*_{t+1..t+K} (eq. 10);
+4. during the interaction only, Z Monte Carlo rollouts with W = E[W] are
+   labelled against the HV's nominal continuation
+   (``tgld.trust.intention``), giving p_hat = P(forward) + P(backward)
+   (eq. 15);
+5. smoothing: p_j is the running mean of p_hat over the interaction with
+   the paper's initial value 0.5 as a prior worth ``prior_weight`` updates,
+   p_j = (n0 * 0.5 + sum p_hat) / (n0 + n). A running mean, not an
+   exponential filter, because trust is the driver's attitude over the
+   interaction, while p_hat flickers with the phase of the manoeuvre
+   (approach, response, following). p_j starts at 0.5 and holds outside
+   the interaction.
+
+The interaction is the time the SV's left blinker is on and the SV is
+within ``interaction_range_m`` of the HV: what the driver responds to.
+
+State in, state out: ``update`` never mutates; randomness is the
+injected generator. ``step_with_prediction`` is the pure core, which the
+offline replay (calibration) shares with the online path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Protocol
+
+import numpy as np
+
+from tgld.drivers import style_idm as _style_idm
+from tgld.errors import ParameterError
+from tgld.sim import World
+from tgld.trust.features import N_FEATURES, NO_LEADER_GAP_M, world_features
+from tgld.trust.intention import IntentionThresholds, label_probabilities, reference_rollout, sample_rollouts
+from tgld.trust.noise import NoisePrior, ig_mean, ig_update
+
+INITIAL_TRUST = 0.5
+"""p_j before any evidence (paper Sec. II-D)."""
+
+_I_SPEED, _I_ACCEL, _I_GAP, _I_LEAD_REL, _I_SV_DX, _I_SV_DY, _I_SV_REL, _I_BLINK = range(N_FEATURES)
+
+
+@lru_cache(maxsize=64)
+def style_idm(gamma: float):
+    """IDM parameters of the nominal reference for style ``gamma`` (cached: called at every update)."""
+    return _style_idm(gamma)
+
+
+class ActionPredictor(Protocol):
+    """What the estimator needs of the learned predictor (``tgld.trust.predictor.Predictor``)."""
+
+    history: int
+    horizon: int
+    step_s: float
+
+    def predict(self, window: np.ndarray) -> np.ndarray:
+        """a*_{t+1..t+K} [m/s^2] for one (history, features) window."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrustConfig:
+    """The estimator's choices (docs/trust.md explains each)."""
+
+    z_samples: int = 100
+    """Z, Monte Carlo rollouts per update [-]."""
+    horizon_steps: int = 20
+    """H in updates (2.0 s at 10 Hz); at most the predictor's horizon."""
+    thresholds: IntentionThresholds = field(default_factory=IntentionThresholds)
+    """delta_x, delta_v, eps_x, eps_v of eqs. (11)-(12)."""
+    noise: NoisePrior = field(default_factory=NoisePrior)
+    """Inverse-gamma prior of W and its forgetting factor."""
+    prior_weight: float = 20.0
+    """n0: weight of the initial 0.5 in the running mean, in updates (2 s of evidence at 10 Hz)."""
+    interaction_range_m: float = 150.0
+    """The SV counts as interacting within this longitudinal distance of the HV [m] (the SV's perception range)."""
+
+    def __post_init__(self) -> None:
+        if self.z_samples < 1:
+            raise ParameterError(f"z_samples: must be >= 1, got {self.z_samples!r}")
+        if self.horizon_steps < 1:
+            raise ParameterError(f"horizon_steps: must be >= 1, got {self.horizon_steps!r}")
+        if not self.prior_weight >= 0.0:
+            raise ParameterError(f"prior_weight: must be >= 0, got {self.prior_weight!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class TrustState:
+    """The estimator's memory between updates."""
+
+    history: np.ndarray | None = None
+    """Last ``history`` feature vectors, oldest first, shape (history, features); None before the first update."""
+    alpha: float = 3.0
+    """Inverse-gamma shape of W's posterior [-]."""
+    beta: float = 0.02
+    """Inverse-gamma scale of W's posterior [(m/s^2)^2]."""
+    next_accel_pred_mps2: float = float("nan")
+    """a*_{t+1} predicted at the last update, compared with the next observation [m/s^2]."""
+    p_sum: float = 0.0
+    """Sum of p_hat over the interaction updates so far [-]."""
+    n_interaction: int = 0
+    """Interaction updates so far."""
+    p_j: float = INITIAL_TRUST
+    """Current trust estimate [-]."""
+    p_forward: float = float("nan")
+    """P(forward) of the last interaction update [-], eq. (13)."""
+    p_backward: float = float("nan")
+    """P(backward) of the last interaction update [-], eq. (14)."""
+    residual_mps2: float = float("nan")
+    """Last one-step residual a_t - a*_t [m/s^2]."""
+
+    @property
+    def w_var(self) -> float:
+        """Posterior mean of W [(m/s^2)^2]."""
+        return ig_mean(self.alpha, self.beta)
+
+
+def push_history(history: np.ndarray | None, feats: np.ndarray, length: int) -> np.ndarray:
+    """The window with ``feats`` appended and the oldest row dropped (a new array)."""
+    if history is None:
+        return np.repeat(feats[None, :].astype(np.float32), length, axis=0)
+    out = np.empty_like(history)
+    out[:-1] = history[1:]
+    out[-1] = feats
+    return out
+
+
+def interacting(feats: np.ndarray, range_m: float) -> bool:
+    """Whether the SV's left blinker is on and the SV is within ``range_m`` of the HV."""
+    return bool(feats[_I_BLINK] > 0.5 and abs(float(feats[_I_SV_DX])) <= range_m)
+
+
+def step_with_prediction(
+    cfg: TrustConfig,
+    idm_gamma: float,
+    state: TrustState,
+    feats: np.ndarray,
+    history: np.ndarray,
+    a_star: np.ndarray,
+    step_s: float,
+    rng: np.random.Generator,
+) -> TrustState:
+    """Steps 2, 4 and 5 of an update, given the new window and its prediction a_star; returns the new state."""
+    residual = float(feats[_I_ACCEL]) - state.next_accel_pred_mps2
+    alpha, beta = ig_update(state.alpha, state.beta, residual, cfg.noise.forgetting)
+    new = replace(
+        state,
+        history=history,
+        alpha=alpha,
+        beta=beta,
+        next_accel_pred_mps2=float(a_star[0]),
+        residual_mps2=residual,
+    )
+    if not interacting(feats, cfg.interaction_range_m):
+        return new
+    k = cfg.horizon_steps
+    speed = float(feats[_I_SPEED])
+    gap = float(feats[_I_GAP])
+    lead_speed = speed + float(feats[_I_LEAD_REL])
+    x_ref, v_ref = reference_rollout(
+        style_idm(idm_gamma), speed, None if gap >= NO_LEADER_GAP_M else gap, lead_speed, k, step_s
+    )
+    x, v = sample_rollouts(a_star[:k], ig_mean(alpha, beta), speed, step_s, cfg.z_samples, rng)
+    p_f, p_b = label_probabilities(x, v, x_ref, v_ref, cfg.thresholds)
+    p_hat = p_f + p_b  # eq. (15)
+    p_sum = state.p_sum + p_hat
+    n = state.n_interaction + 1
+    p_j = (cfg.prior_weight * INITIAL_TRUST + p_sum) / (cfg.prior_weight + n)
+    return replace(new, p_sum=p_sum, n_interaction=n, p_j=p_j, p_forward=p_f, p_backward=p_b)
+
+
+class OnlineTrustEstimator:
+    """Trust p_j of the HV towards the AV from its longitudinal behaviour (``TrustModel``).
+
+    ``gamma`` is the HV's driving style as classified before the session
+    (``tgld.style``); it selects the nominal car-following reference.
+    """
+
+    name = "mc_lstm"
+
+    def __init__(self, predictor: ActionPredictor, config: TrustConfig | None = None, gamma: float = 0.5):
+        self.predictor = predictor
+        self.config = config or TrustConfig()
+        if self.config.horizon_steps > predictor.horizon:
+            raise ParameterError(
+                f"horizon_steps: {self.config.horizon_steps} exceeds the predictor's horizon {predictor.horizon}"
+            )
+        if not 0.0 <= gamma <= 1.0:
+            raise ParameterError(f"gamma: must be in [0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+
+    def with_gamma(self, gamma: float) -> OnlineTrustEstimator:
+        """The same estimator for an HV of style ``gamma`` (the predictor is shared, not copied)."""
+        return OnlineTrustEstimator(self.predictor, self.config, gamma)
+
+    def init_state(self) -> TrustState:
+        """State at the start of a trial: the prior of W, no history, p_j = 0.5."""
+        prior = self.config.noise
+        return TrustState(alpha=prior.alpha, beta=prior.beta)
+
+    def initial_trust(self) -> float:
+        """0.5, the paper's initial value."""
+        return INITIAL_TRUST
+
+    def update(self, state: TrustState, world: World, rng: np.random.Generator) -> tuple[float, TrustState]:
+        """Observe ``world``; return the new (p_j, state)."""
+        feats = world_features(world)
+        return self.update_features(state, feats, rng)
+
+    def update_features(
+        self, state: TrustState, feats: np.ndarray, rng: np.random.Generator
+    ) -> tuple[float, TrustState]:
+        """``update`` from an already computed feature vector (replays of recorded data)."""
+        history = push_history(state.history, feats, self.predictor.history)
+        a_star = self.predictor.predict(history)
+        new = step_with_prediction(self.config, self.gamma, state, feats, history, a_star, self.predictor.step_s, rng)
+        return new.p_j, new

@@ -1,0 +1,173 @@
+"""Does the estimator measure trust? Spearman rho between end-of-interaction p_j and the synthetic drivers' latent tau.
+
+Seed ranges are disjoint (``tgld.trust.data``): the predictor trains on
+trials 0-599 and validates on 600-749; the intention thresholds are fitted
+on the calibration range and rho is reported on the evaluation range, so
+no figure is measured on trials that chose a parameter.
+
+Two paths share the estimator's pure core:
+
+- ``evaluate_online`` runs real trials with the estimator in the loop, as
+  ``tgld simulate`` would (the reported figure);
+- ``replay`` feeds a recorded track through the estimator offline with the
+  predictions computed in one batch; it is what makes the threshold grid
+  of ``calibrate`` cheap. The SV controller used here (gap acceptance)
+  ignores p_j, so a replay sees the same kind of trials as the loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from tgld.drivers import make_driver
+from tgld.scenario import Scenario
+from tgld.study import run_trial
+from tgld.trust.data import TrialTrack, stack_windows, synthetic_driver_draw
+from tgld.trust.estimator import (
+    INITIAL_TRUST,
+    OnlineTrustEstimator,
+    TrustConfig,
+    TrustState,
+    push_history,
+    step_with_prediction,
+)
+from tgld.trust.intention import IntentionThresholds
+
+CALIBRATION_TRIALS = range(10_000, 10_200)
+"""Synthetic trials on which the intention thresholds are chosen."""
+EVALUATION_TRIALS = range(20_000, 20_200)
+"""Synthetic trials on which rho is reported."""
+EVAL_GAMMAS = (0.3, 0.5, 0.7)
+"""Styles of the calibration and evaluation drivers (the paper's three)."""
+THRESHOLD_GRID_X_M = (1.0, 2.0, 4.0)
+"""Candidate delta_x = eps_x [m]."""
+THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0)
+"""Candidate delta_v = eps_v [m/s]."""
+
+
+@dataclass(frozen=True, slots=True)
+class TrustEvaluation:
+    """End-of-interaction trust estimates of a set of synthetic trials."""
+
+    tau: np.ndarray
+    """Latent trust of each trial [-]."""
+    gamma: np.ndarray
+    """Style of each trial [-]."""
+    p_j: np.ndarray
+    """p_j at merge completion (or at the end) [-]."""
+
+    @property
+    def spearman_rho(self) -> float:
+        """Spearman rank correlation of p_j with tau."""
+        return float(spearmanr(self.p_j, self.tau)[0])
+
+    def rho_by_gamma(self) -> dict[float, float]:
+        """Spearman rho within each style."""
+        out = {}
+        for g in np.unique(self.gamma):
+            m = self.gamma == g
+            out[float(g)] = float(spearmanr(self.p_j[m], self.tau[m])[0]) if m.sum() > 2 else float("nan")
+        return out
+
+
+def online_windows(features: np.ndarray, history: int) -> np.ndarray:
+    """The history windows the online estimator builds at each update of a track, shape (n, history, F)."""
+    hist = None
+    out = np.empty((len(features), history, features.shape[1]), np.float32)
+    for i, f in enumerate(features):
+        hist = push_history(hist, f, history)
+        out[i] = hist
+    return out
+
+
+def replay(
+    cfg: TrustConfig,
+    gamma: float,
+    features: np.ndarray,
+    a_star: np.ndarray,
+    windows: np.ndarray,
+    step_s: float,
+    rng: np.random.Generator,
+) -> TrustState:
+    """Run the estimator's core over a recorded track with precomputed predictions; the final state."""
+    state = TrustState(alpha=cfg.noise.alpha, beta=cfg.noise.beta)
+    for i in range(len(features)):
+        state = step_with_prediction(cfg, gamma, state, features[i], windows[i], a_star[i], step_s, rng)
+    return state
+
+
+def calibrate(
+    predictor,
+    tracks: list[TrialTrack],
+    base: TrustConfig | None = None,
+    seed: int = 0,
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> tuple[TrustConfig, list[tuple[float, float, float]]]:
+    """Choose the symmetric thresholds (delta = eps) maximising rho on ``tracks``; (best config, [(x, v, rho)])."""
+    base = base or TrustConfig()
+    pre = []
+    for tr in tracks:
+        w = online_windows(tr.features, predictor.history)
+        pre.append((tr, w, predictor.predict_batch(w)))
+    taus = np.array([tr.trust for tr in tracks])
+    grid = [(x, v) for x in THRESHOLD_GRID_X_M for v in THRESHOLD_GRID_V_MPS]
+    results = []
+    for x_m, v_mps in progress(grid) if progress else grid:
+        cfg = replace(base, thresholds=IntentionThresholds(x_m, v_mps, x_m, v_mps))
+        rng = np.random.default_rng(seed)
+        p = np.array([replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng).p_j for tr, w, a in pre])
+        results.append((x_m, v_mps, float(spearmanr(p, taus)[0])))
+    best = max(results, key=lambda r: r[2])
+    return replace(base, thresholds=IntentionThresholds(best[0], best[1], best[0], best[1])), results
+
+
+def evaluate_online(
+    scenario: Scenario,
+    estimator: OnlineTrustEstimator,
+    indices: range = EVALUATION_TRIALS,
+    *,
+    controller: str = "gap_acceptance",
+    gammas: tuple[float, ...] = EVAL_GAMMAS,
+    style_known: bool = True,
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> TrustEvaluation:
+    """Run synthetic trials with the estimator in the loop; ``style_known=False`` gives it gamma = 0.5 throughout."""
+    taus, gams, ps = [], [], []
+    seq_iter = progress(indices) if progress else indices
+    for i in seq_iter:
+        seq, gamma, tau = synthetic_driver_draw(i, gammas)
+        est = estimator.with_gamma(gamma if style_known else INITIAL_TRUST)
+        res = run_trial(scenario, controller, make_driver(gamma, tau), seq, trust_model=est, sample_every=10_000)
+        taus.append(tau)
+        gams.append(gamma)
+        ps.append(res.final_p_j)
+    return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps))
+
+
+@dataclass(frozen=True, slots=True)
+class PredictorErrors:
+    """RMSE of the predictor and of the constant-acceleration baseline on held-out windows [m/s^2]."""
+
+    one_step_rmse_mps2: float
+    one_step_baseline_rmse_mps2: float
+    horizon_rmse_mps2: float
+    horizon_baseline_rmse_mps2: float
+    n_windows: int
+
+
+def predictor_errors(predictor, tracks: list[TrialTrack]) -> PredictorErrors:
+    """One-step and whole-horizon RMSE against the constant-acceleration baseline."""
+    x, y = stack_windows(tracks, predictor.history, predictor.horizon)
+    pred = predictor.predict_batch(x).astype(np.float64)
+    base = np.repeat(x[:, -1, 1][:, None], predictor.horizon, axis=1).astype(np.float64)
+
+    def rmse(a, b):
+        return float(np.sqrt(np.mean((a - b) ** 2)))
+
+    return PredictorErrors(
+        rmse(pred[:, 0], y[:, 0]), rmse(base[:, 0], y[:, 0]), rmse(pred, y), rmse(base, y), int(len(x))
+    )
