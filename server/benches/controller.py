@@ -11,6 +11,7 @@ kept with the controller state of that moment. Each kept decision is then timed
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -38,32 +39,41 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 class _Recorder:
-    """Wraps a controller and keeps (context, state) of every on-ramp decision."""
+    """Wraps a controller; keeps (context, state) of every on-ramp decision and times it live."""
 
-    def __init__(self, inner, sink: list) -> None:
+    def __init__(self, inner, sink: list, live_ms: list) -> None:
         self._inner = inner
         self.name = inner.name
         self._sink = sink
+        self._live = live_ms
 
     def init_state(self):
         return self._inner.init_state()
 
     def decide(self, ctx: DecisionContext, state, rng):
         sv = ctx.world.vehicle(ctx.sv_vid)
-        if sv.lane == RAMP_LANE and sv.plan is None:
+        on_ramp = sv.lane == RAMP_LANE and sv.plan is None
+        t0 = time.perf_counter_ns()
+        out = self._inner.decide(ctx, state, rng)
+        if on_ramp:
+            self._live.append((time.perf_counter_ns() - t0) * 1e-6)
             self._sink.append((ctx, state))
-        return self._inner.decide(ctx, state, rng)
+        return out
 
 
-def sample_contexts(trust_aware: bool, episodes: int, seed: int) -> list:
-    """(context, state) pairs of on-ramp decisions from ``episodes`` real trials."""
+def sample_contexts(trust_aware: bool, episodes: int, seed: int, live_ms: list | None = None) -> list:
+    """(context, state) pairs of on-ramp decisions from ``episodes`` real trials.
+
+    ``live_ms`` collects the latency of each of those decisions as it happened in the episode.
+    """
     scenario = load_scenario()
     sink: list = []
+    live = [] if live_ms is None else live_ms
     rng = np.random.default_rng(seed)
     for i in range(episodes):
         gamma = (0.3, 0.5, 0.7)[i % 3]
         driver = make_driver(gamma, float(rng.uniform(0.05, 0.95)))
-        ctrl = _Recorder(make_tgld_controller(trust_aware), sink)
+        ctrl = _Recorder(make_tgld_controller(trust_aware), sink, live)
         _run_with(scenario, ctrl, driver, trial_seed(seed, i, 0))
     return sink
 
@@ -97,19 +107,36 @@ def time_decisions(trust_aware: bool, samples: list, repeats: int) -> np.ndarray
     return out
 
 
+def _line(label: str, lat) -> str:
+    lat = np.asarray(lat, dtype=float)
+    p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
+    return f"    {label:34s} n={lat.size:6d}  p50 {p50:.3f} ms  p99 {p99:.3f} ms  max {lat.max():.3f} ms"
+
+
 def run(args: argparse.Namespace) -> int:
-    """Sample, time and print."""
+    """Sample, time and print.
+
+    Two figures per controller. "live": each on-ramp decision timed as it happened inside the
+    episodes (the real heap, garbage collection included). "replay": the sampled decisions timed
+    again back to back; the sampled fixtures are moved to the permanent GC generation first
+    (``gc.freeze``), as a server does with its start-up state, so that the thousands of kept
+    snapshots, which no real decision holds, do not inflate full collections.
+    """
     print(f"tgld bench controller: {pin_one_core()}")
     worst = 0.0
     for trust_aware, name in ((True, "tgld"), (False, "baseline")):
-        samples = sample_contexts(trust_aware, args.episodes, args.seed)
-        lat = time_decisions(trust_aware, samples, args.repeats)
-        p50, p99, mx = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
-        worst = max(worst, p99)
-        print(
-            f"  {name:8s} {len(samples):5d} on-ramp decisions x {args.repeats}: "
-            f"p50 {p50:.3f} ms  p99 {p99:.3f} ms  max {mx:.3f} ms"
-        )
+        live: list[float] = []
+        samples = sample_contexts(trust_aware, args.episodes, args.seed, live)
+        gc.collect()
+        gc.freeze()
+        try:
+            lat = time_decisions(trust_aware, samples, args.repeats)
+        finally:
+            gc.unfreeze()
+        print(f"  {name}: {len(samples)} on-ramp decisions from {args.episodes} episodes")
+        print(_line("live (in episode, GC on)", live))
+        print(_line(f"replay x{args.repeats} (fixtures frozen, GC on)", lat))
+        worst = max(worst, float(np.percentile(live, 99)), float(np.percentile(lat, 99)))
     verdict = "within" if worst <= TARGET_P99_MS else "OVER"
-    print(f"  target p99 <= {TARGET_P99_MS:.1f} ms: {verdict}")
+    print(f"  target p99 <= {TARGET_P99_MS:.1f} ms: {verdict} (worst p99 {worst:.3f} ms)")
     return 0

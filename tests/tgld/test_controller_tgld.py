@@ -78,7 +78,8 @@ def test_baseline_puts_no_trust_in_the_coalition(scenario, rng):
     ctrl = make_tgld_controller(False)
     rec = ctrl.decide(ctx_for(world, scenario, 0.9), ctrl.init_state(), rng)[0].record
     assert extra(rec)["p_j_coalition"] == 0.0 and extra(rec)["k_trust"] == 0.0
-    assert all(dict(c.values)["u_trust2"] == 0.0 for c in rec.candidates)
+    feasible = [dict(c.values) for c in rec.candidates if dict(c.values)["feasible"]]
+    assert feasible and all(v["u_trust2"] == 0.0 for v in feasible)
 
 
 def _moved(world: World, vid: str, **kw) -> World:
@@ -184,7 +185,7 @@ def test_stackelberg_subgame_weighs_the_hv_by_trust(scenario, rng):
 
     def hv_values(controller, trust):
         rec = controller.decide(ctx_for(w, scenario, trust), TgldState(blinker_on_t_s=-5.0), rng)[0].record
-        return {c.action: dict(c.values) for c in rec.candidates if c.gap == "AV2|HV1"}
+        return {c.action: dict(c.values) for c in rec.candidates if c.gap == "AV2|HV1" and dict(c.values)["feasible"]}
 
     tg_lo, tg_hi = hv_values(make_tgld_controller(True), 0.1), hv_values(make_tgld_controller(True), 0.9)
     bl_lo, bl_hi = hv_values(make_tgld_controller(False), 0.1), hv_values(make_tgld_controller(False), 0.9)

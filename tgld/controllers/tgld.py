@@ -78,6 +78,8 @@ _CANDIDATE_QUANTITIES = (
 """Quantities of each candidate row: coalition value eq. (1), feasibility, the SV's expected payoff
 eq. (8) and its parts, the trust terms eqs. (6)-(7), the follower's payoff and predicted response."""
 
+_INFEASIBLE = (("value", float("-inf")), ("feasible", 0.0))
+
 _EPS_SPEED_MPS = 0.1  # speeds are floored here in THW so a stopped vehicle's THW stays finite and signed
 
 
@@ -510,8 +512,10 @@ class TgldController:
         ).tolist()
         names = _CANDIDATE_QUANTITIES
         labels = self._labels
+        # An infeasible candidate keeps only its value (-inf) and feasibility: its payoff parts
+        # were never in the running, and leaving them out halves the size of decisions.csv.
         return [
-            Candidate(labels[a], gaps[g][0], tuple(zip(names, row, strict=True)))
+            Candidate(labels[a], gaps[g][0], tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)
             for g, rows in enumerate(table)
             for a, row in enumerate(rows)
         ]
