@@ -36,7 +36,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         default=300,
         help="held-out trials for the style confusion matrix (default 300, 0 skips)",
     )
-    parser.add_argument("--no-ablation", action="store_true", help="skip rho without the style (gamma = 0.5)")
+    parser.add_argument(
+        "--no-ablation", action="store_true", help="skip rho with the classified style and without style"
+    )
     parser.add_argument(
         "--calibrate", action="store_true", help="also re-run the threshold grid on the calibration range"
     )
@@ -157,7 +159,11 @@ def run(args: argparse.Namespace) -> int:
         )
         print(f"  p_j range {ev.p_j.min():.3f}-{ev.p_j.max():.3f}, mean {ev.p_j.mean():.3f}")
         if not args.no_ablation:
-            ab = evaluate_online(sc, est, idx, style_known=False, progress=lambda it: tqdm(it, desc="ablation trials"))
+            cl = evaluate_online(
+                sc, est, idx, style="classified", progress=lambda it: tqdm(it, desc="classified-style trials")
+            )
+            print(f"  style classified from a practice trial: rho = {cl.spearman_rho:+.3f}")
+            ab = evaluate_online(sc, est, idx, style="none", progress=lambda it: tqdm(it, desc="ablation trials"))
             print(f"  ablation, style unknown (reference gamma = 0.5): rho = {ab.spearman_rho:+.3f}")
 
     if args.rmse_trials > 0:

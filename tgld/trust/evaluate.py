@@ -132,20 +132,52 @@ def evaluate_online(
     *,
     controller: str = "gap_acceptance",
     gammas: tuple[float, ...] = EVAL_GAMMAS,
-    style_known: bool = True,
+    style: str = "true",
     progress: Callable[[Iterable], Iterable] | None = None,
 ) -> TrustEvaluation:
-    """Run synthetic trials with the estimator in the loop; ``style_known=False`` gives it gamma = 0.5 throughout."""
+    """Run synthetic trials with the estimator in the loop.
+
+    ``style`` is what the estimator is told about gamma: ``"true"`` (the
+    driver's), ``"classified"`` (the shipped style classifier's reading of a
+    separate practice trial of the same driver, as in the live protocol) or
+    ``"none"`` (0.5 for everyone: the ablation without style).
+    """
+    if style not in ("true", "classified", "none"):
+        raise ValueError(f"style: unknown {style!r}")
+    clf = None
+    if style == "classified":
+        from tgld.style import load_style_classifier
+
+        clf = load_style_classifier()
     taus, gams, ps = [], [], []
     seq_iter = progress(indices) if progress else indices
     for i in seq_iter:
         seq, gamma, tau = synthetic_driver_draw(i, gammas)
-        est = estimator.with_gamma(gamma if style_known else INITIAL_TRUST)
+        if style == "true":
+            g_est = gamma
+        elif style == "none":
+            g_est = INITIAL_TRUST
+        else:
+            g_est = practice_trial_gamma(scenario, clf, gamma, tau, i, controller)
+        est = estimator.with_gamma(g_est)
         res = run_trial(scenario, controller, make_driver(gamma, tau), seq, trust_model=est, sample_every=10_000)
         taus.append(tau)
         gams.append(gamma)
         ps.append(res.final_p_j)
     return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps))
+
+
+def practice_trial_gamma(scenario: Scenario, clf, gamma: float, tau: float, index: int, controller: str) -> float:
+    """gamma the style classifier reads from a practice trial of driver (gamma, tau) with its own seed."""
+    from tgld.style import track_style_features
+    from tgld.trust.data import DATA_TAG
+    from tgld.trust.features import rows_to_tracks
+
+    seq = np.random.SeedSequence([DATA_TAG, index, 1])  # a different start and different noise
+    stride = scenario.rates.ticks_per_trust_update
+    res = run_trial(scenario, controller, make_driver(gamma, tau), seq, sample_every=stride)
+    _, feats = rows_to_tracks(res.samples, 1.0 / scenario.rates.trust_hz)[""]
+    return float(clf.predict_gamma(track_style_features(feats))[0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,3 +203,26 @@ def predictor_errors(predictor, tracks: list[TrialTrack]) -> PredictorErrors:
     return PredictorErrors(
         rmse(pred[:, 0], y[:, 0]), rmse(base[:, 0], y[:, 0]), rmse(pred, y), rmse(base, y), int(len(x))
     )
+
+
+def trust_validity_report(
+    scenario: Scenario,
+    estimator: OnlineTrustEstimator,
+    n_trials: int = 200,
+    *,
+    style: str = "true",
+    progress: Callable[[Iterable], Iterable] | None = None,
+) -> dict[str, float | int | str]:
+    """The figures ``tgld analyze`` can print: rho(p_j at merge, tau) on the evaluation range, overall and by style."""
+    idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + n_trials)
+    ev = evaluate_online(scenario, estimator, idx, style=style, progress=progress)
+    out: dict[str, float | int | str] = {
+        "trials": f"{idx.start}-{idx.stop - 1}",
+        "n_trials": n_trials,
+        "style_source": style,
+        "spearman_rho": ev.spearman_rho,
+        "p_j_mean": float(ev.p_j.mean()),
+    }
+    for g, r in ev.rho_by_gamma().items():
+        out[f"spearman_rho_gamma_{g}"] = r
+    return out

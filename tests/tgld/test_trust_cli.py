@@ -1,0 +1,70 @@
+"""``tgld train-predictor`` and ``tgld bench trust`` end to end, on tiny settings."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from server.cli import main
+from tgld.trust import predictor as pr
+
+
+def test_train_predictor_writes_loadable_weights_with_metadata(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "m" / "trust_lstm.pt"
+    rc = main(["train-predictor", "--train-trials", "4", "--val-trials", "2", "--epochs", "1", "--out", str(out)])
+    assert rc == 0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["source"]["train"] == {"start": 0, "stop": 4, "controller": "gap_acceptance", "data_tag": 40404}
+    assert meta["source"]["val"]["start"] == 4
+    assert np.isfinite(meta["val_rmse_mps2"])
+    p = pr.load(out)
+    assert p.predict(np.zeros((p.history, len(meta["features"])), np.float32)).shape == (p.horizon,)
+    assert "validation RMSE" in capsys.readouterr().out
+
+
+def test_train_predictor_from_samples_csv(tmp_path: Path) -> None:
+    import csv
+
+    from tgld.drivers import make_driver
+    from tgld.episode import SAMPLE_COLUMNS
+    from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+    from tgld.study import run_trial
+
+    sc = load_scenario(DEFAULT_SCENARIO_PATH)
+    path = tmp_path / "samples.csv"
+    with path.open("w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=("trial_id", *SAMPLE_COLUMNS))
+        wr.writeheader()
+        for k in range(3):
+            res = run_trial(sc, "gap_acceptance", make_driver(0.5, 0.3 * k), np.random.SeedSequence([k]))
+            wr.writerows({"trial_id": f"T{k}", **r} for r in res.samples)
+    out = tmp_path / "csv_lstm.pt"
+    assert main(["train-predictor", "--samples-csv", str(path), "--epochs", "1", "--out", str(out)]) == 0
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["source"] == {"kind": "samples_csv", "path": str(path), "n_trials": 3}
+
+
+def test_bench_trust_prints_latency_percentiles(capsys) -> None:
+    rc = main(["bench", "trust", "--updates", "50", "--rho-trials", "0", "--rmse-trials", "0", "--style-trials", "0"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "p50" in out and "p99" in out and "Z = 100" in out
+
+
+def test_train_predictor_refuses_nonsense(capsys) -> None:
+    assert main(["train-predictor", "--epochs", "0"]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_estimator_measures_trust() -> None:
+    """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known."""
+    from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+    from tgld.trust import load_default_estimator
+    from tgld.trust.evaluate import trust_validity_report
+
+    rep = trust_validity_report(load_scenario(DEFAULT_SCENARIO_PATH), load_default_estimator())
+    assert rep["spearman_rho"] >= 0.6

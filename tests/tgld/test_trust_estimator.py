@@ -1,0 +1,108 @@
+"""The online trust estimator as a TrustModel: starts at 0.5, stays in [0, 1], is reproducible."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tgld.drivers import DriverState, driver_step, make_driver
+from tgld.episode import EpisodeConfig, advance, start_episode
+from tgld.errors import ParameterError
+from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+from tgld.study import run_trial
+from tgld.trust import OnlineTrustEstimator, TrustConfig, load_default_estimator, make_trust_model
+from tgld.trust.evaluate import online_windows, replay
+from tgld.trust.features import FEATURE_NAMES, world_features
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(DEFAULT_SCENARIO_PATH)
+
+
+@pytest.fixture(scope="module")
+def estimator() -> OnlineTrustEstimator:
+    return load_default_estimator(0.5)
+
+
+def _trace(scenario, est, gamma: float, tau: float, seed: int) -> tuple[list[float], bool]:
+    cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=gamma, trust_model=est)
+    rng = np.random.default_rng(seed)
+    ep = start_episode(cfg, rng)
+    drv, ds = make_driver(gamma, tau), DriverState()
+    trace = [ep.p_j]
+    saw_blinker_change = False
+    while not ep.ended:
+        cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)
+        ep, _ = advance(ep, cfg, cmd, rng)
+        trace.append(ep.p_j)
+        saw_blinker_change |= ep.blinker_on_t_s is not None
+    return trace, saw_blinker_change
+
+
+def test_starts_at_one_half(estimator) -> None:
+    assert estimator.initial_trust() == 0.5
+    assert estimator.init_state().p_j == 0.5
+
+
+@settings(max_examples=6, deadline=None)
+@given(gamma=st.sampled_from([0.3, 0.5, 0.7]), tau=st.floats(0.0, 1.0), seed=st.integers(0, 10_000))
+def test_p_j_stays_in_unit_interval_over_a_trial(scenario, estimator, gamma, tau, seed) -> None:
+    trace, blinked = _trace(scenario, estimator.with_gamma(gamma), gamma, tau, seed)
+    assert trace[0] == 0.5
+    assert all(0.0 <= p <= 1.0 for p in trace)
+    assert blinked
+    assert len(set(trace)) > 1  # it did update during the interaction
+
+
+def test_a_seed_gives_the_same_estimate(scenario, estimator) -> None:
+    def final(seed: int) -> float:
+        seq = np.random.SeedSequence([7, seed])
+        return run_trial(
+            scenario, "gap_acceptance", make_driver(0.7, 0.4), seq, trust_model=estimator.with_gamma(0.7)
+        ).final_p_j
+
+    assert final(1) == final(1)
+    assert final(1) != final(2)
+
+
+def test_holds_before_the_blinker_and_learns_w(scenario, estimator) -> None:
+    from tgld.scenario import initial_world
+
+    w = initial_world(scenario)
+    f = world_features(w)
+    assert f.shape == (len(FEATURE_NAMES),) and f[FEATURE_NAMES.index("sv_blinker_left")] == 0.0
+    rng = np.random.default_rng(0)
+    p, s = estimator.update(estimator.init_state(), w, rng)
+    p, s2 = estimator.update(s, w, rng)
+    assert p == 0.5 and s2.n_interaction == 0
+    assert np.isfinite(s2.residual_mps2) and s2.alpha != s.alpha  # W is updated from the second observation on
+
+
+def test_replay_matches_the_online_path(scenario, estimator) -> None:
+    """The offline replay used for calibration is the online estimator, update for update."""
+    from tgld.trust.data import synthetic_tracks
+
+    tr = next(iter(synthetic_tracks(scenario, range(5, 6))))
+    est = estimator.with_gamma(tr.gamma)
+    s = est.init_state()
+    rng = np.random.default_rng(4)
+    for f in tr.features:
+        _, s = est.update_features(s, f, rng)
+    w = online_windows(tr.features, est.predictor.history)
+    a = est.predictor.predict_batch(w)
+    r = replay(est.config, tr.gamma, tr.features, a, w, est.predictor.step_s, np.random.default_rng(4))
+    assert r.n_interaction == s.n_interaction > 0
+    assert r.p_j == pytest.approx(s.p_j, abs=0.02)  # batched vs single LSTM calls differ in float rounding only
+
+
+def test_bad_arguments_are_refused(estimator) -> None:
+    with pytest.raises(ParameterError):
+        estimator.with_gamma(1.5)
+    with pytest.raises(ParameterError):
+        OnlineTrustEstimator(estimator.predictor, TrustConfig(horizon_steps=estimator.predictor.horizon + 1))
+    with pytest.raises(ParameterError):
+        make_trust_model("oracle")
+    assert make_trust_model("constant").initial_trust() == 0.5
