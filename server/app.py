@@ -9,6 +9,7 @@ is closed.
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
@@ -25,7 +26,7 @@ from server.deps import AppState
 from server.errors import SessionStateError, UnknownSessionError
 from server.manager import RuntimeManager, make_view_factory, recover_interrupted
 from server.persistence import BatchWriter
-from server.runtime import RuntimeParams, TrustFactory, ViewFactory, scenario_with_rates, warm_up
+from server.runtime import RuntimeParams, TrustFactory, ViewFactory, install_gc_monitor, scenario_with_rates, warm_up
 from server.settings import Settings
 from tgld.errors import ModelWeightsError, TgldError
 from tgld.scenario import Scenario, load_scenario
@@ -108,6 +109,11 @@ def create_app(
             clock_factory=clock_factory, view_factory=views, trust_factory=trust_factory,
             autostart=autostart_runtimes,
         )
+        remove_gc_monitor = install_gc_monitor()
+        # Everything imported and built so far lives as long as the process: move it out of the
+        # collector's reach, or a full collection scans it all (170 ms measured) and stalls every loop.
+        gc.collect()
+        gc.freeze()
         app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
         try:
@@ -116,6 +122,7 @@ def create_app(
             manager.stop_all()
             writer.stop()
             engine.dispose()
+            remove_gc_monitor()
             logger.info("TGLD Lab stopped; %d rows written", writer.stats.rows_written)
 
     app = FastAPI(

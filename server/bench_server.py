@@ -75,6 +75,8 @@ class BenchRow:
     tick_period_ms: float
     inputs_stored: int
     inputs_sent: int
+    load_avg_1min: float
+    """The machine's 1-minute load average when the run ended (other work skews the figures)."""
 
 
 def _free_port() -> int:
@@ -172,7 +174,9 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
 
 
-def bench_one(n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path) -> BenchRow:
+def bench_one(
+    n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None
+) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
     from sqlalchemy import create_engine, select
@@ -190,7 +194,7 @@ def bench_one(n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path)
         "TGLD_ADMIN_PASSWORD": password,
         "TGLD_ENABLE_VIEW": "false",
         "TGLD_SIM_HZ": str(rate_hz),
-        "TGLD_CONDITIONS": json.dumps(list(_pick_conditions())),
+        "TGLD_CONDITIONS": json.dumps(list(conditions or _pick_conditions())),
         "TGLD_TRIALS_PER_CONDITION": "50",
     }
     # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
@@ -253,11 +257,15 @@ def bench_one(n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path)
         key_changes=len(k2s), key_to_state_p50_ms=_pct(k2s, 50), key_to_state_p99_ms=_pct(k2s, 99),
         key_to_state_max_ms=max(k2s) if k2s else float("nan"),
         tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
+        load_avg_1min=os.getloadavg()[0],
     )
 
 
 def run_bench(
-    n_sessions_list: tuple[int, ...] = (1, 2, 4, 8), seconds: float = 10.0, rate_hz: float = 60.0
+    n_sessions_list: tuple[int, ...] = (1, 2, 4, 8),
+    seconds: float = 10.0,
+    rate_hz: float = 60.0,
+    conditions: tuple[str, ...] | None = None,
 ) -> list[BenchRow]:
     """Bench every N in turn and print a table; returns the rows."""
     if not 0.0 < seconds <= MAX_SECONDS:
@@ -267,10 +275,10 @@ def run_bench(
     rows = []
     with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
         for n in n_sessions_list:
-            row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp))
+            row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions)
             rows.append(row)
             _print_row(row, header=len(rows) == 1)
-    print(f"conditions: {', '.join(_pick_conditions())}; key-to-state target p99 <= "
+    print(f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
           f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
     return rows
 
@@ -278,11 +286,11 @@ def run_bench(
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
         print(f"{'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
-              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7}   (ms; ticks/s per session)")
+              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'load':>5}   (ms; ticks/s per session)")
     print(f"{r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
           f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
           f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
-          f"{r.key_to_state_max_ms:>7.2f}", flush=True)
+          f"{r.key_to_state_max_ms:>7.2f} {r.load_avg_1min:>5.2f}", flush=True)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -290,13 +298,15 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sessions", default="1,2,4,8", help="comma-separated session counts (default 1,2,4,8)")
     parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
     parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
+    parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the bench from parsed arguments."""
     counts = tuple(int(x) for x in args.sessions.split(",") if x.strip())
-    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz)
+    conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
+    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions)
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
     return 0

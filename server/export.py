@@ -115,19 +115,18 @@ def _samples_q() -> Select:
 
 
 def _decisions_q() -> Select:
-    return _trial_join(Decision.id, Decision.rows).join(Decision, Decision.trial_id == Trial.id).order_by(Decision.id)
-
-
-_DECISION_FIELDS = (
-    "tick", "t_s", "controller", "p_j", "gamma", "chosen_action", "chosen_gap", "accel_mps2", "lane_change",
-    "blinker", "override", "candidate_action", "candidate_gap", "quantity", "value",
-)
+    return _trial_join(
+        Decision.id, Decision.tick, Decision.t_s, Decision.controller, Decision.p_j, Decision.gamma,
+        Decision.chosen_action, Decision.chosen_gap, Decision.accel_mps2, Decision.lane_change, Decision.blinker,
+        Decision.override, Decision.rows,
+    ).join(Decision, Decision.trial_id == Trial.id).order_by(Decision.id)
 
 
 def _decisions_rows(r: Any) -> Iterable[tuple]:
-    *key, decision_id, rows = r
-    for row in rows:
-        yield (*key, decision_id, *(row.get(f) for f in _DECISION_FIELDS))
+    *head, lane_change, blinker, override, rows = r
+    head = (*head, int(lane_change), blinker, override)
+    for candidate_action, candidate_gap, quantity, value in rows:
+        yield (*head, candidate_action, candidate_gap, quantity, value)
 
 
 def _events_q() -> Select:

@@ -142,7 +142,8 @@ class Decision(Base):
     lane_change: Mapped[bool] = mapped_column(Boolean)
     blinker: Mapped[int] = mapped_column(Integer)
     override: Mapped[str] = mapped_column(String(128))
-    rows: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    rows: Mapped[list[list[Any]]] = mapped_column(JSON)
+    """Long-format rows of the record as [candidate_action, candidate_gap, quantity, value]."""
 
 
 class InputMessage(Base):

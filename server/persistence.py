@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,6 +35,25 @@ PARENT_TABLES = ("trials",)
 
 MAX_PENDING_ROWS = 2_000_000
 """Refuse to grow past this many unflushed rows (about 15 min of 8 sessions with the DB down)."""
+
+
+class Deferred:
+    """A column value computed by the writer thread at flush time, off the tick's critical path.
+
+    ``fn`` must be pure and must only read immutable data (e.g. turn a frozen
+    decision record into its long-format rows).
+    """
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[], Any]) -> None:
+        self.fn = fn
+
+
+def _resolve(rows: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    if not rows or not any(isinstance(v, Deferred) for v in rows[0].values()):
+        return rows
+    return [{k: (v.fn() if isinstance(v, Deferred) else v) for k, v in r.items()} for r in rows]
 
 
 @dataclass(slots=True)
@@ -81,7 +100,8 @@ class BatchWriter:
         self.insert_many(table, (row,))
 
     def insert_many(self, table: str, rows: list[Mapping[str, Any]] | tuple[Mapping[str, Any], ...]) -> None:
-        """Queue rows for ``table`` (all with the same keys)."""
+        """Queue rows for ``table`` (all with the same keys; a ``Deferred`` value in the first row's
+        columns marks the table's rows for resolution at flush time)."""
         if not rows:
             return
         now = self._clock.now()
@@ -159,7 +179,7 @@ class BatchWriter:
         ]
         with self._engine.begin() as conn:
             for name in order:
-                conn.execute(insert(tables[name]), batch.inserts[name])
+                conn.execute(insert(tables[name]), _resolve(batch.inserts[name]))
             for name, pk, values in batch.updates:
                 tbl = tables[name]
                 (pk_col,) = tbl.primary_key.columns

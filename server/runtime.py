@@ -52,12 +52,13 @@ import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any, Protocol
 
 import numpy as np
 
 from server.clock import Clock
-from server.persistence import BatchWriter
+from server.persistence import BatchWriter, Deferred
 from tgld.episode import EpisodeConfig, EpisodeState, advance, sample_rows, start_episode, start_events
 from tgld.hv_input import PedalParams, PedalState, hv_command, lane_request, update_pedals
 from tgld.scenario import Rates, Scenario
@@ -277,6 +278,8 @@ class SessionRuntime:
         self._deadman_released = True
         self.ticks = 0
         """Ticks run by this runtime (all trials)."""
+        self._published: dict[str, Any] = {}
+        self._publish()
 
     # -- calls from the web side (any thread) ----------------------------------------
 
@@ -298,6 +301,7 @@ class SessionRuntime:
             except BaseException:
                 self.connections -= 1  # the caller refuses this connection
                 raise
+            self._publish()
         self._wake.set()
 
     def disconnect(self) -> None:
@@ -306,6 +310,7 @@ class SessionRuntime:
             self.connections = max(0, self.connections - 1)
             if self.connections == 0 and self.phase in STEPPING_PHASES:
                 self._pause()
+            self._publish()
 
     def request_next(self) -> bool:
         """The participant continues from the end-of-trial screen; False when not at that screen."""
@@ -323,24 +328,30 @@ class SessionRuntime:
         return True
 
     def snapshot(self) -> dict[str, Any]:
-        """What the participant page needs to know, as JSON-ready values."""
-        with self._lock:
-            tr = self.trial
-            hv = _hv(tr.world) if tr is not None else None
-            return {
-                "phase": self.phase,
-                "step_index": self.step_index,
-                "n_trials": len(self.condition_order),
-                "trial_index": tr.index if tr is not None else None,
-                "trial_id": tr.trial_id if tr is not None else None,
-                "condition": self.condition_order[self.step_index] if self.step_index < len(self.condition_order)
-                else None,
-                "t_s": tr.world.t_s if tr is not None else None,
-                "speed_mps": hv.speed_mps if hv is not None else None,
-                "viser_port": self.view.port if self.view is not None else None,
-                "connections": self.connections,
-                "version": self.version,
-            }
+        """What the participant page needs to know, as JSON-ready values.
+
+        Lock-free: the loop publishes a fresh dict after every tick and phase
+        change, so the event loop never waits for a tick in progress.
+        """
+        return dict(self._published)
+
+    def _publish(self) -> None:
+        tr = self.trial
+        hv = _hv(tr.world) if tr is not None else None
+        n = len(self.condition_order)
+        self._published = {
+            "phase": self.phase,
+            "step_index": self.step_index,
+            "n_trials": n,
+            "trial_index": tr.index if tr is not None else None,
+            "trial_id": tr.trial_id if tr is not None else None,
+            "condition": self.condition_order[self.step_index] if self.step_index < n else None,
+            "t_s": tr.world.t_s if tr is not None else None,
+            "speed_mps": hv.speed_mps if hv is not None else None,
+            "viser_port": self.view.port if self.view is not None else None,
+            "connections": self.connections,
+            "version": self.version,
+        }
 
     # -- the loop ----------------------------------------------------------------
 
@@ -405,6 +416,7 @@ class SessionRuntime:
     def _set_phase(self, phase: str) -> None:
         self.phase = phase
         self.version += 1
+        self._publish()
         self.writer.update("sessions", self.session_id, {"phase": phase, "current_step": self.step_index})
         self._render(force=True)
 
@@ -560,6 +572,7 @@ class SessionRuntime:
                 return
         if tr.world.tick % self.params.render_every_ticks == 0:
             self._render()
+        self._publish()
 
     def _decision(self, d: Any) -> None:
         tr = self.trial
@@ -568,7 +581,10 @@ class SessionRuntime:
             "trial_id": tr.trial_id, "tick": d.tick, "t_s": d.t_s, "p_j": d.p_j, "gamma": d.gamma,
             "controller": d.controller, "chosen_action": d.chosen_action, "chosen_gap": d.chosen_gap,
             "accel_mps2": d.accel_mps2, "lane_change": bool(d.lane_change), "blinker": d.blinker,
-            "override": d.override, "rows": [_json_safe(r) for r in d.to_rows()],
+            "override": d.override,
+            # The long-format rows are built by the writer thread: up to 400 rows a decision
+            # would cost the tick several milliseconds.
+            "rows": Deferred(partial(compact_decision_rows, d)),
         })
 
     def _render(self, force: bool = False) -> None:
@@ -612,6 +628,45 @@ def _utc(unix_ms: float):  # noqa: ANN202 - datetime
     return dt.datetime.fromtimestamp(unix_ms / 1e3, dt.UTC)
 
 
-def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
-    """NaN and infinities become None: PostgreSQL's JSON refuses them."""
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+DECISION_ROW_FIELDS = ("candidate_action", "candidate_gap", "quantity", "value")
+"""What ``decisions.rows`` keeps of each long-format row; the rest repeats the decision's own columns."""
+
+
+def compact_decision_rows(record: Any) -> list[list[Any]]:
+    """The record's ``to_rows()`` as [candidate_action, candidate_gap, quantity, value] lists.
+
+    Non-finite values become None (PostgreSQL's JSON refuses NaN).
+    """
+    out = []
+    for r in record.to_rows():
+        v = r["value"]
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None
+        out.append([r["candidate_action"], r["candidate_gap"], r["quantity"], v])
+    return out
+
+
+GC_PAUSE_WARN_MS = 20.0
+"""Garbage-collector pauses at least this long are logged [ms]."""
+
+
+def install_gc_monitor() -> Callable[[], None]:
+    """Log every cyclic-GC pause of at least ``GC_PAUSE_WARN_MS``; returns the uninstaller.
+
+    A collection stops every thread, so a long one shows up as lateness in
+    every session at once; the log tells it apart from a slow tick.
+    """
+    import gc
+
+    started: list[float] = [0.0]
+
+    def callback(phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            started[0] = time.perf_counter()
+            return
+        ms = (time.perf_counter() - started[0]) * 1e3
+        if ms >= GC_PAUSE_WARN_MS:
+            logger.warning("gc generation %d pause %.1f ms (%d collected)", info["generation"], ms, info["collected"])
+
+    gc.callbacks.append(callback)
+    return lambda: gc.callbacks.remove(callback)

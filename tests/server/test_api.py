@@ -226,3 +226,24 @@ def test_admin_password_is_generated_once_when_unset(db_url: str) -> None:
         assert crud.check_admin(db=db, username="admin", password=pw)
         assert not crud.check_admin(db=db, username="admin", password=pw + "x")
     eng.dispose()
+
+
+def test_continue_over_the_websocket_starts_the_next_trial(settings, monkeypatch) -> None:
+    import dataclasses
+
+    from server import app as app_module
+
+    real = app_module.load_settings_scenario
+    monkeypatch.setattr(app_module, "load_settings_scenario", lambda s: dataclasses.replace(real(s), timeout_s=1.0))
+    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app) as c:
+        s = _new_session(c)
+        with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
+            ws.receive_json()
+            rt = app.state.tgld.manager.get(s["token"])
+            rt.run(until_s=30.0)
+            assert rt.phase == "trial_end"
+            ws.send_text(json.dumps({"type": "next"}))
+            _until_pong(ws)
+            assert rt.phase == "driving" and rt.trial.index == 1
+            assert c.get(f"/api/p/{s['token']}/state").json()["trial_index"] == 1

@@ -52,3 +52,21 @@ def test_default_database_is_in_repo_data_folder() -> None:
     s = Settings(_env_file=None)
     assert s.database_url == f"sqlite:///{REPO_ROOT / 'data' / 'tgld.db'}"
     assert (REPO_ROOT / "server" / "settings.py").is_file()
+
+
+def test_migration_renders_for_postgresql() -> None:
+    import io
+
+    from alembic import command
+
+    from server.db import alembic_config
+
+    cfg = alembic_config("postgresql://tgld:pw@localhost/tgld")
+    buf = io.StringIO()
+    cfg.output_buffer = buf
+    command.upgrade(cfg, "head", sql=True)
+    ddl = buf.getvalue()
+    for name in Base.metadata.tables:
+        assert f"CREATE TABLE {name} (" in ddl
+    samples = ddl[ddl.index("CREATE TABLE samples ("):]
+    assert samples.splitlines()[1].strip().startswith("id BIGSERIAL"), "64-bit sample keys on PostgreSQL"

@@ -160,3 +160,34 @@ def test_trial_flow_timeout_pull_over_end_screen_next_done(engine) -> None:
         assert [(t.index, t.status, t.end_reason) for t in trials] == [(0, "timeout", "timeout"), (1, "timeout", "timeout")]
         kinds = [e.kind for e in db.scalars(select(EventRow).where(EventRow.trial_id == trials[0].id).order_by(EventRow.id))]
         assert kinds[0] == "start" and kinds[-3:] == ["end", "pull_over", "stopped"]
+
+
+def test_decision_records_are_stored_whole_and_export_in_long_format(engine) -> None:
+    import csv
+    import io
+
+    from server import export
+    from server.models import Decision
+
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock)
+    records = []
+    real_decision = rt._decision
+    rt._decision = lambda d: (records.append(d), real_decision(d))
+    rt.connect()
+    rt.run(until_s=1.0)
+    writer.flush()
+    assert len(records) == 10, "10 Hz decisions over 1 s"
+    with Session(engine) as db:
+        stored = db.scalars(select(Decision).order_by(Decision.id)).all()
+        assert [d.tick for d in stored] == [r.tick for r in records]
+        assert [len(d.rows) for d in stored] == [len(r.to_rows()) for r in records]
+    text = "".join(export.iter_csv(engine, "decisions"))
+    rows = list(csv.DictReader(io.StringIO(text)))
+    expected = [row for r in records for row in r.to_rows()]
+    assert len(rows) == len(expected)
+    for got, want in zip(rows, expected, strict=True):
+        assert got["quantity"] == want["quantity"] and got["candidate_action"] == want["candidate_action"]
+        assert got["chosen_action"] == want["chosen_action"] and int(got["tick"]) == want["tick"]
+        if want["value"] == want["value"]:  # NaN is exported empty
+            assert float(got["value"]) == pytest.approx(want["value"])

@@ -1,0 +1,77 @@
+# TGLD Lab: the app on its embedded SQLite database by default;
+# `docker compose --profile postgres up` adds PostgreSQL and points the app at it.
+#
+# The app listens on 0.0.0.0 inside the container (so the port mapping
+# reaches it); the mapping binds only the host's loopback. Each participant
+# session also opens a viser view port (TGLD_VISER_PORT_BASE and up), which
+# the browser reaches directly, so that range is mapped too.
+name: tgld-lab
+
+services:
+  app:
+    image: tgld-lab:latest
+    build:
+      context: .
+      dockerfile_inline: |
+        FROM python:3.11-slim
+        WORKDIR /app
+        COPY pyproject.toml constraints.txt README.md ./
+        COPY tgld ./tgld
+        COPY server ./server
+        COPY web_ui ./web_ui
+        COPY questionnaires ./questionnaires
+        COPY data/scenarios ./data/scenarios
+        COPY data/models ./data/models
+        COPY alembic.ini ./
+        # torch is pinned in constraints.txt; the CPU index keeps pip off the multi-GB CUDA build.
+        RUN pip install --no-cache-dir -c constraints.txt \
+              --extra-index-url https://download.pytorch.org/whl/cpu . "psycopg[binary]>=3.2"
+        EXPOSE 8000
+        CMD ["tgld", "serve"]
+    environment:
+      TGLD_HOST: 0.0.0.0
+      TGLD_PORT: "8000"
+      # Embedded SQLite on the named volume; the postgres profile overrides this (see below).
+      TGLD_DATABASE_URL: ${TGLD_DATABASE_URL:-sqlite:////app/data/db/tgld.db}
+      TGLD_VISER_PORT_BASE: "8100"
+      # Set a real secret here or in .env; unset, one is generated and printed in the log on first start.
+      TGLD_ADMIN_PASSWORD: ${TGLD_ADMIN_PASSWORD:-}
+    ports:
+      - "127.0.0.1:8000:8000"
+      - "127.0.0.1:8100-8115:8100-8115"
+    volumes:
+      - tgld-data:/app/data/db
+    depends_on:
+      db:
+        condition: service_healthy
+        required: false        # only with the postgres profile (Compose >= 2.20)
+    stop_signal: SIGINT        # the lifespan flushes every buffered row on Ctrl-C / SIGINT
+    stop_grace_period: 30s
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 5
+    restart: unless-stopped
+
+  # Optional: `docker compose --profile postgres up`, with
+  # TGLD_DATABASE_URL=postgresql+psycopg://tgld:${POSTGRES_PASSWORD}@db:5432/tgld in .env.
+  db:
+    image: postgres:16
+    profiles: ["postgres"]
+    environment:
+      POSTGRES_USER: tgld
+      POSTGRES_DB: tgld
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env}
+    volumes:
+      - tgld-pg:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U tgld -d tgld"]
+      interval: 5s
+      timeout: 5s
+      retries: 10
+    restart: unless-stopped
+
+volumes:
+  tgld-data:
+  tgld-pg:
