@@ -60,6 +60,7 @@ import numpy as np
 from server.clock import Clock
 from server.persistence import BatchWriter, Deferred
 from tgld.episode import EpisodeConfig, EpisodeState, advance, sample_rows, start_episode, start_events
+from tgld.errors import TgldError
 from tgld.hv_input import PedalParams, PedalState, hv_command, lane_request, update_pedals
 from tgld.scenario import Rates, Scenario
 from tgld.sim import World, step
@@ -409,7 +410,10 @@ class SessionRuntime:
             timing = self.pacer.wait()
             with self._lock:
                 if self.phase in STEPPING_PHASES:
-                    self._tick(timing)
+                    try:
+                        self._tick(timing)
+                    except TgldError as err:
+                        self._fail_trial(err)
 
     # -- inside the lock ------------------------------------------------------------
 
@@ -466,6 +470,14 @@ class SessionRuntime:
         self._event("resume")
         self._resync = True
         self._set_phase(getattr(self, "_paused_from", "driving"))
+
+    def _fail_trial(self, err: Exception) -> None:
+        """A domain error inside a tick: record it, end the trial as interrupted, show the end screen."""
+        logger.exception("session %d: trial failed", self.session_id)
+        self._event("error", detail=f"{type(err).__name__}: {err}")
+        if self.trial is not None and self.trial.status in ("running", "paused"):
+            self._finish_trial("interrupted", f"error: {err}"[:64])
+        self._set_phase("trial_end")
 
     def _finish_trial(self, status: str, reason: str) -> None:
         tr = self.trial

@@ -59,6 +59,17 @@ def participant_page(token: str, db: SessionDep, state: StateDep) -> FileRespons
     return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-store"})
 
 
+@router.get("/admin", include_in_schema=False)
+def admin_page() -> FileResponse:
+    """The admin page (``web_ui/static/admin.html``) once it is built; the API is at ``/docs`` meanwhile."""
+    from web_ui.viser_client import STATIC_DIR
+
+    path = STATIC_DIR / "admin.html"
+    if not path.is_file():
+        raise HTTPException(status_code=404, detail="the admin page is not built yet; use the API at /docs")
+    return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-store"})
+
+
 @router.get("/api/p/{token}/state", response_model=ParticipantState)
 def participant_state(token: str, db: SessionDep, manager: ManagerDep, state: StateDep) -> dict:
     """Where the session is; the live state when it is active."""

@@ -247,3 +247,44 @@ def test_continue_over_the_websocket_starts_the_next_trial(settings, monkeypatch
             _until_pong(ws)
             assert rt.phase == "driving" and rt.trial.index == 1
             assert c.get(f"/api/p/{s['token']}/state").json()["trial_index"] == 1
+
+
+def test_after_a_restart_the_interrupted_step_starts_afresh(settings) -> None:
+    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app) as c:
+        s = _new_session(c)
+        with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
+            ws.receive_json()
+            app.state.tgld.manager.get(s["token"]).run(until_s=0.5)
+            first_trial = app.state.tgld.manager.get(s["token"]).trial.trial_id
+    app2 = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app2) as c2:
+        assert c2.get(f"/api/p/{s['token']}/state").json()["phase"] == "ready"
+        with c2.websocket_connect(f"/ws/p/{s['token']}") as ws:
+            state = ws.receive_json()
+            assert state["phase"] == "driving" and state["trial_index"] == 0
+            assert state["trial_id"] != first_trial
+    with _db(c2) as db:
+        statuses = {t.id: t.status for t in db.scalars(select(Trial))}
+        assert statuses[first_trial] == "interrupted" and len(statuses) == 2
+
+
+def test_a_trial_that_fails_in_a_tick_is_recorded_and_ends(client: TestClient) -> None:
+    from tgld.errors import ParameterError
+
+    s = _new_session(client)
+    with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
+        ws.receive_json()
+        rt = client.app.state.tgld.manager.get(s["token"])
+        rt.run(until_s=0.1)
+
+        def broken(_timing):
+            raise ParameterError("controller exploded")
+
+        rt._tick = broken
+        rt.run(until_s=0.2)
+        assert rt.phase == "trial_end"
+        trial_id = rt.trial.trial_id
+    with _db(client) as db:
+        assert db.get(Trial, trial_id).status == "interrupted"
+        assert db.scalar(select(EventRow.detail).where(EventRow.kind == "error")).endswith("controller exploded")
