@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from tgld.scenario import load_scenario
+# As in the CLI entry point: one torch thread (set before anything imports torch).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from tgld.scenario import load_scenario  # noqa: E402
 
 
 @pytest.fixture

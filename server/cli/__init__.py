@@ -10,8 +10,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import pkgutil
 import sys
+
+# One intra-op thread for torch (read when torch is first imported, so set here, at the entry
+# point). The LSTM is tiny: a second thread only spins, and on a shared 2-core machine it
+# made one forward pass 70x slower. Parallelism comes from processes (simulate --jobs) and
+# from sessions, not from inside one forward pass.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from server.cli import commands as _commands_pkg
 from tgld.errors import TgldError
