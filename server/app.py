@@ -68,6 +68,11 @@ def make_trust_factory(settings: Settings) -> TrustFactory | None:
     except ModelWeightsError as err:
         logger.warning("trust model %s unavailable (%s); trials run with constant p_j = 0.5", settings.trust_model, err)
         return None
+    import torch
+
+    # One intra-op thread: the predictor's tensors are tiny, and torch's thread pool fighting the
+    # session threads for 2 cores made one trust update take 280 ms instead of 0.2 ms (measured here).
+    torch.set_num_threads(1)
     name = settings.trust_model
     return lambda gamma: make_trust_model(name, gamma)
 
@@ -109,11 +114,11 @@ def create_app(
             clock_factory=clock_factory, view_factory=views, trust_factory=trust_factory,
             autostart=autostart_runtimes,
         )
-        remove_gc_monitor = install_gc_monitor()
         # Everything imported and built so far lives as long as the process: move it out of the
         # collector's reach, or a full collection scans it all (170 ms measured) and stalls every loop.
         gc.collect()
         gc.freeze()
+        remove_gc_monitor = install_gc_monitor()
         app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
         try:

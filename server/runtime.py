@@ -102,6 +102,49 @@ TrustFactory = Callable[[float], Any]
 """Makes the trust model (``tgld.episode.TrustModel``) for an HV of style gamma."""
 
 
+class RenderPump:
+    """Pushes the latest world to a view from its own thread, off the tick and outside the session lock.
+
+    The loop only drops (world, hud) into a one-slot mailbox; a frame that is
+    not drawn before the next one arrives is skipped (only the newest matters).
+    """
+
+    def __init__(self, view: View, name: str) -> None:
+        self.view = view
+        self._slot: tuple[World, dict[str, Any]] | None = None
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self.frames_drawn = 0
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def post(self, world: World, hud: dict[str, Any]) -> None:
+        """Offer a frame."""
+        with self._lock:
+            self._slot = (world, hud)
+        self._ready.set()
+
+    def _run(self) -> None:
+        while True:
+            self._ready.wait()
+            self._ready.clear()
+            with self._lock:
+                frame, self._slot = self._slot, None
+            if frame is not None:
+                self.view.update(*frame)
+                self.frames_drawn += 1
+            if self._stop.is_set():
+                return  # after drawing the last frame offered
+
+    def close(self) -> None:
+        """Draw the pending frame, stop the thread, then close the view."""
+        self._stop.set()
+        self._ready.set()
+        self._thread.join()
+        self.view.close()
+
+
 @dataclass(frozen=True, slots=True)
 class RuntimeParams:
     """Timing and behaviour of a session loop."""
@@ -254,6 +297,7 @@ class SessionRuntime:
         self._view_factory = view_factory
         self._trust_factory = trust_factory
         self.view: View | None = None
+        self._pump: RenderPump | None = None
         self.dt_s = scenario.rates.dt_s
         self.pacer = TickPacer(clock, scenario.rates.sim_hz, params.max_catchup_ticks)
 
@@ -295,6 +339,7 @@ class SessionRuntime:
             try:
                 if self.view is None and self._view_factory is not None:
                     self.view = self._view_factory(self.scenario)
+                    self._pump = RenderPump(self.view, f"tgld-render-{self.session_id}")
                 if self.phase == "ready":
                     self._start_trial()
                 elif self.phase == "paused":
@@ -381,8 +426,9 @@ class SessionRuntime:
                 else:  # ended, stopped during the pull-over: the end screen is next
                     self._event("stopped", detail="server shutdown during pull-over")
                     self._set_phase("trial_end")
-            if self.view is not None:
-                self.view.close()
+            if self._pump is not None:
+                self._pump.close()
+                self._pump = None
                 self.view = None
 
     def run(self, until_s: float | None = None) -> None:
@@ -422,7 +468,7 @@ class SessionRuntime:
         self.version += 1
         self._publish()
         self.writer.update("sessions", self.session_id, {"phase": phase, "current_step": self.step_index})
-        self._render(force=True)
+        self._render()
 
     def _start_trial(self) -> None:
         index = self.step_index
@@ -599,8 +645,8 @@ class SessionRuntime:
             "rows": Deferred(partial(compact_decision_rows, d)),
         })
 
-    def _render(self, force: bool = False) -> None:
-        if self.view is None or self.trial is None:
+    def _render(self) -> None:
+        if self._pump is None or self.trial is None:
             return
         hv = _hv(self.trial.world)
         hud = {
@@ -608,7 +654,7 @@ class SessionRuntime:
             "trial_index": self.trial.index, "n_trials": len(self.condition_order),
             "throttle": self._pedals.throttle, "brake": self._pedals.brake,
         }
-        self.view.update(self.trial.world, hud)
+        self._pump.post(self.trial.world, hud)
 
 
 def warm_up(scenario: Scenario, conditions: tuple[str, ...], trust_factory: TrustFactory | None, ticks: int) -> None:

@@ -191,3 +191,38 @@ def test_decision_records_are_stored_whole_and_export_in_long_format(engine) -> 
         assert got["chosen_action"] == want["chosen_action"] and int(got["tick"]) == want["tick"]
         if want["value"] == want["value"]:  # NaN is exported empty
             assert float(got["value"]) == pytest.approx(want["value"])
+
+
+class _RecordingView:
+    port = 8123
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, dict]] = []
+        self.closed = False
+
+    def update(self, world, hud) -> None:
+        self.frames.append((world.t_s, hud))
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -> None:
+    clock = FakeClock()
+    sid = _seed_session(engine)
+    view = _RecordingView()
+    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    rt = SessionRuntime(
+        session_id=sid, token="tok", scenario=load_scenario(), condition_order=["gap_acceptance"], gamma=0.5,
+        writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
+    )
+    rt.connect()
+    assert rt.snapshot()["viser_port"] == 8123
+    rt.run(until_s=1.0)
+    t_last = rt.trial.world.t_s
+    rt._render()
+    rt._pump.close()  # draws the frame still pending, then stops its thread
+    assert view.closed and view.frames, "frames reached the view"
+    assert view.frames[-1][0] == t_last and view.frames[-1][1]["phase"] == "driving"
+    times = [t for t, _ in view.frames]
+    assert times == sorted(times), "frames in order; stale ones skipped"
