@@ -15,6 +15,7 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -119,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
         f"trust update latency (Z = {cfg.z_samples}, H = {cfg.horizon_steps * est.predictor.step_s:.1f} s, 1 thread):"
     )
     lat = _latency(est, _interaction_worlds(sc, 200), args.updates)
+    load1 = os.getloadavg()[0]
+    print(f"  (1-min load average {load1:.2f} on {os.cpu_count()} cores: the p99 is the scheduler's as much as ours)")
     print(
         f"  p50 {lat['p50_ms']:.3f} ms   p99 {lat['p99_ms']:.3f} ms   max {lat['max_ms']:.3f} ms"
         f"   (features + LSTM alone p50 {lat['features_lstm_p50_ms']:.3f} ms)   target p99 <= 5 ms"
