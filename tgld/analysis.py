@@ -164,7 +164,9 @@ def paired_wilcoxon(
     """Two-sided paired Wilcoxon signed-rank test of ``a`` vs ``b`` on ``metric``.
 
     Returns the pairs used and dropped (non-finite), medians of each side and of a - b, the
-    statistic and the p-value (NaN when there are no pairs or every difference is zero).
+    statistic and the p-value (NaN when there are no pairs or every difference is zero). Zero
+    differences are dropped by the test (``zero_method="wilcox"``); ``n_nonzero`` counts the
+    pairs that carry a rank.
     """
     xa, xb, _ = paired(trials, metric, a, b)
     ok = np.isfinite(xa) & np.isfinite(xb)
@@ -179,6 +181,7 @@ def paired_wilcoxon(
         "median_a": float(np.median(xa)) if xa.size else math.nan,
         "median_b": float(np.median(xb)) if xb.size else math.nan,
         "median_diff": float(np.median(d)) if d.size else math.nan,
+        "n_nonzero": int(np.sum(d != 0)),
         "n_a_greater": int(np.sum(d > 0)),
         "n_b_greater": int(np.sum(d < 0)),
         "statistic": math.nan,
