@@ -72,6 +72,10 @@ class BenchRow:
     key_to_state_p50_ms: float
     key_to_state_p99_ms: float
     key_to_state_max_ms: float
+    transit_p99_ms: float
+    """Client timestamp to server receipt, p99 [ms] (network stack and both processes' scheduling)."""
+    recv_to_tick_p99_ms: float
+    """Server receipt to the start of the applying tick, p99 [ms] (bounded by one tick plus lateness)."""
     tick_period_ms: float
     inputs_stored: int
     inputs_sent: int
@@ -234,19 +238,24 @@ def bench_one(
             timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines)
                                .join(Trial, Trial.id == TickTiming.trial_id)).all()
             inputs = c.execute(select(InputMessage.session_id, InputMessage.seq, InputMessage.held,
-                                      InputMessage.client_ts_ms, InputMessage.applied_unix_ms)
+                                      InputMessage.client_ts_ms, InputMessage.recv_unix_ms,
+                                      InputMessage.applied_unix_ms)
                                .order_by(InputMessage.session_id, InputMessage.seq)).all()
     finally:
         eng.dispose()
     lateness = [t.lateness_ms for t in timing]
     work = [t.work_ms for t in timing]
     k2s: list[float] = []
+    transit: list[float] = []
+    recv_to_tick: list[float] = []
     prev: dict[int, list[str]] = {}
     for row in inputs:
         changed = prev.get(row.session_id) != row.held
         prev[row.session_id] = row.held
         if changed and row.applied_unix_ms is not None and row.client_ts_ms is not None:
             k2s.append(row.applied_unix_ms - row.client_ts_ms)
+            transit.append(row.recv_unix_ms - row.client_ts_ms)
+            recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
     return BenchRow(
         n_sessions=n_sessions, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
         ticks_per_session_per_s=len(timing) / n_sessions / seconds,
@@ -256,6 +265,7 @@ def bench_one(
         work_p50_ms=_pct(work, 50), work_p99_ms=_pct(work, 99),
         key_changes=len(k2s), key_to_state_p50_ms=_pct(k2s, 50), key_to_state_p99_ms=_pct(k2s, 99),
         key_to_state_max_ms=max(k2s) if k2s else float("nan"),
+        transit_p99_ms=_pct(transit, 99), recv_to_tick_p99_ms=_pct(recv_to_tick, 99),
         tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
         load_avg_1min=os.getloadavg()[0],
     )
@@ -278,6 +288,8 @@ def run_bench(
             row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions)
             rows.append(row)
             _print_row(row, header=len(rows) == 1)
+    print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
+    print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average")
     print(f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
           f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
     return rows
@@ -286,11 +298,12 @@ def run_bench(
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
         print(f"{'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
-              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'load':>5}   (ms; ticks/s per session)")
+              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5}")
     print(f"{r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
           f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
           f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
-          f"{r.key_to_state_max_ms:>7.2f} {r.load_avg_1min:>5.2f}", flush=True)
+          f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
+          f"{r.load_avg_1min:>5.2f}", flush=True)
 
 
 def register(parser: argparse.ArgumentParser) -> None:

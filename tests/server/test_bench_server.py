@@ -1,0 +1,27 @@
+"""The live-server bench end to end: a real uvicorn child, real websockets, figures read back from its DB."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from server.bench_server import run_bench
+
+
+@pytest.mark.slow
+def test_bench_server_measures_one_session(capsys) -> None:
+    (row,) = run_bench((1,), seconds=3.0, rate_hz=60.0, conditions=("gap_acceptance",))
+    assert row.n_sessions == 1
+    assert 50.0 <= row.ticks_per_session_per_s <= 62.0, "about 60 ticks per simulated second"
+    assert row.inputs_stored == row.inputs_sent > 20, "every message sent was stored"
+    assert row.key_changes > 0 and not math.isnan(row.key_to_state_p50_ms)
+    assert 0.0 <= row.recv_to_tick_p99_ms <= row.tick_period_ms + max(row.lateness_max_ms, 0.0) + 1.0
+    assert "conditions: gap_acceptance" in capsys.readouterr().out
+
+
+def test_bench_refuses_unbounded_runs() -> None:
+    with pytest.raises(ValueError, match="seconds"):
+        run_bench((1,), seconds=10_000.0)
+    with pytest.raises(ValueError, match="N"):
+        run_bench((0,), seconds=1.0)
