@@ -501,6 +501,10 @@ class SessionRuntime:
         tr = self.trial
         assert tr is not None
         self._paused_from = self.phase
+        # Keys held when the link dropped are not held any more when it comes back.
+        self._held, self._throttle, self._brake = frozenset(), None, None
+        self._pedals = PedalState()
+        self._deadman_released = True
         if tr.status == "running":  # a trial that has ended keeps its final status through a pause
             tr.status = "paused"
             self.writer.update("trials", tr.trial_id, {"status": "paused"})

@@ -66,6 +66,16 @@ class Settings(BaseSettings):
     enable_view: bool = Field(default=True, description="create a viser driving view per connected session")
     default_gamma: float = Field(default=0.5, ge=0.0, le=1.0, description="HV style factor until the protocol sets it")
 
+    @field_validator("conditions")
+    @classmethod
+    def _known_controllers(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        from tgld.scenario import CONTROLLERS
+
+        unknown = [c for c in v if c not in CONTROLLERS]
+        if unknown:
+            raise ValueError(f"unknown controller(s) {unknown}; choose from {list(CONTROLLERS)} (a JSON list in env)")
+        return v
+
     @field_validator("admin_password")
     @classmethod
     def _refuse_placeholder(cls, v: SecretStr | None) -> SecretStr | None:

@@ -74,3 +74,11 @@ def test_settings_read_tgld_env(monkeypatch: pytest.MonkeyPatch) -> None:
     assert s.port == 9123 and s.sim_hz == 120.0 and s.host == "127.0.0.1"
     with pytest.raises(ValidationError):
         Settings(_env_file=None, flush_interval_s=2.0)
+
+
+def test_settings_refuse_unknown_conditions(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TGLD_CONDITIONS", '["tgld", "magic"]')
+    with pytest.raises(ValidationError, match="magic"):
+        Settings(_env_file=None)
+    monkeypatch.setenv("TGLD_CONDITIONS", '["baseline", "tgld"]')
+    assert Settings(_env_file=None).conditions == ("baseline", "tgld")

@@ -226,3 +226,17 @@ def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -
     assert view.frames[-1][0] == t_last and view.frames[-1][1]["phase"] == "driving"
     times = [t for t, _ in view.frames]
     assert times == sorted(times), "frames in order; stale ones skipped"
+
+
+def test_keys_held_at_a_disconnect_are_released_on_resume(engine) -> None:
+    clock = FakeClock()
+    rt, _ = _runtime(engine, clock)
+    rt.connect()
+    rt.submit_input(_msg(("ArrowUp",), 1))
+    rt.run(until_s=0.3)
+    assert rt._pedals.throttle > 0.0
+    rt.disconnect()
+    assert rt.phase == "paused" and rt._held == frozenset() and rt._pedals.throttle == 0.0
+    rt.connect()
+    rt.run(until_s=clock.now() + 0.1)
+    assert rt._pedals.throttle == 0.0, "nothing is pressed until the page says so again"
