@@ -155,7 +155,9 @@ def run(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rho_trials)
-        ev = evaluate_online(sc, est, idx, progress=lambda it: tqdm(it, desc="evaluation trials"))
+        ev = evaluate_online(
+            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials")
+        )
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
         print(
             f"Spearman rho(p_j at merge, latent tau) on trials {idx.start}-{idx.stop - 1}: {ev.spearman_rho:+.3f}  ({by})  target >= 0.6"
@@ -166,7 +168,14 @@ def run(args: argparse.Namespace) -> int:
                 sc, est, idx, style="classified", progress=lambda it: tqdm(it, desc="classified-style trials")
             )
             print(f"  style classified from a practice trial: rho = {cl.spearman_rho:+.3f}")
-            ab = evaluate_online(sc, est, idx, style="none", progress=lambda it: tqdm(it, desc="ablation trials"))
+            ab = evaluate_online(
+                sc,
+                est,
+                idx,
+                controller=args.controller,
+                style="none",
+                progress=lambda it: tqdm(it, desc="ablation trials"),
+            )
             print(f"  ablation, style unknown (reference gamma = 0.5): rho = {ab.spearman_rho:+.3f}")
 
     if args.rmse_trials > 0:
