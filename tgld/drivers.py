@@ -139,6 +139,8 @@ class DriverState:
     """RESPONSE_NONE, RESPONSE_YIELD or RESPONSE_PASS."""
     response_t_s: float | None = None
     """When the current response started [s]."""
+    engaged_t_s: float | None = None
+    """When the first response started [s]; re-deciding does not reset it."""
     noise_mps2: float = 0.0
     """Current value of the OU acceleration noise [m/s^2]."""
     done: bool = False
@@ -175,6 +177,7 @@ def driver_step(
     noise = s.noise_mps2 * decay + p.noise_sigma_mps2 * math.sqrt(1.0 - decay * decay) * rng.standard_normal()
 
     noticed, react_at, response, response_t, done = s.noticed_t_s, s.react_at_t_s, s.response, s.response_t_s, s.done
+    engaged = s.engaged_t_s
     if sv is not None and not done:
         merged = sv.lane >= 1 and sv.plan is None
         if merged:
@@ -190,8 +193,11 @@ def driver_step(
         elif response == RESPONSE_NONE:
             if react_at is not None and t >= react_at:
                 response, response_t = _choose_response(p, sv.x_m, hv.x_m, rng), t
+                engaged = t if engaged is None else engaged
         else:
-            if response_t is not None and t - response_t > p.max_response_s:
+            # Give up after max_response_s from the first response (a hesitant re-decision does not
+            # restart the clock): two drivers each waiting for the other would deadlock otherwise.
+            if engaged is not None and t - engaged > p.max_response_s:
                 response, done = RESPONSE_NONE, True
             elif rng.random() < p.hesitation_rate_per_s * dt_s:
                 response, response_t = _choose_response(p, sv.x_m, hv.x_m, rng), t
@@ -207,5 +213,5 @@ def driver_step(
             a = (1.0 - p.decisiveness) * a + p.decisiveness * a_pass
     lag = 1.0 - math.exp(-dt_s / p.actuation_lag_s)
     a_out = s.accel_mps2 + (a + noise - s.accel_mps2) * lag
-    new_state = DriverState(noticed, react_at, response, response_t, noise, done, a_out)
+    new_state = DriverState(noticed, react_at, response, response_t, engaged, noise, done, a_out)
     return Command(accel_mps2=a_out), new_state

@@ -83,9 +83,14 @@ def trial_seed(seed: int, participant: int, trial: int) -> np.random.SeedSequenc
     return np.random.SeedSequence([seed, participant, trial])
 
 
+def child_seed(seq: np.random.SeedSequence, i: int) -> np.random.SeedSequence:
+    """The ``i``-th child stream of ``seq``, without ``spawn``'s side effect on ``seq``."""
+    return np.random.SeedSequence(entropy=seq.entropy, spawn_key=(*seq.spawn_key, i))
+
+
 def trial_trust(p: SyntheticParticipant, seq: np.random.SeedSequence) -> float:
     """Latent trust of one trial: the participant's, jittered by N(0, 0.05), clipped to [0, 1]."""
-    rng = np.random.default_rng(seq.spawn(1)[0])
+    rng = np.random.default_rng(child_seed(seq, 0))
     return float(np.clip(p.trust + 0.05 * rng.standard_normal(), 0.0, 1.0))
 
 
@@ -104,8 +109,12 @@ def run_trial(
     cfg = EpisodeConfig.from_scenario(
         scenario, controller, hv_gamma=driver.gamma if hv_gamma is None else hv_gamma, trust_model=trust_model
     )
-    rng = np.random.default_rng(seq)
-    ep = start_episode(cfg, rng if randomise else None)
+    # Separate streams for the start, the driver and the loop (trust estimator and controller),
+    # so that two controllers on one trial seed see the same start and the same driver noise
+    # however many numbers each controller or estimator draws.
+    ep = start_episode(cfg, np.random.default_rng(child_seed(seq, 1)) if randomise else None)
+    driver_rng = np.random.default_rng(child_seed(seq, 2))
+    rng = np.random.default_rng(child_seed(seq, 3))
     events: list[Event] = list(start_events(ep))
     dstate = DriverState()
     dt = cfg.dt_s
@@ -128,7 +137,7 @@ def run_trial(
     record(ep.world)
     samples.extend(sample_rows(ep.world))
     while not ep.ended:
-        cmd, dstate = driver_step(driver, dstate, ep.world, dt, rng)
+        cmd, dstate = driver_step(driver, dstate, ep.world, dt, driver_rng)
         ep, out = advance(ep, cfg, cmd, rng)
         record(ep.world)
         if ep.world.tick % sample_every == 0:
