@@ -6,8 +6,11 @@ from multiprocessing import Pool
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tgld.controllers import DecisionContext, make_controller
+from tgld.controllers.safety import lane_accel_mps2, lane_change_check
 from tgld.controllers.tgld import KIND_AV, TgldState, make_tgld_controller
 from tgld.drivers import make_driver
 from tgld.episode import END_MERGED, END_TIMEOUT, EpisodeConfig, advance, start_episode
@@ -230,3 +233,34 @@ def test_quick_episodes_no_collision_no_deadlock():
 @pytest.mark.slow
 def test_500_episodes_per_controller_no_collision_no_deadlock():
     _check_episodes(500, processes=2)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    sv_x=st.floats(min_value=60.0, max_value=340.0),
+    sv_v=st.floats(min_value=0.0, max_value=18.0),
+    hv_dx=st.floats(min_value=-60.0, max_value=60.0),
+    hv_v=st.floats(min_value=0.0, max_value=20.0),
+    av3_dx=st.floats(min_value=-80.0, max_value=-6.0),
+    trust=st.floats(min_value=0.0, max_value=1.0),
+    gamma=st.sampled_from([0.3, 0.5, 0.7]),
+    trust_aware=st.booleans(),
+)
+def test_decisions_respect_the_safety_layer(sv_x, sv_v, hv_dx, hv_v, av3_dx, trust, gamma, trust_aware):
+    scenario = load_scenario()
+    w = initial_world(scenario)
+    hv_x = sv_x + hv_dx
+    w = _moved(w, "SV", x_m=sv_x, speed_mps=sv_v)
+    w = _moved(w, "HV1", x_m=hv_x, speed_mps=hv_v)
+    w = _moved(w, "AV3", x_m=hv_x + av3_dx)
+    w = _moved(w, "AV2", x_m=hv_x + 40.0)
+    ctrl = make_tgld_controller(trust_aware)
+    sv = w.vehicle("SV")
+    dec = ctrl.decide(ctx_for(w, scenario, trust, gamma), TgldState(blinker_on_t_s=-5.0), np.random.default_rng(0))[0]
+    cmd = dec.commands["SV"]
+    ok, _, _ = lane_change_check(w, sv, scenario.sv_lane_change_duration_s, ctrl.params.safety)
+    if cmd.lane_change_to is not None:
+        assert ok
+    assert cmd.accel_mps2 <= lane_accel_mps2(w, sv, ctrl.params.safety) + 1e-9
+    assert dec.record.blinker == BLINKER_LEFT
+    assert set(dec.commands) <= {"SV", "AV3"}
