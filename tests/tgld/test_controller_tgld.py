@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tgld.controllers import DecisionContext, make_controller
-from tgld.controllers.safety import lane_accel_mps2, lane_change_check
+from tgld.controllers.safety import lane_accel_mps2, lane_change_check, ramp_end_accel_mps2
 from tgld.controllers.tgld import KIND_AV, TgldState, make_tgld_controller
 from tgld.drivers import make_driver
 from tgld.episode import END_MERGED, END_TIMEOUT, EpisodeConfig, advance, start_episode
@@ -262,5 +262,6 @@ def test_decisions_respect_the_safety_layer(sv_x, sv_v, hv_dx, hv_v, av3_dx, tru
     if cmd.lane_change_to is not None:
         assert ok
     assert cmd.accel_mps2 <= lane_accel_mps2(w, sv, ctrl.params.safety) + 1e-9
+    assert cmd.accel_mps2 <= ramp_end_accel_mps2(w, sv, ctrl.params.safety) + 1e-9
     assert dec.record.blinker == BLINKER_LEFT
     assert set(dec.commands) <= {"SV", "AV3"}

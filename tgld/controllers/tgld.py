@@ -18,8 +18,9 @@ One decision (at ``Rates.decision_hz``, 10 Hz by default):
    candidates; a chosen lane change must also pass the critical-gap check and the blinker
    must have been on for ``signal_lead_s``, else the best keep action of the same gap is
    executed and the override is recorded; the executed acceleration never exceeds the IDM
-   acceleration against the ramp lane and a stop line before the ramp end (so the SV waits
-   rather than crashes); a lane change whose gap closes in its first half is aborted.
+   acceleration against the ramp lane, the ramp end and the layer's stop line before it (so
+   the SV waits where it can still move over, rather than crash); a lane change whose gap
+   closes in its first half is aborted.
 
 The baseline ("without trust-awareness") is the same game with k_trust = 0 (no trust reward,
 eqs. 5-7) and p_j = 0 in the coalition (eq. 1): the HV is treated as a purely non-cooperative
@@ -35,9 +36,15 @@ import numpy as np
 
 from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord
 from tgld.controllers.gap_acceptance import mainline_gaps
-from tgld.controllers.safety import SafetyParams, abort_check, gap_beside, lane_accel_mps2, lane_change_check
+from tgld.controllers.safety import (
+    SafetyParams,
+    abort_check,
+    gap_beside,
+    lane_accel_mps2,
+    lane_change_check,
+    ramp_end_accel_mps2,
+)
 from tgld.game import check_agreement, cooperative, stackelberg
-from tgld.idm import IdmParams
 from tgld.payoffs import (
     PayoffWeights,
     SvWeights,
@@ -83,15 +90,6 @@ _INFEASIBLE = (("value", float("-inf")), ("feasible", 0.0))
 _EPS_SPEED_MPS = 0.1  # speeds are floored here in THW so a stopped vehicle's THW stays finite and signed
 
 
-def _default_safety() -> SafetyParams:
-    # The SV's ramp IDM stops 8 m before the hard end (s0 = 8 m), so that a lane change from a
-    # standstill still passes the layer's "clear the ramp 5 m before its end" check: the stock
-    # s0 = 2 m would park the SV where no merge may start any more, a deadlock.
-    return SafetyParams(
-        ramp_idm=IdmParams(desired_speed_mps=16.0, time_headway_s=1.2, min_gap_m=8.0, comfort_decel_mps2=3.0)
-    )
-
-
 @dataclass(frozen=True, slots=True)
 class TgldParams:
     """Parameters of the TGLD controller."""
@@ -100,8 +98,8 @@ class TgldParams:
     """False for the baseline: k_trust = 0 and p_j = 0 in the coalition."""
     weights: PayoffWeights = PayoffWeights()
     """Payoff weights and normalisation (eqs. 4, 5, 8)."""
-    safety: SafetyParams = field(default_factory=_default_safety)
-    """The shared safety layer."""
+    safety: SafetyParams = field(default_factory=SafetyParams)
+    """The shared safety layer (its defaults: critical gaps, abort rule, stop line before the ramp end)."""
     accel_grid_mps2: tuple[float, ...] = (-2.0, -1.0, 0.0, 1.0, 2.0)
     """The SV's discrete accelerations a [m/s^2]."""
     response_grid_mps2: tuple[float, ...] = (-2.0, -1.0, 0.0, 1.0, 2.0)
@@ -236,7 +234,7 @@ class TgldController:
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
         # towards the gap), and the headway to the stop line before the ramp end.
         us_change = u_safe(np.min(thw_pair, axis=-1), norm)
-        stop_x = road.ramp_end_m - p.safety.ramp_idm.min_gap_m
+        stop_x = road.ramp_end_m - p.safety.ramp_stop_margin_m
         thw_end = (stop_x - (xs[:, -1] + half_s)) / vs_f[:, -1]
         us_keep = np.minimum(u_safe(thw_pair[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
         us_sv = np.concatenate([us_keep, us_change], axis=1)  # (G, A, F)
@@ -440,7 +438,7 @@ class TgldController:
                 ai = int(np.argmax(value[gi, : self._n_acc]))
         a_game = float(self._a_of[ai])
         a_smooth = min(max(a_game, a_prev - p.exec_jerk_mps3 * dt), step_up)
-        a_lane = lane_accel_mps2(world, sv, p.safety)
+        a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
         a = min(a_smooth, a_lane)
         if a < a_smooth - 1e-9 and not override:
             override = "IDM bound: ramp lane / stop before the ramp end"
