@@ -14,6 +14,7 @@ import logging
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 
+import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -23,11 +24,20 @@ from server.api import admin, health, participant
 from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
-from server.errors import SessionStateError, UnknownSessionError
+from server.errors import SessionStateError, SettingsError, UnknownSessionError
 from server.manager import RuntimeManager, make_view_factory, recover_interrupted
 from server.persistence import BatchWriter
-from server.runtime import RuntimeParams, TrustFactory, ViewFactory, install_gc_monitor, scenario_with_rates, warm_up
+from server.runtime import (
+    RuntimeParams,
+    StyleRefiner,
+    TrustFactory,
+    ViewFactory,
+    install_gc_monitor,
+    scenario_with_rates,
+    warm_up,
+)
 from server.settings import Settings
+from server.study import StudyProtocol, load_study_protocol
 from tgld.errors import ModelWeightsError, TgldError
 from tgld.scenario import Scenario, load_scenario
 
@@ -42,6 +52,13 @@ def load_settings_scenario(settings: Settings) -> Scenario:
     return scenario_with_rates(scenario, settings.sim_hz, settings.decision_hz, settings.trust_hz)
 
 
+def study_conditions(study: StudyProtocol) -> tuple[str, ...]:
+    """Every SV controller the protocol uses (practice first), for the warm-up."""
+    p = study.protocol
+    practice = [pg.condition for pg in p.sequence if pg.kind == "practice"]
+    return tuple(dict.fromkeys([*practice, *p.blocks.conditions]))
+
+
 def runtime_params(settings: Settings, scenario: Scenario) -> RuntimeParams:
     """The ``tgld``-free parameter record of the session loops."""
     render_hz = settings.render_hz or scenario.rates.sim_hz
@@ -54,10 +71,10 @@ def runtime_params(settings: Settings, scenario: Scenario) -> RuntimeParams:
 
 
 def make_trust_factory(settings: Settings) -> TrustFactory | None:
-    """The trust model factory of ``settings``; None means the library's constant p_j = 0.5.
+    """The trust model factory of ``settings``; None means the library's constant p_j = 0.5 (``constant``).
 
-    When the shipped LSTM weights are missing the server still starts, with a
-    warning, on the constant model; every trial row records the model it used.
+    Missing or bad LSTM weights stop the start-up with ``SettingsError``: a
+    study must never run silently on another trust model than it asked for.
     """
     if settings.trust_model == "constant":
         return None
@@ -66,8 +83,11 @@ def make_trust_factory(settings: Settings) -> TrustFactory | None:
     try:
         load_predictor()
     except ModelWeightsError as err:
-        logger.warning("trust model %s unavailable (%s); trials run with constant p_j = 0.5", settings.trust_model, err)
-        return None
+        raise SettingsError(
+            f"TGLD_TRUST_MODEL={settings.trust_model}: the trust model cannot load its weights ({err}). "
+            "Restore data/models, train them with `tgld train-predictor`, or set TGLD_TRUST_MODEL=constant "
+            "to run with p_j = 0.5 on purpose."
+        ) from None
     import torch
 
     # One intra-op thread: the predictor's tensors are tiny, and torch's thread pool fighting the
@@ -75,6 +95,25 @@ def make_trust_factory(settings: Settings) -> TrustFactory | None:
     torch.set_num_threads(1)
     name = settings.trust_model
     return lambda gamma: make_trust_model(name, gamma)
+
+
+def make_style_refiner(scenario: Scenario) -> StyleRefiner:
+    """gamma from a practice drive's trust-feature track, by the shipped classifier (``tgld.style``).
+
+    Missing weights stop the start-up with ``SettingsError``, like the trust model's.
+    """
+    from tgld.style import load_style_classifier, track_style_features
+
+    try:
+        clf = load_style_classifier()
+    except ModelWeightsError as err:
+        raise SettingsError(f"the driving-style classifier cannot load ({err})") from None
+    dt_s = 1.0 / scenario.rates.trust_hz
+
+    def refine(features: np.ndarray) -> float:
+        return float(clf.predict_gamma(track_style_features(features, dt_s))[0])
+
+    return refine
 
 
 def create_app(
@@ -89,11 +128,14 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         scenario = load_settings_scenario(settings)
+        study = load_study_protocol(settings.protocol_path)
+        trust_factory = make_trust_factory(settings)
+        style_refiner = make_style_refiner(scenario)
         engine = make_engine(settings.database_url)
         upgrade_head(engine)
         sessions = make_sessionmaker(engine)
         with session_scope(sessions) as db:
-            n = recover_interrupted(db=db)
+            n = recover_interrupted(db=db, study=study)
             if n:
                 logger.warning("marked %d trials interrupted that a crash left running", n)
             pw = settings.admin_password.get_secret_value() if settings.admin_password is not None else None
@@ -101,8 +143,7 @@ def create_app(
         if generated is not None:
             # Normally `tgld serve` has generated and shown it before the app starts.
             logger.warning("generated admin password for %r: %s", settings.admin_user, generated)
-        trust_factory = make_trust_factory(settings)
-        warm_up(scenario, settings.conditions, trust_factory, ticks=scenario.rates.ticks_per_decision + 1)
+        warm_up(scenario, study_conditions(study), trust_factory, ticks=scenario.rates.ticks_per_decision + 1)
         writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
         writer.start()
         if view_factory is _DEFAULT:
@@ -111,15 +152,16 @@ def create_app(
             views = view_factory  # type: ignore[assignment]
         manager = RuntimeManager(
             sessions=sessions, writer=writer, scenario=scenario, params=runtime_params(settings, scenario),
-            clock_factory=clock_factory, view_factory=views, trust_factory=trust_factory,
-            autostart=autostart_runtimes,
+            clock_factory=clock_factory, view_factory=views, study=study, trust_factory=trust_factory,
+            style_refiner=style_refiner, gamma_policy=settings.gamma_source,
+            interrupt_after_s=settings.interrupt_after_s, autostart=autostart_runtimes,
         )
         # Everything imported and built so far lives as long as the process: move it out of the
         # collector's reach, or a full collection scans it all (170 ms measured) and stalls every loop.
         gc.collect()
         gc.freeze()
         remove_gc_monitor = install_gc_monitor()
-        app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario)
+        app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario, study)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
         try:
             yield

@@ -102,6 +102,47 @@ def _pick_conditions() -> tuple[str, ...]:
     return ("tgld", "baseline")
 
 
+BENCH_ANSWERS = {
+    "consent": {"agree": True},
+    "demographics": {"age_years": 30, "gender": "prefer_not_to_say", "years_licensed": 10, "annual_mileage_km": 10000},
+}
+"""Answers the bench gives to the pages before the first drive (likert pages get the scale's midpoint)."""
+
+
+def write_bench_protocol(path: Path, conditions: tuple[str, ...]) -> Path:
+    """The default protocol with the bench's conditions: practice on the first, then many trials each."""
+    import yaml
+
+    from questionnaires import DEFAULT_PROTOCOL_PATH
+
+    data = yaml.safe_load(DEFAULT_PROTOCOL_PATH.read_text())
+    for page in data["sequence"]:
+        if page["kind"] == "practice":
+            page["condition"] = conditions[0]
+    data["blocks"]["conditions"] = list(conditions)
+    data["blocks"]["trials_per_condition"] = 50
+    data["blocks"]["order"]["scheme"] = "ab_ba" if len(conditions) == 2 else "fixed"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def answer_until_drive(base: str, token: str) -> None:
+    """Answer every page of the session up to its first drive, through the participant API."""
+    import httpx
+
+    while True:
+        step = httpx.get(f"{base}/api/p/{token}/step", timeout=10.0).json()
+        if step["kind"] not in ("consent", "questionnaire"):
+            return
+        ins = step["instrument"]
+        answers = dict(BENCH_ANSWERS.get(ins["id"], {}))
+        for item in ins["items"]:
+            if item["type"] == "likert":
+                answers[item["id"]] = ins["scale"]["min"] + (ins["scale"]["points"] - 1) // 2
+        r = httpx.post(f"{base}/api/p/{token}/steps/{step['index']}/answers", json={"answers": answers}, timeout=10.0)
+        r.raise_for_status()
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -119,6 +160,8 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int]) 
                 msg = json.loads(raw)
                 if msg.get("type") == "state" and msg.get("phase") == "trial_end":
                     await ws.send(json.dumps({"type": "next"}))
+                elif msg.get("type") == "state" and msg.get("phase") == "ready":
+                    await ws.send(json.dumps({"type": "ready"}))  # a headless page is ready at once
 
         async def send() -> None:
             nonlocal seq
@@ -198,8 +241,8 @@ def bench_one(
         "TGLD_ADMIN_PASSWORD": password,
         "TGLD_ENABLE_VIEW": "false",
         "TGLD_SIM_HZ": str(rate_hz),
-        "TGLD_CONDITIONS": json.dumps(list(conditions or _pick_conditions())),
-        "TGLD_TRIALS_PER_CONDITION": "50",
+        "TGLD_PROTOCOL_PATH": str(write_bench_protocol(workdir / "bench_protocol.yaml",
+                                                       conditions or _pick_conditions())),
     }
     # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
     if rate_hz % 10.0:
@@ -218,6 +261,7 @@ def bench_one(
                                auth=("admin", password), timeout=10.0)
                 r.raise_for_status()
                 tokens.append(r.json()["token"])
+                answer_until_drive(base, tokens[-1])
 
             async def drive_all() -> None:
                 await asyncio.wait_for(

@@ -9,7 +9,7 @@ from sqlalchemy.orm import Session
 
 from server.errors import UnknownSessionError
 from server.models import AdminCredential, Participant, SessionRow, Study
-from server.security import generate_password, hash_password, new_session_token, verify_password
+from server.security import generate_password, hash_password, verify_password
 
 logger = logging.getLogger(__name__)
 
@@ -32,32 +32,6 @@ def get_or_create_participant(*, db: Session, study: Study, code: str) -> Partic
         db.add(p)
         db.flush()
     return p
-
-
-def alternating_order(conditions: tuple[str, ...], trials_per_condition: int) -> list[str]:
-    """Conditions in turn, ``trials_per_condition`` rounds (the protocol replaces this with counterbalancing)."""
-    return [c for _ in range(trials_per_condition) for c in conditions]
-
-
-def create_session(
-    *, db: Session, participant_code: str, study_name: str, condition_order: list[str], gamma: float
-) -> SessionRow:
-    """A new session with a fresh unguessable token."""
-    study = get_or_create_study(db=db, name=study_name)
-    participant = get_or_create_participant(db=db, study=study, code=participant_code)
-    row = SessionRow(
-        token=new_session_token(),
-        participant_id=participant.id,
-        study_id=study.id,
-        condition_order=condition_order,
-        gamma=gamma,
-        phase="ready",
-        current_step=0,
-    )
-    db.add(row)
-    db.flush()
-    logger.info("session %d created for participant %s in study %s", row.id, participant_code, study_name)
-    return row
 
 
 def get_session_by_token(*, db: Session, token: str) -> SessionRow:

@@ -16,6 +16,7 @@ from server import crud
 from server.manager import RuntimeManager
 from server.persistence import BatchWriter
 from server.settings import Settings
+from server.study import StudyProtocol
 from tgld.scenario import Scenario
 
 
@@ -29,6 +30,7 @@ class AppState:
     writer: BatchWriter
     manager: RuntimeManager
     scenario: Scenario
+    study: StudyProtocol
 
 
 def get_state(request: HTTPConnection) -> AppState:

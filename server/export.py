@@ -32,6 +32,7 @@ from server.models import (
     TickTiming,
     Trial,
 )
+from server.study import analysis_group
 
 logger = logging.getLogger(__name__)
 
@@ -66,7 +67,7 @@ _TRIAL_KEY = (
     Column("participant_code", "participant code given by the lab"),
     Column("session_id", "session id"),
     Column("trial_id", "trial id (UUID hex)"),
-    Column("trial_index", "position of the trial in the session (0-based)"),
+    Column("trial_index", "position of the drive among the session's drives, practice included (0-based)"),
     Column("condition", "condition of the trial (SV controller: tgld, baseline, gap_acceptance)"),
 )
 
@@ -82,8 +83,10 @@ def _trial_join(*cols: Any) -> Select:
 
 def _sessions_q() -> Select:
     return (
-        select(Study.name, Participant.code, SessionRow.id, SessionRow.phase, SessionRow.current_step,
-               SessionRow.gamma, SessionRow.condition_order, SessionRow.created_at, SessionRow.updated_at)
+        select(Study.name, Participant.code, SessionRow.id, SessionRow.participant_index, SessionRow.protocol_id,
+               SessionRow.protocol_version, SessionRow.phase, SessionRow.current_step, SessionRow.gamma,
+               SessionRow.gamma_scale, SessionRow.gamma_refined, SessionRow.gamma_source, SessionRow.style_label,
+               SessionRow.condition_order, SessionRow.created_at, SessionRow.updated_at)
         .join(Participant, Participant.id == SessionRow.participant_id)
         .join(Study, Study.id == SessionRow.study_id)
         .order_by(SessionRow.id)
@@ -96,16 +99,23 @@ def _sessions_rows(r: Any) -> Iterable[tuple]:
 
 
 def _trials_q() -> Select:
-    return _trial_join(Trial.controller, Trial.gamma, Trial.seed, Trial.status, Trial.end_reason,
-                       Trial.started_at, Trial.ended_at, Trial.sim_hz, Trial.ticks, Trial.missed_deadlines
+    return _trial_join(Trial.step_index, Trial.step_key, Trial.kind, Trial.block, Trial.trial_in_block,
+                       Trial.attempt, Trial.controller, Trial.gamma, Trial.gamma_source, Trial.style_label,
+                       Trial.trust_model, Trial.seed, Trial.status, Trial.end_reason, Trial.started_at,
+                       Trial.ended_at, Trial.sim_hz, Trial.ticks, Trial.missed_deadlines,
+                       Trial.trust_score_normalised, Trial.trust_group,
                        ).order_by(SessionRow.id, Trial.index, Trial.started_at)
 
 
 def _trials_rows(r: Any) -> Iterable[tuple]:
-    r = list(r)
-    r[11] = r[11].isoformat()
-    r[12] = r[12].isoformat() if r[12] is not None else ""
-    yield tuple(r)
+    m = r._mapping
+    out = list(r)
+    out[r._fields.index("started_at")] = m["started_at"].isoformat()
+    ended = m["ended_at"]
+    out[r._fields.index("ended_at")] = ended.isoformat() if ended is not None else ""
+    # The paper's analysis groups: style (defensive D / aggressive A) x trust (high H / low L), trials only.
+    group = analysis_group(m["style_label"], m["trust_group"]) if m["kind"] == "trial" else ""
+    yield (*out, group)
 
 
 def _samples_q() -> Select:
@@ -174,8 +184,19 @@ def _responses_rows(r: Any) -> Iterable[tuple]:
     head = (*head, submitted.isoformat())
     for item, value in (answers or {}).items():
         yield (*head, "answer", item, json.dumps(value) if not isinstance(value, int | float | str) else value)
-    for name, value in (scores or {}).items():
+    for name, value in _flat_scores(scores or {}):
         yield (*head, "score", name, value)
+
+
+def _flat_scores(scores: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+    """total, normalised, n_items, then ``subscale:ID`` and ``subscale_normalised:ID``."""
+    for name in ("total", "normalised", "n_items"):
+        if name in scores:
+            yield name, scores[name]
+    for sub, value in (scores.get("subscales") or {}).items():
+        yield f"subscale:{sub}", value
+    for sub, value in (scores.get("subscales_normalised") or {}).items():
+        yield f"subscale_normalised:{sub}", value
 
 
 _SESSION_KEY = (
@@ -187,17 +208,34 @@ _SESSION_KEY = (
 TABLES: dict[str, Table] = {t.name: t for t in (
     Table("sessions", "one row per session", (
         *_SESSION_KEY,
-        Column("phase", "where the session is: ready, driving, paused, pull_over, trial_end, done"),
-        Column("current_step", "index of the current trial"),
-        Column("gamma", "HV driving-style factor used by the controller [-] (paper eq. 4)"),
-        Column("condition_order", "JSON list of the trials' conditions in order"),
+        Column("participant_index", "0-based position of the session in its study (creation order); "
+                                    "the AB/BA order alternates on it"),
+        Column("protocol_id", "id of the protocol snapshot the session follows"),
+        Column("protocol_version", "version of that protocol"),
+        Column("phase", "where the session is: questionnaire, ready, driving, paused, pull_over, trial_end, done"),
+        Column("current_step", "index of the current protocol step"),
+        Column("gamma", "HV driving-style factor in use for the next drives [-] (paper eq. 4)"),
+        Column("gamma_scale", "gamma from the aggressive-driving scale [-]"),
+        Column("gamma_refined", "gamma the style classifier read from the practice drive [-]"),
+        Column("gamma_source", "where gamma comes from: default, scale or practice"),
+        Column("style_label", "style label of gamma: defensive, normal or aggressive"),
+        Column("condition_order", "JSON list of the blocks' conditions in order (counterbalanced)"),
         Column("created_at_utc", "creation time, ISO 8601 UTC"),
         Column("updated_at_utc", "last change, ISO 8601 UTC"),
     ), _sessions_q, _sessions_rows),
-    Table("trials", "one row per trial", (
+    Table("trials", "one row per drive (practice and trials; an interrupted drive and its repeat are two rows)", (
         *_TRIAL_KEY,
+        Column("step_index", "protocol step of the drive"),
+        Column("step_key", "stable name of the step (practice:1, trial:b1:t2, ...)"),
+        Column("kind", "practice or trial"),
+        Column("block", "1-based block (trials only)"),
+        Column("trial_in_block", "1-based trial number within the block"),
+        Column("attempt", "1-based attempt at this step (an interrupted drive may be repeated)"),
         Column("controller", "SV controller name"),
-        Column("gamma", "HV style factor given to the controller [-]"),
+        Column("gamma", "HV style factor given to the controller and the trust model [-]"),
+        Column("gamma_source", "where that gamma came from: default, scale or practice"),
+        Column("style_label", "style label of that gamma: defensive, normal or aggressive"),
+        Column("trust_model", "online trust estimator (mc_lstm or constant)"),
         Column("seed", "seed of the trial's random generator"),
         Column("status", "running, paused, interrupted, completed, timeout or collision"),
         Column("end_reason", "library end reason (merged, timeout, collision) or why it was interrupted"),
@@ -206,6 +244,10 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("sim_hz", "simulation rate [Hz]"),
         Column("ticks", "simulation ticks run, pull-over included"),
         Column("missed_deadlines", "tick deadlines dropped by the catch-up policy"),
+        Column("trust_score_normalised", "normalised score [0, 1] of the trust questionnaire rating this drive"),
+        Column("trust_group", "high or low: trust_score_normalised >= the protocol's threshold"),
+        Column("analysis_group", "D-H, D-L, A-H or A-L (style x trust group); empty for normal drivers, "
+                                 "practice and unrated drives"),
     ), _trials_q, _trials_rows),
     Table("samples", "one row per vehicle per tick", (
         *_TRIAL_KEY,
@@ -279,7 +321,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("instrument", "instrument id"),
         Column("submitted_at_utc", "submission time, ISO 8601 UTC"),
         Column("kind", "answer or score"),
-        Column("name", "item id or score name"),
+        Column("name", "item id, or score name: total, normalised, n_items, subscale:ID, subscale_normalised:ID"),
         Column("value", "answer or score value"),
     ), _responses_q, _responses_rows),
 )}

@@ -7,25 +7,28 @@ import logging
 import threading
 from collections.abc import Callable
 
-from sqlalchemy import select, update
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from questionnaires import step_after_interruption
 from server import crud
 from server.clock import Clock
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
-from server.runtime import PHASES, RuntimeParams, SessionRuntime, TrustFactory, View, ViewFactory
+from server.runtime import PHASES, RuntimeParams, SessionRuntime, StyleRefiner, TrustFactory, View, ViewFactory
+from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session_protocol
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
 
 PHASE_MESSAGES = {
-    "ready": "Connecting to your car…",
+    "questionnaire": "Please answer the questions on this page.",
+    "ready": "Getting your car ready…",
     "driving": "Drive as you normally would. Up/W: throttle, Down/S: brake, Left/Right or A/D: change lane.",
     "paused": "Paused: the connection was lost. The drive resumes when you reconnect.",
     "pull_over": "This drive is over. Your car pulls over and stops.",
-    "trial_end": "Thank you. Take a short break if you like, then continue.",
-    "done": "All drives are done. Thank you for taking part!",
+    "trial_end": "This drive is over. Take a short break if you like, then continue to the next drive.",
+    "done": "The study is complete. Thank you for taking part!",
 }
 """Short instruction shown for each phase."""
 assert set(PHASE_MESSAGES) == set(PHASES)
@@ -54,8 +57,9 @@ def make_view_factory(host: str, port_base: int) -> ViewFactory | None:
     return factory
 
 
-def recover_interrupted(*, db: Session) -> int:
-    """After a crash: trials left running or paused become interrupted, their sessions ready again.
+def recover_interrupted(*, db: Session, study: StudyProtocol) -> int:
+    """After a crash: trials left running or paused become interrupted, and their sessions move on as
+    the protocol's interruption policy says; a drive that had ended (pull-over) counts as complete.
 
     Returns the number of trials marked. A clean shutdown has already done this.
     """
@@ -66,10 +70,26 @@ def recover_interrupted(*, db: Session) -> int:
         tr.ended_at = utcnow()
         db.add(EventRow(trial_id=tr.id, tick=tr.ticks, t_s=0.0, kind="interrupt",
                         detail="server stopped without shutdown", unix_ms=utcnow().timestamp() * 1e3))
-    db.execute(
-        update(SessionRow).where(SessionRow.phase.in_(("driving", "paused"))).values(phase="ready")
-    )
-    db.execute(update(SessionRow).where(SessionRow.phase == "pull_over").values(phase="trial_end"))
+    db.flush()
+    rows = db.scalars(select(SessionRow).where(SessionRow.phase.in_(("driving", "paused", "pull_over")))).all()
+    for row in rows:
+        ensure_snapshot(db=db, row=row, protocol=study.protocol)
+        protocol, steps = session_protocol(row)
+        if row.current_step >= len(steps):
+            row.phase = "done"
+            continue
+        step = steps[row.current_step]
+        last = db.scalar(select(Trial).where(Trial.session_id == row.id, Trial.step_index == step.index)
+                         .order_by(Trial.attempt.desc()).limit(1))
+        if row.phase == "pull_over" and last is not None and last.status != "interrupted":
+            nxt = row.current_step + 1  # the drive had ended; only the stop was cut off
+        elif last is not None:
+            nxt = step_after_interruption(protocol, step, last.attempt)
+        else:
+            nxt = row.current_step
+        row.current_step = nxt
+        phase = phase_for_step(steps, nxt)
+        row.phase = "trial_end" if phase == "ready" and nxt != step.index else phase
     return len(stale)
 
 
@@ -85,7 +105,11 @@ class RuntimeManager:
         params: RuntimeParams,
         clock_factory: Callable[[], Clock],
         view_factory: ViewFactory | None,
+        study: StudyProtocol,
         trust_factory: TrustFactory | None = None,
+        style_refiner: StyleRefiner | None = None,
+        gamma_policy: str = "practice",
+        interrupt_after_s: float = 10.0,
         autostart: bool = True,
     ) -> None:
         self._sessions = sessions
@@ -95,6 +119,10 @@ class RuntimeManager:
         self._clock_factory = clock_factory
         self._view_factory = view_factory
         self._trust_factory = trust_factory
+        self.study = study
+        self._style_refiner = style_refiner
+        self._gamma_policy = gamma_policy
+        self._interrupt_after_s = interrupt_after_s
         self._autostart = autostart
         self._runtimes: dict[str, SessionRuntime] = {}
         self._lock = threading.Lock()
@@ -123,22 +151,36 @@ class RuntimeManager:
                 raise RuntimeError("the server is shutting down")
             with self._sessions() as db:
                 row = crud.get_session_by_token(db=db, token=token)
+                ensure_snapshot(db=db, row=row, protocol=self.study.protocol)
+                db.commit()
+                protocol, steps = session_protocol(row)
+                attempts = dict(db.execute(
+                    select(Trial.step_index, func.max(Trial.attempt))
+                    .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
+                    .group_by(Trial.step_index)
+                ).all())
             rt = SessionRuntime(
                 session_id=row.id,
                 token=row.token,
                 scenario=self.scenario,
-                condition_order=list(row.condition_order),
+                steps=steps,
+                protocol=protocol,
                 gamma=row.gamma,
+                gamma_source=row.gamma_source,
+                gamma_scale=row.gamma_scale,
+                attempts=attempts,
                 writer=self.writer,
                 clock=self._clock_factory(),
                 params=self.params,
                 start_step=row.current_step,
-                done=row.phase == "done",
+                phase="trial_end" if row.phase == "trial_end" else None,
                 view_factory=self._view_factory,
                 trust_factory=self._trust_factory,
+                style_refiner=self._style_refiner,
+                gamma_policy=self._gamma_policy,
+                interrupt_after_s=self._interrupt_after_s,
             )
-            if row.phase == "trial_end":
-                rt.phase = "trial_end"
+            rt.gamma_refined = row.gamma_refined
             self._runtimes[token] = rt
         if self._autostart:
             rt.start()

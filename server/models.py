@@ -67,17 +67,40 @@ class Participant(Base):
 
 
 class SessionRow(Base):
-    """One participant's visit: the link token, the condition order and where they are."""
+    """One participant's visit: the link token, the protocol snapshot and its steps, and where they are.
+
+    ``participant_index`` is the 0-based position of the session in its study
+    (creation order); the counterbalanced ``condition_order`` (the block order,
+    for example ``["tgld", "baseline"]``) follows from it. ``steps`` is the
+    expanded page sequence of ``protocol_snapshot``; ``current_step`` indexes it.
+    """
 
     __tablename__ = "sessions"
+    __table_args__ = (UniqueConstraint("study_id", "participant_index", name="uq_sessions_study_participant_index"),)
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     token: Mapped[str] = mapped_column(String(64), unique=True, index=True)
     participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"))
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"))
     condition_order: Mapped[list[str]] = mapped_column(JSON)
     gamma: Mapped[float] = mapped_column(Float)
+    """The HV style factor in use now (for the next drive) [-]."""
     phase: Mapped[str] = mapped_column(String(32), default="created")
     current_step: Mapped[int] = mapped_column(Integer, default=0)
+    participant_index: Mapped[int] = mapped_column(Integer)
+    protocol_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    protocol_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    protocol_snapshot: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """``Protocol.model_dump_json()`` at creation; the session follows it even if the file changes."""
+    steps: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
+    """The expanded steps (``questionnaires.Step`` fields) of the snapshot for this participant index."""
+    gamma_scale: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """gamma from the aggressive-driving scale [-]."""
+    gamma_refined: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """gamma the style classifier read from the practice drive [-]."""
+    gamma_source: Mapped[str] = mapped_column(String(16), default="default")
+    """Where ``gamma`` comes from: default (before the scale), scale or practice."""
+    style_label: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    """Style label of ``gamma`` (defensive, normal, aggressive)."""
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
 
@@ -101,6 +124,21 @@ class Trial(Base):
     sim_hz: Mapped[float] = mapped_column(Float)
     ticks: Mapped[int] = mapped_column(Integer, default=0)
     missed_deadlines: Mapped[int] = mapped_column(Integer, default=0)
+    step_index: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Protocol step of this drive."""
+    step_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    kind: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    """practice or trial."""
+    block: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    trial_in_block: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    attempt: Mapped[int] = mapped_column(Integer, default=1)
+    """1-based attempt at this step (an interrupted drive may be repeated)."""
+    gamma_source: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    style_label: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    trust_score_normalised: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """Normalised score of the trust questionnaire that rates this drive [0, 1]."""
+    trust_group: Mapped[str | None] = mapped_column(String(8), nullable=True)
+    """high or low (the protocol's threshold on ``trust_score_normalised``)."""
 
 
 class Sample(Base):
@@ -202,6 +240,9 @@ class Response(Base):
     instrument: Mapped[str] = mapped_column(String(64))
     answers: Mapped[dict[str, Any]] = mapped_column(JSON)
     scores: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """``questionnaires.Score.as_dict()`` (total, normalised, subscales); empty for unscored instruments."""
+    instrument_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    step_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
     submitted_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 

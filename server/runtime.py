@@ -19,20 +19,34 @@ simulation simply advances one ``dt`` per tick. Sim time then falls behind
 wall time by the dropped periods; the simulation never jumps and never runs
 faster than real time for more than ``max_catchup_ticks`` ticks.
 
-Trial flow (``phase``): ``ready`` (waiting for the participant) -> ``driving``
--> ``pull_over`` (the trial has ended: merge done and settled, timeout or
+Steps: the runtime follows the session's protocol steps
+(``questionnaires.Step``) and drives the drive steps (practice and trial);
+questionnaire steps are answered through the API, which moves the step on
+with ``advance_to``. Phases (``phase``): ``questionnaire`` (a page of the API;
+nothing runs) or ``ready`` (a drive step, waiting) -> ``driving`` ->
+``pull_over`` (the drive has ended: merge done and settled, timeout or
 collision; the HV brakes to a stop while the others drive on under IDM) ->
-``trial_end`` (the end-of-trial screen; the participant continues with
-``request_next``) -> ``driving`` of the next trial ... -> ``done``.
+the step is complete and the session moves to the next step: its page
+(``questionnaire``), ``done``, or ``trial_end`` when the next step is another
+drive (a break screen; the participant continues with ``request_next``).
+
+Start of a drive: a drive step's trial starts only when the participant's
+page has reported ``ready`` (``page_ready``: its driving view has loaded) and,
+when the session has a view, the view has a browser client. Before, the
+world does not exist and no clock runs, so a page still loading (viser's
+software rendering delayed its first heartbeats by seconds) cannot lose
+keys to the dead-man or miss the start of the drive.
 
 Disconnects: when the last connection of a session closes during
 ``driving`` or ``pull_over``, the phase becomes ``paused`` and the loop stops
 stepping: the world is frozen, no ticks and no samples are made, and the
-trial's status is ``paused``. Reconnecting with the same link resumes the
-same trial from the frozen world; the schedule is re-based so the pause is
-not "caught up". A server shutdown marks a running or paused trial
-``interrupted``; after a restart the session is ``ready`` at the same step
-and the participant's next connection starts that step's trial afresh.
+trial's status is ``paused``. Reconnecting within ``interrupt_after_s``
+resumes the same trial from the frozen world (a network blip or a reload);
+the schedule is re-based so the pause is not "caught up". A longer
+disconnect, a server shutdown or a crash marks the trial ``interrupted``,
+and the protocol's ``interrupted_trial`` policy
+(``questionnaires.step_after_interruption``) says what runs next: the same
+step again (a new attempt) or the next step (the trial's questionnaire).
 
 Inputs: every message is stored with its server receive time and the first
 tick that applied it. Between two ticks all messages are applied in order
@@ -57,18 +71,22 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from questionnaires import Protocol as StudyProtocolModel
+from questionnaires import Step, step_after_interruption
 from server.clock import Clock
 from server.persistence import BatchWriter, Deferred
+from server.study import DRIVE_KINDS, drive_label, label_for_gamma, phase_for_step, trial_number
 from tgld.episode import EpisodeConfig, EpisodeState, advance, sample_rows, start_episode, start_events
 from tgld.errors import TgldError
 from tgld.hv_input import PedalParams, PedalState, hv_command, lane_request, update_pedals
 from tgld.scenario import Rates, Scenario
 from tgld.sim import World, step
+from tgld.trust.features import world_features
 from tgld.vehicle import ROLE_HV, Command
 
 logger = logging.getLogger(__name__)
 
-PHASES = ("ready", "driving", "paused", "pull_over", "trial_end", "done")
+PHASES = ("questionnaire", "ready", "driving", "paused", "pull_over", "trial_end", "done")
 """Every session phase, in the order a session meets them."""
 STEPPING_PHASES = frozenset({"driving", "pull_over"})
 """Phases in which the loop ticks."""
@@ -89,6 +107,9 @@ class View(Protocol):
 
     port: int
 
+    def client_count(self) -> int:
+        """Browsers connected to the view."""
+
     def update(self, world: World, hud: dict[str, Any]) -> None:
         """Show ``world`` and the HUD values."""
 
@@ -100,6 +121,10 @@ ViewFactory = Callable[[Scenario], View]
 """Makes a session's view for a scenario."""
 TrustFactory = Callable[[float], Any]
 """Makes the trust model (``tgld.episode.TrustModel``) for an HV of style gamma."""
+StyleRefiner = Callable[[np.ndarray], float]
+"""gamma read from a drive's trust-feature track (rows of ``tgld.trust.features.FEATURE_NAMES`` at the trust rate)."""
+MIN_STYLE_FEATURE_ROWS = 10
+"""A practice drive shorter than this many trust updates gives no refined gamma."""
 
 
 class RenderPump:
@@ -255,6 +280,8 @@ class InputMsg:
 class _TrialState:
     trial_id: str
     index: int
+    step: Step
+    attempt: int
     condition: str
     cfg: EpisodeConfig
     rng: np.random.Generator
@@ -263,6 +290,7 @@ class _TrialState:
     missed: int = 0
     pull_over_start_t_s: float | None = None
     status: str = "running"
+    features: list[np.ndarray] = field(default_factory=list)
 
 
 class SessionRuntime:
@@ -274,22 +302,41 @@ class SessionRuntime:
         session_id: int,
         token: str,
         scenario: Scenario,
-        condition_order: list[str],
+        steps: list[Step],
+        protocol: StudyProtocolModel,
         gamma: float,
         writer: BatchWriter,
         clock: Clock,
         params: RuntimeParams,
         start_step: int = 0,
-        done: bool = False,
+        phase: str | None = None,
+        gamma_source: str = "default",
+        gamma_scale: float | None = None,
+        attempts: dict[int, int] | None = None,
         view_factory: ViewFactory | None = None,
         trust_factory: TrustFactory | None = None,
+        style_refiner: StyleRefiner | None = None,
+        gamma_policy: str = "practice",
+        interrupt_after_s: float = 10.0,
         wall_ms: Callable[[], float] = lambda: time.time() * 1e3,
     ) -> None:
         self.session_id = session_id
         self.token = token
         self.scenario = scenario
-        self.condition_order = list(condition_order)
+        self.steps = list(steps)
+        self.protocol = protocol
         self.gamma = gamma
+        """gamma the next drive uses (controller and trust model) [-]."""
+        self.gamma_source = gamma_source
+        self.gamma_scale = gamma_scale
+        self.gamma_refined: float | None = None
+        self.attempts = dict(attempts or {})
+        """Trials started so far at each drive step (interrupted ones included)."""
+        self._style_refiner = style_refiner
+        self.gamma_policy = gamma_policy
+        self.interrupt_after_s = interrupt_after_s
+        self._page_ready = False
+        self._paused_at_s: float | None = None
         self.writer = writer
         self.clock = clock
         self.params = params
@@ -308,7 +355,7 @@ class SessionRuntime:
         self._thread: threading.Thread | None = None
         self._resync = True
 
-        self.phase = "done" if done or start_step >= len(self.condition_order) else "ready"
+        self.phase = phase if phase is not None else phase_for_step(self.steps, start_step)
         self.step_index = start_step
         self.connections = 0
         self.trial: _TrialState | None = None
@@ -340,10 +387,14 @@ class SessionRuntime:
                 if self.view is None and self._view_factory is not None:
                     self.view = self._view_factory(self.scenario)
                     self._pump = RenderPump(self.view, f"tgld-render-{self.session_id}")
-                if self.phase == "ready":
-                    self._start_trial()
-                elif self.phase == "paused":
-                    self._resume()
+                if self.phase == "paused":
+                    assert self._paused_at_s is not None
+                    away_s = self.clock.now() - self._paused_at_s
+                    if away_s > self.interrupt_after_s and self.trial is not None and self.trial.status == "paused":
+                        self._interrupt(f"participant away {away_s:.1f} s (> {self.interrupt_after_s:g} s)")
+                    else:
+                        self._resume()
+                self._maybe_start()
             except BaseException:
                 self.connections -= 1  # the caller refuses this connection
                 raise
@@ -354,24 +405,55 @@ class SessionRuntime:
         """A participant connection closed: pause a running trial when it was the last one."""
         with self._lock:
             self.connections = max(0, self.connections - 1)
-            if self.connections == 0 and self.phase in STEPPING_PHASES:
-                self._pause()
+            if self.connections == 0:
+                self._page_ready = False
+                if self.phase in STEPPING_PHASES:
+                    self._pause()
             self._publish()
 
+    def page_ready(self) -> None:
+        """The participant's page has loaded its driving view: a waiting drive may start."""
+        with self._lock:
+            self._page_ready = True
+            self._maybe_start()
+        self._wake.set()
+
     def request_next(self) -> bool:
-        """The participant continues from the end-of-trial screen; False when not at that screen."""
+        """The participant continues from the break screen between drives; False when not at that screen."""
         with self._lock:
             if self.phase != "trial_end":
                 return False
-            self.step_index += 1
-            if self.step_index >= len(self.condition_order):
-                self._set_phase("done")
-            elif self.connections > 0:
-                self._start_trial()
-            else:
-                self._set_phase("ready")
+            self._set_phase(phase_for_step(self.steps, self.step_index))
+            self._maybe_start()
         self._wake.set()
         return True
+
+    def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
+        """The API completed the questionnaire before step ``index`` (already stored); follow it."""
+        with self._lock:
+            self.gamma, self.gamma_source = gamma, gamma_source
+            if gamma_source == "scale":
+                self.gamma_scale = gamma
+            if index > self.step_index and self.phase in ("questionnaire", "done"):
+                self.step_index = index
+                self.phase = phase_for_step(self.steps, index)
+                self.version += 1
+                self._publish()
+                self._maybe_start()
+        self._wake.set()
+
+    @property
+    def current_step(self) -> Step | None:
+        """The step the session is at (None past the last)."""
+        return self.steps[self.step_index] if self.step_index < len(self.steps) else None
+
+    def _maybe_start(self) -> None:
+        if self.phase != "ready" or self.connections == 0 or not self._page_ready:
+            return
+        if self.view is not None and self.view.client_count() == 0:
+            return  # the view's browser client is not connected yet; the idle loop looks again
+        self._page_ready = False
+        self._start_trial()
 
     def snapshot(self) -> dict[str, Any]:
         """What the participant page needs to know, as JSON-ready values.
@@ -384,14 +466,18 @@ class SessionRuntime:
     def _publish(self) -> None:
         tr = self.trial
         hv = _hv(tr.world) if tr is not None else None
-        n = len(self.condition_order)
+        cur = self.current_step
+        # Blinding: nothing here names the condition (tgld/baseline) of a drive.
         self._published = {
             "phase": self.phase,
             "step_index": self.step_index,
-            "n_trials": n,
-            "trial_index": tr.index if tr is not None else None,
+            "n_steps": len(self.steps),
+            "step_kind": cur.kind if cur is not None else "end",
+            "drive_label": drive_label(self.steps, self.step_index),
+            "n_trials": sum(1 for s in self.steps if s.kind == "trial"),
+            "trial_index": trial_number(self.steps, self.step_index),
             "trial_id": tr.trial_id if tr is not None else None,
-            "condition": self.condition_order[self.step_index] if self.step_index < n else None,
+            "attempt": tr.attempt if tr is not None else None,
             "t_s": tr.world.t_s if tr is not None else None,
             "speed_mps": hv.speed_mps if hv is not None else None,
             "viser_port": self.view.port if self.view is not None else None,
@@ -419,13 +505,10 @@ class SessionRuntime:
             self._apply_inputs_idle()
             if self.trial is not None and self.phase in (*STEPPING_PHASES, "paused"):
                 if self.trial.status in ("running", "paused"):
-                    self._event("interrupt", detail="server shutdown")
-                    self._finish_trial("interrupted", "server shutdown")
-                    self.trial = None
-                    self._set_phase("ready")
-                else:  # ended, stopped during the pull-over: the end screen is next
+                    self._interrupt("server shutdown")
+                else:  # ended, stopped during the pull-over: the drive step is complete
                     self._event("stopped", detail="server shutdown during pull-over")
-                    self._set_phase("trial_end")
+                    self._complete_drive_step()
             if self._pump is not None:
                 self._pump.close()
                 self._pump = None
@@ -438,6 +521,8 @@ class SessionRuntime:
         """
         while not self._stop.is_set():
             with self._lock:
+                if self.phase == "ready":
+                    self._maybe_start()  # the view's client may have connected since the page said ready
                 stepping = self.phase in STEPPING_PHASES
                 if not stepping:
                     self._apply_inputs_idle()
@@ -467,24 +552,46 @@ class SessionRuntime:
         self.phase = phase
         self.version += 1
         self._publish()
-        self.writer.update("sessions", self.session_id, {"phase": phase, "current_step": self.step_index})
+        # The step pointer is written only where it moves (_move_to), never from a stale copy here.
+        self.writer.update("sessions", self.session_id, {"phase": phase})
         self._render()
 
+    def _move_to(self, index: int, phase: str, extra: dict[str, Any] | None = None) -> None:
+        """Move the session to step ``index`` in ``phase``, durably before anyone is told.
+
+        The API reads the step pointer from the database, so the batch is
+        flushed before the new phase is published (the drive is over: no
+        tick waits for this).
+        """
+        self.step_index = index
+        self.writer.update("sessions", self.session_id, {"current_step": index, "phase": phase, **(extra or {})})
+        self.writer.flush()
+        self._set_phase(phase)
+
     def _start_trial(self) -> None:
+        step_ = self.current_step
+        assert step_ is not None and step_.kind in DRIVE_KINDS, step_
         index = self.step_index
-        condition = self.condition_order[index]
+        condition = step_.condition
+        attempt = self.attempts.get(index, 0) + 1
+        self.attempts[index] = attempt
         seed = secrets.randbits(63)
         rng = np.random.default_rng(seed)
         trust = self._trust_factory(self.gamma) if self._trust_factory is not None else None
         cfg = EpisodeConfig.from_scenario(self.scenario, controller=condition, hv_gamma=self.gamma, trust_model=trust)
         ep = start_episode(cfg, rng)
         tid = uuid.uuid4().hex
-        self.trial = _TrialState(tid, index, condition, cfg, rng, ep, ep.world)
+        n_before = sum(1 for s in self.steps[:index] if s.kind in DRIVE_KINDS)
+        self.trial = _TrialState(tid, n_before, step_, attempt, condition, cfg, rng, ep, ep.world)
         self.writer.insert("trials", {
-            "id": tid, "session_id": self.session_id, "index": index, "condition": condition,
-            "controller": cfg.controller.name, "gamma": self.gamma, "trust_model": cfg.trust_model.name, "seed": seed, "status": "running",
+            "id": tid, "session_id": self.session_id, "index": n_before, "condition": condition,
+            "controller": cfg.controller.name, "gamma": self.gamma, "trust_model": cfg.trust_model.name,
+            "seed": seed, "status": "running",
             "end_reason": None, "started_at": _utc(self._wall_ms()), "ended_at": None,
             "sim_hz": self.scenario.rates.sim_hz, "ticks": 0, "missed_deadlines": 0,
+            "step_index": index, "step_key": step_.key, "kind": step_.kind, "block": step_.block,
+            "trial_in_block": step_.trial if step_.kind == "trial" else None, "attempt": attempt,
+            "gamma_source": self.gamma_source, "style_label": label_for_gamma(self.protocol, self.gamma),
         })
         self._pedals = PedalState()
         self._held, self._throttle, self._brake = frozenset(), None, None
@@ -495,7 +602,7 @@ class SessionRuntime:
             self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
         self._resync = True
         self._set_phase("driving")
-        logger.info("session %d: trial %d (%s) started", self.session_id, index, condition)
+        logger.info("session %d: step %d (%s, attempt %d) started", self.session_id, index, step_.key, attempt)
 
     def _pause(self) -> None:
         tr = self.trial
@@ -509,6 +616,7 @@ class SessionRuntime:
             tr.status = "paused"
             self.writer.update("trials", tr.trial_id, {"status": "paused"})
         self._event("pause", detail=f"participant disconnected during {self.phase}")
+        self._paused_at_s = self.clock.now()
         self._set_phase("paused")
 
     def _resume(self) -> None:
@@ -522,12 +630,61 @@ class SessionRuntime:
         self._set_phase(getattr(self, "_paused_from", "driving"))
 
     def _fail_trial(self, err: Exception) -> None:
-        """A domain error inside a tick: record it, end the trial as interrupted, show the end screen."""
+        """A domain error inside a tick: record it, end the trial as interrupted, apply the protocol's policy.
+
+        A repeat waits on the break screen, so a failing controller cannot
+        spin; after ``max_attempts`` the session goes on.
+        """
         logger.exception("session %d: trial failed", self.session_id)
         self._event("error", detail=f"{type(err).__name__}: {err}")
         if self.trial is not None and self.trial.status in ("running", "paused"):
-            self._finish_trial("interrupted", f"error: {err}"[:64])
-        self._set_phase("trial_end")
+            self._interrupt(f"error: {err}"[:64], break_screen=True)
+        else:
+            self._complete_drive_step()
+
+    def _interrupt(self, reason: str, *, break_screen: bool = False) -> None:
+        """End the running or paused trial as interrupted; run what ``step_after_interruption`` says next."""
+        tr = self.trial
+        assert tr is not None
+        self._event("interrupt", detail=reason)
+        self._finish_trial("interrupted", reason[:64])
+        self.trial = None
+        nxt = step_after_interruption(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
+        logger.info("session %d: step %d interrupted (%s); next step %d", self.session_id, tr.step.index, reason, nxt)
+        if nxt == tr.step.index:
+            self._move_to(nxt, "trial_end" if break_screen else "ready")
+        else:
+            self._move_to(nxt, self._arrival_phase(nxt))
+
+    def _arrival_phase(self, index: int) -> str:
+        # Between two drives the participant gets a break screen; otherwise the next page shows.
+        phase = phase_for_step(self.steps, index)
+        return "trial_end" if phase == "ready" else phase
+
+    def _complete_drive_step(self) -> None:
+        """The drive of the current step is over (the HV has stopped): refine gamma after practice, move on."""
+        tr = self.trial
+        assert tr is not None
+        extra: dict[str, Any] = {}
+        if tr.step.kind == "practice" and tr.status != "interrupted":
+            extra = self._refine_gamma(tr)
+        self._move_to(self.step_index + 1, self._arrival_phase(self.step_index + 1), extra)
+
+    def _refine_gamma(self, tr: _TrialState) -> dict[str, Any]:
+        """gamma from the practice drive's trajectory (``tgld.style``); the columns to store."""
+        if self._style_refiner is None or len(tr.features) < MIN_STYLE_FEATURE_ROWS:
+            logger.warning("session %d: no refined gamma (%d feature rows)", self.session_id, len(tr.features))
+            return {}
+        g = float(self._style_refiner(np.stack(tr.features)))
+        self.gamma_refined = g
+        self._event("gamma_refined", detail=f"gamma={g:.2f} from {len(tr.features)} trust-rate samples")
+        out: dict[str, Any] = {"gamma_refined": g}
+        if self.gamma_policy == "practice":
+            self.gamma, self.gamma_source = g, "practice"
+            out |= {"gamma": g, "gamma_source": "practice", "style_label": label_for_gamma(self.protocol, g)}
+        logger.info("session %d: practice drive reads gamma %.2f (in use: %.2f from %s)",
+                    self.session_id, g, self.gamma, self.gamma_source)
+        return out
 
     def _finish_trial(self, status: str, reason: str) -> None:
         tr = self.trial
@@ -602,6 +759,8 @@ class SessionRuntime:
             cmd = hv_command(self._pedals, lane_req, tr.ep.world, self.params.pedals)
             tr.ep, out = advance(tr.ep, tr.cfg, cmd, tr.rng)
             tr.world = tr.ep.world
+            if tr.step.kind == "practice" and tr.world.tick % self.scenario.rates.ticks_per_trust_update == 0:
+                tr.features.append(world_features(tr.world))
             for e in out.events:
                 self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
             if out.decision is not None:
@@ -630,7 +789,7 @@ class SessionRuntime:
             if hv.speed_mps <= STOPPED_SPEED_MPS or tr.world.t_s - tr.pull_over_start_t_s >= MAX_PULL_OVER_S:
                 self._event("stopped", vid=hv.vid, detail=f"speed_mps={hv.speed_mps:.3f}")
                 self.writer.update("trials", tr.trial_id, {"ticks": tr.world.tick, "missed_deadlines": tr.missed})
-                self._set_phase("trial_end")
+                self._complete_drive_step()
                 return
         if tr.world.tick % self.params.render_every_ticks == 0:
             self._render()
@@ -655,7 +814,7 @@ class SessionRuntime:
         hv = _hv(self.trial.world)
         hud = {
             "phase": self.phase, "speed_mps": hv.speed_mps, "t_s": self.trial.world.t_s,
-            "trial_index": self.trial.index, "n_trials": len(self.condition_order),
+            "trial": drive_label(self.steps, self.trial.step.index),
             "throttle": self._pedals.throttle, "brake": self._pedals.brake,
         }
         self._pump.post(self.trial.world, hud)

@@ -34,27 +34,67 @@ class SessionPublic(BaseModel):
     phase: str
     current_step: int
     condition_order: list[str]
+    """Block order of the conditions (counterbalanced on ``participant_index``)."""
     gamma: float
+    participant_index: int
+    protocol_id: str | None
+    protocol_version: int | None
+    gamma_scale: float | None
+    gamma_refined: float | None
+    gamma_source: str
+    style_label: str | None
     created_at: dt.datetime
     updated_at: dt.datetime
     active: bool
 
 
 class ParticipantState(BaseModel):
-    """What the participant page needs: where the session is and how to reach its view."""
+    """What the participant page needs: where the session is and how to reach its view.
+
+    Blinded: nothing here names the condition (SV controller) of a drive.
+    """
 
     phase: str
     step_index: int
+    n_steps: int
+    step_kind: str
+    drive_label: str | None
     n_trials: int
     trial_index: int | None
     trial_id: str | None
-    condition: str | None
+    attempt: int | None
     t_s: float | None
     speed_mps: float | None
     viser_port: int | None
     connections: int
     version: int
     sim_hz: float
+    message: str = ""
+
+
+class StepPublic(BaseModel):
+    """One page of the session as the participant page renders it (no condition: blinded)."""
+
+    index: int
+    n_steps: int
+    kind: str
+    key: str
+    instrument: dict | None
+    """The instrument definition (items, scale and anchors, types) for consent and questionnaire pages."""
+    message: str | None
+    """The end page's text."""
+    drive_label: str | None
+    """"Practice drive" or "Drive k of N" on drive pages."""
+
+
+class AnswersSubmitted(BaseModel):
+    """A stored questionnaire response (the same body for a repeated submission)."""
+
+    response_id: int
+    step_index: int
+    instrument: str
+    submitted_at: str
+    next_step_index: int
 
 
 class InputMessage(BaseModel):

@@ -49,8 +49,19 @@ class Settings(BaseSettings):
     scenario_path: Path | None = Field(default=None, description="scenario TOML; the shipped default when unset")
     deadman_timeout_s: float = Field(default=0.5, gt=0.0, le=5.0, description="release keys after this silence [s]")
     flush_interval_s: float = Field(default=0.5, gt=0.0, le=1.0, description="max age of unflushed rows [s]")
-    conditions: tuple[str, ...] = Field(
-        default=("tgld", "baseline"), min_length=1, description="SV controllers the trials alternate between"
+    protocol_path: Path | None = Field(
+        default=None,
+        description="study protocol YAML (pages, conditions, trials per condition); data/protocols/default.yaml when unset",
+    )
+    gamma_source: str = Field(
+        default="practice", pattern="^(practice|scale)$",
+        description="gamma for the drives after practice: practice (the style classifier's reading of the practice "
+        "drive, the scale's gamma when it cannot read one) or scale (the aggressive-driving scale only)",
+    )
+    interrupt_after_s: float = Field(
+        default=10.0, ge=0.0, le=3600.0,
+        description="a drive paused by a disconnect longer than this is interrupted (repeated or continued as the "
+        "protocol says) instead of resumed [s]",
     )
     trust_model: str = Field(
         default="mc_lstm", pattern="^(mc_lstm|constant)$",
@@ -60,21 +71,10 @@ class Settings(BaseSettings):
         default=0.0005, gt=0.0, le=0.05,
         description="Python thread switch interval set by `tgld serve`; short so a waking loop gets the GIL soon",
     )
-    trials_per_condition: int = Field(default=2, ge=1, le=50, description="trials of each condition per session")
     max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
     pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")
     enable_view: bool = Field(default=True, description="create a viser driving view per connected session")
     default_gamma: float = Field(default=0.5, ge=0.0, le=1.0, description="HV style factor until the protocol sets it")
-
-    @field_validator("conditions")
-    @classmethod
-    def _known_controllers(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        from tgld.scenario import CONTROLLERS
-
-        unknown = [c for c in v if c not in CONTROLLERS]
-        if unknown:
-            raise ValueError(f"unknown controller(s) {unknown}; choose from {list(CONTROLLERS)} (a JSON list in env)")
-        return v
 
     @field_validator("admin_password")
     @classmethod

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, HTTPException, status
 from fastapi.responses import StreamingResponse
 
-from server import crud, export
+from server import crud, export, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
 from server.schemas import SessionCreate, SessionCreated, SessionPublic
 
@@ -16,12 +16,9 @@ router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(re
 def create_session(body: SessionCreate, db: SessionDep, state: StateDep, _admin: AdminDep) -> SessionCreated:
     """A new session; the participant opens ``link``."""
     s = state.settings
-    row = crud.create_session(
-        db=db,
-        participant_code=body.participant_code,
-        study_name=body.study,
-        condition_order=crud.alternating_order(s.conditions, s.trials_per_condition),
-        gamma=s.default_gamma,
+    row = study.create_session(
+        db=db, participant_code=body.participant_code, study_name=body.study,
+        protocol=state.study.protocol, default_gamma=s.default_gamma,
     )
     link = f"/p/{row.token}"
     return SessionCreated(session_id=row.id, token=row.token, link=link, url=f"{s.base_url}{link}")
@@ -31,13 +28,16 @@ def create_session(body: SessionCreate, db: SessionDep, state: StateDep, _admin:
 def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
     """Every session, newest first, with its live phase when active."""
     out = []
-    for row, code, study in crud.list_sessions(db=db):
+    for row, code, study_name in crud.list_sessions(db=db):
         rt = manager.get(row.token)
         out.append(SessionPublic(
-            session_id=row.id, participant_code=code, study=study, link=f"/p/{row.token}",
+            session_id=row.id, participant_code=code, study=study_name, link=f"/p/{row.token}",
             phase=rt.phase if rt is not None else row.phase,
             current_step=rt.step_index if rt is not None else row.current_step,
             condition_order=list(row.condition_order), gamma=row.gamma,
+            participant_index=row.participant_index, protocol_id=row.protocol_id,
+            protocol_version=row.protocol_version, gamma_scale=row.gamma_scale, gamma_refined=row.gamma_refined,
+            gamma_source=row.gamma_source, style_label=row.style_label,
             created_at=row.created_at, updated_at=row.updated_at, active=rt is not None,
         ))
     return out

@@ -1,27 +1,32 @@
-"""Participant routes: the page, its state, the continue action and the input websocket.
+"""Participant routes: the page, its state and current step, answers, the continue action and the websocket.
 
 A participant reaches only their own session: every route takes the link's
-token, and a token no session has gets a 404 JSON refusal (the websocket is
+token, and a token no session has gets a 404 refusal: an HTML page for
+``/p/{token}`` (what a person opens), JSON elsewhere (the websocket is
 accepted, then closed with code 4404 and the reason, because a browser cannot
 read the body of a refused handshake).
+
+Blinding: no participant route or message names a drive's condition.
 """
 
 from __future__ import annotations
 
 import asyncio
+import html
 import json
 import logging
 
-from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from pydantic import ValidationError
 
-from server import crud
+from questionnaires import FORM_ERROR_KEY, AnswerValidationError
+from server import crud, study
 from server.deps import ManagerDep, SessionDep, StateDep
-from server.errors import UnknownSessionError
+from server.errors import SessionStateError, UnknownSessionError
 from server.manager import PHASE_MESSAGES
 from server.runtime import InputMsg, SessionRuntime
-from server.schemas import InputMessage, ParticipantState
+from server.schemas import AnswersSubmitted, InputMessage, ParticipantState, StepPublic
 from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
@@ -37,6 +42,18 @@ MAX_MESSAGE_CHARS = 4096
 """Longer messages are refused unread."""
 
 
+REFUSAL_PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>TGLD Lab: link not valid</title>
+<link rel="stylesheet" href="/static/participant.css"></head>
+<body><div class="panel-backdrop refused"><section class="panel" role="alert">
+<h1>This link does not open a session</h1><p>{reason}</p>
+<p>Please ask the researcher for your personal link.</p></section></div></body></html>
+"""
+"""What a browser shows for a link whose token no session has (status 404)."""
+MAX_ANSWERS_BYTES = 65536
+"""Larger answer bodies are refused unread."""
+
+
 def _state(rt: SessionRuntime) -> dict:
     snap = rt.snapshot()
     snap["sim_hz"] = rt.scenario.rates.sim_hz
@@ -44,13 +61,40 @@ def _state(rt: SessionRuntime) -> dict:
     return snap
 
 
-@router.get("/p/{token}", include_in_schema=False)
-def participant_page(token: str, db: SessionDep, state: StateDep) -> FileResponse:
-    """The participant page of this session."""
+def _row_state(row, state) -> dict:
+    """The state of a session that has no active runtime, from its row."""
+    protocol, steps = study.session_protocol(row)
+    phase = row.phase if row.phase in PHASE_MESSAGES else study.phase_for_step(steps, row.current_step)
+    cur = steps[row.current_step] if row.current_step < len(steps) else None
+    return {
+        "phase": phase, "step_index": row.current_step, "n_steps": len(steps),
+        "step_kind": cur.kind if cur is not None else "end",
+        "drive_label": study.drive_label(steps, row.current_step),
+        "n_trials": sum(1 for s in steps if s.kind == "trial"),
+        "trial_index": study.trial_number(steps, row.current_step), "trial_id": None, "attempt": None,
+        "t_s": None, "speed_mps": None, "viser_port": None, "connections": 0, "version": 0,
+        "sim_hz": state.scenario.rates.sim_hz, "message": PHASE_MESSAGES.get(phase, ""),
+    }
+
+
+def _session(db, token: str, state):
+    """The session row of ``token`` with its protocol snapshot; 404 when there is none."""
+    try:
+        row = crud.get_session_by_token(db=db, token=token)
+    except UnknownSessionError as err:
+        raise HTTPException(status_code=404, detail=str(err)) from None
+    study.ensure_snapshot(db=db, row=row, protocol=state.study.protocol)
+    return row
+
+
+@router.get("/p/{token}", include_in_schema=False, response_model=None)
+def participant_page(token: str, db: SessionDep, state: StateDep) -> FileResponse | HTMLResponse:
+    """The participant page of this session; a 404 HTML refusal for a token no session has."""
     try:
         crud.get_session_by_token(db=db, token=token)
     except UnknownSessionError as err:
-        raise HTTPException(status_code=404, detail=str(err)) from None
+        return HTMLResponse(REFUSAL_PAGE.format(reason=html.escape(str(err))), status_code=404,
+                            headers={"Cache-Control": "no-store"})
     from web_ui.viser_client import participant_html_path
 
     path = participant_html_path()
@@ -76,17 +120,77 @@ def participant_state(token: str, db: SessionDep, manager: ManagerDep, state: St
     rt = manager.get(token)
     if rt is not None:
         return _state(rt)
+    return _row_state(_session(db, token, state), state)
+
+
+@router.get("/api/p/{token}/step", response_model=StepPublic)
+def participant_step(token: str, db: SessionDep, state: StateDep) -> dict:
+    """The current step; for consent and questionnaire pages, the instrument to render (items, scale, types).
+
+    The database holds the step pointer (the runtime writes it through before
+    it announces a new phase), so a reload lands on the same page.
+    """
+    row = _session(db, token, state)
+    return study.public_step(row, state.study)
+
+
+@router.post(
+    "/api/p/{token}/steps/{index}/answers",
+    response_model=AnswersSubmitted,
+    responses={422: {"description": "per-item messages: `{detail, errors: {item_id: message}}`"},
+               409: {"description": "not the current page, or already answered differently"}},
+)
+async def participant_answers(token: str, index: int, request: Request, state: StateDep,
+                              manager: ManagerDep) -> JSONResponse:
+    """Validate, score and store the answers of page ``index`` (``{"answers": {item_id: value}}``).
+
+    A missing, out-of-range or malformed answer gets a 422 whose ``errors``
+    map each item id to a message for the page; nothing is stored then. A
+    repeat of an answered page with the same answers returns the same body.
+    """
+    raw = await request.body()
+    if len(raw) > MAX_ANSWERS_BYTES:
+        return _invalid({FORM_ERROR_KEY: "These answers are too long to send."})
     try:
-        row = crud.get_session_by_token(db=db, token=token)
-    except UnknownSessionError as err:
+        body = json.loads(raw or b"null")
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return _invalid({FORM_ERROR_KEY: "The answers could not be read; please try again."})
+    answers = body.get("answers") if isinstance(body, dict) else None
+    if not isinstance(body, dict) or "answers" not in body:
+        return _invalid({FORM_ERROR_KEY: 'Send the answers as {"answers": {item_id: value}}.'})
+    try:
+        result = await asyncio.to_thread(_submit, state, token, index, answers)
+    except AnswerValidationError as err:
+        return _invalid(dict(err.errors))
+    except study.UnknownStepError as err:
         raise HTTPException(status_code=404, detail=str(err)) from None
-    order = list(row.condition_order)
-    return {
-        "phase": row.phase, "step_index": row.current_step, "n_trials": len(order), "trial_index": None,
-        "trial_id": None, "condition": order[row.current_step] if row.current_step < len(order) else None,
-        "t_s": None, "speed_mps": None, "viser_port": None, "connections": 0, "version": 0,
-        "sim_hz": state.scenario.rates.sim_hz, "message": PHASE_MESSAGES.get(row.phase, ""),
-    }
+    except SessionStateError as err:
+        raise HTTPException(status_code=409, detail=str(err)) from None
+    if not result.repeated:
+        rt = manager.get(token)
+        if rt is not None:
+            rt.advance_to(result.next_step, gamma=result.gamma, gamma_source=result.gamma_source)
+    return JSONResponse(result.body)
+
+
+def _submit(state, token: str, index: int, answers) -> study.Submitted:
+    with state.sessions() as db:
+        try:
+            row = crud.get_session_by_token(db=db, token=token)
+        except UnknownSessionError as err:
+            raise HTTPException(status_code=404, detail=str(err)) from None
+        study.ensure_snapshot(db=db, row=row, protocol=state.study.protocol)
+        try:
+            result = study.submit_answers(db=db, row=row, step_index=index, answers=answers, study=state.study)
+            db.commit()
+        except BaseException:
+            db.rollback()
+            raise
+        return result
+
+
+def _invalid(errors: dict[str, str]) -> JSONResponse:
+    return JSONResponse(status_code=422, content={"detail": "Some answers need attention.", "errors": errors})
 
 
 @router.post("/api/p/{token}/next")
@@ -112,7 +216,8 @@ def parse_input(text: str) -> InputMsg:
 
 @router.websocket("/ws/p/{token}")
 async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) -> None:
-    """Inputs in (``input``, ``next``, ``ping``), out ``state`` (on every change and at 5 Hz), ``pong``, ``error``."""
+    """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping``; out ``state`` (on every change
+    and at 5 Hz), ``pong``, ``error``."""
     await websocket.accept()
     try:
         rt = await asyncio.to_thread(manager.load, token)
@@ -138,6 +243,8 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
                     rt.submit_input(parse_input(text))
                 except (ValidationError, ValueError) as err:
                     await websocket.send_json({"type": "error", "message": f"bad input message: {err}"})
+            elif kind == "ready":
+                await asyncio.to_thread(rt.page_ready)
             elif kind == "next":
                 accepted = await asyncio.to_thread(rt.request_next)
                 if not accepted:

@@ -21,15 +21,44 @@ def db_url(tmp_path: Path) -> str:
     return f"sqlite:///{tmp_path / 'tgld.db'}"
 
 
+def write_protocol(path: Path, *, trials_per_condition: int = 1, policy: str = "repeat", **blocks) -> Path:
+    """The default protocol with a rule-based practice drive and ``trials_per_condition`` trials per condition."""
+    import yaml
+
+    from questionnaires import DEFAULT_PROTOCOL_PATH
+
+    data = yaml.safe_load(DEFAULT_PROTOCOL_PATH.read_text())
+    for page in data["sequence"]:
+        if page["kind"] == "practice":
+            page["condition"] = "gap_acceptance"
+    data["blocks"]["trials_per_condition"] = trials_per_condition
+    data["blocks"].update(blocks)
+    data["interrupted_trial"]["policy"] = policy
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 @pytest.fixture
-def settings(db_url: str) -> Settings:
-    """Settings on the tmp DB, without viser views and with a fixed admin password."""
+def make_protocol(tmp_path: Path):
+    """``make_protocol(name, **changes) -> Path``: a protocol file in tmp (see ``write_protocol``)."""
+    return lambda name="variant.yaml", **kw: write_protocol(tmp_path / name, **kw)
+
+
+@pytest.fixture
+def protocol_path(tmp_path: Path) -> Path:
+    """Consent, demographics, the DBQ, a gap_acceptance practice, 1 trial each of tgld and baseline, the end."""
+    return write_protocol(tmp_path / "protocol.yaml")
+
+
+@pytest.fixture
+def settings(db_url: str, protocol_path: Path) -> Settings:
+    """Settings on the tmp DB and protocol, without viser views and with a fixed admin password."""
     return Settings(
         _env_file=None,
         database_url=db_url,
         admin_password=ADMIN_PASSWORD,
         enable_view=False,
-        conditions=("gap_acceptance", "gap_acceptance"),
+        protocol_path=protocol_path,
         flush_interval_s=0.2,
         trust_model="constant",
     )

@@ -31,6 +31,31 @@ def _new_session(client: TestClient, code: str = "P001") -> dict:
     return r.json()
 
 
+CONSENT = {"agree": True}
+DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
+DBQ_LOW = {"horn_annoyance": 1, "anger_chase": 2, "anger_hostility": 1}
+"""Item mean 4/3, normalised 1/15: defensive, gamma 0.3 with the default bands."""
+
+
+def _answer(client: TestClient, token: str, index: int, answers: dict) -> dict:
+    r = client.post(f"/api/p/{token}/steps/{index}/answers", json={"answers": answers})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _to_first_drive(client: TestClient, token: str) -> None:
+    """Answer consent, demographics and the DBQ: the session is at its practice drive."""
+    for i, answers in enumerate((CONSENT, DEMOGRAPHICS, DBQ_LOW)):
+        _answer(client, token, i, answers)
+    assert client.get(f"/api/p/{token}/step").json()["kind"] == "practice"
+
+
+def _ready(ws) -> list[dict]:
+    """The page reports its view loaded; returns the messages up to the barrier."""
+    ws.send_text(json.dumps({"type": "ready"}))
+    return _until_pong(ws, "ready")
+
+
 def _db(client: TestClient) -> Session:
     state = client.app.state.tgld
     state.writer.flush()
@@ -78,8 +103,9 @@ def test_create_and_list_sessions(client: TestClient) -> None:
     assert a["token"] != b["token"] and len(a["token"]) >= 32
     listed = client.get("/api/admin/sessions", auth=AUTH).json()
     assert [s["participant_code"] for s in listed] == ["P002", "P001"]
-    assert listed[0]["phase"] == "ready" and listed[0]["study"] == "pilot"
-    assert listed[0]["condition_order"] == ["gap_acceptance"] * 4
+    assert listed[0]["phase"] == "questionnaire" and listed[0]["study"] == "pilot"
+    assert [s["participant_index"] for s in listed] == [1, 0]
+    assert listed[1]["condition_order"] == ["tgld", "baseline"] and listed[0]["condition_order"] == ["baseline", "tgld"]
 
 
 def test_create_session_validates_the_code(client: TestClient) -> None:
@@ -90,7 +116,11 @@ def test_create_session_validates_the_code(client: TestClient) -> None:
 def test_made_up_token_is_refused_everywhere(client: TestClient) -> None:
     _new_session(client)
     bad = "not-a-real-token-0123456789abcdef"
-    for r in (client.get(f"/p/{bad}"), client.get(f"/api/p/{bad}/state"), client.post(f"/api/p/{bad}/next")):
+    page = client.get(f"/p/{bad}")
+    assert page.status_code == 404 and page.headers["content-type"].startswith("text/html")
+    assert "does not open a session" in page.text and "no session" in page.text
+    for r in (client.get(f"/api/p/{bad}/state"), client.get(f"/api/p/{bad}/step"), client.post(f"/api/p/{bad}/next"),
+              client.post(f"/api/p/{bad}/steps/0/answers", json={"answers": CONSENT})):
         assert r.status_code == 404
         assert "no session" in r.json()["detail"]
     with client.websocket_connect(f"/ws/p/{bad}") as ws, pytest.raises(WebSocketDisconnect) as exc:
@@ -101,7 +131,9 @@ def test_made_up_token_is_refused_everywhere(client: TestClient) -> None:
 def test_state_of_a_new_session(client: TestClient) -> None:
     s = _new_session(client)
     body = client.get(f"/api/p/{s['token']}/state").json()
-    assert body["phase"] == "ready" and body["n_trials"] == 4 and body["viser_port"] is None
+    assert body["phase"] == "questionnaire" and body["step_kind"] == "consent" and body["n_steps"] == 9
+    assert body["n_trials"] == 2 and body["viser_port"] is None
+    assert "condition" not in body, "blinded"
 
 
 def test_participant_page_is_served_for_a_real_token(client: TestClient) -> None:
@@ -118,10 +150,13 @@ def test_participant_page_is_served_for_a_real_token(client: TestClient) -> None
 def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) -> None:
     s = _new_session(client)
     manager = client.app.state.tgld.manager
+    _to_first_drive(client, s["token"])
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         first = ws.receive_json()
-        assert first["type"] == "state" and first["phase"] == "driving"
+        assert first["type"] == "state" and first["phase"] == "ready", "no drive before the page is ready"
+        assert all("condition" not in m for m in _ready(ws))
         rt = manager.get(s["token"])
+        assert rt.phase == "driving"
         rt.run(until_s=0.5)  # 30 ticks without input
         ws.send_text(json.dumps(
             {"type": "input", "held": ["ArrowUp"], "throttle": None, "brake": None, "client_ts_ms": 1234.5, "seq": 1}
@@ -145,13 +180,15 @@ def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) ->
 def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
     s = _new_session(client)
     manager = client.app.state.tgld.manager
+    _to_first_drive(client, s["token"])
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         ws.receive_json()
+        _ready(ws)
         rt = manager.get(s["token"])
         rt.run(until_s=1.0)
         assert rt.ticks == 60
     assert rt.phase == "paused"
-    rt.clock.advance(30.0)
+    rt.clock.advance(5.0)  # shorter than TGLD_INTERRUPT_AFTER_S (10 s): a reload, not an interruption
     rt.run(until_s=60.0)
     assert rt.ticks == 60, "a paused trial does not step"
     assert client.get(f"/api/p/{s['token']}/state").json()["phase"] == "paused"
@@ -159,7 +196,7 @@ def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
         assert ws.receive_json()["phase"] == "driving"
         t = rt.clock.now()
         rt.run(until_s=t + 0.5)
-        assert rt.ticks == 90, "resumed from the same world; the 30 s pause is not caught up"
+        assert rt.ticks == 90, "resumed from the same world; the 5 s pause is not caught up"
         trial_id = rt.trial.trial_id
     with _db(client) as db:
         kinds = [e.kind for e in db.scalars(select(EventRow).order_by(EventRow.id))]
@@ -174,8 +211,10 @@ def test_shutdown_flushes_and_marks_running_trial_interrupted(settings) -> None:
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
         s = _new_session(c)
+        _to_first_drive(c, s["token"])
         with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
             ws.receive_json()
+            _ready(ws)
             rt = app.state.tgld.manager.get(s["token"])
             rt.run(until_s=0.5)
             assert app.state.tgld.writer.pending_rows > 0 or app.state.tgld.writer.stats.rows_written > 0
@@ -183,7 +222,8 @@ def test_shutdown_flushes_and_marks_running_trial_interrupted(settings) -> None:
     with Session(eng) as db:
         (trial,) = db.scalars(select(Trial)).all()
         assert trial.status == "interrupted" and trial.ticks == 30
-        assert db.scalar(select(SessionRow.phase)) == "ready"
+        assert db.scalar(select(SessionRow.phase)) == "ready", "the repeat policy runs the drive again"
+        assert db.scalar(select(SessionRow.current_step)) == 3
         n_samples = len(db.scalars(select(Sample)).all())
         assert n_samples == 31 * 4, "every tick of every vehicle, the start included"
     eng.dispose()
@@ -191,16 +231,20 @@ def test_shutdown_flushes_and_marks_running_trial_interrupted(settings) -> None:
 
 def test_next_is_refused_while_driving(client: TestClient) -> None:
     s = _new_session(client)
+    _to_first_drive(client, s["token"])
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         ws.receive_json()
+        _ready(ws)
         r = client.post(f"/api/p/{s['token']}/next")
         assert r.status_code == 409 and "driving" in r.json()["detail"]
 
 
 def test_export_api_serves_the_same_tables(client: TestClient) -> None:
     s = _new_session(client, "P7")
+    _to_first_drive(client, s["token"])
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         ws.receive_json()
+        _ready(ws)
         client.app.state.tgld.manager.get(s["token"]).run(until_s=0.2)
     r = client.get("/api/admin/export/samples.csv", auth=AUTH)
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
@@ -238,31 +282,40 @@ def test_continue_over_the_websocket_starts_the_next_trial(settings, monkeypatch
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
         s = _new_session(c)
+        _to_first_drive(c, s["token"])
         with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
             ws.receive_json()
+            _ready(ws)
             rt = app.state.tgld.manager.get(s["token"])
             rt.run(until_s=30.0)
-            assert rt.phase == "trial_end"
+            assert rt.phase == "trial_end", "practice over; a break before the first trial"
             ws.send_text(json.dumps({"type": "next"}))
             _until_pong(ws)
+            assert rt.phase == "ready"
+            _ready(ws)
             assert rt.phase == "driving" and rt.trial.index == 1
-            assert c.get(f"/api/p/{s['token']}/state").json()["trial_index"] == 1
+            state = c.get(f"/api/p/{s['token']}/state").json()
+            assert state["trial_index"] == 0 and state["drive_label"] == "Drive 1 of 2" and state["step_index"] == 4
 
 
 def test_after_a_restart_the_interrupted_step_starts_afresh(settings) -> None:
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
         s = _new_session(c)
+        _to_first_drive(c, s["token"])
         with c.websocket_connect(f"/ws/p/{s['token']}") as ws:
             ws.receive_json()
+            _ready(ws)
             app.state.tgld.manager.get(s["token"]).run(until_s=0.5)
             first_trial = app.state.tgld.manager.get(s["token"]).trial.trial_id
     app2 = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app2) as c2:
         assert c2.get(f"/api/p/{s['token']}/state").json()["phase"] == "ready"
         with c2.websocket_connect(f"/ws/p/{s['token']}") as ws:
-            state = ws.receive_json()
-            assert state["phase"] == "driving" and state["trial_index"] == 0
+            ws.receive_json()
+            _ready(ws)
+            state = c2.get(f"/api/p/{s['token']}/state").json()
+            assert state["phase"] == "driving" and state["step_index"] == 3 and state["attempt"] == 2
             assert state["trial_id"] != first_trial
     with _db(c2) as db:
         statuses = {t.id: t.status for t in db.scalars(select(Trial))}
@@ -273,18 +326,20 @@ def test_a_trial_that_fails_in_a_tick_is_recorded_and_ends(client: TestClient) -
     from tgld.errors import ParameterError
 
     s = _new_session(client)
+    _to_first_drive(client, s["token"])
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         ws.receive_json()
+        _ready(ws)
         rt = client.app.state.tgld.manager.get(s["token"])
         rt.run(until_s=0.1)
+        trial_id = rt.trial.trial_id
 
         def broken(_timing):
             raise ParameterError("controller exploded")
 
         rt._tick = broken
         rt.run(until_s=0.2)
-        assert rt.phase == "trial_end"
-        trial_id = rt.trial.trial_id
+        assert rt.phase == "trial_end" and rt.step_index == 3, "a break, then the repeat of the drive"
     with _db(client) as db:
         assert db.get(Trial, trial_id).status == "interrupted"
         assert db.scalar(select(EventRow.detail).where(EventRow.kind == "error")).endswith("controller exploded")

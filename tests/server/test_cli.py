@@ -31,7 +31,8 @@ def test_session_create_prints_the_link_and_stores_the_session(env_db: str, caps
     eng = create_engine(env_db)
     with Session(eng) as db:
         row = db.scalar(select(SessionRow).where(SessionRow.token == token))
-        assert row is not None and row.phase == "ready"
+        assert row is not None and row.phase == "questionnaire" and row.current_step == 0
+        assert row.participant_index == 0 and row.protocol_id == "default" and len(row.steps) == 17
         assert db.get(Participant, row.participant_id).code == "P042"
         assert db.get(Study, row.study_id).name == "pilot"
     eng.dispose()
@@ -76,9 +77,8 @@ def test_settings_read_tgld_env(monkeypatch: pytest.MonkeyPatch) -> None:
         Settings(_env_file=None, flush_interval_s=2.0)
 
 
-def test_settings_refuse_unknown_conditions(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("TGLD_CONDITIONS", '["tgld", "magic"]')
-    with pytest.raises(ValidationError, match="magic"):
-        Settings(_env_file=None)
-    monkeypatch.setenv("TGLD_CONDITIONS", '["baseline", "tgld"]')
-    assert Settings(_env_file=None).conditions == ("baseline", "tgld")
+def test_session_create_refuses_a_protocol_with_an_unknown_condition(env_db: str, make_protocol, capsys) -> None:
+    bad = make_protocol("bad.yaml", conditions=["tgld", "magic"])
+    assert main(["session", "--protocol", str(bad), "create", "--participant", "P1"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown condition" in err and "magic" in err and "tgld" in err

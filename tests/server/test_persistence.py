@@ -23,7 +23,8 @@ def _seed_session(engine) -> int:
         p = Participant(study_id=st.id, code="P1")
         s.add(p)
         s.flush()
-        row = SessionRow(token="t", participant_id=p.id, study_id=st.id, condition_order=["a"], gamma=0.5)
+        row = SessionRow(token="t", participant_id=p.id, study_id=st.id, condition_order=["a"], gamma=0.5,
+                         participant_index=0)
         s.add(row)
         s.commit()
         return row.id

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from questionnaires import Step, load_protocol
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, TickTiming, Trial
 from server.persistence import BatchWriter
@@ -17,25 +19,39 @@ from tgld.scenario import load_scenario
 DT_S = 1.0 / 60.0
 
 
+TWO_DRIVES = [
+    Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+    Step(1, "trial", "trial:b1:t2", condition="gap_acceptance", block=1, trial=2),
+    Step(2, "end", "end"),
+]
+"""Two drives and the end page: the runtime's part of a protocol."""
+
+
 def _seed_session(engine) -> int:
-    from server import crud
+    from server import study
     from server.db import make_sessionmaker, session_scope
 
     with session_scope(make_sessionmaker(engine)) as db:
-        return crud.create_session(
-            db=db, participant_code="P1", study_name="s", condition_order=["gap_acceptance"] * 2, gamma=0.5
+        return study.create_session(
+            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
         ).id
 
 
-def _runtime(engine, clock, *, scenario=None, **params) -> tuple[SessionRuntime, BatchWriter]:
+def _runtime(engine, clock, *, scenario=None, steps=TWO_DRIVES, **params) -> tuple[SessionRuntime, BatchWriter]:
     sid = _seed_session(engine)
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
     rt = SessionRuntime(
-        session_id=sid, token="tok", scenario=scenario or load_scenario(),
-        condition_order=["gap_acceptance", "gap_acceptance"], gamma=0.5, writer=writer, clock=clock,
-        params=RuntimeParams(**params),
+        session_id=sid, token="tok", scenario=scenario or load_scenario(), steps=steps, protocol=load_protocol(),
+        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(**params),
     )
     return rt, writer
+
+
+def _start(rt: SessionRuntime) -> None:
+    """Connect as the page does and report it ready: the drive starts."""
+    rt.connect()
+    rt.page_ready()
+    assert rt.phase == "driving"
 
 
 def _msg(held: tuple[str, ...], seq: int) -> InputMsg:
@@ -75,7 +91,7 @@ def test_loop_keeps_its_rate_and_stores_every_ticks_lateness(engine) -> None:
     # The OS wakes the thread 1 ms late on the first 30 ticks, on time afterwards.
     clock = FakeClock(wake_delays_s=[0.001] * 30)
     rt, writer = _runtime(engine, clock)
-    rt.connect()
+    _start(rt)
     rt.run(until_s=10.0)
     writer.flush()
     assert rt.ticks == 600
@@ -92,7 +108,7 @@ def test_loop_keeps_its_rate_and_stores_every_ticks_lateness(engine) -> None:
 def test_dead_man_releases_keys_after_half_a_second_of_silence(engine) -> None:
     clock = FakeClock()
     rt, writer = _runtime(engine, clock)
-    rt.connect()
+    _start(rt)
     rt.submit_input(_msg(("ArrowUp",), 1))
     rt.run(until_s=0.5)
     assert rt._held == frozenset({"ArrowUp"})
@@ -107,7 +123,7 @@ def test_dead_man_releases_keys_after_half_a_second_of_silence(engine) -> None:
 def test_heartbeat_keeps_the_keys_held(engine) -> None:
     clock = FakeClock()
     rt, writer = _runtime(engine, clock)
-    rt.connect()
+    _start(rt)
     seq = 0
     for k in range(20):  # 10 Hz heartbeat for 2 s
         seq += 1
@@ -125,7 +141,7 @@ def test_heartbeat_keeps_the_keys_held(engine) -> None:
 def test_a_key_pressed_and_released_within_one_tick_still_changes_lane(engine) -> None:
     clock = FakeClock()
     rt, _ = _runtime(engine, clock)
-    rt.connect()
+    _start(rt)
     rt.run(until_s=0.1)
     rt.submit_input(_msg(("ArrowLeft",), 1))
     rt.submit_input(_msg((), 2))
@@ -138,22 +154,23 @@ def test_trial_flow_timeout_pull_over_end_screen_next_done(engine) -> None:
     scenario = dataclasses.replace(load_scenario(), timeout_s=2.0)
     clock = FakeClock()
     rt, writer = _runtime(engine, clock, scenario=scenario)
-    rt.connect()
-    assert rt.phase == "driving"
+    _start(rt)
     rt.run(until_s=2.0 + 0.5 * DT_S)
     assert rt.phase == "pull_over"
     rt.run(until_s=30.0)
-    assert rt.phase == "trial_end", "the HV stopped and the loop idles"
+    assert rt.phase == "trial_end", "the HV stopped; a break screen before the next drive; the loop idles"
+    assert rt.step_index == 1, "the drive step is complete"
     hv = next(v for v in rt.trial.world.vehicles if v.role == "hv")
     assert hv.speed_mps <= 0.05
     ticks_at_end = rt.ticks
     rt.run(until_s=40.0)
     assert rt.ticks == ticks_at_end, "nothing steps on the end screen"
-    assert rt.request_next() and rt.phase == "driving" and rt.trial.index == 1
+    assert rt.request_next() and rt.phase == "ready", "the next drive waits for the page"
+    rt.page_ready()
+    assert rt.phase == "driving" and rt.trial.index == 1
     assert not rt.request_next(), "no continue while driving"
     rt.run(until_s=clock.now() + 20.0)
-    assert rt.phase == "trial_end"
-    assert rt.request_next() and rt.phase == "done"
+    assert rt.phase == "done" and rt.step_index == 2, "the last drive leads to the end page"
     writer.flush()
     with Session(engine) as db:
         trials = db.scalars(select(Trial).order_by(Trial.index)).all()
@@ -174,7 +191,7 @@ def test_decision_records_are_stored_whole_and_export_in_long_format(engine) -> 
     records = []
     real_decision = rt._decision
     rt._decision = lambda d: (records.append(d), real_decision(d))
-    rt.connect()
+    _start(rt)
     rt.run(until_s=1.0)
     writer.flush()
     assert len(records) == 10, "10 Hz decisions over 1 s"
@@ -199,6 +216,10 @@ class _RecordingView:
     def __init__(self) -> None:
         self.frames: list[tuple[float, dict]] = []
         self.closed = False
+        self.clients = 1
+
+    def client_count(self) -> int:
+        return self.clients
 
     def update(self, world, hud) -> None:
         self.frames.append((world.t_s, hud))
@@ -213,10 +234,10 @@ def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -
     view = _RecordingView()
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
     rt = SessionRuntime(
-        session_id=sid, token="tok", scenario=load_scenario(), condition_order=["gap_acceptance"], gamma=0.5,
-        writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
+        session_id=sid, token="tok", scenario=load_scenario(), steps=TWO_DRIVES, protocol=load_protocol(),
+        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
     )
-    rt.connect()
+    _start(rt)
     assert rt.snapshot()["viser_port"] == 8123
     rt.run(until_s=1.0)
     t_last = rt.trial.world.t_s
@@ -231,7 +252,7 @@ def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -
 def test_keys_held_at_a_disconnect_are_released_on_resume(engine) -> None:
     clock = FakeClock()
     rt, _ = _runtime(engine, clock)
-    rt.connect()
+    _start(rt)
     rt.submit_input(_msg(("ArrowUp",), 1))
     rt.run(until_s=0.3)
     assert rt._pedals.throttle > 0.0
@@ -240,3 +261,129 @@ def test_keys_held_at_a_disconnect_are_released_on_resume(engine) -> None:
     rt.connect()
     rt.run(until_s=clock.now() + 0.1)
     assert rt._pedals.throttle == 0.0, "nothing is pressed until the page says so again"
+
+
+def test_a_drive_starts_only_when_the_page_is_ready_and_the_view_has_a_client(engine) -> None:
+    clock = FakeClock()
+    sid = _seed_session(engine)
+    view = _RecordingView()
+    view.clients = 0
+    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    rt = SessionRuntime(
+        session_id=sid, token="tok", scenario=load_scenario(), steps=TWO_DRIVES, protocol=load_protocol(),
+        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
+    )
+    rt.connect()
+    clock.advance(5.0)  # the page loads slowly: no world, no clock, no dead-man meanwhile
+    rt.run(until_s=clock.now() + 1.0)
+    assert rt.phase == "ready" and rt.trial is None and rt.ticks == 0
+    rt.page_ready()
+    assert rt.phase == "ready", "the view has no browser client yet"
+    view.clients = 1
+    rt.run(until_s=clock.now() + 0.1)  # the idle loop sees the client
+    assert rt.phase == "driving" and rt.trial is not None
+    rt._pump.close()
+
+
+def _interrupt_once(rt: SessionRuntime, clock: FakeClock) -> str:
+    if rt.connections == 0:
+        rt.connect()
+    rt.page_ready()
+    assert rt.phase == "driving"
+    rt.run(until_s=clock.now() + 0.5)
+    tid = rt.trial.trial_id
+    rt.disconnect()
+    clock.advance(rt.interrupt_after_s + 1.0)
+    rt.connect()
+    return tid
+
+
+def test_a_long_disconnect_interrupts_the_trial_and_the_repeat_policy_runs_it_again(engine) -> None:
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock)
+    first = _interrupt_once(rt, clock)
+    assert rt.phase == "ready" and rt.step_index == 0 and rt.trial is None
+    rt.page_ready()
+    assert rt.phase == "driving" and rt.trial.attempt == 2 and rt.trial.trial_id != first
+    writer.flush()
+    with Session(engine) as db:
+        t1 = db.get(Trial, first)
+        assert t1.status == "interrupted" and t1.attempt == 1 and "away" in t1.end_reason
+        assert db.scalar(select(func.count()).where(EventRow.kind == "interrupt")) == 1
+
+
+def test_after_max_attempts_the_session_goes_on(engine) -> None:
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock)
+    for _ in range(3):  # the default protocol: repeat, at most 3 attempts
+        assert rt.step_index == 0
+        _interrupt_once(rt, clock)
+    assert rt.step_index == 1 and rt.phase == "trial_end", "the next drive, after a break screen"
+    writer.flush()
+    with Session(engine) as db:
+        assert [t.attempt for t in db.scalars(select(Trial).order_by(Trial.started_at))] == [1, 2, 3]
+
+
+def test_a_short_disconnect_resumes_the_same_trial(engine) -> None:
+    clock = FakeClock()
+    rt, _ = _runtime(engine, clock)
+    _start(rt)
+    rt.run(until_s=0.5)
+    tid = rt.trial.trial_id
+    rt.disconnect()
+    clock.advance(rt.interrupt_after_s - 1.0)  # a reload or a network blip
+    rt.connect()
+    assert rt.phase == "driving" and rt.trial.trial_id == tid and rt.trial.attempt == 1
+
+
+def test_continue_policy_goes_to_the_trials_questionnaire(engine) -> None:
+    protocol = load_protocol().model_copy(update={"interrupted_trial": load_protocol().interrupted_trial.model_copy(
+        update={"policy": "continue"})})
+    steps = [Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+             Step(1, "questionnaire", "trial:b1:t1:jian_trust", instrument_id="jian_trust", rates_step=0),
+             Step(2, "end", "end")]
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock, steps=steps)
+    rt.protocol = protocol
+    tid = _interrupt_once(rt, clock)
+    assert rt.step_index == 1 and rt.phase == "questionnaire"
+    writer.flush()
+    with Session(engine) as db:
+        assert db.get(Trial, tid).status == "interrupted"
+        from server.models import SessionRow
+
+        assert db.get(SessionRow, rt.session_id).current_step == 1, "the pointer is written through"
+
+
+def test_the_practice_drive_refines_gamma_for_the_next_drives(engine) -> None:
+    steps = [Step(0, "practice", "practice:1", condition="gap_acceptance", trial=1),
+             Step(1, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+             Step(2, "end", "end")]
+    scenario = dataclasses.replace(load_scenario(), timeout_s=3.0)
+    seen: list[np.ndarray] = []
+
+    def refiner(features):
+        seen.append(features)
+        return 0.7
+
+    clock = FakeClock()
+    rt, writer = _runtime(engine, clock, scenario=scenario, steps=steps)
+    rt._style_refiner = refiner
+    rt.gamma, rt.gamma_source = 0.3, "scale"
+    _start(rt)
+    assert rt.trial.cfg.hv_gamma == 0.3, "practice runs on the scale's gamma"
+    rt.run(until_s=30.0)
+    assert rt.phase == "trial_end" and rt.gamma == 0.7 and rt.gamma_source == "practice"
+    (feats,) = seen
+    assert feats.shape[0] == pytest.approx(30, abs=2), "one feature row per trust update (10 Hz) over 3 s"
+    assert rt.request_next()
+    rt.page_ready()
+    assert rt.trial.cfg.hv_gamma == 0.7, "the refined gamma drives the controller"
+    writer.flush()
+    from server.models import SessionRow
+
+    with Session(engine) as db:
+        row = db.get(SessionRow, rt.session_id)
+        assert (row.gamma, row.gamma_refined, row.gamma_source, row.style_label) == (0.7, 0.7, "practice", "aggressive")
+        kinds = [t.gamma_source for t in db.scalars(select(Trial).order_by(Trial.started_at))]
+        assert kinds == ["scale", "practice"]

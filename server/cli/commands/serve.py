@@ -23,6 +23,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, help="HTTP port (TGLD_PORT, default 8000)")
     parser.add_argument("--database-url", help="SQLAlchemy URL (TGLD_DATABASE_URL, default sqlite data/tgld.db)")
     parser.add_argument("--scenario", help="scenario TOML (TGLD_SCENARIO_PATH, default the shipped one)")
+    parser.add_argument("--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)")
     parser.add_argument("--no-view", action="store_true", help="run sessions headless, without viser views")
     parser.add_argument(
         "--reset-admin-password", action="store_true",
@@ -44,6 +45,7 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
         ("port", getattr(args, "port", None)),
         ("database_url", getattr(args, "database_url", None)),
         ("scenario_path", getattr(args, "scenario", None)),
+        ("protocol_path", getattr(args, "protocol", None)),
     ):
         if value is not None:
             overrides[key] = value
@@ -59,12 +61,13 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
     """
     from sqlalchemy import delete, select
 
-    from server import crud
+    from server import crud, study
     from server.app import load_settings_scenario
     from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
     from server.models import AdminCredential, Participant, SessionRow, Study
 
     load_settings_scenario(settings)  # fail before binding a port when the scenario is broken
+    study.load_study_protocol(settings.protocol_path)  # or the protocol
     engine = make_engine(settings.database_url)
     try:
         upgrade_head(engine)
@@ -81,10 +84,10 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
                 .order_by(SessionRow.id.desc())
             )
             if demo is None:
-                demo = crud.create_session(
+                demo = study.create_session(
                     db=db, participant_code=DEMO_PARTICIPANT, study_name=DEMO_STUDY,
-                    condition_order=crud.alternating_order(settings.conditions, settings.trials_per_condition),
-                    gamma=settings.default_gamma,
+                    protocol=study.load_study_protocol(settings.protocol_path).protocol,
+                    default_gamma=settings.default_gamma,
                 )
             link = f"/p/{demo.token}"
     finally:

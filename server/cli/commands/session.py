@@ -13,6 +13,7 @@ HELP = "Create a participant session and print its link, or list the sessions."
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld session create --participant CODE [--study NAME]`` and ``tgld session list``."""
     parser.add_argument("--database-url", help="SQLAlchemy URL (TGLD_DATABASE_URL, default sqlite data/tgld.db)")
+    parser.add_argument("--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)")
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     sub.required = True
     c = sub.add_parser("create", help="create a session and print its participant link")
@@ -26,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     quiet_alembic(args)
     from pydantic import ValidationError
 
-    from server import crud
+    from server import crud, study
     from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
     from server.errors import SettingsError
     from server.schemas import SessionCreate
@@ -41,15 +42,15 @@ def run(args: argparse.Namespace) -> int:
                     body = SessionCreate(participant_code=args.participant, study=args.study)
                 except ValidationError as err:
                     raise SettingsError(f"invalid participant code or study: {err.errors()[0]['msg']}") from None
-                row = crud.create_session(
+                row = study.create_session(
                     db=db, participant_code=body.participant_code, study_name=body.study,
-                    condition_order=crud.alternating_order(settings.conditions, settings.trials_per_condition),
-                    gamma=settings.default_gamma,
+                    protocol=study.load_study_protocol(settings.protocol_path).protocol,
+                    default_gamma=settings.default_gamma,
                 )
                 print(f"{settings.base_url}/p/{row.token}")
             else:
-                for row, code, study in crud.list_sessions(db=db):
-                    print(f"{row.id}\t{study}\t{code}\t{row.phase}\t{row.current_step}\t"
+                for row, code, study_name in crud.list_sessions(db=db):
+                    print(f"{row.id}\t{study_name}\t{code}\t{row.phase}\t{row.current_step}\t"
                           f"{settings.base_url}/p/{row.token}")
     finally:
         engine.dispose()

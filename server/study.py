@@ -1,0 +1,363 @@
+"""The study protocol inside the server: sessions as page sequences, answers, gamma and trust groups.
+
+The protocol file (``questionnaires.load_protocol``) is loaded once at
+start-up and its conditions are checked against ``tgld.scenario.CONTROLLERS``.
+Each session stores a snapshot of it, its participant index, its expanded
+steps and its counterbalanced block order, so editing the file mid-study
+does not renumber sessions already under way (``docs/protocol_server.md``).
+
+Questionnaire steps are answered through the API (``submit_answers``, one
+transaction); drive steps are run by the session runtime. The step pointer
+``sessions.current_step`` only moves forward: the API moves it past a
+questionnaire, the runtime past a drive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from questionnaires import (
+    DEFAULT_PROTOCOL_PATH,
+    Instrument,
+    Protocol,
+    ProtocolError,
+    Step,
+    condition_order,
+    expand_steps,
+    gamma_from_scale,
+    load_instrument,
+    load_protocol,
+    score,
+    style_from_scale,
+    trust_group,
+    validate_answers,
+)
+from server.errors import SessionStateError, SettingsError
+from server.models import Response, SessionRow, Trial
+from server.security import new_session_token
+
+logger = logging.getLogger(__name__)
+
+DRIVE_KINDS = frozenset({"practice", "trial"})
+"""Step kinds the session runtime drives."""
+FORM_KINDS = frozenset({"consent", "questionnaire"})
+"""Step kinds answered through the API."""
+GAMMA_LABELS = {0.3: "defensive", 0.5: "normal", 0.7: "aggressive"}
+"""Style label of the paper's gammas, for a gamma the protocol's bands do not list (a classifier reading)."""
+ANALYSIS_GROUP_STYLE = {"defensive": "D", "aggressive": "A"}
+"""Style letter of the analysis groups D-H, D-L, A-H, A-L; other styles fall outside them."""
+MAX_INDEX_RETRIES = 5
+"""Attempts at taking the next participant index when two sessions are created at once."""
+
+
+class UnknownStepError(SessionStateError):
+    """The session has no step with this index."""
+
+
+@dataclass(frozen=True, slots=True)
+class StudyProtocol:
+    """The protocol the server creates sessions with, and its instruments."""
+
+    protocol: Protocol
+    path: Path
+    instruments: Mapping[str, Instrument]
+
+
+def load_study_protocol(path: Path | None) -> StudyProtocol:
+    """Load the protocol file and its instruments; ``SettingsError`` with a clear message when unusable.
+
+    Every condition (blocks and practice) must be one of ``tgld.scenario.CONTROLLERS``.
+    """
+    from tgld.scenario import CONTROLLERS
+
+    p = Path(path) if path is not None else DEFAULT_PROTOCOL_PATH
+    try:
+        protocol = load_protocol(p)
+    except ProtocolError as err:
+        raise SettingsError(f"TGLD_PROTOCOL_PATH: {err}") from None
+    check_conditions(protocol, p, CONTROLLERS)
+    instruments = {iid: load_instrument(iid) for iid in protocol.instrument_ids()}
+    return StudyProtocol(protocol, p, instruments)
+
+
+def check_conditions(protocol: Protocol, path: Path, controllers: tuple[str, ...]) -> None:
+    """``SettingsError`` naming every condition of ``protocol`` that is not a known SV controller."""
+    used = list(protocol.blocks.conditions)
+    used += [pg.condition for pg in protocol.sequence if pg.kind == "practice"]
+    unknown = sorted({c for c in used if c not in controllers})
+    if unknown:
+        raise SettingsError(
+            f"protocol {path}: unknown condition(s) {unknown}; a condition names the SV controller, "
+            f"one of {list(controllers)}"
+        )
+
+
+# -- steps ---------------------------------------------------------------------------------
+
+
+def step_to_dict(step: Step) -> dict[str, Any]:
+    """A step as stored in ``sessions.steps``."""
+    return dataclasses.asdict(step)
+
+
+def step_from_dict(d: Mapping[str, Any]) -> Step:
+    """The inverse of ``step_to_dict``."""
+    return Step(**d)
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_snapshot(snapshot: str) -> Protocol:
+    return Protocol.model_validate_json(snapshot)
+
+
+def session_protocol(row: SessionRow) -> tuple[Protocol, list[Step]]:
+    """The session's own protocol snapshot and steps."""
+    if row.protocol_snapshot is None or row.steps is None:
+        raise SessionStateError(f"session {row.id} has no protocol snapshot; call ensure_snapshot first")
+    return _parse_snapshot(row.protocol_snapshot), [step_from_dict(s) for s in row.steps]
+
+
+def ensure_snapshot(*, db: Session, row: SessionRow, protocol: Protocol) -> None:
+    """Give a session created before migration 0002 the server's protocol (its steps from step 0)."""
+    if row.protocol_snapshot is not None and row.steps is not None:
+        return
+    _apply_protocol(row, protocol)
+    logger.warning("session %d had no protocol snapshot; it now follows protocol %s v%d",
+                   row.id, protocol.id, protocol.version)
+    db.flush()
+
+
+def _apply_protocol(row: SessionRow, protocol: Protocol) -> None:
+    row.protocol_id = protocol.id
+    row.protocol_version = protocol.version
+    row.protocol_snapshot = protocol.model_dump_json()
+    row.steps = [step_to_dict(s) for s in expand_steps(protocol, row.participant_index)]
+    row.condition_order = list(condition_order(protocol, row.participant_index))
+
+
+def phase_for_step(steps: list[Step], index: int) -> str:
+    """The session phase on arriving at step ``index``: ready (a drive), questionnaire or done."""
+    if index >= len(steps):
+        return "done"
+    kind = steps[index].kind
+    if kind in DRIVE_KINDS:
+        return "ready"
+    return "done" if kind == "end" else "questionnaire"
+
+
+def drive_label(steps: list[Step], index: int) -> str | None:
+    """What the participant reads about a drive step: "Practice drive" or "Drive 2 of 6" (never the condition)."""
+    if index >= len(steps) or steps[index].kind not in DRIVE_KINDS:
+        return None
+    step = steps[index]
+    if step.kind == "practice":
+        n = sum(1 for s in steps if s.kind == "practice")
+        return "Practice drive" + (f" {step.trial} of {n}" if n > 1 else "")
+    trials = [s.index for s in steps if s.kind == "trial"]
+    return f"Drive {trials.index(step.index) + 1} of {len(trials)}"
+
+
+def trial_number(steps: list[Step], index: int) -> int | None:
+    """0-based number of a trial step among the trial steps (practice and pages: None)."""
+    if index >= len(steps) or steps[index].kind != "trial":
+        return None
+    return [s.index for s in steps if s.kind == "trial"].index(index)
+
+
+def label_for_gamma(protocol: Protocol, gamma: float) -> str:
+    """Style label of ``gamma``: the protocol's band with this gamma, else the paper's name for it."""
+    for g, label in zip(protocol.style.gammas, protocol.style.labels, strict=True):
+        if abs(g - gamma) < 1e-9:
+            return label
+    nearest = min(GAMMA_LABELS, key=lambda g: abs(g - gamma))
+    return GAMMA_LABELS[nearest]
+
+
+def analysis_group(style_label: str | None, group: str | None) -> str:
+    """D-H, D-L, A-H or A-L from a style label and a trust group; empty when outside those four."""
+    letter = ANALYSIS_GROUP_STYLE.get(style_label or "")
+    if letter is None or group not in ("high", "low"):
+        return ""
+    return f"{letter}-{'H' if group == 'high' else 'L'}"
+
+
+# -- sessions ------------------------------------------------------------------------------
+
+
+def create_session(
+    *, db: Session, participant_code: str, study_name: str, protocol: Protocol, default_gamma: float
+) -> SessionRow:
+    """A new session with a fresh token, the next participant index of its study and the protocol's steps.
+
+    The participant index is the number of sessions the study had before this
+    one (creation order, 0-based). A unique constraint on (study, index)
+    keeps two concurrent creations from sharing an index; the loser retries.
+    """
+    from server import crud
+
+    study = crud.get_or_create_study(db=db, name=study_name)
+    participant = crud.get_or_create_participant(db=db, study=study, code=participant_code)
+    for _attempt in range(MAX_INDEX_RETRIES):
+        index = db.scalar(select(func.count()).select_from(SessionRow).where(SessionRow.study_id == study.id))
+        row = SessionRow(
+            token=new_session_token(), participant_id=participant.id, study_id=study.id,
+            participant_index=int(index or 0), gamma=default_gamma, gamma_source="default",
+            phase="questionnaire", current_step=0,
+        )
+        _apply_protocol(row, protocol)
+        row.phase = phase_for_step([step_from_dict(s) for s in row.steps], 0)
+        try:
+            with db.begin_nested():
+                db.add(row)
+                db.flush()
+        except IntegrityError:
+            logger.info("participant index %s of study %s taken concurrently; retrying", index, study_name)
+            continue
+        logger.info("session %d created for participant %s in study %s (index %d, order %s)",
+                    row.id, participant_code, study_name, row.participant_index, row.condition_order)
+        return row
+    raise SessionStateError(f"could not assign a participant index in study {study_name!r}; try again")
+
+
+def public_step(row: SessionRow, study: StudyProtocol) -> dict[str, Any]:
+    """The current step as the participant page renders it (no condition: the participant stays blind)."""
+    protocol, steps = session_protocol(row)
+    return step_view(steps, row.current_step, protocol, study)
+
+
+def step_view(steps: list[Step], index: int, protocol: Protocol, study: StudyProtocol) -> dict[str, Any]:
+    """The page definition of step ``index``."""
+    n = len(steps)
+    if index >= n:
+        return {"index": index, "n_steps": n, "kind": "end", "key": "end", "instrument": None,
+                "message": protocol.end_message, "drive_label": None}
+    step = steps[index]
+    instrument = None
+    if step.kind in FORM_KINDS:
+        instrument = _instrument(study, step.instrument_id).model_dump(mode="json")
+    return {
+        "index": step.index,
+        "n_steps": n,
+        "kind": step.kind,
+        "key": step.key,
+        "instrument": instrument,
+        "message": protocol.end_message if step.kind == "end" else None,
+        "drive_label": drive_label(steps, index),
+    }
+
+
+def _instrument(study: StudyProtocol, iid: str) -> Instrument:
+    return study.instruments[iid] if iid in study.instruments else load_instrument(iid)
+
+
+def _same_answers(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    # Stored answers went through JSON: compare in that form (int 5 and float 5.0 stay distinct in type).
+    return json.loads(json.dumps(a, sort_keys=True)) == json.loads(json.dumps(b, sort_keys=True))
+
+
+def _result(resp: Response) -> dict[str, Any]:
+    return {
+        "response_id": resp.id,
+        "step_index": resp.step_index,
+        "instrument": resp.instrument,
+        "submitted_at": resp.submitted_at.isoformat(),
+        "next_step_index": resp.step_index + 1,
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Submitted:
+    """What a questionnaire submission did."""
+
+    body: dict[str, Any]
+    """The participant-facing answer (the same for a repeated submission)."""
+    repeated: bool
+    """True when the step had been answered already with these answers."""
+    next_step: int
+    gamma: float
+    gamma_source: str
+    style_label: str | None
+
+
+def submit_answers(
+    *, db: Session, row: SessionRow, step_index: int, answers: Any, study: StudyProtocol
+) -> Submitted:
+    """Validate, score and store the answers of step ``step_index``, and move the session past it.
+
+    All or nothing: ``AnswerValidationError`` (per-item messages) stores
+    nothing. A repeat of an answered step with the same answers returns the
+    stored response unchanged; different answers get ``SessionStateError``.
+    A step that is not the current one gets ``SessionStateError`` too.
+    """
+    protocol, steps = session_protocol(row)
+    if not 0 <= step_index < len(steps):
+        raise UnknownStepError(f"this session has no step {step_index}")
+    step = steps[step_index]
+    if step.kind not in FORM_KINDS:
+        raise SessionStateError(f"step {step_index} is a {step.kind} page, not a questionnaire")
+    ins = _instrument(study, step.instrument_id)
+    clean = validate_answers(ins, answers)  # raises AnswerValidationError: nothing is stored
+
+    def existing() -> Response | None:
+        return db.scalar(select(Response).where(Response.session_id == row.id, Response.step_index == step_index))
+
+    def repeat(resp: Response) -> Submitted:
+        if not _same_answers(resp.answers, clean):
+            raise SessionStateError("this page was already answered; its answers cannot be changed")
+        return Submitted(_result(resp), True, step_index + 1, row.gamma, row.gamma_source, row.style_label)
+
+    prior = existing()
+    if prior is not None:
+        return repeat(prior)
+    if step_index != row.current_step:
+        raise SessionStateError(
+            f"step {step_index} is not the current page (the session is at step {row.current_step})"
+        )
+    scores = score(ins, clean) if ins.is_scored else None
+    trial = None
+    if step.rates_step is not None:
+        trial = db.scalar(
+            select(Trial).where(Trial.session_id == row.id, Trial.step_index == step.rates_step)
+            .order_by(Trial.attempt.desc(), Trial.started_at.desc()).limit(1)
+        )
+    resp = Response(
+        session_id=row.id, trial_id=trial.id if trial is not None else None, step_index=step_index,
+        instrument=ins.id, instrument_version=ins.version, step_key=step.key, answers=clean,
+        scores=scores.as_dict() if scores is not None else {},
+    )
+    try:
+        with db.begin_nested():
+            db.add(resp)
+            db.flush()
+    except IntegrityError:
+        # The same page submitted twice at once: the other request stored it.
+        prior = existing()
+        if prior is None:
+            raise
+        return repeat(prior)
+
+    if scores is not None and ins.id == protocol.style.instrument and step.rates_step is None:
+        g = gamma_from_scale(protocol, scores.normalised)
+        row.gamma_scale = g
+        row.gamma = g
+        row.gamma_source = "scale"
+        row.style_label = style_from_scale(protocol, scores.normalised)
+        logger.info("session %d: gamma %.2f (%s) from the %s scale", row.id, g, row.style_label, ins.id)
+    if scores is not None and trial is not None and ins.id == protocol.trust.instrument:
+        trial.trust_score_normalised = scores.normalised
+        trial.trust_group = trust_group(protocol, scores.normalised)
+    row.current_step = step_index + 1
+    row.phase = phase_for_step(steps, row.current_step)
+    db.flush()
+    return Submitted(_result(resp), False, row.current_step, row.gamma, row.gamma_source, row.style_label)
