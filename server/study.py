@@ -15,6 +15,7 @@ questionnaire, the runtime past a drive.
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import functools
 import json
 import logging
@@ -267,11 +268,14 @@ def _same_answers(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
 
 
 def _result(resp: Response) -> dict[str, Any]:
+    ts = resp.submitted_at
+    if ts.tzinfo is None:  # SQLite hands the stored UTC time back without its zone
+        ts = ts.replace(tzinfo=dt.UTC)
     return {
         "response_id": resp.id,
         "step_index": resp.step_index,
         "instrument": resp.instrument,
-        "submitted_at": resp.submitted_at.isoformat(),
+        "submitted_at": ts.isoformat(),
         "next_step_index": resp.step_index + 1,
     }
 
