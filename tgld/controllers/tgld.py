@@ -129,6 +129,9 @@ class TgldParams:
     exec_jerk_mps3: float = 2.5
     """The executed acceleration moves towards the chosen one at most this fast [m/s^3]
     (the safety layer's IDM bound applies at once)."""
+    partner_min_speed_mps: float = 5.0
+    """A cooperative agreement may slow the partner AV to this speed but never further: a
+    mainline AV that stops for a waiting SV stalls both (observed as a deadlock) [m/s]."""
     sv_desired_speed_mps: float = 15.0
     """v_desired of the SV [m/s]."""
     fv_desired_speed_mps: float = 15.0
@@ -315,7 +318,10 @@ class TgldController:
                 resp_idx[gi] = np.argmax(sol.probs, axis=-1)
             elif k == KIND_AV:
                 ref = float(u_av0[gi].max())
-                sol = cooperative(u_sv[gi], u_av[gi], feasible[gi][:, None] & ~collide[gi], ref)
+                # The partner may yield down to a floor speed; below it, it may only speed up.
+                resp_ok = (vf[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (resp > 0.0)
+                pairs = feasible[gi][:, None] & ~collide[gi] & resp_ok[None, :]
+                sol = cooperative(u_sv[gi], u_av[gi], pairs, ref)
                 value[gi] = sol.value
                 e_u_fv[gi] = sol.u_av
                 e_u_sv[gi] = sol.u_sv
