@@ -115,9 +115,80 @@ class LiveServer:
         return body
 
 
+PAGES_BEFORE_THE_FIRST_DRIVE = (
+    {"agree": True},
+    {"age_years": 29, "gender": "prefer_not_to_say", "years_licensed": 8, "annual_mileage_km": 12000},
+    {"horn_annoyance": 2, "anger_chase": 1, "anger_hostility": 2},
+)
+"""Answers to consent, demographics and the DBQ, for tests that start at the first drive."""
+
+
+@pytest.fixture
+def answer_first_pages():
+    """``answer(server, token)``: consent, demographics and the DBQ through the API; the session is at its practice."""
+
+    def answer(server: LiveServer, token: str) -> None:
+        for i, answers in enumerate(PAGES_BEFORE_THE_FIRST_DRIVE):
+            status, body = server.post(f"/api/p/{token}/steps/{i}/answers", {"answers": answers})
+            assert status == 200, (status, body)
+
+    return answer
+
+
+def write_protocol(path: Path, *, practice_condition: str = "gap_acceptance", trials_per_condition: int = 1) -> Path:
+    """The default protocol with a rule-based practice drive and ``trials_per_condition`` trials of tgld and baseline."""
+    import yaml
+
+    from questionnaires import DEFAULT_PROTOCOL_PATH
+
+    data = yaml.safe_load(DEFAULT_PROTOCOL_PATH.read_text())
+    for page in data["sequence"]:
+        if page["kind"] == "practice":
+            page["condition"] = practice_condition
+    data["blocks"]["trials_per_condition"] = trials_per_condition
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def write_scenario(path: Path, *, timeout_s: float) -> Path:
+    """The shipped scenario with a shorter trial timeout (drives run at real time)."""
+    import re
+
+    from tgld.scenario import DEFAULT_SCENARIO_PATH
+
+    text = DEFAULT_SCENARIO_PATH.read_text()
+    new, n = re.subn(r"(?m)^timeout_s = [0-9.]+", f"timeout_s = {timeout_s}", text)
+    assert n == 1, "the scenario file has one timeout_s"
+    path.write_text(new)
+    return path
+
+
 @pytest.fixture
 def live_server(tmp_path: Path) -> Iterator[LiveServer]:
-    """The real app under uvicorn on 127.0.0.1 with a fresh SQLite DB; stopped (and flushed) afterwards."""
+    """The real app under uvicorn on 127.0.0.1 with a fresh SQLite DB; stopped (and flushed) afterwards.
+
+    Its protocol: consent, demographics, the DBQ, a rule-based practice drive
+    (it merges reliably, so waits stay short), one trial each of tgld and baseline.
+    """
+    yield from serve(tmp_path, protocol_path=write_protocol(tmp_path / "protocol.yaml"))
+
+
+@pytest.fixture
+def journey_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """Like ``live_server``, with 8 s drives (the scenario's timeout) so a whole session fits in the test."""
+    yield from serve(
+        tmp_path,
+        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
+        scenario_path=write_scenario(tmp_path / "scenario.toml", timeout_s=JOURNEY_TRIAL_TIMEOUT_S),
+    )
+
+
+JOURNEY_TRIAL_TIMEOUT_S = 8.0
+"""Trial timeout of ``journey_server`` [s]."""
+
+
+def serve(tmp_path: Path, **overrides: Any) -> Iterator[LiveServer]:
+    """Run the app with ``overrides`` of its settings until the generator is closed."""
     try:
         app_module = importlib.import_module("server.app")
     except ImportError as err:
@@ -139,9 +210,7 @@ def live_server(tmp_path: Path) -> Iterator[LiveServer]:
         admin_password=ADMIN_PASSWORD,
         viser_port_base=_free_port(),
         enable_view=True,
-        # The rule-based SV merges reliably within a trial, so the test's wait is short and bounded.
-        conditions=("gap_acceptance",),
-        trials_per_condition=2,
+        **overrides,
     )
     app = app_module.create_app(settings)
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")

@@ -38,11 +38,13 @@ def _page_state(page) -> dict:
     return page.evaluate("() => window.tgldParticipant && window.tgldParticipant.state") or {}
 
 
-def test_participant_drives_and_the_sv_merges(live_server, page, artifacts_dir, screen_stats) -> None:
+def test_participant_drives_and_the_sv_merges(live_server, page, artifacts_dir, screen_stats, answer_first_pages) -> None:
     created = live_server.create_session("E2E01")
+    answer_first_pages(live_server, created["token"])  # the journey test fills these pages in the browser
     page.goto(live_server.base_url + created["link"])
 
-    # The page connects, the trial starts on connection, and the viser view loads in the same-origin iframe.
+    # The page connects, the practice drive starts once the page reports its view ready, and the viser
+    # view loads in the same-origin iframe.
     page.wait_for_function(
         "() => { const d = window.tgldParticipant; return d && d.wsOpen && d.iframeHooked"
         " && d.state && d.state.phase === 'driving'; }",
@@ -134,11 +136,11 @@ def test_participant_drives_and_the_sv_merges(live_server, page, artifacts_dir, 
     finally:
         engine.dispose()
 
-    # The trial ends, the car pulls over, and the end-of-trial panel continues to the next trial.
+    # The practice drive ends, the car pulls over, and the break panel continues to the first trial.
     page.locator("#trial-end").wait_for(state="visible", timeout=TRIAL_END_TIMEOUT_MS)
     page.get_by_role("button", name="Continue").click()
     page.wait_for_function(
-        "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving' && s.trial_index === 1; }",
+        "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving' && s.trial_index === 0; }",
         timeout=PAGE_READY_TIMEOUT_MS,
     )
     assert page.locator("#trial-end").is_hidden()

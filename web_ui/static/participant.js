@@ -1,4 +1,9 @@
-// Participant page: shows the viser driving view and sends the driver's inputs.
+// Participant page: the session's pages in protocol order. Consent and
+// questionnaire pages are rendered from the instrument definition served by
+// GET /api/p/{token}/step and submitted to /api/p/{token}/steps/{i}/answers
+// (a 422 names each item's problem, shown next to it); drive pages show the
+// viser driving view and send the driver's inputs. The page never learns a
+// drive's condition (blinding).
 //
 // Keys are caught in the capture phase on this window and on the same-origin
 // viser iframe, so viser's own camera controls (which use WASD/QE/arrows on
@@ -62,15 +67,28 @@
     continueError: $("continue-error"),
     refused: $("refused"),
     refusedText: $("refused-text"),
+    page: $("page"),
+    form: $("page-form"),
+    pageProgress: $("page-progress"),
+    pageTitle: $("page-title"),
+    pageInstructions: $("page-instructions"),
+    pageItems: $("page-items"),
+    pageFormError: $("page-form-error"),
+    pageSubmit: $("page-submit"),
+    end: $("end"),
+    endText: $("end-text"),
   };
+  const READY_RESEND_MS = 1000; // while a drive waits, the page repeats "ready" at most this often
+  const FORM_KINDS = new Set(["consent", "questionnaire"]);
+  const DRIVE_KINDS = new Set(["practice", "trial"]);
 
   const PHASE_LABELS = {
     ready: "Get ready",
     driving: "Drive",
     pull_over: "Pulling over",
     paused: "Paused",
-    trial_end: "Trial finished",
-    questionnaire: "Questionnaire",
+    trial_end: "Drive finished",
+    questionnaire: "Questions",
     done: "All done — thank you!",
   };
 
@@ -87,9 +105,17 @@
   let viserPort = null;
   let state = null;
   let continuePending = false;
+  let step = null; // the current step as GET /step gave it
+  let stepLoading = false;
+  let formActive = false;
+  let submitting = false;
+  let lastReadyMs = 0;
 
   // Exposed for the browser tests and for debugging in the console.
-  const debug = { sent: 0, lastInput: null, state: null, wsOpen: false, iframeHooked: false };
+  const debug = {
+    sent: 0, lastInput: null, state: null, wsOpen: false, iframeHooked: false,
+    step: null, readySent: 0, formErrors: null,
+  };
   window.tgldParticipant = debug;
 
   // ---- connection status and refusal -------------------------------------
@@ -114,9 +140,11 @@
     debug.state = s;
     const phase = s.phase ?? "";
     ui.phase.textContent = PHASE_LABELS[phase] ?? phase.replace(/_/g, " ");
-    // trial_index counts from 0; the participant never sees the condition (blinding).
-    const ofN = Number.isInteger(s.n_trials) ? ` of ${s.n_trials}` : "";
-    ui.trial.textContent = Number.isInteger(s.trial_index) ? `Trial ${s.trial_index + 1}${ofN}` : "";
+    // "Practice drive" or "Drive k of N"; the participant never sees the condition (blinding).
+    ui.trial.textContent = s.drive_label ?? "";
+    // The server moved on (a drive ended, a reload elsewhere): show the page it is at now.
+    if (!step || s.step_index !== step.index) loadStep();
+    if (phase === "ready") sendReady();
     // The speed is on the viser HUD (60 Hz); the 5 Hz state is not repeated here.
     const msg = s.message ?? "";
     ui.message.textContent = msg;
@@ -132,6 +160,200 @@
     }
     setViserPort(Number.isInteger(s.viser_port) ? s.viser_port : null);
   }
+
+  // A waiting drive starts once the page says its driving view has loaded (the server also
+  // waits for the view's own browser client), so no clock runs while the page is still loading.
+  function sendReady() {
+    if (!debug.iframeHooked || !ws || ws.readyState !== WebSocket.OPEN) return;
+    if (!step || !DRIVE_KINDS.has(step.kind)) return;
+    const now = performance.now();
+    if (now - lastReadyMs < READY_RESEND_MS) return;
+    lastReadyMs = now;
+    ws.send(JSON.stringify({ type: "ready" }));
+    debug.readySent += 1;
+  }
+
+  // ---- steps: questionnaire pages, drives, the end ---------------------------
+
+  async function loadStep() {
+    if (stepLoading || refused) return;
+    stepLoading = true;
+    try {
+      const r = await fetch(`/api/p/${encodeURIComponent(token)}/step`, { cache: "no-store" });
+      if (r.status === 403 || r.status === 404) {
+        refuse(await refusalText(r));
+        return;
+      }
+      if (!r.ok) throw new Error(`server answered ${r.status}`);
+      renderStep(await r.json());
+    } catch (err) {
+      console.warn("tgld: could not load the page", err);
+      setTimeout(loadStep, RECONNECT_MIN_MS);
+    } finally {
+      stepLoading = false;
+    }
+  }
+
+  function renderStep(st) {
+    const same = step && step.index === st.index && step.kind === st.kind;
+    step = st;
+    debug.step = st;
+    ui.end.hidden = st.kind !== "end";
+    if (st.kind === "end") {
+      ui.endText.textContent = st.message || "The study is complete.";
+      hideForm();
+      return;
+    }
+    if (FORM_KINDS.has(st.kind)) {
+      if (!same || !formActive) renderForm(st);
+      return;
+    }
+    hideForm();
+    if (state && state.phase === "ready") sendReady();
+  }
+
+  function hideForm() {
+    formActive = false;
+    ui.page.hidden = true;
+  }
+
+  function el(tag, attrs, text) {
+    const e = document.createElement(tag);
+    for (const [k, v] of Object.entries(attrs || {})) {
+      if (v !== undefined && v !== null && v !== false) e.setAttribute(k, v === true ? "" : String(v));
+    }
+    if (text !== undefined) e.textContent = text;
+    return e;
+  }
+
+  function renderForm(st) {
+    const ins = st.instrument;
+    releaseAllKeys();
+    formActive = true;
+    ui.pageProgress.textContent = `Page ${st.index + 1} of ${st.n_steps}`;
+    ui.pageTitle.textContent = ins.title;
+    ui.pageInstructions.textContent = ins.instructions || "";
+    ui.pageItems.replaceChildren(...ins.items.map((item) => renderItem(ins, item)));
+    ui.pageFormError.hidden = true;
+    ui.pageSubmit.disabled = false;
+    ui.pageSubmit.textContent = st.kind === "consent" ? "I agree, continue" : "Continue";
+    ui.page.hidden = false;
+    ui.page.scrollTop = 0;
+    debug.formErrors = null;
+  }
+
+  function renderItem(ins, item) {
+    const box = el("fieldset", { class: "item", id: `item-${item.id}`, "data-item": item.id, "data-type": item.type });
+    const errId = `err-${item.id}`;
+    box.append(el("legend", {}, item.text + (item.required === false ? " (optional)" : "")));
+    const name = `a-${item.id}`;
+    if (item.type === "likert") {
+      const sc = ins.scale;
+      const row = el("div", { class: "likert", role: "radiogroup" });
+      for (let v = sc.min; v < sc.min + sc.points; v += 1) {
+        const lab = el("label");
+        const input = el("input", { type: "radio", name, value: v, "aria-describedby": errId });
+        lab.append(input, el("span", { class: "num" }, String(v)), el("span", {}, (sc.anchors || {})[String(v)] || ""));
+        row.append(lab);
+      }
+      box.append(row);
+    } else if (item.type === "choice") {
+      const list = el("div", { class: "choices", role: "radiogroup" });
+      for (const opt of item.options) {
+        const lab = el("label");
+        lab.append(el("input", { type: "radio", name, value: opt.value, "aria-describedby": errId }), ` ${opt.label}`);
+        list.append(lab);
+      }
+      box.append(list);
+    } else if (item.type === "number") {
+      // A text box, not type=number: the server's messages explain a malformed entry instead of the
+      // browser silently dropping it.
+      const input = el("input", { type: "text", inputmode: item.integer ? "numeric" : "decimal", name,
+        id: `in-${item.id}`, autocomplete: "off", "aria-describedby": errId });
+      box.append(input);
+      if (item.unit) box.append(el("span", { class: "unit" }, item.unit));
+    } else if (item.type === "text") {
+      box.append(el("textarea", { name, id: `in-${item.id}`, maxlength: item.max_length, "aria-describedby": errId }));
+    } else if (item.type === "checkbox") {
+      const lab = el("label");
+      lab.append(el("input", { type: "checkbox", name, "aria-describedby": errId }), " Yes");
+      box.append(lab);
+    }
+    box.append(el("p", { class: "error", id: errId, role: "alert", hidden: true }));
+    return box;
+  }
+
+  function collectAnswers() {
+    const answers = {};
+    for (const box of ui.pageItems.querySelectorAll("[data-item]")) {
+      const id = box.dataset.item;
+      const type = box.dataset.type;
+      const name = `a-${id}`;
+      if (type === "likert" || type === "choice") {
+        const checked = box.querySelector(`input[name="${name}"]:checked`);
+        if (checked) answers[id] = type === "likert" ? Number(checked.value) : checked.value;
+      } else if (type === "checkbox") {
+        answers[id] = box.querySelector(`input[name="${name}"]`).checked;
+      } else {
+        const v = box.querySelector(`[name="${name}"]`).value;
+        if (v.trim() !== "") answers[id] = v;
+      }
+    }
+    return answers;
+  }
+
+  function showErrors(errors) {
+    debug.formErrors = errors;
+    let first = null;
+    for (const box of ui.pageItems.querySelectorAll("[data-item]")) {
+      const msg = errors[box.dataset.item];
+      const p = box.querySelector(".error");
+      box.classList.toggle("invalid", Boolean(msg));
+      p.textContent = msg || "";
+      p.hidden = !msg;
+      if (msg && !first) first = box;
+    }
+    const known = new Set([...ui.pageItems.querySelectorAll("[data-item]")].map((b) => b.dataset.item));
+    const other = Object.entries(errors).filter(([k]) => !known.has(k)).map(([, v]) => v);
+    ui.pageFormError.textContent = other.length ? other.join(" ") : "Please check the answers marked in red.";
+    ui.pageFormError.hidden = false;
+    (first || ui.pageFormError).scrollIntoView({ block: "center" });
+  }
+
+  ui.form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    if (submitting || !step) return;
+    submitting = true;
+    ui.pageSubmit.disabled = true;
+    const index = step.index;
+    try {
+      const r = await fetch(`/api/p/${encodeURIComponent(token)}/steps/${index}/answers`, {
+        method: "POST",
+        headers: { "Content-Type": "application/json" },
+        body: JSON.stringify({ answers: collectAnswers() }),
+      });
+      if (r.status === 422) {
+        const body = await r.json().catch(() => ({}));
+        showErrors(body.errors || { _form: body.detail || "Please check your answers." });
+        return;
+      }
+      if (r.status === 403 || r.status === 404) {
+        refuse(await refusalText(r));
+        return;
+      }
+      if (!r.ok && r.status !== 409) throw new Error(`server answered ${r.status}`);
+      // Stored (or the session had moved on: 409): show whatever page the session is at now.
+      formActive = false;
+      step = null;
+      await loadStep();
+    } catch (err) {
+      ui.pageFormError.textContent = "Could not send your answers: " + err.message + ". Please try again.";
+      ui.pageFormError.hidden = false;
+    } finally {
+      submitting = false;
+      ui.pageSubmit.disabled = false;
+    }
+  });
 
   function setViserPort(port) {
     if (port === viserPort) return;
@@ -259,7 +481,8 @@
   }
 
   function onKeyDown(ev) {
-    if (!BLOCKED_CODES.has(ev.code) || ev.ctrlKey || ev.metaKey || ev.altKey) return;
+    // On a questionnaire page the keys belong to the form (typing a "w" in a text box, arrows in radios).
+    if (formActive || !BLOCKED_CODES.has(ev.code) || ev.ctrlKey || ev.metaKey || ev.altKey) return;
     ev.preventDefault();
     ev.stopPropagation();
     if (DRIVING_CODES.has(ev.code) && !keysHeld.has(ev.code)) {
@@ -269,6 +492,7 @@
   }
 
   function onKeyUp(ev) {
+    if (formActive && !keysHeld.has(ev.code)) return;
     if (!BLOCKED_CODES.has(ev.code)) return;
     ev.preventDefault();
     ev.stopPropagation();
@@ -305,6 +529,7 @@
       hookWindow(win);
       win.addEventListener("blur", clearIfUnfocused);
       debug.iframeHooked = true;
+      if (state && state.phase === "ready") sendReady();
     } catch (err) {
       // Cross-origin: the server must serve the viser client itself.
       console.error("tgld: cannot catch keys in the driving view (not same-origin)", err);
@@ -390,7 +615,10 @@
   // ---- start ---------------------------------------------------------------
 
   async function firstContact() {
-    if (await fetchState()) connect();
+    if (await fetchState()) {
+      await loadStep();
+      connect();
+    }
     else if (!refused) setTimeout(firstContact, RECONNECT_MAX_MS);
   }
 
