@@ -21,9 +21,12 @@ services:
         COPY web_ui ./web_ui
         COPY questionnaires ./questionnaires
         COPY data/scenarios ./data/scenarios
+        COPY data/protocols ./data/protocols
         COPY data/models ./data/models
         COPY alembic.ini ./
         # torch is pinned in constraints.txt; the CPU index keeps pip off the multi-GB CUDA build.
+        # NOTE for the lead: psycopg is installed unpinned here (pyproject's `postgres` extra says
+        # >=3.2 and constraints.txt has no pin). Pin it in constraints.txt, then install `.[postgres]`.
         RUN pip install --no-cache-dir -c constraints.txt \
               --extra-index-url https://download.pytorch.org/whl/cpu . "psycopg[binary]>=3.2"
         EXPOSE 8000
@@ -34,6 +37,8 @@ services:
       # Embedded SQLite on the named volume; the postgres profile overrides this (see below).
       TGLD_DATABASE_URL: ${TGLD_DATABASE_URL:-sqlite:////app/data/db/tgld.db}
       TGLD_VISER_PORT_BASE: "8100"
+      # The study protocol; mount your own file and point at it to change the study without a rebuild.
+      TGLD_PROTOCOL_PATH: ${TGLD_PROTOCOL_PATH:-/app/data/protocols/default.yaml}
       # Set a real secret here or in .env; unset, one is generated and printed in the log on first start.
       TGLD_ADMIN_PASSWORD: ${TGLD_ADMIN_PASSWORD:-}
     ports:
