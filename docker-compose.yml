@@ -25,10 +25,10 @@ services:
         COPY data/models ./data/models
         COPY alembic.ini ./
         # torch is pinned in constraints.txt; the CPU index keeps pip off the multi-GB CUDA build.
-        # NOTE for the lead: psycopg is installed unpinned here (pyproject's `postgres` extra says
-        # >=3.2 and constraints.txt has no pin). Pin it in constraints.txt, then install `.[postgres]`.
+        # psycopg comes from pyproject's `postgres` extra (>=3.2); -c constraints.txt holds it at the
+        # pinned 3.3.9, like every other dependency (it used to be a second, unpinned spec here).
         RUN pip install --no-cache-dir -c constraints.txt \
-              --extra-index-url https://download.pytorch.org/whl/cpu . "psycopg[binary]>=3.2"
+              --extra-index-url https://download.pytorch.org/whl/cpu ".[postgres]"
         EXPOSE 8000
         CMD ["tgld", "serve"]
     environment:
