@@ -27,8 +27,10 @@ services:
         # torch is pinned in constraints.txt; the CPU index keeps pip off the multi-GB CUDA build.
         # psycopg comes from pyproject's `postgres` extra (>=3.2); -c constraints.txt holds it at the
         # pinned 3.3.9, like every other dependency (it used to be a second, unpinned spec here).
+        # Editable (-e): the code finds data/ (scenarios, protocols, model weights) beside its
+        # packages in /app; a regular install would look for it in site-packages, where it is not.
         RUN pip install --no-cache-dir -c constraints.txt \
-              --extra-index-url https://download.pytorch.org/whl/cpu ".[postgres]"
+              --extra-index-url https://download.pytorch.org/whl/cpu -e ".[postgres]"
         EXPOSE 8000
         CMD ["tgld", "serve"]
     environment:
