@@ -333,3 +333,37 @@ def test_migration_0002_gives_old_sessions_their_index_by_creation_order(tmp_pat
         got = conn.execute(text("SELECT id, participant_index, gamma_source FROM sessions ORDER BY id")).all()
     assert [tuple(r) for r in got] == [(1, 0, "default"), (2, 0, "default"), (3, 1, "default")]
     eng.dispose()
+
+
+@pytest.mark.parametrize(("policy", "step", "phase"), [("repeat", 3, "ready"), ("continue", 4, "trial_end")])
+def test_after_a_crash_the_interrupted_drive_follows_the_policy(settings, make_protocol, policy, step, phase) -> None:
+    from server.db import make_engine, make_sessionmaker, session_scope
+
+    s = settings.model_copy(update={"protocol_path": make_protocol(f"{policy}.yaml", policy=policy)})
+    app = create_app(s, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app) as c:
+        token = _new(c)
+        _pages(c, token)
+        with c.websocket_connect(f"/ws/p/{token}") as ws:
+            ws.receive_json()
+            ws.send_text(json.dumps({"type": "ready"}))
+            _until_pong(ws, "r")
+            c.app.state.tgld.manager.get(token).run(until_s=0.5)
+            c.app.state.tgld.writer.flush()
+            eng = make_engine(s.database_url)
+            # What a crash leaves: the trial running, the session driving (a clean stop would have fixed both).
+            with eng.connect() as conn:
+                snapshot = {r.id: (r.status, r.attempt) for r in conn.execute(select(Trial))}
+            assert list(snapshot.values()) == [("running", 1)]
+    with session_scope(make_sessionmaker(eng)) as db:
+        trial = db.scalar(select(Trial))
+        trial.status, trial.end_reason = "running", None
+        db.scalar(select(SessionRow)).phase = "driving"
+        db.scalar(select(SessionRow)).current_step = 3
+    app2 = create_app(s, clock_factory=FakeClock, autostart_runtimes=False)
+    with TestClient(app2) as c2:
+        state = c2.get(f"/api/p/{token}/state").json()
+        assert (state["step_index"], state["phase"]) == (step, phase)
+    with session_scope(make_sessionmaker(eng)) as db:
+        assert db.scalar(select(Trial)).status == "interrupted"
+    eng.dispose()
