@@ -367,3 +367,30 @@ def test_after_a_crash_the_interrupted_drive_follows_the_policy(settings, make_p
     with session_scope(make_sessionmaker(eng)) as db:
         assert db.scalar(select(Trial)).status == "interrupted"
     eng.dispose()
+
+
+def test_two_sessions_created_at_once_never_share_a_participant_index(engine, monkeypatch) -> None:
+    from questionnaires import load_protocol
+    from server import study
+    from server.db import make_sessionmaker, session_scope
+
+    protocol = load_protocol()
+    factory = make_sessionmaker(engine)
+    with session_scope(factory) as db:
+        study.create_session(db=db, participant_code="A", study_name="s", protocol=protocol, default_gamma=0.5)
+    with session_scope(factory) as db:
+        real = db.scalar
+        stale = iter([0])  # the first count was read before the other session's commit
+
+        def scalar(stmt, *a, **k):
+            if "count(" in str(stmt).lower():
+                nxt = next(stale, None)
+                if nxt is not None:
+                    return nxt
+            return real(stmt, *a, **k)
+
+        monkeypatch.setattr(db, "scalar", scalar)
+        b = study.create_session(db=db, participant_code="B", study_name="s", protocol=protocol, default_gamma=0.5)
+        assert b.participant_index == 1 and b.condition_order == ["baseline", "tgld"]
+    with factory() as db:
+        assert sorted(db.scalars(select(SessionRow.participant_index))) == [0, 1]

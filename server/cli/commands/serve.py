@@ -117,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
               "(`tgld serve --reset-admin-password` makes a new one)")
     print(f"  demo participant link: {base}{demo_link}")
     print(f"  database: {settings.database_url}")
+    print(f"  protocol: {settings.protocol_path or 'data/protocols/default.yaml'}")
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
     sys.setswitchinterval(settings.gil_switch_interval_s)
