@@ -27,6 +27,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     """Options of the benchmark."""
     parser.add_argument("--updates", type=int, default=2000, help="timed updates (default 2000)")
     parser.add_argument("--z", type=int, default=100, help="Monte Carlo samples Z (default 100)")
+    parser.add_argument(
+        "--controller",
+        default="gap_acceptance",
+        help="SV controller of the evaluation trials (default gap_acceptance, as in calibration; tgld closes the loop)",
+    )
     parser.add_argument("--rho-trials", type=int, default=200, help="evaluation trials for rho (default 200, 0 skips)")
     parser.add_argument(
         "--rmse-trials", type=int, default=100, help="held-out trials for the RMSE (default 100, 0 skips)"
