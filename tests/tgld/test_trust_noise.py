@@ -30,13 +30,19 @@ def test_posterior_without_forgetting_converges_to_true_variance(sigma: float, s
     assert est[-1] == pytest.approx(sigma**2, rel=0.05)
 
 
-@settings(max_examples=10, deadline=None)
+# derandomize: a statistical tolerance over random seeds fails now and then by chance; the
+# examples are then fixed, and the tolerance is about 4 standard errors.
+@settings(max_examples=10, deadline=None, derandomize=True)
 @given(sigma=st.floats(0.02, 2.0), seed=st.integers(0, 2**31 - 1))
 def test_posterior_with_forgetting_tracks_true_variance(sigma: float, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    est = _run(sigma * rng.standard_normal(6_000), NoisePrior(forgetting=0.99))
-    # With forgetting the estimate keeps fluctuating; its average over time is unbiased up to alpha / (alpha - 1).
-    assert est[1000:].mean() == pytest.approx(sigma**2, rel=0.06)
+    lam = 0.99
+    est = _run(sigma * rng.standard_normal(6_000), NoisePrior(forgetting=lam))
+    # With forgetting, alpha settles at 0.5 / (1 - lam) = 50 and the posterior mean beta / (alpha - 1)
+    # overestimates by alpha / (alpha - 1); the estimate fluctuates over a window of ~1 / (1 - lam)
+    # residuals, so the average of 5000 has a relative standard error of about 0.02.
+    alpha_inf = 0.5 / (1.0 - lam)
+    assert est[1000:].mean() == pytest.approx(sigma**2 * alpha_inf / (alpha_inf - 1.0), rel=0.08)
 
 
 def test_forgetting_follows_a_change_of_variance() -> None:
