@@ -81,6 +81,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         default="mc_lstm",
         help="online trust estimator: mc_lstm (the paper's, shipped weights) or constant (p_j = 0.5)",
     )
+    parser.add_argument(
+        "--decision-detail",
+        choices=("chosen", "all"),
+        default="chosen",
+        help="decisions.csv rows: the decision-level quantities plus the chosen candidate's (default), "
+        "or every candidate's (about 30,000 rows per TGLD trial)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -117,6 +124,7 @@ def simulate(
     jobs: int = 1,
     progress: bool = True,
     trust: str = "mc_lstm",
+    decision_detail: str = "chosen",
 ) -> dict:
     """Run the study and write its files; returns the summary."""
     if participants < 1 or trials_per_condition < 1:
@@ -154,7 +162,8 @@ def simulate(
                 for r in res.samples:
                     ws.writerow((trial_id, *(_fmt(r[c]) for c in SAMPLE_COLUMNS)))
                 for r in res.decisions:
-                    wd.writerow((trial_id, *(_fmt(r[c]) for c in DECISION_COLUMNS)))
+                    if decision_detail == "all" or _is_chosen_row(r):
+                        wd.writerow((trial_id, *(_fmt(r[c]) for c in DECISION_COLUMNS)))
                 for e in res.events:
                     we.writerow((trial_id, _fmt(e.t_s), e.kind, e.vid, e.detail))
                 row = {
@@ -194,6 +203,13 @@ def simulate(
 
     write_first_figures(out / "figures", trial_rows, first_samples)
     return summary
+
+
+def _is_chosen_row(r: dict) -> bool:
+    """A decision-level row, or a row of the candidate that was chosen."""
+    return r["candidate_action"] == "" or (
+        r["candidate_action"] == r["chosen_action"] and r["candidate_gap"] == r["chosen_gap"]
+    )
 
 
 def _finite_median(values) -> float | None:
@@ -255,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             progress=not args.no_progress,
             trust=args.trust,
+            decision_detail=args.decision_detail,
         )
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
