@@ -4,8 +4,9 @@ The model has two layers, each tied to a published idea and none tuned to
 produce a result:
 
 1. **Car following by style.** A driving style gamma in [0, 1] (0.3
-   defensive, 0.5 normal, 0.7 aggressive; paper eq. (4)) sets IDM
-   parameters. The time headway follows Ji et al. (TR-C 2023),
+   defensive, 0.5 normal, 0.7 aggressive; paper eq. (4)) sets the
+   parameters of the ACC model (IDM blended with the constant-acceleration
+   heuristic, Kesting, Treiber & Helbing 2010, coolness 0.99). The time headway follows Ji et al. (TR-C 2023),
    T = 1 + 1.5 (1 - gamma) s; desired speed, acceleration, comfortable
    deceleration and jam gap scale linearly with aggressiveness around
    HighwayEnv's defaults (see ``style_idm``).
@@ -114,6 +115,9 @@ def style_idm(gamma: float) -> IdmParams:
         min_gap_m=2.0 + 4.0 * (1.0 - gamma),  # 4.8 / 4.0 / 3.2 m
         accel_mps2=1.0 + 2.0 * gamma,  # 1.6 / 2.0 / 2.4 m/s^2
         comfort_decel_mps2=1.5 + 2.0 * gamma,  # 2.1 / 2.5 / 2.9 m/s^2
+        # ACC model (Kesting et al. 2010): a person eases off at a short but safe gap instead of
+        # braking as plain IDM would (that produced -12 m/s^2 demands at the paper's start).
+        coolness=0.99,
     )
 
 
@@ -204,7 +208,7 @@ def driver_step(
         if response == RESPONSE_YIELD and sv.x_m > hv.x_m:
             # Give way: follow the SV as if it were already the leader, braking no harder than
             # comfortably (a yield is a courtesy; emergencies come from the real leader's IDM).
-            a_yield = idm_accel_mps2(p.idm, hv.speed_mps, bumper_gap_m(hv, sv), sv.speed_mps)
+            a_yield = idm_accel_mps2(p.idm, hv.speed_mps, bumper_gap_m(hv, sv), sv.speed_mps, sv.accel_mps2)
             a_yield = max(a_yield, -p.idm.comfort_decel_mps2)
             a = min(a, (1.0 - p.decisiveness) * a + p.decisiveness * a_yield)
         elif response == RESPONSE_PASS:

@@ -95,6 +95,8 @@ class _LimitsModel(BaseModel):
     max_accel_mps2: float = Field(gt=0.0, le=15.0)
     max_decel_mps2: float = Field(gt=0.0, le=15.0)
     max_jerk_mps3: float = Field(gt=0.0)
+    comfort_jerk_mps3: float | None = Field(default=None, gt=0.0)
+    emergency_decel_mps2: float = Field(default=3.5, gt=0.0)
     lane_change_duration_s: float = Field(ge=2.0, le=8.0)
     max_speed_mps: float = Field(gt=0.0, le=80.0)
 

@@ -149,7 +149,7 @@ def idm_for(world_vehicles: tuple[Vehicle, ...], ego: Vehicle, idm: IdmParams, r
         if lead is None:
             a = idm_accel_mps2(idm, ego.speed_mps, None, 0.0)
         else:
-            a = idm_accel_mps2(idm, ego.speed_mps, bumper_gap_m(ego, lead), lead.speed_mps)
+            a = idm_accel_mps2(idm, ego.speed_mps, bumper_gap_m(ego, lead), lead.speed_mps, lead.accel_mps2)
         acc = min(acc, a)
     if ego.lane == RAMP_LANE and ego.target_lane == RAMP_LANE:
         gap = road.ramp_end_m - ego.front_x_m
@@ -160,9 +160,15 @@ def idm_for(world_vehicles: tuple[Vehicle, ...], ego: Vehicle, idm: IdmParams, r
 def _integrate(
     v: Vehicle, cmd: Command, accel_target: float, lim: VehicleLimits, road: Road, t_s: float, dt_s: float
 ) -> Vehicle:
-    # Longitudinal: jerk limit, then acceleration limits, then speed in [0, max].
+    # Longitudinal: jerk limit, then acceleration limits, then speed in [0, max]. An automated
+    # vehicle tracks its commands within a comfort jerk limit (ISO 15622 bounds an ACC's jerk to
+    # 2.5 m/s^3), except for hard braking (a request of emergency_decel_mps2 or more), which gets
+    # the actuator's full jerk: comfort never delays an emergency stop.
     a_prev = v.accel_mps2
-    da_max = lim.max_jerk_mps3 * dt_s
+    jerk_lim = lim.max_jerk_mps3
+    if lim.comfort_jerk_mps3 is not None and accel_target > -lim.emergency_decel_mps2:
+        jerk_lim = lim.comfort_jerk_mps3
+    da_max = jerk_lim * dt_s
     a = min(max(accel_target, a_prev - da_max), a_prev + da_max)
     a = min(max(a, -lim.max_decel_mps2), lim.max_accel_mps2)
     speed = v.speed_mps + a * dt_s

@@ -171,7 +171,11 @@ class VehicleLimits:
     max_decel_mps2: float = 8.0
     """Largest braking deceleration, a positive number [m/s^2]."""
     max_jerk_mps3: float = 10.0
-    """Largest rate of change of acceleration [m/s^3]."""
+    """Largest rate of change of acceleration [m/s^3]; always allowed for hard braking."""
+    comfort_jerk_mps3: float | None = None
+    """Jerk limit of normal driving [m/s^3]; None means ``max_jerk_mps3`` everywhere."""
+    emergency_decel_mps2: float = 3.5
+    """A braking request at least this hard gets ``max_jerk_mps3`` instead of the comfort limit [m/s^2]."""
     lane_change_duration_s: float = 4.0
     """Default duration of a lane change [s] (3-6 s in field data)."""
     max_speed_mps: float = 40.0
