@@ -157,9 +157,7 @@ def make_controller(name: str) -> Controller:
 
         return GapAcceptanceController()
     if name in ("tgld", "baseline"):
-        try:
-            from tgld.controllers.tgld import make_tgld_controller
-        except ImportError as err:  # the TGLD controller module is not there yet
-            raise ParameterError(f"controller {name!r} is not available: {err}") from None
+        from tgld.controllers.tgld import make_tgld_controller
+
         return make_tgld_controller(trust_aware=(name == "tgld"))
     raise ParameterError(f"controller: unknown name {name!r}; choose tgld, baseline or gap_acceptance")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from tgld.analysis import METRICS
 from tgld.controllers import DECISION_COLUMNS
 from tgld.drivers import make_driver
 from tgld.episode import SAMPLE_COLUMNS
@@ -227,18 +228,7 @@ def summarise(rows: list[dict], *, scenario: Scenario, controllers: tuple[str, .
             "collisions": sum(1 for r in rs if r["collision"]),
             "merged": sum(1 for r in rs if r["merge_completed"]),
             "timeouts": sum(1 for r in rs if r["end_reason"] == "timeout"),
-            "median": {
-                k: _finite_median(r[k] for r in rs)
-                for k in (
-                    "min_thw_s",
-                    "min_distance_m",
-                    "avg_speed_hv_mps",
-                    "avg_speed_sv_mps",
-                    "max_jerk_hv_mps3",
-                    "max_jerk_sv_mps3",
-                    "merge_time_s",
-                )
-            },
+            "median": {k: _finite_median(r[k] for r in rs) for k in (*METRICS, "merge_time_s")},
         }
     return {
         "scenario": scenario.name,
