@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from server.cli.commands.serve import quiet_alembic, settings_from_args
+from server.cli.commands.serve import migrated_engine
 
 NAME = "export"
 HELP = "Write the study data as tidy long-format CSV files (SI units in column names) and dictionary.csv."
@@ -19,17 +19,10 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Export every table; print one line per file."""
-    quiet_alembic(args)
     from server import export
-    from server.db import make_engine, upgrade_head
 
-    settings = settings_from_args(args)
-    engine = make_engine(settings.database_url)
-    try:
-        upgrade_head(engine)
+    with migrated_engine(args) as (_, engine):
         counts = export.write_all(engine, args.out)
-    finally:
-        engine.dispose()
     for name, n in counts.items():
         print(f"{args.out / (name + '.csv')}\t{n} rows")
     return 0

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from sqlalchemy.engine import Engine
 
 from server.settings import Settings
 
@@ -52,6 +56,21 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
     if getattr(args, "no_view", False):
         overrides["enable_view"] = False
     return Settings(**overrides)
+
+
+@contextmanager
+def migrated_engine(args: argparse.Namespace) -> Iterator[tuple[Settings, Engine]]:
+    """The settings from ``args`` and an engine on their database, migrated to head; disposed after."""
+    quiet_alembic(args)
+    from server.db import make_engine, upgrade_head
+
+    settings = settings_from_args(args)
+    engine = make_engine(settings.database_url)
+    try:
+        upgrade_head(engine)
+        yield settings, engine
+    finally:
+        engine.dispose()
 
 
 def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[str | None, str]:

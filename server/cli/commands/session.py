@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from server.cli.commands.serve import quiet_alembic, settings_from_args
+from server.cli.commands.serve import migrated_engine
 
 NAME = "session"
 HELP = "Create a participant session and print its link, or list the sessions."
@@ -24,34 +24,31 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the action against the configured database (migrated first)."""
-    quiet_alembic(args)
     from pydantic import ValidationError
 
     from server import crud, study
-    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+    from server.db import make_sessionmaker, session_scope
     from server.errors import SettingsError
     from server.schemas import SessionCreate
 
-    settings = settings_from_args(args)
-    engine = make_engine(settings.database_url)
-    try:
-        upgrade_head(engine)
-        with session_scope(make_sessionmaker(engine)) as db:
-            if args.action == "create":
-                try:
-                    body = SessionCreate(participant_code=args.participant, study=args.study)
-                except ValidationError as err:
-                    raise SettingsError(f"invalid participant code or study: {err.errors()[0]['msg']}") from None
-                row = study.create_session(
-                    db=db, participant_code=body.participant_code, study_name=body.study,
-                    protocol=study.load_study_protocol(settings.protocol_path).protocol,
-                    default_gamma=settings.default_gamma,
+    with migrated_engine(args) as (settings, engine), session_scope(make_sessionmaker(engine)) as db:
+        if args.action == "create":
+            try:
+                body = SessionCreate(participant_code=args.participant, study=args.study)
+            except ValidationError as err:
+                raise SettingsError(f"invalid participant code or study: {err.errors()[0]['msg']}") from None
+            row = study.create_session(
+                db=db,
+                participant_code=body.participant_code,
+                study_name=body.study,
+                protocol=study.load_study_protocol(settings.protocol_path).protocol,
+                default_gamma=settings.default_gamma,
+            )
+            print(f"{settings.base_url}/p/{row.token}")
+        else:
+            for row, code, study_name in crud.list_sessions(db=db):
+                print(
+                    f"{row.id}\t{study_name}\t{code}\t{row.phase}\t{row.current_step}\t"
+                    f"{settings.base_url}/p/{row.token}"
                 )
-                print(f"{settings.base_url}/p/{row.token}")
-            else:
-                for row, code, study_name in crud.list_sessions(db=db):
-                    print(f"{row.id}\t{study_name}\t{code}\t{row.phase}\t{row.current_step}\t"
-                          f"{settings.base_url}/p/{row.token}")
-    finally:
-        engine.dispose()
     return 0
