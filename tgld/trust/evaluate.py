@@ -43,10 +43,11 @@ EVALUATION_TRIALS = range(20_000, 20_200)
 """Synthetic trials on which rho is reported."""
 EVAL_GAMMAS = (0.3, 0.5, 0.7)
 """Styles of the calibration and evaluation drivers (the paper's three)."""
-THRESHOLD_GRID_X_M = (1.0, 2.0, 4.0)
+THRESHOLD_GRID_X_M = (1.0, 2.0, 3.0, 4.0)
 """Candidate delta_x = eps_x [m]."""
-THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0)
-"""Candidate delta_v = eps_v [m/s]."""
+THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+"""Candidate delta_v = eps_v [m/s]. Extended to 2.5 and 3 m/s (and delta_x = 3 m) when the
+best point of the first grid lay on its edge (2 m/s) after the drivers changed."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,14 +37,15 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults: the best of the grid in tgld.trust.evaluate on the calibration trials (docs/trust.md).
+    # Defaults: the best of the grid in tgld.trust.evaluate on the calibration trials (docs/trust.md),
+    # re-run after the synthetic drivers changed: (2 m, 2.5 m/s), on a plateau with (2 m, 2 m/s).
     delta_x_m: float = 2.0
     """delta_x: forward position deviation [m]."""
-    delta_v_mps: float = 2.0
+    delta_v_mps: float = 2.5
     """delta_v: forward speed deviation [m/s]."""
     eps_x_m: float = 2.0
     """epsilon_x: backward position deviation [m]."""
-    eps_v_mps: float = 2.0
+    eps_v_mps: float = 2.5
     """epsilon_v: backward speed deviation [m/s]."""
 
     def __post_init__(self) -> None:
