@@ -4,10 +4,12 @@ pydantic error messages that name the field."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
+
+_M = TypeVar("_M", bound=BaseModel)
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -84,3 +86,14 @@ def format_validation_error(err: ValidationError, raw: Any, source: str, what: s
             msg = msg.removeprefix("Value error, ")
         lines.append(f"{loc}: {msg}")
     return f"invalid {what} {source}:\n  " + "\n  ".join(lines)
+
+
+def load_validated(path: Path, model: type[_M], error_cls: type[ValueError], what: str) -> _M:
+    """Read the YAML mapping at ``path`` and validate it as ``model``; ``error_cls`` names the field on failure."""
+    raw = read_yaml(path, error_cls, what)
+    if not isinstance(raw, dict):
+        raise error_cls(f"invalid {what} {path}: the file must hold a mapping, got {type(raw).__name__}")
+    try:
+        return model.model_validate(raw)
+    except ValidationError as exc:
+        raise error_cls(format_validation_error(exc, raw, str(path), what)) from exc

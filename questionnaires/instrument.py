@@ -17,9 +17,9 @@ import logging
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from questionnaires._files import format_validation_error, read_yaml
+from questionnaires._files import load_validated
 from questionnaires.errors import InstrumentError
 
 logger = logging.getLogger(__name__)
@@ -247,13 +247,7 @@ def load_instrument(id_or_path: str | Path, *, directory: Path | None = None) ->
     """Load and validate an instrument by id (looked up in ``directory``, default
     the shipped ones) or by file path. Raises ``InstrumentError``."""
     path = _resolve(id_or_path, directory)
-    raw = read_yaml(path, InstrumentError, "instrument")
-    if not isinstance(raw, dict):
-        raise InstrumentError(f"invalid instrument {path}: the file must hold a mapping, got {type(raw).__name__}")
-    try:
-        instrument = Instrument.model_validate(raw)
-    except ValidationError as exc:
-        raise InstrumentError(format_validation_error(exc, raw, str(path), "instrument")) from exc
+    instrument = load_validated(path, Instrument, InstrumentError, "instrument")
     # The id is how protocols and stored responses refer to the file, so a copied
     # file that kept its old id would silently shadow another instrument.
     if instrument.id != path.stem:

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from questionnaires._files import format_validation_error, read_yaml
+from questionnaires._files import load_validated
 from questionnaires.errors import InstrumentError, ProtocolError
 from questionnaires.instrument import CheckboxItem, load_instrument
 
@@ -251,13 +251,7 @@ def load_protocol(path: str | Path = DEFAULT_PROTOCOL_PATH, *, instruments_dir: 
     """Load and validate a protocol file, and check that every instrument it
     names loads and fits its role. Raises ``ProtocolError``."""
     path = Path(path)
-    raw = read_yaml(path, ProtocolError, "protocol")
-    if not isinstance(raw, dict):
-        raise ProtocolError(f"invalid protocol {path}: the file must hold a mapping, got {type(raw).__name__}")
-    try:
-        protocol = Protocol.model_validate(raw)
-    except ValidationError as exc:
-        raise ProtocolError(format_validation_error(exc, raw, str(path), "protocol")) from exc
+    protocol = load_validated(path, Protocol, ProtocolError, "protocol")
     _check_instruments(protocol, path, instruments_dir)
     return protocol
 
