@@ -13,6 +13,7 @@ from starlette.websockets import WebSocketDisconnect
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, SessionRow, Trial
+from tests.server.helpers import db_session, until_pong
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 AUTH = ("admin", ADMIN_PASSWORD)
@@ -53,23 +54,7 @@ def _to_first_drive(client: TestClient, token: str) -> None:
 def _ready(ws) -> list[dict]:
     """The page reports its view loaded; returns the messages up to the barrier."""
     ws.send_text(json.dumps({"type": "ready"}))
-    return _until_pong(ws, "ready")
-
-
-def _db(client: TestClient) -> Session:
-    state = client.app.state.tgld
-    state.writer.flush()
-    return state.sessions()
-
-
-def _until_pong(ws, data: str = "x") -> list[dict]:
-    ws.send_text(json.dumps({"type": "ping", "data": data}))
-    seen = []
-    while True:
-        m = ws.receive_json()
-        seen.append(m)
-        if m["type"] == "pong" and m["data"] == data:
-            return seen
+    return until_pong(ws, "ready")
 
 
 def test_healthz(client: TestClient) -> None:
@@ -162,10 +147,10 @@ def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) ->
             {"type": "input", "held": ["ArrowUp"], "throttle": None, "brake": None, "client_ts_ms": 1234.5, "seq": 1}
         ))
         ws.send_text(json.dumps({"type": "input", "held": "not a list", "seq": 2}))
-        msgs = _until_pong(ws)
+        msgs = until_pong(ws)
         assert any(m["type"] == "error" and "bad input" in m["message"] for m in msgs)
         rt.run(until_s=1.0)  # before the dead-man (0.5 s after the message) would release the key
-    with _db(client) as db:
+    with db_session(client) as db:
         (inp,) = db.scalars(select(InputMessage)).all()
         assert inp.seq == 1 and inp.held == ["ArrowUp"] and inp.client_ts_ms == 1234.5
         assert inp.applied_tick == 31, "the first tick after the message arrived"
@@ -198,7 +183,7 @@ def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
         rt.run(until_s=t + 0.5)
         assert rt.ticks == 90, "resumed from the same world; the 5 s pause is not caught up"
         trial_id = rt.trial.trial_id
-    with _db(client) as db:
+    with db_session(client) as db:
         kinds = [e.kind for e in db.scalars(select(EventRow).order_by(EventRow.id))]
         assert kinds[:1] == ["start"] and "pause" in kinds and "resume" in kinds
         assert kinds.index("pause") < kinds.index("resume")
@@ -290,7 +275,7 @@ def test_continue_over_the_websocket_starts_the_next_trial(settings, monkeypatch
             rt.run(until_s=30.0)
             assert rt.phase == "trial_end", "practice over; a break before the first trial"
             ws.send_text(json.dumps({"type": "next"}))
-            _until_pong(ws)
+            until_pong(ws)
             assert rt.phase == "ready"
             _ready(ws)
             assert rt.phase == "driving" and rt.trial.index == 1
@@ -317,7 +302,7 @@ def test_after_a_restart_the_interrupted_step_starts_afresh(settings) -> None:
             state = c2.get(f"/api/p/{s['token']}/state").json()
             assert state["phase"] == "driving" and state["step_index"] == 3 and state["attempt"] == 2
             assert state["trial_id"] != first_trial
-    with _db(c2) as db:
+    with db_session(c2) as db:
         statuses = {t.id: t.status for t in db.scalars(select(Trial))}
         assert statuses[first_trial] == "interrupted" and len(statuses) == 2
 
@@ -340,6 +325,6 @@ def test_a_trial_that_fails_in_a_tick_is_recorded_and_ends(client: TestClient) -
         rt._tick = broken
         rt.run(until_s=0.2)
         assert rt.phase == "trial_end" and rt.step_index == 3, "a break, then the repeat of the drive"
-    with _db(client) as db:
+    with db_session(client) as db:
         assert db.get(Trial, trial_id).status == "interrupted"
         assert db.scalar(select(EventRow.detail).where(EventRow.kind == "error")).endswith("controller exploded")

@@ -14,6 +14,7 @@ from sqlalchemy import func, select
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import Response, SessionRow, Trial
+from tests.server.helpers import db_session, until_pong
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 AUTH = ("admin", ADMIN_PASSWORD)
@@ -49,22 +50,6 @@ def _step(client: TestClient, token: str) -> dict:
     return r.json()
 
 
-def _db(client: TestClient):
-    state = client.app.state.tgld
-    state.writer.flush()
-    return state.sessions()
-
-
-def _until_pong(ws, data: str) -> list[dict]:
-    ws.send_text(json.dumps({"type": "ping", "data": data}))
-    seen = []
-    while True:
-        m = ws.receive_json()
-        seen.append(m)
-        if m["type"] == "pong" and m["data"] == data:
-            return seen
-
-
 def _pages(client: TestClient, token: str, dbq: dict = DBQ_LOW) -> None:
     for i, answers in enumerate((CONSENT, DEMOGRAPHICS, dbq)):
         assert _post(client, token, i, answers).status_code == 200
@@ -76,7 +61,7 @@ def _drive(client: TestClient, ws, token: str) -> None:
     if rt.phase == "trial_end":
         ws.send_text(json.dumps({"type": "next"}))
     ws.send_text(json.dumps({"type": "ready"}))
-    _until_pong(ws, "drive")
+    until_pong(ws, "drive")
     assert rt.phase == "driving"
     rt.run(until_s=rt.clock.now() + 30.0)
     assert rt.phase != "driving" and rt.phase != "pull_over"
@@ -130,7 +115,7 @@ def test_a_bad_answer_gets_a_422_with_a_message_per_item_and_nothing_is_stored(
     assert set(errors) == set(expected)
     for item, fragment in expected.items():
         assert fragment.lower() in errors[item].lower() and errors[item]
-    with _db(client) as db:
+    with db_session(client) as db:
         assert db.scalar(select(func.count()).select_from(Response)) == 1, "only the consent"
         assert db.scalar(select(SessionRow.current_step)) == 1, "still on demographics"
     assert _step(client, token)["kind"] == "questionnaire"
@@ -153,7 +138,7 @@ def test_a_repeated_submission_is_idempotent(client: TestClient) -> None:
     assert first.json() == again.json()
     changed = _post(client, token, 0, {"agree": True, "extra": 1})
     assert changed.status_code == 422
-    with _db(client) as db:
+    with db_session(client) as db:
         (resp,) = db.scalars(select(Response)).all()
         assert resp.id == first.json()["response_id"] and resp.answers == {"agree": True}
         assert db.scalar(select(SessionRow.current_step)) == 1
@@ -174,7 +159,7 @@ def test_changing_an_answered_page_or_skipping_ahead_is_refused(client: TestClie
 def test_counterbalancing_alternates_across_participants_of_a_study(client: TestClient) -> None:
     tokens = [_new(client, f"P{i:03d}") for i in range(4)]
     other = _new(client, "X001", study="other")
-    with _db(client) as db:
+    with db_session(client) as db:
         rows = {r.token: r for r in db.scalars(select(SessionRow))}
     assert [rows[t].participant_index for t in tokens] == [0, 1, 2, 3]
     assert [rows[t].condition_order for t in tokens] == [["tgld", "baseline"], ["baseline", "tgld"]] * 2
@@ -199,7 +184,7 @@ def test_the_protocol_snapshot_keeps_running_sessions_steps(client: TestClient, 
 def test_gamma_is_set_from_the_aggressive_driving_scale(client: TestClient, dbq, gamma, label) -> None:
     token = _new(client)
     _pages(client, token, dbq)
-    with _db(client) as db:
+    with db_session(client) as db:
         row = db.scalar(select(SessionRow))
         assert (row.gamma_scale, row.gamma, row.gamma_source, row.style_label) == (gamma, gamma, "scale", label)
         resp = db.scalar(select(Response).where(Response.step_index == 2))
@@ -225,7 +210,7 @@ def test_a_whole_session_scores_trust_groups_and_exports_analysis_groups(quick_c
         end = _step(c, token)
         assert end["kind"] == "end" and "Thank you" in end["message"]
         assert c.get(f"/api/p/{token}/state").json()["phase"] == "done"
-    with _db(c) as db:
+    with db_session(c) as db:
         row = db.scalar(select(SessionRow))
         trials = db.scalars(select(Trial).order_by(Trial.step_index)).all()
         assert [(t.kind, t.condition) for t in trials] == [
@@ -278,9 +263,9 @@ def test_the_state_and_websocket_never_name_the_condition(quick_client: TestClie
     with c.websocket_connect(f"/ws/p/{token}") as ws:
         msgs = [ws.receive_json()]
         ws.send_text(json.dumps({"type": "ready"}))
-        msgs += _until_pong(ws, "b")
+        msgs += until_pong(ws, "b")
         c.app.state.tgld.manager.get(token).run(until_s=0.5)
-        msgs += _until_pong(ws, "c")
+        msgs += until_pong(ws, "c")
     text = json.dumps(msgs) + c.get(f"/api/p/{token}/state").text + c.get(f"/api/p/{token}/step").text
     for word in ("gap_acceptance", "tgld", "baseline", "condition", "controller"):
         assert word not in text, word
@@ -347,7 +332,7 @@ def test_after_a_crash_the_interrupted_drive_follows_the_policy(settings, make_p
         with c.websocket_connect(f"/ws/p/{token}") as ws:
             ws.receive_json()
             ws.send_text(json.dumps({"type": "ready"}))
-            _until_pong(ws, "r")
+            until_pong(ws, "r")
             c.app.state.tgld.manager.get(token).run(until_s=0.5)
             c.app.state.tgld.writer.flush()
             eng = make_engine(s.database_url)
