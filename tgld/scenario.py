@@ -11,7 +11,7 @@ never sees pydantic.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -337,13 +337,6 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     except OSError as err:
         raise ScenarioError(f"cannot read scenario {p}: {err.strerror}") from None
     return parse_scenario_text(text, str(p))
-
-
-def with_controller(scenario: Scenario, controller: str) -> Scenario:
-    """``scenario`` with another SV controller."""
-    if controller not in CONTROLLERS:
-        raise ScenarioError(f"sv.controller: unknown controller {controller!r}; choose one of {CONTROLLERS}")
-    return replace(scenario, controller=controller)
 
 
 def _vehicle_from_spec(s: VehicleSpec, x_m: float, speed_mps: float, road: Road) -> Vehicle:

@@ -13,7 +13,6 @@ controllers is paired, as in the paper's Wilcoxon ablation.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -218,22 +217,18 @@ def study_design(n_participants: int, trials_per_condition: int, controllers: tu
                 yield p, c, k, seq, trust
 
 
-def run_study(
+def run_study_trial(
     scenario: Scenario,
+    participant: SyntheticParticipant,
+    controller: str,
+    trial: int,
+    seq: np.random.SeedSequence,
+    trust: float,
     *,
-    n_participants: int,
-    trials_per_condition: int,
-    controllers: tuple[str, ...],
-    seed: int,
+    trust_model: TrustModel | None = None,
     sample_every: int = 6,
-    trust_model_factory: Callable[[str, float], TrustModel | None] | None = None,
-) -> Iterator[StudyTrial]:
-    """Run the study lazily, one trial at a time (so callers can show progress).
-
-    ``trust_model_factory(controller, gamma)`` gives each trial its trust model.
-    """
-    for p, c, k, seq, trust in study_design(n_participants, trials_per_condition, controllers, seed):
-        driver = make_driver(p.gamma, trust)
-        tm = trust_model_factory(c, p.gamma) if trust_model_factory else None
-        res = run_trial(scenario, c, driver, seq, trust_model=tm, sample_every=sample_every)
-        yield StudyTrial(p, c, k, trust, res)
+) -> StudyTrial:
+    """Run one cell of ``study_design`` (the caller chooses the order and the processes)."""
+    driver = make_driver(participant.gamma, trust)
+    res = run_trial(scenario, controller, driver, seq, trust_model=trust_model, sample_every=sample_every)
+    return StudyTrial(participant, controller, trial, trust, res)

@@ -24,11 +24,10 @@ from tqdm import tqdm
 
 from tgld.analysis import METRICS
 from tgld.controllers import DECISION_COLUMNS
-from tgld.drivers import make_driver
 from tgld.episode import SAMPLE_COLUMNS
 from tgld.metrics import TrialMetrics
 from tgld.scenario import CONTROLLERS, Scenario, load_scenario
-from tgld.study import StudyTrial, run_trial, study_design
+from tgld.study import StudyTrial, run_study_trial, study_design
 from tgld.trust import TRUST_MODELS, make_trust_model
 
 NAME = "simulate"
@@ -107,10 +106,9 @@ def _fmt(v) -> str:
 
 def _run_cell(cell) -> StudyTrial:
     scenario, p, c, k, seq, trust, sample_every, trust_name = cell
-    driver = make_driver(p.gamma, trust)
     # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
     tm = make_trust_model(trust_name, p.gamma)
-    return StudyTrial(p, c, k, trust, run_trial(scenario, c, driver, seq, trust_model=tm, sample_every=sample_every))
+    return run_study_trial(scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every)
 
 
 def simulate(
