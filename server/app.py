@@ -13,6 +13,7 @@ import gc
 import logging
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from dataclasses import dataclass
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -116,6 +117,39 @@ def make_style_refiner(scenario: Scenario) -> StyleRefiner:
     return refine
 
 
+@dataclass(frozen=True, slots=True)
+class RuntimeEnv:
+    """What every session loop of a process shares, built from the settings (the web process or a worker)."""
+
+    settings: Settings
+    scenario: Scenario
+    study: StudyProtocol
+    params: RuntimeParams
+    trust_factory: TrustFactory | None
+    style_refiner: StyleRefiner
+
+    def warm_up(self) -> None:
+        """Import and run every controller and the trust model once (``server.runtime.warm_up``)."""
+        warm_up(self.scenario, study_conditions(self.study), self.trust_factory,
+                ticks=self.scenario.rates.ticks_per_decision + 1)
+
+
+def runtime_env(settings: Settings) -> RuntimeEnv:
+    """Scenario, protocol, loop parameters, trust model and style classifier of ``settings``.
+
+    Raises ``SettingsError`` (or the scenario's and protocol's own errors) when any of them cannot load.
+    """
+    scenario = load_settings_scenario(settings)
+    return RuntimeEnv(
+        settings=settings,
+        scenario=scenario,
+        study=load_study_protocol(settings.protocol_path),
+        params=runtime_params(settings, scenario),
+        trust_factory=make_trust_factory(settings),
+        style_refiner=make_style_refiner(scenario),
+    )
+
+
 def create_app(
     settings: Settings,
     *,
@@ -123,14 +157,22 @@ def create_app(
     view_factory: ViewFactory | None | object = _DEFAULT,
     autostart_runtimes: bool = True,
 ) -> FastAPI:
-    """The app. Tests pass a fake ``clock_factory`` and ``autostart_runtimes=False`` to step loops themselves."""
+    """The app. Tests pass a fake ``clock_factory`` and ``autostart_runtimes=False`` to step loops themselves.
+
+    Those and an injected ``view_factory`` live in this process, so they need ``session_workers="thread"``.
+    """
+    if settings.session_workers == "process" and (
+        clock_factory is not RealClock or not autostart_runtimes or view_factory is not _DEFAULT
+    ):
+        raise SettingsError(
+            "a fake clock, manual stepping or an injected view only works with the session loops in this process: "
+            "set session_workers='thread' (TGLD_SESSION_WORKERS=thread)"
+        )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        scenario = load_settings_scenario(settings)
-        study = load_study_protocol(settings.protocol_path)
-        trust_factory = make_trust_factory(settings)
-        style_refiner = make_style_refiner(scenario)
+        env = runtime_env(settings)
+        scenario, study = env.scenario, env.study
         engine = make_engine(settings.database_url)
         upgrade_head(engine)
         sessions = make_sessionmaker(engine)
@@ -143,18 +185,26 @@ def create_app(
         if generated is not None:
             # Normally `tgld serve` has generated and shown it before the app starts.
             logger.warning("generated admin password for %r: %s", settings.admin_user, generated)
-        warm_up(scenario, study_conditions(study), trust_factory, ticks=scenario.rates.ticks_per_decision + 1)
         writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
         writer.start()
+        pool = None
+        if settings.session_workers == "process":
+            from server.workers import WorkerPool
+
+            pool = WorkerPool(settings, spares=settings.worker_spares, scenario=scenario)
+            pool.start()
+        else:
+            env.warm_up()
         if view_factory is _DEFAULT:
             views = make_view_factory(settings.host, settings.viser_port_base) if settings.enable_view else None
         else:
             views = view_factory  # type: ignore[assignment]
         manager = RuntimeManager(
-            sessions=sessions, writer=writer, scenario=scenario, params=runtime_params(settings, scenario),
-            clock_factory=clock_factory, view_factory=views, study=study, trust_factory=trust_factory,
-            style_refiner=style_refiner, gamma_policy=settings.gamma_source,
+            sessions=sessions, writer=writer, scenario=scenario, params=env.params,
+            clock_factory=clock_factory, view_factory=views, study=study, trust_factory=env.trust_factory,
+            style_refiner=env.style_refiner, gamma_policy=settings.gamma_source,
             interrupt_after_s=settings.interrupt_after_s, autostart=autostart_runtimes,
+            runtime_factory=pool.runtime if pool is not None else None,
         )
         # Everything imported and built so far lives as long as the process: move it out of the
         # collector's reach, or a full collection scans it all (170 ms measured) and stalls every loop.
@@ -168,9 +218,13 @@ def create_app(
         finally:
             manager.stop_all()
             writer.stop()
+            rows = writer.stats.rows_written
+            if pool is not None:
+                pool.close()
+                rows += pool.rows_written
             engine.dispose()
             remove_gc_monitor()
-            logger.info("TGLD Lab stopped; %d rows written", writer.stats.rows_written)
+            logger.info("TGLD Lab stopped; %d rows written", rows)
 
     app = FastAPI(
         title="TGLD Lab",

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import datetime
 import json
 import logging
 import os
@@ -143,24 +144,35 @@ def answer_until_drive(base: str, token: str) -> None:
         r.raise_for_status()
 
 
+def _utc_s(when: datetime.datetime) -> float:
+    """Epoch seconds of a stored UTC time (SQLite gives it back without its zone)."""
+    return (when if when.tzinfo else when.replace(tzinfo=datetime.UTC)).timestamp()
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int]) -> None:
+async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], barrier: asyncio.Barrier) -> None:
+    """One session's synthetic driver: connect, wait until every session drives, then drive for ``seconds``."""
     import websockets
 
     rng = np.random.default_rng(seed)
     held: list[str] = []
     seq = 0
+    driving = asyncio.Event()
     async with websockets.connect(url, max_queue=None) as ws:
 
         async def reader() -> None:
             async for raw in ws:
                 msg = json.loads(raw)
-                if msg.get("type") == "state" and msg.get("phase") == "trial_end":
+                if msg.get("type") != "state":
+                    continue
+                if msg.get("phase") == "driving":
+                    driving.set()
+                elif msg.get("phase") == "trial_end":
                     await ws.send(json.dumps({"type": "next"}))
-                elif msg.get("type") == "state" and msg.get("phase") == "ready":
+                elif msg.get("phase") == "ready":
                     await ws.send(json.dumps({"type": "ready"}))  # a headless page is ready at once
 
         async def send() -> None:
@@ -173,10 +185,14 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int]) 
             counters["sent"] += 1
 
         read_task = asyncio.create_task(reader())
-        t_end = time.monotonic() + seconds
-        next_change = time.monotonic() + rng.uniform(0.2, 0.6)
-        next_beat = time.monotonic()
         try:
+            # A worker process may take seconds to start: the timed part begins when all sessions drive.
+            await asyncio.wait_for(driving.wait(), timeout=STARTUP_TIMEOUT_S)
+            await asyncio.wait_for(barrier.wait(), timeout=STARTUP_TIMEOUT_S)
+            counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
+            t_end = time.monotonic() + seconds
+            next_change = time.monotonic() + rng.uniform(0.2, 0.6)
+            next_beat = time.monotonic()
             while (now := time.monotonic()) < t_end:
                 if now >= next_change:
                     # Mostly throttle on/off, sometimes a brake tap; lane keys only rarely.
@@ -240,6 +256,8 @@ def bench_one(
         "TGLD_PORT": str(port),
         "TGLD_ADMIN_PASSWORD": password,
         "TGLD_ENABLE_VIEW": "false",
+        # No spare workers: a spare started while the others drive would load the CPU being measured.
+        "TGLD_WORKER_SPARES": "0",
         "TGLD_SIM_HZ": str(rate_hz),
         "TGLD_PROTOCOL_PATH": str(write_bench_protocol(workdir / "bench_protocol.yaml",
                                                        conditions or _pick_conditions())),
@@ -264,12 +282,13 @@ def bench_one(
                 answer_until_drive(base, tokens[-1])
 
             async def drive_all() -> None:
+                barrier = asyncio.Barrier(len(tokens))
                 await asyncio.wait_for(
                     asyncio.gather(*(
-                        _drive(f"ws://127.0.0.1:{port}/ws/p/{t}", seconds, seed=i, counters=counters)
+                        _drive(f"ws://127.0.0.1:{port}/ws/p/{t}", seconds, seed=i, counters=counters, barrier=barrier)
                         for i, t in enumerate(tokens)
                     )),
-                    timeout=seconds + 30.0,
+                    timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0,
                 )
 
             asyncio.run(drive_all())
@@ -279,7 +298,8 @@ def bench_one(
     eng = create_engine(f"sqlite:///{db_path}")
     try:
         with eng.connect() as c:
-            timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines)
+            timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines,
+                                      TickTiming.tick, Trial.started_at)
                                .join(Trial, Trial.id == TickTiming.trial_id)).all()
             inputs = c.execute(select(InputMessage.session_id, InputMessage.seq, InputMessage.held,
                                       InputMessage.client_ts_ms, InputMessage.recv_unix_ms,
@@ -287,6 +307,9 @@ def bench_one(
                                .order_by(InputMessage.session_id, InputMessage.seq)).all()
     finally:
         eng.dispose()
+    # Only the ticks of the timed part count: before it, other sessions' workers were still starting.
+    t0_s = counters.get("t_start_unix_ms", 0) / 1e3
+    timing = [t for t in timing if _utc_s(t.started_at) + t.tick / rate_hz >= t0_s]
     lateness = [t.lateness_ms for t in timing]
     work = [t.work_ms for t in timing]
     k2s: list[float] = []

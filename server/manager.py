@@ -6,6 +6,8 @@ import inspect
 import logging
 import threading
 from collections.abc import Callable
+from functools import partial
+from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
@@ -20,6 +22,12 @@ from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
+
+RuntimeFactory = Callable[[Callable[[], dict[str, Any]]], Any]
+"""Makes a session's runtime from a reader of its database arguments (``RuntimeManager._read_spec``), which
+it calls as late as it can: a ``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
+LOAD_WAIT_S = 1.0
+"""How often a thread waiting for another thread's load of the same session looks again [s]."""
 
 PHASE_MESSAGES = {
     "questionnaire": "Please answer the questions on this page.",
@@ -111,6 +119,7 @@ class RuntimeManager:
         gamma_policy: str = "practice",
         interrupt_after_s: float = 10.0,
         autostart: bool = True,
+        runtime_factory: RuntimeFactory | None = None,
     ) -> None:
         self._sessions = sessions
         self.writer = writer
@@ -124,14 +133,25 @@ class RuntimeManager:
         self._gamma_policy = gamma_policy
         self._interrupt_after_s = interrupt_after_s
         self._autostart = autostart
+        self._runtime_factory = runtime_factory or self._thread_runtime
         self._runtimes: dict[str, SessionRuntime] = {}
+        self._loading: dict[str, threading.Event] = {}
         self._lock = threading.Lock()
         self._closed = False
 
-    def get(self, token: str) -> SessionRuntime | None:
-        """The runtime of ``token`` if it is active."""
-        with self._lock:
-            return self._runtimes.get(token)
+    def get(self, token: str, *, wait: bool = True) -> SessionRuntime | None:
+        """The runtime of ``token`` if it is active; waits for a load of it in progress (a worker starting).
+
+        Waiting keeps an answer submitted during the load from being lost to the runtime: either the load
+        read the answer's step from the database, or the runtime is registered before the caller tells it.
+        """
+        while True:
+            with self._lock:
+                rt = self._runtimes.get(token)
+                loading = self._loading.get(token)
+            if rt is not None or loading is None or not wait:
+                return rt
+            loading.wait(LOAD_WAIT_S)
 
     def active(self) -> list[SessionRuntime]:
         """Every active runtime."""
@@ -143,49 +163,71 @@ class RuntimeManager:
 
         Raises ``UnknownSessionError`` for a token no session has.
         """
-        with self._lock:
-            rt = self._runtimes.get(token)
-            if rt is not None:
-                return rt
-            if self._closed:
+        while True:
+            with self._lock:
+                rt = self._runtimes.get(token)
+                if rt is not None:
+                    return rt
+                if self._closed:
+                    raise RuntimeError("the server is shutting down")
+                loading = self._loading.get(token)
+                if loading is None:
+                    self._loading[token] = loading = threading.Event()
+                    break
+            # Another thread is loading this session (a worker process may take seconds to start):
+            # wait for it without holding the registry lock, then take its runtime (or retry after its error).
+            loading.wait(LOAD_WAIT_S)
+        try:
+            rt = self._runtime_factory(partial(self._read_spec, token))
+            with self._lock:
+                closed = self._closed
+                if not closed:
+                    self._runtimes[token] = rt
+            if closed:  # stop_all ran while this session was loading: it must not outlive the server
+                rt.stop()
                 raise RuntimeError("the server is shutting down")
-            with self._sessions() as db:
-                row = crud.get_session_by_token(db=db, token=token)
-                ensure_snapshot(db=db, row=row, protocol=self.study.protocol)
-                db.commit()
-                protocol, steps = session_protocol(row)
-                attempts = dict(db.execute(
-                    select(Trial.step_index, func.max(Trial.attempt))
-                    .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
-                    .group_by(Trial.step_index)
-                ).all())
-            rt = SessionRuntime(
-                session_id=row.id,
-                token=row.token,
-                scenario=self.scenario,
-                steps=steps,
-                protocol=protocol,
-                gamma=row.gamma,
-                gamma_source=row.gamma_source,
-                gamma_scale=row.gamma_scale,
-                attempts=attempts,
-                writer=self.writer,
-                clock=self._clock_factory(),
-                params=self.params,
-                start_step=row.current_step,
-                phase="trial_end" if row.phase == "trial_end" else None,
-                view_factory=self._view_factory,
-                trust_factory=self._trust_factory,
-                style_refiner=self._style_refiner,
-                gamma_policy=self._gamma_policy,
-                interrupt_after_s=self._interrupt_after_s,
-            )
-            rt.gamma_refined = row.gamma_refined
-            self._runtimes[token] = rt
+        finally:
+            with self._lock:
+                self._loading.pop(token, None)
+            loading.set()
         if self._autostart:
             rt.start()
         logger.info("session %d active (phase %s, step %d)", rt.session_id, rt.phase, rt.step_index)
         return rt
+
+    def _read_spec(self, token: str) -> dict[str, Any]:
+        """The ``SessionRuntime`` arguments of the session ``token`` that come from its database row."""
+        with self._sessions() as db:
+            row = crud.get_session_by_token(db=db, token=token)
+            ensure_snapshot(db=db, row=row, protocol=self.study.protocol)
+            db.commit()
+            protocol, steps = session_protocol(row)
+            attempts = dict(db.execute(
+                select(Trial.step_index, func.max(Trial.attempt))
+                .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
+                .group_by(Trial.step_index)
+            ).all())
+        return {
+            "session_id": row.id, "token": row.token, "steps": steps, "protocol": protocol,
+            "gamma": row.gamma, "gamma_source": row.gamma_source, "gamma_scale": row.gamma_scale,
+            "gamma_refined": row.gamma_refined, "attempts": attempts, "start_step": row.current_step,
+            "phase": "trial_end" if row.phase == "trial_end" else None,
+        }
+
+    def _thread_runtime(self, read_spec: Callable[[], dict[str, Any]]) -> SessionRuntime:
+        """A runtime whose loop is a thread of this process, sharing its writer."""
+        return SessionRuntime(
+            **read_spec(),
+            scenario=self.scenario,
+            writer=self.writer,
+            clock=self._clock_factory(),
+            params=self.params,
+            view_factory=self._view_factory,
+            trust_factory=self._trust_factory,
+            style_refiner=self._style_refiner,
+            gamma_policy=self._gamma_policy,
+            interrupt_after_s=self._interrupt_after_s,
+        )
 
     def stop_all(self) -> None:
         """Stop every runtime (their trials are marked interrupted where running)."""
@@ -193,5 +235,9 @@ class RuntimeManager:
             self._closed = True
             runtimes = list(self._runtimes.values())
             self._runtimes.clear()
+        for rt in runtimes:  # worker processes stop (and flush) side by side
+            request_stop = getattr(rt, "request_stop", None)
+            if request_stop is not None:
+                request_stop()
         for rt in runtimes:
             rt.stop()

@@ -319,6 +319,8 @@ class SessionRuntime:
         gamma_policy: str = "practice",
         interrupt_after_s: float = 10.0,
         wall_ms: Callable[[], float] = lambda: time.time() * 1e3,
+        gamma_refined: float | None = None,
+        on_publish: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.session_id = session_id
         self.token = token
@@ -329,7 +331,9 @@ class SessionRuntime:
         """gamma the next drive uses (controller and trust model) [-]."""
         self.gamma_source = gamma_source
         self.gamma_scale = gamma_scale
-        self.gamma_refined: float | None = None
+        self.gamma_refined = gamma_refined
+        self._on_publish = on_publish
+        """Called with every newly published snapshot (a worker process forwards it to the web side)."""
         self.attempts = dict(attempts or {})
         """Trials started so far at each drive step (interrupted ones included)."""
         self._style_refiner = style_refiner
@@ -376,8 +380,12 @@ class SessionRuntime:
     # -- calls from the web side (any thread) ----------------------------------------
 
     def submit_input(self, msg: InputMsg) -> None:
-        """Queue an input message for the next tick; never blocks on the loop."""
-        self._inputs.append(replace(msg, recv_clock_s=self.clock.now(), recv_unix_ms=self._wall_ms()))
+        """Stamp an input message with its receive time and queue it for the next tick; never blocks on the loop."""
+        self.queue_input(replace(msg, recv_clock_s=self.clock.now(), recv_unix_ms=self._wall_ms()))
+
+    def queue_input(self, msg: InputMsg) -> None:
+        """Queue a message already stamped where it was received (a worker process gets them stamped)."""
+        self._inputs.append(msg)
 
     def connect(self) -> None:
         """A participant connection opened: start, or resume, the current trial."""
@@ -484,6 +492,8 @@ class SessionRuntime:
             "connections": self.connections,
             "version": self.version,
         }
+        if self._on_publish is not None:
+            self._on_publish(self._published)
 
     # -- the loop ----------------------------------------------------------------
 

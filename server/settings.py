@@ -71,6 +71,16 @@ class Settings(BaseSettings):
         default=0.0005, gt=0.0, le=0.05,
         description="Python thread switch interval set by `tgld serve`; short so a waking loop gets the GIL soon",
     )
+    session_workers: str = Field(
+        default="process", pattern="^(process|thread)$",
+        description="where the session loops run: process (each active session in a worker process of its own, so "
+        "no tick holds the GIL the websockets need; server.workers) or thread (threads of the web process; tests "
+        "with fake clocks)",
+    )
+    worker_spares: int = Field(
+        default=1, ge=0, le=16,
+        description="worker processes kept started and warmed up for the next session (process workers only)",
+    )
     max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
     pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")
     enable_view: bool = Field(default=True, description="create a viser driving view per connected session")

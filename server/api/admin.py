@@ -29,7 +29,7 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
     """Every session, newest first, with its live phase when active."""
     out = []
     for row, code, study_name in crud.list_sessions(db=db):
-        rt = manager.get(row.token)
+        rt = manager.get(row.token, wait=False)
         out.append(SessionPublic(
             session_id=row.id, participant_code=code, study=study_name, link=f"/p/{row.token}",
             phase=rt.phase if rt is not None else row.phase,

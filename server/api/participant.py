@@ -15,6 +15,7 @@ import asyncio
 import html
 import json
 import logging
+from functools import partial
 
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
@@ -167,9 +168,12 @@ async def participant_answers(token: str, index: int, request: Request, state: S
     except SessionStateError as err:
         raise HTTPException(status_code=409, detail=str(err)) from None
     if not result.repeated:
-        rt = manager.get(token)
+        rt = await asyncio.to_thread(manager.get, token)  # waits for a load in progress
         if rt is not None:
-            rt.advance_to(result.next_step, gamma=result.gamma, gamma_source=result.gamma_source)
+            # In a worker thread: with process workers this waits for the worker's reply.
+            await asyncio.to_thread(
+                partial(rt.advance_to, result.next_step, gamma=result.gamma, gamma_source=result.gamma_source)
+            )
     return JSONResponse(result.body)
 
 

@@ -61,6 +61,7 @@ def settings(db_url: str, protocol_path: Path) -> Settings:
         protocol_path=protocol_path,
         flush_interval_s=0.2,
         trust_model="constant",
+        session_workers="thread",  # the API tests step the loops on a fake clock, in this process
     )
 
 

@@ -1,0 +1,436 @@
+"""Session runtimes in worker processes: no tick ever holds the GIL the websockets need.
+
+Why: with every session loop a thread of the web process, a websocket
+message waited for the GIL behind 8 session threads and the batched writer;
+``tgld bench server`` measured a client-to-receipt p99 of 31 to 64 ms at 8
+sessions, against a key-to-state budget of one tick plus 10 ms. With
+``session_workers="process"`` (the default of ``tgld serve``) each active
+session runs its ``SessionRuntime``, its own ``BatchWriter`` and its viser view
+in a process of its own. The web process only parses messages, stamps their
+receipt and forwards them over a pipe. Each worker has its own GIL, and the
+OS schedules the processes preemptively.
+
+One duplex pipe per worker carries pickled tuples:
+
+- web -> worker: ``("call", id, method, args)`` (a reply follows),
+  ``("cast", method, args)`` (no reply), ``("input", InputMsg)`` (stamped
+  at receipt in the web process) and ``("stop",)``.
+- worker -> web: ``("ready", pid)`` once the imports and the warm-up are done
+  (or ``("failed", message)``), ``("pub", snapshot)`` after every publish of
+  the runtime, ``("reply", id, ok, value)`` and ``("stopped", rows_written)``.
+
+Ordering: one pipe, read in order on both ends. An answer's ``advance_to``
+therefore reaches the runtime before the ``connect`` of the page that follows.
+A call's reply comes after the snapshot it published.
+
+Clocks: ``RealClock`` is ``time.perf_counter``, which is CLOCK_MONOTONIC on
+Linux, one clock for every process on the host. A receipt stamp made in the
+web process is therefore comparable with the worker's tick times (the
+dead-man timer, key-to-state).
+
+Signals and shutdown: workers ignore SIGINT, because Ctrl-C reaches the whole
+process group. The web process stops them at shutdown, side by side, and each
+one flushes its rows first. A worker whose pipe closes (the web process
+died) stops its session and flushes, as it would at a shutdown.
+
+Spares: the pool keeps ``spares`` workers started and warmed up, so a new
+session does not wait for a start (3 to 5 s of imports on this machine). A
+worker costs about 250 MB of memory with torch loaded. One stays with its
+session until the server stops.
+"""
+
+from __future__ import annotations
+
+import gc
+import itertools
+import logging
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from multiprocessing.connection import Connection
+from typing import Any
+
+from server.runtime import InputMsg
+from server.settings import Settings
+from tgld.scenario import Scenario
+
+logger = logging.getLogger(__name__)
+
+START_TIMEOUT_S = 180.0
+"""Longest wait for a worker's imports and warm-up (a loaded 2-core machine) [s]."""
+CALL_TIMEOUT_S = 60.0
+"""Longest wait for a call's reply (``connect`` builds the viser view) [s]."""
+STOP_TIMEOUT_S = 30.0
+"""Longest wait for a worker to flush and exit [s]."""
+CALLS = frozenset({"start", "connect", "page_ready", "request_next", "advance_to", "disconnect"})
+"""The runtime methods the web process may call in a worker."""
+
+
+class WorkerError(RuntimeError):
+    """A session worker could not start, or died."""
+
+
+# -- the worker process -------------------------------------------------------------------------
+
+
+def worker_main(conn: Connection, settings: Settings) -> None:
+    """A worker process: build the session surroundings, then serve one session until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the web process stops us in order
+    # SIGTERM comes from multiprocessing when the web process exits without stopping us (a crash):
+    # leave the loop below through its finally, so the session is stopped and its rows flushed.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s[worker]: %(message)s")
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.setswitchinterval(settings.gil_switch_interval_s)
+    try:
+        from server.app import make_view_factory, runtime_env
+        from server.db import make_engine
+        from server.persistence import BatchWriter
+        from server.runtime import install_gc_monitor
+
+        env = runtime_env(settings)
+        env.warm_up()
+        engine = make_engine(settings.database_url)
+        writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
+        writer.start()
+    except BaseException as err:  # noqa: BLE001 - reported to the web process, which refuses the session
+        conn.send(("failed", f"{type(err).__name__}: {err}"))
+        conn.close()
+        return
+    gc.collect()
+    gc.freeze()  # as in the web process: long-lived objects out of the collector's scans
+    install_gc_monitor()
+    send_lock = threading.Lock()
+
+    def send(msg: tuple) -> None:
+        with send_lock:
+            conn.send(msg)
+
+    send(("ready", os.getpid()))
+    rt = None
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                logger.warning("the web process is gone; stopping the session")
+                break
+            kind = msg[0]
+            if kind == "input":
+                if rt is not None:
+                    rt.queue_input(msg[1])
+            elif kind == "call" and msg[2] == "init":
+                _, cid, _, (spec, view_port), _ = msg
+                try:
+                    from server.clock import RealClock
+                    from server.runtime import SessionRuntime
+
+                    views = make_view_factory(settings.host, view_port) if settings.enable_view else None
+                    rt = SessionRuntime(
+                        **spec, scenario=env.scenario, writer=writer, clock=RealClock(), params=env.params,
+                        view_factory=views, trust_factory=env.trust_factory, style_refiner=env.style_refiner,
+                        gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
+                        on_publish=lambda snap: send(("pub", snap)),
+                    )
+                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
+                    _reply(send, cid, False, err)
+                else:
+                    _reply(send, cid, True, None)
+            elif kind in ("call", "cast"):
+                cid, name, args = (msg[1], msg[2], msg[3]) if kind == "call" else (None, msg[1], msg[2])
+                kwargs = msg[4] if kind == "call" else {}
+                try:
+                    if rt is None or name not in CALLS:
+                        raise WorkerError(f"no session runtime method {name!r} here")
+                    value = getattr(rt, name)(*args, **kwargs)
+                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
+                    if cid is None:
+                        logger.exception("session worker: %s failed", name)
+                    else:
+                        _reply(send, cid, False, err)
+                else:
+                    if cid is not None:
+                        _reply(send, cid, True, value)
+            elif kind == "stop":
+                break
+    finally:
+        if rt is not None:
+            rt.stop()
+        writer.stop()
+        engine.dispose()
+        try:
+            send(("stopped", writer.stats.rows_written))
+            conn.close()
+        except (OSError, ValueError):
+            pass  # the web process is gone; the rows are in the database
+
+
+def _exit_on_sigterm(_signum: int, _frame: Any) -> None:
+    raise SystemExit(0)
+
+
+def _reply(send: Any, cid: int, ok: bool, value: Any) -> None:
+    try:
+        send(("reply", cid, ok, value))
+    except Exception as err:  # noqa: BLE001 - an exception that does not pickle still reaches the caller
+        send(("reply", cid, False, WorkerError(f"{type(value).__name__}: {value} ({err})")))
+
+
+# -- the web side -------------------------------------------------------------------------------
+
+
+class _Worker:
+    """A started worker process and our end of its pipe."""
+
+    def __init__(self, proc: multiprocessing.process.BaseProcess, conn: Connection) -> None:
+        self.proc = proc
+        self.conn = conn
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block until the worker has imported and warmed up; ``WorkerError`` when it failed or took too long."""
+        if not self.conn.poll(timeout_s):
+            self.kill()
+            raise WorkerError(f"a session worker did not start within {timeout_s:g} s")
+        try:
+            msg = self.conn.recv()
+        except (EOFError, OSError):
+            self.proc.join(1.0)
+            raise WorkerError(f"a session worker exited while starting (exit code {self.proc.exitcode})") from None
+        if msg[0] != "ready":
+            self.proc.join(STOP_TIMEOUT_S)
+            raise WorkerError(f"a session worker could not start: {msg[1]}")
+
+    def kill(self) -> None:
+        """End the process now (it did not answer)."""
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(STOP_TIMEOUT_S)
+
+
+class ProcessRuntime:
+    """The web process's handle on a session runtime that runs in a worker process.
+
+    It has the same surface as ``SessionRuntime`` for the routes and the manager. Reads come from
+    the last snapshot the worker published. ``submit_input`` and ``disconnect`` return at once, and
+    the other methods wait for the worker's reply.
+    """
+
+    def __init__(self, worker: _Worker, read_spec: Callable[[], dict[str, Any]], scenario: Scenario,
+                 view_port: int, start_timeout_s: float = START_TIMEOUT_S) -> None:
+        self.scenario = scenario
+        self._worker = worker
+        self._send_lock = threading.Lock()
+        self._pending: dict[int, list[Any]] = {}
+        self._ids = itertools.count(1)
+        self._published: dict[str, Any] = {}
+        self._stopped = threading.Event()
+        self._dead: str | None = None
+        self.rows_written = 0
+        worker.wait_ready(start_timeout_s)
+        # Read the session's row only now that the worker is up: answers given while it started count.
+        spec = read_spec()
+        self.session_id: int = spec["session_id"]
+        self.token: str = spec["token"]
+        self.pid = worker.proc.pid
+        self._reader = threading.Thread(target=self._read, name=f"tgld-worker-{self.session_id}", daemon=True)
+        self._reader.start()
+        try:
+            self._call("init", spec, view_port)
+        except BaseException:
+            self.stop()
+            raise
+
+    # The runtime's surface ---------------------------------------------------------------------
+
+    @property
+    def phase(self) -> str:
+        return self._published["phase"]
+
+    @property
+    def step_index(self) -> int:
+        return self._published["step_index"]
+
+    @property
+    def version(self) -> int:
+        return self._published["version"]
+
+    @property
+    def connections(self) -> int:
+        return self._published["connections"]
+
+    def snapshot(self) -> dict[str, Any]:
+        """The worker's last published snapshot."""
+        return dict(self._published)
+
+    def submit_input(self, msg: InputMsg) -> None:
+        """Stamp the receipt here, where it happens, and forward the message."""
+        self._send(("input", replace(msg, recv_clock_s=time.perf_counter(), recv_unix_ms=time.time() * 1e3)))
+
+    def start(self) -> None:
+        self._call("start")
+
+    def connect(self) -> None:
+        self._call("connect")
+
+    def page_ready(self) -> None:
+        self._call("page_ready")
+
+    def request_next(self) -> bool:
+        return bool(self._call("request_next"))
+
+    def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
+        self._call("advance_to", index, gamma=gamma, gamma_source=gamma_source)
+
+    def disconnect(self) -> None:
+        """Tell the worker without waiting (the route calls this from a finishing websocket handler)."""
+        try:
+            self._send(("cast", "disconnect", ()))
+        except WorkerError:
+            pass  # the worker is gone; nothing is connected to it any more
+
+    def request_stop(self) -> None:
+        """Ask the worker to stop its session and flush; ``stop`` waits for it."""
+        try:
+            self._send(("stop",))
+        except WorkerError:
+            pass
+
+    def stop(self) -> None:
+        """Stop the session (a running trial is marked interrupted), flush its rows, end the process."""
+        self.request_stop()
+        if not self._stopped.wait(STOP_TIMEOUT_S):
+            logger.error("session %d: worker %s did not stop within %g s; killing it",
+                         self.session_id, self._worker.proc.pid, STOP_TIMEOUT_S)
+        self._worker.proc.join(STOP_TIMEOUT_S)
+        if self._worker.proc.is_alive():
+            self._worker.kill()
+        # The reader ends on the pipe's EOF once the process is gone; close our end only after it.
+        self._reader.join(STOP_TIMEOUT_S)
+        self._worker.conn.close()
+
+    # The pipe ----------------------------------------------------------------------------------
+
+    def _send(self, msg: tuple) -> None:
+        if self._dead is not None:
+            raise WorkerError(self._dead)
+        try:
+            with self._send_lock:
+                self._worker.conn.send(msg)
+        except (OSError, ValueError) as err:
+            raise WorkerError(f"session {self.session_id}: its worker is gone ({err})") from None
+
+    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        cid = next(self._ids)
+        slot: list[Any] = [threading.Event(), False, None]
+        self._pending[cid] = slot
+        try:
+            self._send(("call", cid, name, args, kwargs))
+            if not slot[0].wait(CALL_TIMEOUT_S):
+                raise WorkerError(f"session {self.session_id}: no reply to {name} within {CALL_TIMEOUT_S:g} s")
+        finally:
+            self._pending.pop(cid, None)
+        _, ok, value = slot
+        if not ok:
+            raise value
+        return value
+
+    def _read(self) -> None:
+        conn = self._worker.conn
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = msg[0]
+            if kind == "pub":
+                self._published = msg[1]
+            elif kind == "reply":
+                slot = self._pending.get(msg[1])
+                if slot is not None:
+                    slot[1], slot[2] = msg[2], msg[3]
+                    slot[0].set()
+            elif kind == "stopped":
+                self.rows_written = msg[1]
+                self._stopped.set()
+        self._dead = f"session {self.session_id}: its worker process exited (code {self._worker.proc.exitcode})"
+        self._stopped.set()
+        for slot in list(self._pending.values()):
+            slot[1], slot[2] = False, WorkerError(self._dead)
+            slot[0].set()
+
+
+class WorkerPool:
+    """Starts session workers, keeping ``spares`` of them started ahead of need."""
+
+    def __init__(self, settings: Settings, *, spares: int = 1, scenario: Scenario | None = None) -> None:
+        from server.app import load_settings_scenario
+
+        self.settings = settings
+        self.scenario = scenario or load_settings_scenario(settings)
+        self.spares = spares
+        self._ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
+        self._spare: list[_Worker] = []
+        self._lock = threading.Lock()
+        self._ports = itertools.count(settings.viser_port_base)
+        self._closed = False
+        self._runtimes: list[ProcessRuntime] = []
+
+    def start(self) -> None:
+        """Start the spares (they warm up in the background)."""
+        with self._lock:
+            while len(self._spare) < self.spares:
+                self._spare.append(self._spawn())
+
+    def _spawn(self) -> _Worker:
+        ours, theirs = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings), name="tgld-session-worker",
+                                  daemon=True)
+        proc.start()
+        theirs.close()
+        return _Worker(proc, ours)
+
+    def runtime(self, read_spec: Callable[[], dict[str, Any]]) -> ProcessRuntime:
+        """A worker for the session ``read_spec`` reads (a spare when one is there), and a new spare started."""
+        with self._lock:
+            if self._closed:
+                raise WorkerError("the server is shutting down")
+            worker = self._spare.pop(0) if self._spare else self._spawn()
+            while len(self._spare) < self.spares:
+                self._spare.append(self._spawn())
+            port = next(self._ports)
+        try:
+            rt = ProcessRuntime(worker, read_spec, self.scenario, view_port=port)
+        except BaseException:
+            worker.kill()
+            raise
+        with self._lock:
+            self._runtimes.append(rt)
+        logger.info("session %d runs in worker process %d", rt.session_id, rt.pid)
+        return rt
+
+    @property
+    def rows_written(self) -> int:
+        """Rows the stopped workers wrote."""
+        return sum(rt.rows_written for rt in self._runtimes)
+
+    def close(self) -> None:
+        """Stop the spares (the manager stops the session workers)."""
+        with self._lock:
+            self._closed = True
+            spares, self._spare = self._spare, []
+        for w in spares:
+            try:
+                w.conn.send(("stop",))
+            except (OSError, ValueError):
+                pass
+        for w in spares:
+            w.proc.join(STOP_TIMEOUT_S)
+            if w.proc.is_alive():
+                w.kill()
+            w.conn.close()

@@ -1,0 +1,179 @@
+"""Session runtimes in worker processes (``server.workers``): real processes, a real clock, an isolated DB.
+
+These tests wait for real ticks, so each waits for a condition with a
+deadline; none of them measures timing.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import create_engine, select
+from sqlalchemy.orm import Session
+
+from server.app import create_app
+from server.clock import FakeClock
+from server.errors import SettingsError
+from server.models import EventRow, InputMessage, Sample, SessionRow, TickTiming, Trial
+from server.workers import WorkerError, WorkerPool
+from tests.server.helpers import until_pong
+from tgld.vehicle import ROLE_HV
+
+ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
+AUTH = ("admin", ADMIN_PASSWORD)
+ANSWERS = (
+    {"agree": True},
+    {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000},
+    {"horn_annoyance": 1, "anger_chase": 2, "anger_hostility": 1},
+)
+"""Consent, demographics and the DBQ of the test protocol (conftest)."""
+DEADLINE_S = 120.0
+"""Longest wait for a condition: a worker's imports on a loaded machine take seconds."""
+
+
+@pytest.fixture
+def process_settings(settings):
+    return settings.model_copy(update={"session_workers": "process", "worker_spares": 0})
+
+
+def _wait_for(ws, predicate, what: str) -> dict:
+    t_end = time.monotonic() + DEADLINE_S
+    while time.monotonic() < t_end:
+        m = ws.receive_json()
+        if m.get("type") == "state" and predicate(m):
+            return m
+    raise AssertionError(f"no state with {what} within {DEADLINE_S} s")
+
+
+def test_a_session_in_a_worker_process_drives_and_stores_everything(process_settings, db_url) -> None:
+    app = create_app(process_settings)
+    with TestClient(app) as client:
+        created = client.post("/api/admin/sessions", json={"participant_code": "W1", "study": "w"}, auth=AUTH).json()
+        token = created["token"]
+        with client.websocket_connect(f"/ws/p/{token}") as ws:
+            # Answered while the page is connected: the worker applies each step (advance_to by pipe).
+            for i, answers in enumerate(ANSWERS):
+                r = client.post(f"/api/p/{token}/steps/{i}/answers", json={"answers": answers})
+                assert r.status_code == 200, r.text
+            until_pong(ws)
+            assert client.get(f"/api/p/{token}/state").json()["phase"] == "ready"
+            ws.send_text(json.dumps({"type": "ready"}))
+            _wait_for(ws, lambda m: m["phase"] == "driving", "phase driving")
+            seq = 0
+            t_end = time.monotonic() + DEADLINE_S
+            speed = 0.0
+            while time.monotonic() < t_end and speed < 16.0:  # the HV starts at 14 m/s
+                seq += 1
+                ws.send_text(json.dumps({"type": "input", "held": ["ArrowUp"], "client_ts_ms": time.time() * 1e3,
+                                         "seq": seq}))
+                speed = client.get(f"/api/p/{token}/state").json()["speed_mps"] or 0.0
+            assert speed >= 16.0, "holding ArrowUp did not speed the HV up"
+            assert client.get("/healthz").json()["active_sessions"] == 1
+    # The lifespan has stopped the worker: it marked the drive interrupted and flushed every row.
+    eng = create_engine(db_url)
+    try:
+        with Session(eng) as db:
+            trial = db.scalars(select(Trial)).one()
+            assert trial.status == "interrupted" and trial.end_reason == "server shutdown"
+            inputs = db.scalars(select(InputMessage).where(InputMessage.trial_id == trial.id)).all()
+            assert len(inputs) == seq and all(i.applied_tick is not None for i in inputs)
+            # Receipt is stamped in the web process, on the same clock the worker's ticks use.
+            assert all(i.recv_unix_ms <= i.applied_unix_ms for i in inputs)
+            hv = db.scalars(select(Sample.speed_mps).where(Sample.trial_id == trial.id, Sample.role == ROLE_HV)
+                            .order_by(Sample.tick)).all()
+            assert max(hv) >= 16.0 > hv[0]
+            assert db.scalar(select(TickTiming).where(TickTiming.trial_id == trial.id).limit(1)) is not None
+            kinds = set(db.scalars(select(EventRow.kind).where(EventRow.trial_id == trial.id)))
+            assert {"start", "interrupt"} <= kinds
+            assert db.scalars(select(SessionRow.current_step).where(SessionRow.token == token)).one() == 3
+    finally:
+        eng.dispose()
+
+
+def test_a_worker_that_cannot_start_gives_a_clear_error(process_settings) -> None:
+    broken = process_settings.model_copy(update={"database_url": "sqlite:////proc/no-such-dir/tgld.db"})
+    pool = WorkerPool(broken, spares=0)
+    try:
+        with pytest.raises(WorkerError, match="could not start: .*no-such-dir"):
+            pool.runtime(lambda: pytest.fail("the spec is read only from a started worker"))
+    finally:
+        pool.close()
+
+
+CRASHING_WEB_PROCESS = """
+import sys, time
+from server.manager import RuntimeManager
+from server.db import make_engine, make_sessionmaker
+from server.settings import Settings
+from server.study import load_study_protocol
+from server.workers import WorkerPool
+
+if __name__ == "__main__":
+    settings = Settings.model_validate_json(sys.argv[1])
+    pool = WorkerPool(settings, spares=0)
+    manager = RuntimeManager(sessions=make_sessionmaker(make_engine(settings.database_url)), writer=None,
+                             scenario=pool.scenario, params=None, clock_factory=None, view_factory=None,
+                             study=load_study_protocol(settings.protocol_path), runtime_factory=pool.runtime)
+    rt = manager.load(sys.argv[2])
+    rt.connect()
+    rt.page_ready()
+    while rt.phase != "driving":
+        time.sleep(0.01)
+    print(rt.pid, flush=True)
+    time.sleep(600)  # killed by the test
+"""
+
+
+def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_settings, db_url, tmp_path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+    from server.study import create_session, load_study_protocol
+
+    eng = make_engine(db_url)
+    upgrade_head(eng)
+    with session_scope(make_sessionmaker(eng)) as db:
+        row = create_session(db=db, participant_code="W2", study_name="w",
+                             protocol=load_study_protocol(process_settings.protocol_path).protocol, default_gamma=0.5)
+        row.current_step, row.phase = 3, "ready"  # at the practice drive
+        token = row.token
+    script = tmp_path / "web.py"
+    script.write_text(CRASHING_WEB_PROCESS)
+    settings_json = process_settings.model_copy(
+        update={"admin_password": None}).model_dump_json()
+    web = subprocess.Popen([sys.executable, str(script), settings_json, token], stdout=subprocess.PIPE, text=True,
+                           cwd=os.getcwd(), env={**os.environ, "PYTHONPATH": os.getcwd()})
+    try:
+        worker_pid = int(web.stdout.readline())
+    finally:
+        web.send_signal(signal.SIGKILL)  # no shutdown: the worker only sees its pipe close
+        web.wait(30)
+    t_end = time.monotonic() + DEADLINE_S
+    while time.monotonic() < t_end and _alive(worker_pid):
+        time.sleep(0.05)
+    assert not _alive(worker_pid), "the orphaned worker did not exit"
+    with Session(eng) as db:
+        trial = db.scalars(select(Trial)).one()
+        assert trial.status == "interrupted" and trial.ticks > 0
+        assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
+    eng.dispose()
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie that nobody reaps counts as ended)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
+    with pytest.raises(SettingsError, match="session_workers='thread'"):
+        create_app(process_settings, clock_factory=FakeClock, autostart_runtimes=False)
