@@ -59,6 +59,8 @@ class BenchRow:
     """Figures for one N."""
 
     n_sessions: int
+    session_workers: str
+    """``process`` (a worker process per session) or ``thread`` (session threads in the web process)."""
     rate_hz: float
     seconds: float
     ticks: int
@@ -82,6 +84,8 @@ class BenchRow:
     inputs_sent: int
     load_avg_1min: float
     """The machine's 1-minute load average when the run ended (other work skews the figures)."""
+    rss_mb: float
+    """Resident memory of the server and its worker processes at the end of the timed part [MB]."""
 
 
 def _free_port() -> int:
@@ -237,8 +241,24 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
 
 
+def _tree_rss_mb(pid: int) -> float:
+    """Resident memory of ``pid`` and its descendants [MB] (0 where /proc does not tell)."""
+    total_kb, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            total_kb += next((int(ln.split()[1]) for ln in status.splitlines() if ln.startswith("VmRSS:")), 0)
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, ValueError):
+            continue  # gone meanwhile
+    return total_kb / 1024
+
+
 def bench_one(
-    n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None
+    n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None,
+    session_workers: str = "process",
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
@@ -247,7 +267,7 @@ def bench_one(
     from server.models import InputMessage, TickTiming, Trial
 
     port = _free_port()
-    db_path = workdir / f"bench_{n_sessions}.db"
+    db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
     password = secrets.token_urlsafe(18)
     env = {
         **os.environ,
@@ -258,6 +278,7 @@ def bench_one(
         "TGLD_ENABLE_VIEW": "false",
         # No spare workers: a spare started while the others drive would load the CPU being measured.
         "TGLD_WORKER_SPARES": "0",
+        "TGLD_SESSION_WORKERS": session_workers,
         "TGLD_SIM_HZ": str(rate_hz),
         "TGLD_PROTOCOL_PATH": str(write_bench_protocol(workdir / "bench_protocol.yaml",
                                                        conditions or _pick_conditions())),
@@ -266,7 +287,7 @@ def bench_one(
     if rate_hz % 10.0:
         env["TGLD_DECISION_HZ"] = env["TGLD_TRUST_HZ"] = str(rate_hz)
     cmd = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main(['serve', '--no-view']))"]
-    log_path = workdir / f"bench_{n_sessions}.log"
+    log_path = workdir / f"bench_{session_workers}_{n_sessions}.log"
     base = f"http://127.0.0.1:{port}"
     counters = {"sent": 0}
     with log_path.open("w") as log:
@@ -292,6 +313,7 @@ def bench_one(
                 )
 
             asyncio.run(drive_all())
+            rss_mb = _tree_rss_mb(proc.pid)
         finally:
             _stop(proc)
 
@@ -307,9 +329,10 @@ def bench_one(
                                .order_by(InputMessage.session_id, InputMessage.seq)).all()
     finally:
         eng.dispose()
-    # Only the ticks of the timed part count: before it, other sessions' workers were still starting.
+    # Only the ticks of the timed part count: before it, other sessions' workers were still starting;
+    # after it, the server shuts down.
     t0_s = counters.get("t_start_unix_ms", 0) / 1e3
-    timing = [t for t in timing if _utc_s(t.started_at) + t.tick / rate_hz >= t0_s]
+    timing = [t for t in timing if t0_s <= _utc_s(t.started_at) + t.tick / rate_hz < t0_s + seconds]
     lateness = [t.lateness_ms for t in timing]
     work = [t.work_ms for t in timing]
     k2s: list[float] = []
@@ -324,7 +347,7 @@ def bench_one(
             transit.append(row.recv_unix_ms - row.client_ts_ms)
             recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
     return BenchRow(
-        n_sessions=n_sessions, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        n_sessions=n_sessions, session_workers=session_workers, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
         ticks_per_session_per_s=len(timing) / n_sessions / seconds,
         lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
         lateness_max_ms=max(lateness) if lateness else float("nan"),
@@ -334,7 +357,7 @@ def bench_one(
         key_to_state_max_ms=max(k2s) if k2s else float("nan"),
         transit_p99_ms=_pct(transit, 99), recv_to_tick_p99_ms=_pct(recv_to_tick, 99),
         tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
-        load_avg_1min=os.getloadavg()[0],
+        load_avg_1min=os.getloadavg()[0], rss_mb=rss_mb,
     )
 
 
@@ -343,20 +366,32 @@ def run_bench(
     seconds: float = 10.0,
     rate_hz: float = 60.0,
     conditions: tuple[str, ...] | None = None,
+    session_workers: tuple[str, ...] = ("process", "thread"),
 ) -> list[BenchRow]:
-    """Bench every N in turn and print a table; returns the rows."""
+    """Bench every N with each way of running the session loops, side by side; print a table; return the rows."""
     if not 0.0 < seconds <= MAX_SECONDS:
         raise ValueError(f"seconds must be in (0, {MAX_SECONDS}], got {seconds}")
     if any(not 1 <= n <= MAX_SESSIONS for n in n_sessions_list):
         raise ValueError(f"every N must be in 1..{MAX_SESSIONS}, got {n_sessions_list}")
+    if not session_workers or set(session_workers) - {"process", "thread"}:
+        raise ValueError(f"session workers must be process and/or thread, got {session_workers}")
     rows = []
     with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
         for n in n_sessions_list:
-            row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions)
-            rows.append(row)
-            _print_row(row, header=len(rows) == 1)
+            for workers in session_workers:
+                row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions,
+                                session_workers=workers)
+                rows.append(row)
+                _print_row(row, header=len(rows) == 1)
     print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
-    print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average")
+    print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
+    print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process")
+    by = {(r.n_sessions, r.session_workers): r for r in rows}
+    for n in n_sessions_list:
+        if (n, "process") in by and (n, "thread") in by:
+            t, pr = by[(n, "thread")], by[(n, "process")]
+            print(f"N={n}: key-to-state p99 thread/process = {t.key_to_state_p99_ms / pr.key_to_state_p99_ms:.2f}x, "
+                  f"lateness p99 thread/process = {t.lateness_p99_ms / pr.lateness_p99_ms:.2f}x")
     print(f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
           f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
     return rows
@@ -364,13 +399,13 @@ def run_bench(
 
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
-        print(f"{'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
-              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5}")
-    print(f"{r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+        print(f"{'workers':>8} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
+              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}")
+    print(f"{r.session_workers:>8} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
           f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
           f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
           f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
-          f"{r.load_avg_1min:>5.2f}", flush=True)
+          f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f}", flush=True)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -379,6 +414,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
     parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
     parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
+    parser.add_argument("--workers", default="process,thread",
+                        help="comma-separated ways to run the session loops, benched side by side (default process,thread)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
@@ -386,7 +423,9 @@ def run(args: argparse.Namespace) -> int:
     """Run the bench from parsed arguments."""
     counts = tuple(int(x) for x in args.sessions.split(",") if x.strip())
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
-    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions)
+    workers = tuple(w.strip() for w in args.workers.split(",") if w.strip())
+    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions,
+                     session_workers=workers)
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
     return 0

@@ -11,13 +11,21 @@ from server.bench_server import run_bench
 
 @pytest.mark.slow
 def test_bench_server_measures_one_session(capsys) -> None:
-    (row,) = run_bench((1,), seconds=3.0, rate_hz=60.0, conditions=("gap_acceptance",))
+    proc, thread = run_bench((1,), seconds=3.0, rate_hz=60.0, conditions=("gap_acceptance",))
+    assert (proc.session_workers, thread.session_workers) == ("process", "thread")
+    for row in (proc, thread):
+        _check_row(row)
+    assert proc.rss_mb > thread.rss_mb > 0.0, "a worker process adds its own memory"
+    out = capsys.readouterr().out
+    assert "conditions: gap_acceptance" in out and "N=1: key-to-state p99 thread/process" in out
+
+
+def _check_row(row) -> None:
     assert row.n_sessions == 1
     assert 50.0 <= row.ticks_per_session_per_s <= 62.0, "about 60 ticks per simulated second"
     assert row.inputs_stored == row.inputs_sent > 20, "every message sent was stored"
     assert row.key_changes > 0 and not math.isnan(row.key_to_state_p50_ms)
     assert 0.0 <= row.recv_to_tick_p99_ms <= row.tick_period_ms + max(row.lateness_max_ms, 0.0) + 1.0
-    assert "conditions: gap_acceptance" in capsys.readouterr().out
 
 
 def test_bench_refuses_unbounded_runs() -> None:
@@ -25,3 +33,5 @@ def test_bench_refuses_unbounded_runs() -> None:
         run_bench((1,), seconds=10_000.0)
     with pytest.raises(ValueError, match="N"):
         run_bench((0,), seconds=1.0)
+    with pytest.raises(ValueError, match="process and/or thread"):
+        run_bench((1,), seconds=1.0, session_workers=("fork",))

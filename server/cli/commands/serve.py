@@ -141,5 +141,7 @@ def run(args: argparse.Namespace) -> int:
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
     sys.setswitchinterval(settings.gil_switch_interval_s)
     app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, ws="websockets-sansio")
+    # No per-message deflate: the messages are a few hundred bytes, and compressing them only costs CPU.
+    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, ws="websockets-sansio",
+                ws_per_message_deflate=False)
     return 0
