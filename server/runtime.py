@@ -1,6 +1,8 @@
 """The live session runtime: one fixed-step loop per active session.
 
-Concurrency: each session runs in its own **thread**, not an asyncio task.
+Concurrency: each session runs in its own **thread**, not an asyncio task
+(that thread lives in a worker process of its own with
+``session_workers="process"``, see ``server.workers``, or in the web process).
 A tick is CPU work in pure Python (the controller, the physics); on the
 event loop it would delay every websocket of every session, and asyncio's
 timers are coarser than ``time.sleep``. The thread paces itself to an

@@ -35,7 +35,8 @@ died) stops its session and flushes, as it would at a shutdown.
 
 Spares: the pool keeps ``spares`` workers started and warmed up, so a new
 session does not wait for a start (3 to 5 s of imports on this machine). A
-worker costs about 250 MB of memory with torch loaded. One stays with its
+worker costs about 330 MB of memory with torch loaded (``tgld bench server``
+measures it). One stays with its
 session until the server stops.
 """
 
