@@ -60,11 +60,6 @@ def test_train_predictor_refuses_nonsense(capsys) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 4 open: rho = 0.597 on the ACC-model drivers, just short of 0.6 (docs/trust.md); "
-    "strict, so the day it passes the marker must go",
-)
 def test_the_estimator_measures_trust() -> None:
     """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known."""
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario

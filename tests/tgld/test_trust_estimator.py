@@ -106,3 +106,28 @@ def test_bad_arguments_are_refused(estimator) -> None:
     with pytest.raises(ParameterError):
         make_trust_model("oracle")
     assert make_trust_model("constant").initial_trust() == 0.5
+
+
+def test_thresholds_are_in_units_of_the_drivers_noise() -> None:
+    """The same predicted departure is an intention for a steady driver and not for a noisy one."""
+    from tgld.trust.estimator import TrustState, step_with_prediction
+
+    feats = np.zeros(len(FEATURE_NAMES), np.float32)
+    named = dict(zip(FEATURE_NAMES, range(len(FEATURE_NAMES)), strict=True))
+    feats[named["hv_speed_mps"]] = 15.0  # the gamma = 0.5 desired speed: the reference stays at 15 m/s
+    feats[named["lead_gap_m"]] = 100.0  # no leader
+    feats[named["sv_dx_m"]] = -10.0
+    feats[named["sv_blinker_left"]] = 1.0
+    a_star = np.full(20, 0.5, np.float32)  # +1 m/s and +1 m over 2 s: half the nominal (4 m, 2 m/s)
+    hist = np.repeat(feats[None, :], 20, axis=0)
+
+    def p_hat(w: float, scaled: bool) -> float:
+        cfg = TrustConfig(noise_scaled_thresholds=scaled)
+        st = TrustState(alpha=3.0, beta=2.0 * w)  # E[W] = w; no previous prediction, so W is not updated
+        out = step_with_prediction(cfg, 0.5, st, feats, hist, a_star, 0.1, np.random.default_rng(0))
+        return out.p_forward + out.p_backward
+
+    w0 = TrustConfig().noise.prior_var_mps2_sq
+    assert p_hat(0.04 * w0, True) == 1.0  # thresholds x 0.2: a committed forward departure
+    assert p_hat(4.0 * w0, True) == 0.0  # thresholds x 2: within this driver's noise
+    assert p_hat(0.04 * w0, False) == p_hat(4.0 * w0, False) == 0.0  # fixed thresholds ignore W

@@ -71,3 +71,21 @@ def test_reference_in_free_flow_at_desired_speed_stays_put() -> None:
 def test_thresholds_must_be_positive() -> None:
     with pytest.raises(ParameterError):
         IntentionThresholds(0.0, 1.0, 1.0, 1.0)
+
+
+def test_scale_multiplies_every_threshold() -> None:
+    # +3 m/s crosses delta_v = 2 m/s, but not 2 x 2 m/s; the mirror for the backward set.
+    x = np.zeros((1, 3), np.float32)
+    ref_x, ref_v = np.zeros(3, np.float32), np.full(3, 15.0, np.float32)
+    fast = np.array([[16.0, 17.0, 18.0]], np.float32)
+    slow = np.array([[14.0, 13.0, 12.0]], np.float32)
+    assert label_probabilities(x, fast, ref_x, ref_v, TH, 1.0) == (1.0, 0.0)
+    assert label_probabilities(x, fast, ref_x, ref_v, TH, 2.0) == (0.0, 0.0)
+    assert label_probabilities(x, slow, ref_x, ref_v, TH, 1.0) == (0.0, 1.0)
+    assert label_probabilities(x, slow, ref_x, ref_v, TH, 2.0) == (0.0, 0.0)
+    far = np.array([[1.0, 2.0, 3.0]], np.float32)  # positions: 3 m > 2 m x 1, < 2 m x 2
+    assert label_probabilities(far, ref_v[None, :], ref_x, ref_v, TH, 1.0) == (1.0, 0.0)
+    assert label_probabilities(far, ref_v[None, :], ref_x, ref_v, TH, 2.0) == (0.0, 0.0)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ParameterError):
+            label_probabilities(x, fast, ref_x, ref_v, TH, bad)

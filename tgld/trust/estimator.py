@@ -9,8 +9,9 @@ One update (at the trust rate, 10 Hz):
 3. the LSTM encodes the history once and returns a*_{t+1..t+K} (eq. 10);
 4. during the interaction only, Z Monte Carlo rollouts with W = E[W] are
    labelled against the HV's nominal continuation
-   (``tgld.trust.intention``), giving p_hat = P(forward) + P(backward)
-   (eq. 15);
+   (``tgld.trust.intention``) with the thresholds scaled by
+   sqrt(W / W0), i.e. in units of the driver's own noise, giving
+   p_hat = P(forward) + P(backward) (eq. 15);
 5. smoothing: p_j is the running mean of p_hat over the interaction with
    the paper's initial value 0.5 as a prior worth ``prior_weight`` updates,
    p_j = (n0 * 0.5 + sum p_hat) / (n0 + n). A running mean, not an
@@ -29,6 +30,7 @@ offline replay (calibration) shares with the online path.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Protocol
@@ -74,13 +76,16 @@ class TrustConfig:
     horizon_steps: int = 20
     """H in updates (2.0 s at 10 Hz); at most the predictor's horizon."""
     thresholds: IntentionThresholds = field(default_factory=IntentionThresholds)
-    """delta_x, delta_v, eps_x, eps_v of eqs. (11)-(12)."""
+    """delta_x, delta_v, eps_x, eps_v of eqs. (11)-(12), nominal: applied times sqrt(W / W0) (``noise_scaled_thresholds``)."""
     noise: NoisePrior = field(default_factory=NoisePrior)
     """Inverse-gamma prior of W and its forgetting factor."""
     prior_weight: float = 20.0
     """n0: weight of the initial 0.5 in the running mean, in updates (2 s of evidence at 10 Hz)."""
     interaction_range_m: float = 150.0
     """The SV counts as interacting within this longitudinal distance of the HV [m] (the SV's perception range)."""
+    noise_scaled_thresholds: bool = True
+    """Scale the thresholds by sqrt(W / W0) (W0 the prior mean of W), so a deviation must stand out of this
+    driver's own noise to count as an intention (our choice, docs/trust.md); False gives fixed thresholds."""
 
     def __post_init__(self) -> None:
         if self.z_samples < 1:
@@ -167,8 +172,15 @@ def step_with_prediction(
     x_ref, v_ref = reference_rollout(
         style_idm(idm_gamma), speed, None if gap >= NO_LEADER_GAP_M else gap, lead_speed, k, step_s
     )
-    x, v = sample_rollouts(a_star[:k], ig_mean(alpha, beta), speed, step_s, cfg.z_samples, rng)
-    p_f, p_b = label_probabilities(x, v, x_ref, v_ref, cfg.thresholds)
+    w = ig_mean(alpha, beta)
+    x, v = sample_rollouts(a_star[:k], w, speed, step_s, cfg.z_samples, rng)
+    # The paper fixes thresholds but not their scale. Ours: in units of the driver's noise std relative to
+    # the prior's, sqrt(W / W0) (1 at the prior). A steady driver's small, sustained departure from its
+    # nominal following counts; a noisy driver's equally large wobble does not. This is how W reaches
+    # p_j: its Monte Carlo spread over 2 s (about 0.03 m/s for sqrt(W) = 0.06 m/s^2) is far below the
+    # thresholds, so the rollouts alone hardly depend on it. Calibrated on trials 10000-10199 (docs/trust.md).
+    scale = math.sqrt(w / cfg.noise.prior_var_mps2_sq) if cfg.noise_scaled_thresholds else 1.0
+    p_f, p_b = label_probabilities(x, v, x_ref, v_ref, cfg.thresholds, scale)
     p_hat = p_f + p_b  # eq. (15)
     p_sum = state.p_sum + p_hat
     n = state.n_interaction + 1

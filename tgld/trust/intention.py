@@ -20,6 +20,18 @@ Labels (eqs. 11-12 define sets of trajectory points): a rollout is
 and none in B = {Delta x < -eps_x or Delta v < -eps_v}; *backward* in the
 mirror case; *uncertain* when it reaches neither set, or both (a rollout
 that surges and then drops back shows no committed intention).
+
+Thresholds in units of the driver's noise (our choice; the paper gives
+fixed thresholds and leaves their scale open): the estimator passes
+``scale`` = sqrt(W / W0), the posterior mean of W over its prior mean, so
+the thresholds used are (delta_x, delta_v, eps_x, eps_v) * scale. A
+deviation counts as an intention only when it stands out of *this*
+driver's own behavioural noise, as a z-score does; at the prior (no
+evidence yet) the thresholds are the nominal ones. This is how W, which
+the paper updates online "to capture behavioural uncertainty", reaches
+p_j: the Monte Carlo spread it sets over the 2 s horizon is far below the
+thresholds (W is estimated from one-step residuals), so the rollouts
+alone hardly depend on it (docs/trust.md).
 """
 
 from __future__ import annotations
@@ -37,16 +49,19 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults: the best of the grid in tgld.trust.evaluate on the calibration trials (docs/trust.md),
-    # re-run after the synthetic drivers changed: (2 m, 2.5 m/s), on a plateau with (2 m, 2 m/s).
-    delta_x_m: float = 2.0
-    """delta_x: forward position deviation [m]."""
-    delta_v_mps: float = 2.5
-    """delta_v: forward speed deviation [m/s]."""
-    eps_x_m: float = 2.0
-    """epsilon_x: backward position deviation [m]."""
-    eps_v_mps: float = 2.5
-    """epsilon_v: backward speed deviation [m/s]."""
+    # Defaults: the best of the symmetric grid in tgld.trust.evaluate on the calibration trials
+    # (docs/trust.md), re-run when the thresholds became noise-scaled: (4 m, 2 m/s), rho 0.647, on a
+    # plateau with 3-6 m at 2 m/s (0.646-0.647). Nominal values: the estimator multiplies them by
+    # sqrt(W / W0), about 0.6 for a typical driver. Asymmetric thresholds (delta != eps) gained
+    # nothing on the calibration trials (0.649 at best), so delta = eps.
+    delta_x_m: float = 4.0
+    """delta_x: forward position deviation at W = W0 [m]."""
+    delta_v_mps: float = 2.0
+    """delta_v: forward speed deviation at W = W0 [m/s]."""
+    eps_x_m: float = 4.0
+    """epsilon_x: backward position deviation at W = W0 [m]."""
+    eps_v_mps: float = 2.0
+    """epsilon_v: backward speed deviation at W = W0 [m/s]."""
 
     def __post_init__(self) -> None:
         for name in ("delta_x_m", "delta_v_mps", "eps_x_m", "eps_v_mps"):
@@ -88,13 +103,20 @@ def sample_rollouts(
 
 
 def label_probabilities(
-    x: np.ndarray, v: np.ndarray, x_ref: np.ndarray, v_ref: np.ndarray, th: IntentionThresholds
+    x: np.ndarray,
+    v: np.ndarray,
+    x_ref: np.ndarray,
+    v_ref: np.ndarray,
+    th: IntentionThresholds,
+    scale: float = 1.0,
 ) -> tuple[float, float]:
-    """(P(forward), P(backward)) by counting labelled rollouts, eqs. (13)-(14)."""
+    """(P(forward), P(backward)) by counting labelled rollouts, eqs. (13)-(14); thresholds times ``scale``."""
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise ParameterError(f"scale: must be a positive finite number, got {scale!r}")
     dx = x - x_ref[None, :]
     dv = v - v_ref[None, :]
-    in_f = ((dx > th.delta_x_m) | (dv > th.delta_v_mps)).any(axis=1)  # eq. (11)
-    in_b = ((dx < -th.eps_x_m) | (dv < -th.eps_v_mps)).any(axis=1)  # eq. (12)
+    in_f = ((dx > scale * th.delta_x_m) | (dv > scale * th.delta_v_mps)).any(axis=1)  # eq. (11)
+    in_b = ((dx < -scale * th.eps_x_m) | (dv < -scale * th.eps_v_mps)).any(axis=1)  # eq. (12)
     z = x.shape[0]
     p_f = float(np.count_nonzero(in_f & ~in_b)) / z  # eq. (13)
     p_b = float(np.count_nonzero(in_b & ~in_f)) / z  # eq. (14)
