@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import gc
 import logging
+import threading
+import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
@@ -150,6 +152,18 @@ def runtime_env(settings: Settings) -> RuntimeEnv:
     )
 
 
+RETIRE_CHECK_S = 10.0
+"""How often idle sessions are looked for (``RuntimeManager.retire_idle``) [s]."""
+
+
+def _retire_idle_sessions(manager: RuntimeManager, settings: Settings, stop: threading.Event) -> None:
+    while not stop.wait(RETIRE_CHECK_S):
+        try:
+            manager.retire_idle(time.monotonic(), settings.session_idle_retire_s)
+        except Exception:  # noqa: BLE001 - the next round tries again; the server must keep running
+            logger.exception("retiring idle sessions failed")
+
+
 def create_app(
     settings: Settings,
     *,
@@ -213,9 +227,17 @@ def create_app(
         remove_gc_monitor = install_gc_monitor()
         app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario, study)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
+        reaper_stop = threading.Event()
+        reaper = threading.Thread(target=_retire_idle_sessions, args=(manager, settings, reaper_stop),
+                                  name="tgld-reaper", daemon=True)
+        if autostart_runtimes:  # with manual stepping the test retires sessions itself
+            reaper.start()
         try:
             yield
         finally:
+            reaper_stop.set()
+            if reaper.is_alive():
+                reaper.join()
             manager.stop_all()
             writer.stop()
             rows = writer.stats.rows_written

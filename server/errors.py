@@ -17,3 +17,7 @@ class SessionStateError(TgldError):
 
 class SettingsError(TgldError):
     """The settings cannot be used (for example an unreadable scenario)."""
+
+
+class RuntimeStoppedError(RuntimeError):
+    """The session's runtime has been stopped (retired while idle, or its worker is gone); load it again."""

@@ -26,6 +26,8 @@ logger = logging.getLogger(__name__)
 RuntimeFactory = Callable[[Callable[[], dict[str, Any]]], Any]
 """Makes a session's runtime from a reader of its database arguments (``RuntimeManager._read_spec``), which
 it calls as late as it can: a ``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
+WORLD_PHASES = frozenset({"driving", "pull_over", "paused"})
+"""Phases in which a runtime holds a world that the database does not."""
 LOAD_WAIT_S = 1.0
 """How often a thread waiting for another thread's load of the same session looks again [s]."""
 
@@ -136,6 +138,7 @@ class RuntimeManager:
         self._runtime_factory = runtime_factory or self._thread_runtime
         self._runtimes: dict[str, SessionRuntime] = {}
         self._loading: dict[str, threading.Event] = {}
+        self._idle_since: dict[str, float] = {}
         self._lock = threading.Lock()
         self._closed = False
 
@@ -228,6 +231,31 @@ class RuntimeManager:
             gamma_policy=self._gamma_policy,
             interrupt_after_s=self._interrupt_after_s,
         )
+
+    def retire_idle(self, now_s: float, idle_after_s: float) -> list[int]:
+        """Stop the runtimes no page has used for ``idle_after_s`` (at once when the study is done); their ids.
+
+        Idle means no connection in a phase without a world: a questionnaire page, a drive waiting for
+        its page, the break screen, the end. Everything such a runtime knows is in the database already
+        (each step change is flushed before it is published), so the next connection loads it again. A
+        drive paused by a disconnect is not retired: the reconnection resumes or interrupts it. This frees
+        a worker process (about 330 MB) per finished or abandoned session.
+        """
+        retired = []
+        with self._lock:
+            for token, rt in list(self._runtimes.items()):
+                if rt.connections > 0 or rt.phase in WORLD_PHASES:
+                    self._idle_since.pop(token, None)
+                    continue
+                since = self._idle_since.setdefault(token, now_s)
+                if rt.phase == "done" or now_s - since >= idle_after_s:
+                    retired.append(self._runtimes.pop(token))
+                    del self._idle_since[token]
+        for rt in retired:
+            rt.stop()
+            logger.info("session %d retired after %s idle", rt.session_id,
+                        "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s")
+        return [rt.session_id for rt in retired]
 
     def stop_all(self) -> None:
         """Stop every runtime (their trials are marked interrupted where running)."""

@@ -76,6 +76,7 @@ import numpy as np
 from questionnaires import Protocol as StudyProtocolModel
 from questionnaires import Step, step_after_interruption
 from server.clock import Clock
+from server.errors import RuntimeStoppedError
 from server.persistence import BatchWriter, Deferred
 from server.study import DRIVE_KINDS, drive_label, label_for_gamma, phase_for_step, trial_number
 from tgld.episode import EpisodeConfig, EpisodeState, advance, sample_rows, start_episode, start_events
@@ -390,8 +391,13 @@ class SessionRuntime:
         self._inputs.append(msg)
 
     def connect(self) -> None:
-        """A participant connection opened: start, or resume, the current trial."""
+        """A participant connection opened: start, or resume, the current trial.
+
+        ``RuntimeStoppedError`` when this runtime has been stopped (retired): the caller loads a new one.
+        """
         with self._lock:
+            if self._stop.is_set():
+                raise RuntimeStoppedError(f"session {self.session_id}: this runtime has been stopped")
             self.connections += 1
             try:
                 if self.view is None and self._view_factory is not None:

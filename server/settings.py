@@ -81,6 +81,11 @@ class Settings(BaseSettings):
         default=1, ge=0, le=16,
         description="worker processes kept started and warmed up for the next session (process workers only)",
     )
+    session_idle_retire_s: float = Field(
+        default=300.0, ge=1.0, le=86400.0,
+        description="stop a session's loop (and its worker process) after this long without a page and without "
+        "a drive; a finished study's at once [s]",
+    )
     max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
     pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")
     enable_view: bool = Field(default=True, description="create a viser driving view per connected session")

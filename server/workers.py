@@ -56,6 +56,7 @@ from dataclasses import replace
 from multiprocessing.connection import Connection
 from typing import Any
 
+from server.errors import RuntimeStoppedError
 from server.runtime import InputMsg
 from server.settings import Settings
 from tgld.scenario import Scenario
@@ -72,8 +73,8 @@ CALLS = frozenset({"start", "connect", "page_ready", "request_next", "advance_to
 """The runtime methods the web process may call in a worker."""
 
 
-class WorkerError(RuntimeError):
-    """A session worker could not start, or died."""
+class WorkerError(RuntimeStoppedError):
+    """A session worker could not start, or died (or was stopped)."""
 
 
 # -- the worker process -------------------------------------------------------------------------

@@ -24,7 +24,7 @@ from pydantic import ValidationError
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
 from server.deps import ManagerDep, SessionDep, StateDep
-from server.errors import SessionStateError, UnknownSessionError
+from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.manager import PHASE_MESSAGES
 from server.runtime import InputMsg, SessionRuntime
 from server.schemas import AnswersSubmitted, InputMessage, ParticipantState, StepPublic
@@ -171,9 +171,12 @@ async def participant_answers(token: str, index: int, request: Request, state: S
         rt = await asyncio.to_thread(manager.get, token)  # waits for a load in progress
         if rt is not None:
             # In a worker thread: with process workers this waits for the worker's reply.
-            await asyncio.to_thread(
-                partial(rt.advance_to, result.next_step, gamma=result.gamma, gamma_source=result.gamma_source)
-            )
+            try:
+                await asyncio.to_thread(
+                    partial(rt.advance_to, result.next_step, gamma=result.gamma, gamma_source=result.gamma_source)
+                )
+            except RuntimeStoppedError:
+                pass  # retired meanwhile: the next load reads the answer's step from the database
     return JSONResponse(result.body)
 
 
@@ -229,7 +232,12 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
         await websocket.close(code=WS_CLOSE_UNKNOWN_TOKEN, reason=_close_reason(str(err)))
         return
     try:
-        await asyncio.to_thread(rt.connect)
+        try:
+            await asyncio.to_thread(rt.connect)
+        except RuntimeStoppedError:
+            # Retired as idle between the load and the connect: its state is in the database; load it again.
+            rt = await asyncio.to_thread(manager.load, token)
+            await asyncio.to_thread(rt.connect)
     except TgldError as err:
         logger.error("session %d cannot start its trial: %s", rt.session_id, err)
         await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the drive: {err}"))

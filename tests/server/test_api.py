@@ -328,3 +328,46 @@ def test_a_trial_that_fails_in_a_tick_is_recorded_and_ends(client: TestClient) -
     with db_session(client) as db:
         assert db.get(Trial, trial_id).status == "interrupted"
         assert db.scalar(select(EventRow.detail).where(EventRow.kind == "error")).endswith("controller exploded")
+
+
+def test_idle_sessions_are_retired_and_load_again(client: TestClient) -> None:
+    manager = client.app.state.tgld.manager
+    token = _new_session(client)["token"]
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        until_pong(ws)
+        assert manager.retire_idle(0.0, idle_after_s=300.0) == [], "a connected session is never idle"
+    _answer(client, token, 0, CONSENT)  # without a page: the runtime follows through advance_to
+    assert manager.retire_idle(1.0, idle_after_s=300.0) == []
+    assert manager.retire_idle(300.9, idle_after_s=300.0) == []
+    (sid,) = manager.retire_idle(301.0, idle_after_s=300.0)
+    assert manager.get(token, wait=False) is None
+    # Answers given while no runtime is active still count, and a new connection loads the session again.
+    _answer(client, token, 1, DEMOGRAPHICS)
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        state = [m for m in until_pong(ws) if m["type"] == "state"][-1]
+        assert state["phase"] == "questionnaire" and state["step_index"] == 2
+    rt = manager.get(token, wait=False)
+    assert rt is not None and rt.session_id == sid
+
+
+def test_a_session_in_a_drive_is_not_retired(client: TestClient) -> None:
+    manager = client.app.state.tgld.manager
+    token = _new_session(client)["token"]
+    _to_first_drive(client, token)
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        _ready(ws)
+        assert manager.get(token).phase == "driving"
+    assert manager.get(token).phase == "paused"
+    assert manager.retire_idle(0.0, idle_after_s=1.0) == []
+    assert manager.retire_idle(1e6, idle_after_s=1.0) == [], "a paused drive waits for its participant"
+
+
+def test_a_stopped_runtime_refuses_a_connection(client: TestClient) -> None:
+    from server.errors import RuntimeStoppedError
+
+    manager = client.app.state.tgld.manager
+    token = _new_session(client)["token"]
+    rt = manager.load(token)
+    rt.stop()
+    with pytest.raises(RuntimeStoppedError):
+        rt.connect()

@@ -78,10 +78,14 @@ def test_a_session_in_a_worker_process_drives_and_stores_everything(process_sett
         with Session(eng) as db:
             trial = db.scalars(select(Trial)).one()
             assert trial.status == "interrupted" and trial.end_reason == "server shutdown"
-            inputs = db.scalars(select(InputMessage).where(InputMessage.trial_id == trial.id)).all()
-            assert len(inputs) == seq and all(i.applied_tick is not None for i in inputs)
+            inputs = db.scalars(select(InputMessage).where(InputMessage.trial_id == trial.id)
+                                .order_by(InputMessage.seq)).all()
+            assert [i.seq for i in inputs] == list(range(1, seq + 1)), "every message is stored"
+            # Only the last few, queued when the shutdown came, can be left unapplied.
+            applied = [i.applied_tick is not None for i in inputs]
+            assert applied == sorted(applied, reverse=True) and sum(applied) > seq // 2
             # Receipt is stamped in the web process, on the same clock the worker's ticks use.
-            assert all(i.recv_unix_ms <= i.applied_unix_ms for i in inputs)
+            assert all(i.recv_unix_ms <= i.applied_unix_ms for i in inputs if i.applied_tick is not None)
             hv = db.scalars(select(Sample.speed_mps).where(Sample.trial_id == trial.id, Sample.role == ROLE_HV)
                             .order_by(Sample.tick)).all()
             assert max(hv) >= 16.0 > hv[0]
