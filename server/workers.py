@@ -53,6 +53,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -224,8 +225,12 @@ class ProcessRuntime:
     """
 
     def __init__(self, worker: _Worker, read_spec: Callable[[], dict[str, Any]], scenario: Scenario,
-                 view_port: int, start_timeout_s: float = START_TIMEOUT_S) -> None:
+                 view_port: int, start_timeout_s: float = START_TIMEOUT_S,
+                 on_stopped: Callable[[], None] | None = None) -> None:
         self.scenario = scenario
+        self.view_port = view_port
+        """The port the worker's viser view tries first (viser moves on to the next free one)."""
+        self._on_stopped = on_stopped
         self._worker = worker
         self._send_lock = threading.Lock()
         self._pending: dict[int, list[Any]] = {}
@@ -315,6 +320,9 @@ class ProcessRuntime:
         # The reader ends on the pipe's EOF once the process is gone; close our end only after it.
         self._reader.join(STOP_TIMEOUT_S)
         self._worker.conn.close()
+        if self._on_stopped is not None:
+            self._on_stopped()
+            self._on_stopped = None
 
     # The pipe ----------------------------------------------------------------------------------
 
@@ -379,7 +387,7 @@ class WorkerPool:
         self._ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
         self._spare: list[_Worker] = []
         self._lock = threading.Lock()
-        self._ports = itertools.count(settings.viser_port_base)
+        self._ports_in_use: set[int] = set()
         self._closed = False
         self._runtimes: list[ProcessRuntime] = []
 
@@ -405,16 +413,25 @@ class WorkerPool:
             worker = self._spare.pop(0) if self._spare else self._spawn()
             while len(self._spare) < self.spares:
                 self._spare.append(self._spawn())
-            port = next(self._ports)
+            # The lowest view port no active session holds: a retired session's port is used again, so
+            # the ports stay in a small range (docker-compose maps TGLD_VISER_PORT_BASE and the next 15).
+            port = next(p for p in itertools.count(self.settings.viser_port_base) if p not in self._ports_in_use)
+            self._ports_in_use.add(port)
         try:
-            rt = ProcessRuntime(worker, read_spec, self.scenario, view_port=port)
+            rt = ProcessRuntime(worker, read_spec, self.scenario, view_port=port,
+                                on_stopped=partial(self._release_port, port))
         except BaseException:
             worker.kill()
+            self._release_port(port)
             raise
         with self._lock:
             self._runtimes.append(rt)
         logger.info("session %d runs in worker process %d", rt.session_id, rt.pid)
         return rt
+
+    def _release_port(self, port: int) -> None:
+        with self._lock:
+            self._ports_in_use.discard(port)
 
     @property
     def rows_written(self) -> int:

@@ -178,6 +178,34 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def test_a_retired_worker_frees_its_process_and_its_view_port(process_settings, db_url) -> None:
+    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+    from server.manager import RuntimeManager
+    from server.study import create_session, load_study_protocol
+
+    eng = make_engine(db_url)
+    upgrade_head(eng)
+    study = load_study_protocol(process_settings.protocol_path)
+    with session_scope(make_sessionmaker(eng)) as db:
+        tokens = [create_session(db=db, participant_code=f"R{i}", study_name="w", protocol=study.protocol,
+                                 default_gamma=0.5).token for i in range(2)]
+    pool = WorkerPool(process_settings, spares=0)
+    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
+                             clock_factory=None, view_factory=None, study=study, runtime_factory=pool.runtime)
+    try:
+        first = manager.load(tokens[0])
+        assert first.view_port == process_settings.viser_port_base
+        assert manager.retire_idle(0.0, idle_after_s=1.0) == []
+        assert manager.retire_idle(1.0, idle_after_s=1.0) == [first.session_id]
+        assert first._worker.proc.exitcode == 0, "the retired session's worker has exited"
+        second = manager.load(tokens[1])
+        assert second.view_port == process_settings.viser_port_base, "the freed port is used again"
+    finally:
+        manager.stop_all()
+        pool.close()
+        eng.dispose()
+
+
 def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
     with pytest.raises(SettingsError, match="session_workers='thread'"):
         create_app(process_settings, clock_factory=FakeClock, autostart_runtimes=False)
