@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from questionnaires import step_after_interruption
 from server import crud
 from server.clock import Clock
+from server.errors import RuntimeStoppedError
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
 from server.runtime import PHASES, RuntimeParams, SessionRuntime, StyleRefiner, TrustFactory, View, ViewFactory
@@ -231,6 +232,17 @@ class RuntimeManager:
             gamma_policy=self._gamma_policy,
             interrupt_after_s=self._interrupt_after_s,
         )
+
+    def flush_all(self) -> None:
+        """Write every buffered row now: the shared writer's, and each worker process's own."""
+        self.writer.flush()
+        for rt in self.active():
+            flush = getattr(rt, "flush", None)  # a worker's runtime; thread runtimes use the shared writer
+            if flush is not None:
+                try:
+                    flush()
+                except RuntimeStoppedError:
+                    pass  # stopped meanwhile, and flushed as it stopped
 
     def retire_idle(self, now_s: float, idle_after_s: float) -> list[int]:
         """Stop the runtimes no page has used for ``idle_after_s`` (at once when the study is done); their ids.

@@ -145,12 +145,17 @@ def worker_main(conn: Connection, settings: Settings) -> None:
                     _reply(send, cid, False, err)
                 else:
                     _reply(send, cid, True, None)
+            elif kind == "call" and msg[2] == "flush":
+                try:
+                    _reply(send, msg[1], True, writer.flush())
+                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
+                    _reply(send, msg[1], False, err)
             elif kind in ("call", "cast"):
                 cid, name, args = (msg[1], msg[2], msg[3]) if kind == "call" else (None, msg[1], msg[2])
                 kwargs = msg[4] if kind == "call" else {}
                 try:
                     if rt is None or name not in CALLS:
-                        raise WorkerError(f"no session runtime method {name!r} here")
+                        raise ValueError(f"no session runtime method {name!r} here")
                     value = getattr(rt, name)(*args, **kwargs)
                 except Exception as err:  # noqa: BLE001 - becomes the caller's exception
                     if cid is None:
@@ -293,6 +298,10 @@ class ProcessRuntime:
 
     def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
         self._call("advance_to", index, gamma=gamma, gamma_source=gamma_source)
+
+    def flush(self) -> int:
+        """Write the worker's buffered rows now (an export wants everything up to this moment); rows written."""
+        return int(self._call("flush"))
 
     def disconnect(self) -> None:
         """Tell the worker without waiting (the route calls this from a finishing websocket handler)."""

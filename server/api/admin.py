@@ -44,13 +44,13 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
 
 
 @router.get("/export/{table}.csv", response_class=StreamingResponse)
-def export_table(table: str, state: StateDep) -> StreamingResponse:
+def export_table(table: str, state: StateDep, manager: ManagerDep) -> StreamingResponse:
     """One export table as CSV (``dictionary`` gives the data dictionary)."""
     if table not in export.TABLES and table != export.DICTIONARY_NAME:
         raise HTTPException(
             status_code=404, detail=f"no export table {table!r}; choose one of {sorted(export.TABLES)} or dictionary"
         )
-    state.writer.flush()
+    manager.flush_all()  # the worker processes' buffers too: the export holds everything up to now
     return StreamingResponse(
         export.iter_csv(state.engine, table),
         media_type="text/csv",

@@ -49,7 +49,8 @@ def _wait_for(ws, predicate, what: str) -> dict:
 
 
 def test_a_session_in_a_worker_process_drives_and_stores_everything(process_settings, db_url) -> None:
-    app = create_app(process_settings)
+    # The longest flush interval, so a worker's buffer holds half a second: the export below must flush it.
+    app = create_app(process_settings.model_copy(update={"flush_interval_s": 1.0}))
     with TestClient(app) as client:
         created = client.post("/api/admin/sessions", json={"participant_code": "W1", "study": "w"}, auth=AUTH).json()
         token = created["token"]
@@ -71,6 +72,12 @@ def test_a_session_in_a_worker_process_drives_and_stores_everything(process_sett
                                          "seq": seq}))
                 speed = client.get(f"/api/p/{token}/state").json()["speed_mps"] or 0.0
             assert speed >= 16.0, "holding ArrowUp did not speed the HV up"
+            # An export mid-drive holds every tick up to the request: the worker flushes its buffer first.
+            t_live_s = client.get(f"/api/p/{token}/state").json()["t_s"]
+            csv_text = client.get("/api/admin/export/samples.csv", auth=AUTH).text
+            header, *lines = csv_text.strip().splitlines()
+            t_col = header.split(",").index("t_s")
+            assert max(float(ln.split(",")[t_col]) for ln in lines) >= t_live_s
             assert client.get("/healthz").json()["active_sessions"] == 1
     # The lifespan has stopped the worker: it marked the drive interrupted and flushed every row.
     eng = create_engine(db_url)
