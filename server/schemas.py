@@ -48,6 +48,33 @@ class SessionPublic(BaseModel):
     active: bool
 
 
+class TrialPublic(BaseModel):
+    """A trial as the admin page lists it (researchers see the condition; participants never do)."""
+
+    trial_id: str
+    index: int
+    kind: str | None
+    step_key: str | None
+    attempt: int
+    condition: str
+    gamma: float
+    status: str
+    end_reason: str | None
+    started_at: dt.datetime
+    ended_at: dt.datetime | None
+    ticks: int
+    missed_deadlines: int
+    trust_score_normalised: float | None
+    trust_group: str | None
+
+
+class ExportTables(BaseModel):
+    """The export tables, each at ``/api/admin/export/{name}.csv``."""
+
+    tables: dict[str, str]
+    """Name -> what one row is."""
+
+
 class ParticipantState(BaseModel):
     """What the participant page needs: where the session is and how to reach its view.
 

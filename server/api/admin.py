@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, status
 from fastapi.responses import StreamingResponse
+from sqlalchemy import select
 
 from server import crud, export, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
-from server.schemas import SessionCreate, SessionCreated, SessionPublic
+from server.models import Trial
+from server.schemas import ExportTables, SessionCreate, SessionCreated, SessionPublic, TrialPublic
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)])
 
@@ -41,6 +43,26 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
             created_at=row.created_at, updated_at=row.updated_at, active=rt is not None,
         ))
     return out
+
+
+@router.get("/sessions/{session_id}/trials", response_model=list[TrialPublic])
+def list_trials(session_id: int, db: SessionDep, manager: ManagerDep) -> list[TrialPublic]:
+    """The trials of a session in the order they ran (every attempt), as stored now."""
+    manager.flush_all()
+    rows = db.scalars(select(Trial).where(Trial.session_id == session_id).order_by(Trial.started_at)).all()
+    return [TrialPublic(
+        trial_id=t.id, index=t.index, kind=t.kind, step_key=t.step_key, attempt=t.attempt, condition=t.condition,
+        gamma=t.gamma, status=t.status, end_reason=t.end_reason, started_at=t.started_at, ended_at=t.ended_at,
+        ticks=t.ticks, missed_deadlines=t.missed_deadlines, trust_score_normalised=t.trust_score_normalised,
+        trust_group=t.trust_group,
+    ) for t in rows]
+
+
+@router.get("/export", response_model=ExportTables)
+def export_tables() -> ExportTables:
+    """Every export table and what one of its rows is, plus the data dictionary."""
+    tables = {name: t.description for name, t in export.TABLES.items()}
+    return ExportTables(tables={**tables, export.DICTIONARY_NAME: "one row per column of every table"})
 
 
 @router.get("/export/{table}.csv", response_class=StreamingResponse)

@@ -23,7 +23,7 @@ from pydantic import ValidationError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
-from server.deps import ManagerDep, SessionDep, StateDep
+from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.manager import PHASE_MESSAGES
 from server.runtime import InputMsg, SessionRuntime
@@ -105,13 +105,14 @@ def participant_page(token: str, db: SessionDep, state: StateDep) -> FileRespons
 
 
 @router.get("/admin", include_in_schema=False)
-def admin_page() -> FileResponse:
-    """The admin page (``web_ui/static/admin.html``) once it is built; the API is at ``/docs`` meanwhile."""
+def admin_page(_admin: AdminDep) -> FileResponse:
+    """The admin page (``web_ui/static/admin.html``). It needs the admin's HTTP Basic login: the browser
+    asks for it here and then sends it with the page's own API calls."""
     from web_ui.viser_client import STATIC_DIR
 
     path = STATIC_DIR / "admin.html"
     if not path.is_file():
-        raise HTTPException(status_code=404, detail="the admin page is not built yet; use the API at /docs")
+        raise HTTPException(status_code=503, detail="the admin page is not installed (web_ui/static)")
     return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-store"})
 
 

@@ -371,3 +371,21 @@ def test_a_stopped_runtime_refuses_a_connection(client: TestClient) -> None:
     rt.stop()
     with pytest.raises(RuntimeStoppedError):
         rt.connect()
+
+
+def test_admin_lists_a_sessions_trials_and_the_export_tables(client: TestClient) -> None:
+    made = _new_session(client)
+    token, sid = made["token"], made["session_id"]
+    assert client.get(f"/api/admin/sessions/{sid}/trials", auth=AUTH).json() == []
+    _to_first_drive(client, token)
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        _ready(ws)
+        client.app.state.tgld.manager.get(token).run(until_s=0.5)
+        (trial,) = client.get(f"/api/admin/sessions/{sid}/trials", auth=AUTH).json()
+        assert trial["kind"] == "practice" and trial["status"] == "running" and trial["attempt"] == 1
+        assert trial["condition"] == "gap_acceptance"  # the researcher sees what the participant never does
+    assert client.get(f"/api/admin/sessions/{sid}/trials").status_code == 401
+    tables = client.get("/api/admin/export", auth=AUTH).json()["tables"]
+    assert {"sessions", "trials", "samples", "decisions", "inputs", "dictionary"} <= set(tables)
+    for name in tables:
+        assert client.get(f"/api/admin/export/{name}.csv", auth=AUTH).status_code == 200, name

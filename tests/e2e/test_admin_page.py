@@ -1,0 +1,67 @@
+"""The admin page in Chromium: the login, creating a session, its live phase and trials, the exports."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.e2e.conftest import ADMIN_PASSWORD, ADMIN_USER
+
+pytestmark = pytest.mark.e2e
+
+TIMEOUT_MS = 30_000
+
+
+def test_the_admin_page_needs_the_login(live_server, page) -> None:
+    # A request, not a navigation: headless Chromium turns the 401 of a navigation into a network error.
+    response = page.request.get(live_server.base_url + "/admin")
+    assert response.status == 401
+    assert response.headers["www-authenticate"].startswith("Basic")
+    wrong = page.request.get(live_server.base_url + "/admin",
+                             headers={"Authorization": "Basic " + "YWRtaW46d3Jvbmc="})  # admin:wrong
+    assert wrong.status == 401
+
+
+def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, artifacts_dir) -> None:
+    context = browser.new_context(viewport={"width": 1280, "height": 720},
+                                  http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD})
+    page = context.new_page()
+    page.on("pageerror", lambda e: print(f"[browser pageerror] {e}"))
+    try:
+        assert page.goto(live_server.base_url + "/admin").status == 200
+        page.wait_for_function("() => window.tgldAdmin && window.tgldAdmin.refreshes > 0", timeout=TIMEOUT_MS)
+        assert page.locator("#health").inner_text().startswith("ok")
+
+        # A participant code the server refuses (empty after trimming) shows its message.
+        page.fill("#participant-code", "   ")
+        page.click("#create-btn")
+        page.locator("#create-error").wait_for(state="visible", timeout=TIMEOUT_MS)
+
+        page.fill("#participant-code", "ADM01")
+        page.fill("#study-name", "pilot")
+        page.click("#create-btn")
+        page.locator("#created").wait_for(state="visible", timeout=TIMEOUT_MS)
+        link = page.locator("#created-link").get_attribute("href")
+        assert link.startswith("/p/")
+        row = page.locator("#sessions tbody tr", has_text="ADM01")
+        row.wait_for(timeout=TIMEOUT_MS)
+        assert "pilot" in row.inner_text() and "questionnaire" in row.inner_text()
+        # The new session's trials are listed (none yet) below the table.
+        page.locator("#trials-section").wait_for(state="visible", timeout=TIMEOUT_MS)
+        assert page.locator("#trials tbody tr").count() == 0
+
+        # The session the page made is the server's: its link opens the participant page.
+        status, body = live_server.get("/api/admin/sessions", admin=True)
+        assert status == 200 and any(s["link"] == link and s["study"] == "pilot" for s in body)
+        participant = context.new_page()
+        assert participant.goto(live_server.base_url + link).status == 200
+        participant.close()
+
+        # Every export table is linked, and a link downloads its CSV with the page's login.
+        page.locator("#exports a[data-table='samples']").wait_for(timeout=TIMEOUT_MS)
+        hrefs = page.eval_on_selector_all("#exports a", "els => els.map(e => e.getAttribute('href'))")
+        assert "/api/admin/export/sessions.csv" in hrefs and "/api/admin/export/dictionary.csv" in hrefs
+        csv = page.request.get(live_server.base_url + "/api/admin/export/sessions.csv")
+        assert csv.status == 200 and "ADM01" in csv.text()
+        page.screenshot(path=str(artifacts_dir / "admin_page.png"), full_page=True)
+    finally:
+        context.close()

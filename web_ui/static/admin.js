@@ -1,0 +1,156 @@
+// Admin page: create sessions, watch their phases live, list a session's trials, download the exports.
+// The browser sends the HTTP Basic login it gave for /admin with every same-origin request below.
+(() => {
+  "use strict";
+
+  const REFRESH_MS = 2000; // sessions and the selected session's trials are polled this often
+  const $ = (id) => document.getElementById(id);
+  const ui = {
+    health: $("health"), form: $("create-form"), code: $("participant-code"), study: $("study-name"),
+    createError: $("create-error"), created: $("created"), createdLink: $("created-link"), copy: $("copy-btn"),
+    sessions: document.querySelector("#sessions tbody"), noSessions: $("no-sessions"),
+    updated: $("sessions-updated"), trialsSection: $("trials-section"), trialsSession: $("trials-session"),
+    trials: document.querySelector("#trials tbody"), exports: $("exports"),
+  };
+  let selected = null; // session id whose trials are shown
+  const debug = { refreshes: 0, lastError: null };
+  window.tgldAdmin = debug;
+
+  async function api(path, options) {
+    const r = await fetch(path, { cache: "no-store", credentials: "same-origin", ...options });
+    const body = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
+    if (!r.ok) {
+      const detail = body && body.detail;
+      throw new Error(typeof detail === "string" ? detail : JSON.stringify(detail ?? body));
+    }
+    return body;
+  }
+
+  function cell(row, text, cls) {
+    const td = document.createElement("td");
+    td.textContent = text ?? "";
+    if (cls) td.className = cls;
+    row.appendChild(td);
+    return td;
+  }
+
+  function fmtTime(iso) {
+    if (!iso) return "";
+    const d = new Date(iso.endsWith("Z") || iso.includes("+") ? iso : iso + "Z");
+    return d.toLocaleString();
+  }
+
+  function renderSessions(list) {
+    ui.sessions.replaceChildren();
+    ui.noSessions.hidden = list.length > 0;
+    for (const s of list) {
+      const tr = document.createElement("tr");
+      tr.dataset.sessionId = String(s.session_id);
+      if (s.session_id === selected) tr.className = "selected";
+      cell(tr, String(s.session_id));
+      cell(tr, s.participant_code);
+      cell(tr, s.study);
+      cell(tr, s.phase.replace(/_/g, " "), "phase-" + s.phase);
+      cell(tr, String(s.current_step));
+      cell(tr, s.condition_order.join(" → "));
+      cell(tr, `${s.gamma.toFixed(2)} (${s.gamma_source})`);
+      cell(tr, s.style_label ?? "");
+      cell(tr, s.active ? "yes" : "");
+      const link = cell(tr, "");
+      const a = document.createElement("a");
+      a.href = s.link;
+      a.target = "_blank";
+      a.rel = "noopener";
+      a.textContent = "open";
+      link.appendChild(a);
+      const tcell = cell(tr, "");
+      const b = document.createElement("button");
+      b.type = "button";
+      b.textContent = "trials";
+      b.addEventListener("click", () => { selected = s.session_id; refresh(); });
+      tcell.appendChild(b);
+      ui.sessions.appendChild(tr);
+    }
+  }
+
+  function renderTrials(list) {
+    ui.trials.replaceChildren();
+    for (const t of list) {
+      const tr = document.createElement("tr");
+      cell(tr, fmtTime(t.started_at));
+      cell(tr, t.kind ?? "");
+      cell(tr, t.step_key ?? "");
+      cell(tr, String(t.attempt));
+      cell(tr, t.condition);
+      cell(tr, t.gamma.toFixed(2));
+      cell(tr, t.status);
+      cell(tr, t.end_reason ?? "");
+      cell(tr, String(t.ticks));
+      cell(tr, String(t.missed_deadlines));
+      cell(tr, t.trust_score_normalised == null ? "" : `${t.trust_score_normalised.toFixed(2)} (${t.trust_group})`);
+      ui.trials.appendChild(tr);
+    }
+  }
+
+  async function refresh() {
+    try {
+      const health = await api("/healthz");
+      ui.health.textContent = `${health.status} · ${health.active_sessions} active`;
+      ui.health.className = "pill " + (health.status === "ok" ? "pill-ok" : "pill-bad");
+      renderSessions(await api("/api/admin/sessions"));
+      ui.updated.textContent = "updated " + new Date().toLocaleTimeString();
+      if (selected !== null) {
+        ui.trialsSection.hidden = false;
+        ui.trialsSession.textContent = String(selected);
+        renderTrials(await api(`/api/admin/sessions/${selected}/trials`));
+      }
+      debug.refreshes += 1;
+      debug.lastError = null;
+    } catch (err) {
+      debug.lastError = String(err);
+      ui.health.textContent = "unreachable";
+      ui.health.className = "pill pill-bad";
+    }
+  }
+
+  async function loadExports() {
+    const { tables } = await api("/api/admin/export");
+    ui.exports.replaceChildren();
+    for (const [name, what] of Object.entries(tables)) {
+      const li = document.createElement("li");
+      const a = document.createElement("a");
+      a.href = `/api/admin/export/${encodeURIComponent(name)}.csv`;
+      a.textContent = `${name}.csv`;
+      a.dataset.table = name;
+      li.append(a, ` — ${what}`);
+      ui.exports.appendChild(li);
+    }
+  }
+
+  ui.form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    ui.createError.hidden = true;
+    try {
+      const made = await api("/api/admin/sessions", {
+        method: "POST",
+        headers: { "Content-Type": "application/json" },
+        body: JSON.stringify({ participant_code: ui.code.value.trim(), study: ui.study.value.trim() }),
+      });
+      ui.createdLink.href = made.link;
+      ui.createdLink.textContent = new URL(made.link, location.href).href;
+      ui.created.hidden = false;
+      ui.code.value = "";
+      selected = made.session_id;
+      await refresh();
+    } catch (err) {
+      ui.createError.textContent = `Could not create the session: ${err.message}`;
+      ui.createError.hidden = false;
+    }
+  });
+
+  ui.copy.addEventListener("click", () => navigator.clipboard?.writeText(ui.createdLink.textContent));
+
+  loadExports().catch((err) => { debug.lastError = String(err); });
+  refresh();
+  setInterval(refresh, REFRESH_MS);
+})();
