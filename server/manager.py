@@ -68,21 +68,28 @@ def make_view_factory(host: str, port_base: int) -> ViewFactory | None:
     return factory
 
 
-def recover_interrupted(*, db: Session, study: StudyProtocol) -> int:
+def recover_interrupted(*, db: Session, study: StudyProtocol, session_id: int | None = None,
+                        reason: str = "server stopped without shutdown") -> int:
     """After a crash: trials left running or paused become interrupted, and their sessions move on as
     the protocol's interruption policy says; a drive that had ended (pull-over) counts as complete.
 
+    ``session_id`` limits this to one session (its worker process died while the server runs on).
     Returns the number of trials marked. A clean shutdown has already done this.
     """
-    stale = db.scalars(select(Trial).where(Trial.status.in_(("running", "paused")))).all()
+    trials = select(Trial).where(Trial.status.in_(("running", "paused")))
+    sessions = select(SessionRow).where(SessionRow.phase.in_(("driving", "paused", "pull_over")))
+    if session_id is not None:
+        trials = trials.where(Trial.session_id == session_id)
+        sessions = sessions.where(SessionRow.id == session_id)
+    stale = db.scalars(trials).all()
     for tr in stale:
         tr.status = "interrupted"
-        tr.end_reason = "server stopped without shutdown"
+        tr.end_reason = reason[:64]
         tr.ended_at = utcnow()
         db.add(EventRow(trial_id=tr.id, tick=tr.ticks, t_s=0.0, kind="interrupt",
-                        detail="server stopped without shutdown", unix_ms=utcnow().timestamp() * 1e3))
+                        detail=reason, unix_ms=utcnow().timestamp() * 1e3))
     db.flush()
-    rows = db.scalars(select(SessionRow).where(SessionRow.phase.in_(("driving", "paused", "pull_over")))).all()
+    rows = db.scalars(sessions).all()
     for row in rows:
         ensure_snapshot(db=db, row=row, protocol=study.protocol)
         protocol, steps = session_protocol(row)
@@ -170,18 +177,26 @@ class RuntimeManager:
         while True:
             with self._lock:
                 rt = self._runtimes.get(token)
-                if rt is not None:
+                if rt is not None and getattr(rt, "dead", None) is None:
                     return rt
+                if rt is not None:  # its worker process died: recover the session, then load it afresh
+                    del self._runtimes[token]
+                    self._idle_since.pop(token, None)
+                    dead = rt
+                else:
+                    dead = None
                 if self._closed:
                     raise RuntimeError("the server is shutting down")
                 loading = self._loading.get(token)
-                if loading is None:
+                if loading is None:  # a registered runtime (dead or not) means no load is in progress
                     self._loading[token] = loading = threading.Event()
                     break
             # Another thread is loading this session (a worker process may take seconds to start):
             # wait for it without holding the registry lock, then take its runtime (or retry after its error).
             loading.wait(LOAD_WAIT_S)
         try:
+            if dead is not None:  # under our loading mark, so nobody reads the session before it is recovered
+                self._recover_dead(dead)
             rt = self._runtime_factory(partial(self._read_spec, token))
             with self._lock:
                 closed = self._closed
@@ -198,6 +213,16 @@ class RuntimeManager:
             rt.start()
         logger.info("session %d active (phase %s, step %d)", rt.session_id, rt.phase, rt.step_index)
         return rt
+
+    def _recover_dead(self, rt: Any) -> None:
+        """A session whose worker died: its running trial becomes interrupted and the protocol's policy
+        says what runs next, as after a crash of the whole server; the other sessions run on."""
+        logger.error("session %d: %s; its trial is marked interrupted", rt.session_id, rt.dead)
+        rt.stop()  # reaps the process and frees its view port
+        with self._sessions() as db:
+            recover_interrupted(db=db, study=self.study, session_id=rt.session_id,
+                                reason="session worker process died")
+            db.commit()
 
     def _read_spec(self, token: str) -> dict[str, Any]:
         """The ``SessionRuntime`` arguments of the session ``token`` that come from its database row."""

@@ -242,6 +242,7 @@ class ProcessRuntime:
         self._ids = itertools.count(1)
         self._published: dict[str, Any] = {}
         self._stopped = threading.Event()
+        self._stopping = False
         self._dead: str | None = None
         self.rows_written = 0
         worker.wait_ready(start_timeout_s)
@@ -259,6 +260,11 @@ class ProcessRuntime:
             raise
 
     # The runtime's surface ---------------------------------------------------------------------
+
+    @property
+    def dead(self) -> str | None:
+        """Why the worker is gone when it exited without being stopped (it crashed); None while it runs."""
+        return self._dead if not self._stopping else None
 
     @property
     def phase(self) -> str:
@@ -312,6 +318,7 @@ class ProcessRuntime:
 
     def request_stop(self) -> None:
         """Ask the worker to stop its session and flush; ``stop`` waits for it."""
+        self._stopping = True
         try:
             self._send(("stop",))
         except WorkerError:

@@ -37,6 +37,8 @@ WS_CLOSE_UNKNOWN_TOKEN = 4404
 """Close code of a websocket whose token no session has."""
 WS_CLOSE_CANNOT_START = 1011
 """Close code when the session's trial cannot start (a server-side configuration problem)."""
+WS_CLOSE_RESTART = 1012
+"""Service restart: the session's worker process died; the page reconnects and the session is recovered."""
 STATE_PUSH_INTERVAL_S = 0.2
 """How often the websocket pushes the state (speed for the page's HUD) [s]."""
 MAX_MESSAGE_CHARS = 4096
@@ -232,6 +234,10 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
     except UnknownSessionError as err:
         await websocket.close(code=WS_CLOSE_UNKNOWN_TOKEN, reason=_close_reason(str(err)))
         return
+    except RuntimeStoppedError as err:  # its worker process could not start
+        logger.error("session %s cannot start: %s", token[:6], err)
+        await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the session: {err}"))
+        return
     try:
         try:
             await asyncio.to_thread(rt.connect)
@@ -269,6 +275,10 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
                 await websocket.send_json({"type": "error", "message": f"unknown message type {kind!r}"})
     except WebSocketDisconnect:
         pass  # the normal end of a connection; the runtime hears of it below
+    except RuntimeStoppedError as err:
+        # The session's worker died: the page reconnects, and the new connection recovers the session.
+        logger.error("session %d: %s", rt.session_id, err)
+        await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
     finally:
         pusher.cancel()
         # Called directly, not in a worker thread: a cancelled handler could not await it. It only

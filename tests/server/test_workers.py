@@ -213,6 +213,49 @@ def test_a_retired_worker_frees_its_process_and_its_view_port(process_settings, 
         eng.dispose()
 
 
+def test_a_crashed_worker_costs_its_session_one_trial_and_nothing_else(process_settings, db_url) -> None:
+    import os
+    import signal
+
+    from starlette.websockets import WebSocketDisconnect
+
+    app = create_app(process_settings)
+    with TestClient(app) as client:
+        made = client.post("/api/admin/sessions", json={"participant_code": "W3", "study": "w"}, auth=AUTH).json()
+        token = made["token"]
+        for i, answers in enumerate(ANSWERS):
+            assert client.post(f"/api/p/{token}/steps/{i}/answers", json={"answers": answers}).status_code == 200
+        manager = client.app.state.tgld.manager
+        with client.websocket_connect(f"/ws/p/{token}") as ws:
+            ws.send_text(json.dumps({"type": "ready"}))
+            _wait_for(ws, lambda m: m["phase"] == "driving", "phase driving")
+            crashed = manager.get(token)
+            # A crash loses what the worker had not written yet (under a second); listing the trials
+            # flushes it, so the trial row is there to be marked.
+            assert len(client.get(f"/api/admin/sessions/{made['session_id']}/trials", auth=AUTH).json()) == 1
+            os.kill(crashed.pid, signal.SIGKILL)
+            crashed._worker.proc.join(DEADLINE_S)
+            with pytest.raises(WebSocketDisconnect) as closed:
+                t_end = time.monotonic() + DEADLINE_S
+                while time.monotonic() < t_end:  # the next input finds the worker gone
+                    ws.send_text(json.dumps({"type": "input", "held": [], "client_ts_ms": time.time() * 1e3}))
+                    ws.receive_json()
+            assert closed.value.code == 1012
+        # The page reconnects: the session is recovered (the protocol repeats the drive) in a new worker.
+        with client.websocket_connect(f"/ws/p/{token}") as ws:
+            state = _wait_for(ws, lambda m: m["phase"] == "ready", "the drive waiting again")
+            assert state["step_index"] == 3 and state["attempt"] is None
+            fresh = manager.get(token)
+            assert fresh is not crashed and fresh.pid != crashed.pid
+    eng = create_engine(db_url)
+    try:
+        with Session(eng) as db:
+            (trial,) = db.scalars(select(Trial)).all()
+            assert trial.status == "interrupted" and trial.end_reason == "session worker process died"
+    finally:
+        eng.dispose()
+
+
 def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
     with pytest.raises(SettingsError, match="session_workers='thread'"):
         create_app(process_settings, clock_factory=FakeClock, autostart_runtimes=False)
