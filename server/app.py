@@ -16,6 +16,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from fastapi import FastAPI, Request
@@ -30,6 +31,7 @@ from server.deps import AppState
 from server.errors import SessionStateError, SettingsError, UnknownSessionError
 from server.manager import RuntimeManager, make_view_factory, recover_interrupted
 from server.persistence import BatchWriter
+from server.replay import REPLAY_PORT_OFFSETS, ReplayRegistry
 from server.runtime import (
     RuntimeParams,
     StyleRefiner,
@@ -152,6 +154,19 @@ def runtime_env(settings: Settings) -> RuntimeEnv:
     )
 
 
+def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | object) -> Any:
+    """Makes a replay's view on a given port: a ``SessionView``, or the injected factory's view (tests)."""
+    if view_factory is not _DEFAULT:
+        return None if view_factory is None else (lambda scenario, _port: view_factory(scenario))
+    if not settings.enable_view:
+        return None
+    try:
+        from web_ui.view import SessionView
+    except ImportError:
+        return None
+    return lambda scenario, port: SessionView(road=scenario.road, host=settings.host, port=port)
+
+
 RETIRE_CHECK_S = 10.0
 """How often idle sessions are looked for (``RuntimeManager.retire_idle``) [s]."""
 
@@ -225,7 +240,9 @@ def create_app(
         gc.collect()
         gc.freeze()
         remove_gc_monitor = install_gc_monitor()
-        app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario, study)
+        replays = ReplayRegistry(engine, scenario, _replay_view_maker(settings, view_factory), clock_factory,
+                                 ports=tuple(settings.viser_port_base + o for o in REPLAY_PORT_OFFSETS))
+        app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario, study, replays)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
         reaper_stop = threading.Event()
         reaper = threading.Thread(target=_retire_idle_sessions, args=(manager, settings, reaper_stop),
@@ -238,6 +255,7 @@ def create_app(
             reaper_stop.set()
             if reaper.is_alive():
                 reaper.join()
+            replays.close_all()
             manager.stop_all()
             writer.stop()
             rows = writer.stats.rows_written

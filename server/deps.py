@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPBasic, HTTPBasicCredentials
@@ -31,6 +31,8 @@ class AppState:
     manager: RuntimeManager
     scenario: Scenario
     study: StudyProtocol
+    replays: Any = None
+    """The open trial replays (``server.replay.ReplayRegistry``)."""
 
 
 def get_state(request: HTTPConnection) -> AppState:

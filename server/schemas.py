@@ -46,6 +46,8 @@ class SessionPublic(BaseModel):
     created_at: dt.datetime
     updated_at: dt.datetime
     active: bool
+    viser_port: int | None = None
+    """The live session's viser view, to watch it (``/viser-client/?websocket=ws://HOST:PORT``)."""
 
 
 class TrialPublic(BaseModel):
@@ -66,6 +68,16 @@ class TrialPublic(BaseModel):
     missed_deadlines: int
     trust_score_normalised: float | None
     trust_group: str | None
+
+
+class ReplayStarted(BaseModel):
+    """A replay of a stored trial, in the viser view at ``viser_port``."""
+
+    trial_id: str
+    viser_port: int
+    frames: int
+    duration_s: float
+    label: str
 
 
 class ExportTables(BaseModel):

@@ -9,7 +9,14 @@ from sqlalchemy import select
 from server import crud, export, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
 from server.models import Trial
-from server.schemas import ExportTables, SessionCreate, SessionCreated, SessionPublic, TrialPublic
+from server.schemas import (
+    ExportTables,
+    ReplayStarted,
+    SessionCreate,
+    SessionCreated,
+    SessionPublic,
+    TrialPublic,
+)
 
 router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)])
 
@@ -41,6 +48,7 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
             protocol_version=row.protocol_version, gamma_scale=row.gamma_scale, gamma_refined=row.gamma_refined,
             gamma_source=row.gamma_source, style_label=row.style_label,
             created_at=row.created_at, updated_at=row.updated_at, active=rt is not None,
+            viser_port=rt.snapshot().get("viser_port") if rt is not None else None,
         ))
     return out
 
@@ -56,6 +64,22 @@ def list_trials(session_id: int, db: SessionDep, manager: ManagerDep) -> list[Tr
         ticks=t.ticks, missed_deadlines=t.missed_deadlines, trust_score_normalised=t.trust_score_normalised,
         trust_group=t.trust_group,
     ) for t in rows]
+
+
+@router.post("/trials/{trial_id}/replay", response_model=ReplayStarted, status_code=status.HTTP_201_CREATED)
+def start_replay(trial_id: str, state: StateDep, manager: ManagerDep) -> ReplayStarted:
+    """Replay a stored trial in a viser view of its own, at real time and looped (``server.replay``)."""
+    from server.replay import NoSuchTrialError
+
+    manager.flush_all()  # a trial still running replays up to now
+    try:
+        r = state.replays.start(trial_id)
+    except NoSuchTrialError as err:
+        raise HTTPException(status_code=404, detail=str(err)) from None
+    except RuntimeError as err:
+        raise HTTPException(status_code=409, detail=str(err)) from None
+    return ReplayStarted(trial_id=trial_id, viser_port=r.port, frames=len(r.frames), duration_s=r.duration_s,
+                         label=r.label)
 
 
 @router.get("/export", response_model=ExportTables)

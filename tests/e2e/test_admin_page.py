@@ -65,3 +65,39 @@ def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, art
         page.screenshot(path=str(artifacts_dir / "admin_page.png"), full_page=True)
     finally:
         context.close()
+
+
+def test_a_researcher_replays_a_drive(journey_server, browser, answer_first_pages, artifacts_dir, screen_stats) -> None:
+    server = journey_server
+    created = server.create_session("ADM02")
+    token = created["link"].rsplit("/", 1)[1]
+    answer_first_pages(server, token)
+    participant_ctx = browser.new_context(viewport={"width": 1280, "height": 720})
+    admin_ctx = browser.new_context(viewport={"width": 1280, "height": 720},
+                                    http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD})
+    try:
+        participant = participant_ctx.new_page()
+        participant.goto(server.base_url + created["link"])
+        participant.wait_for_function(
+            "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving'; }", timeout=60_000)
+        participant.wait_for_timeout(3000)  # three seconds of driving to replay
+
+        admin = admin_ctx.new_page()
+        admin.goto(server.base_url + "/admin")
+        admin.locator("#sessions tbody tr", has_text="ADM02").locator("button").click()
+        button = admin.locator("#trials tbody button[data-trial-id]").first
+        button.wait_for(timeout=TIMEOUT_MS)
+        with admin_ctx.expect_page(timeout=TIMEOUT_MS) as opened:
+            button.click()
+        replay = opened.value
+        started = admin.evaluate("() => window.tgldAdmin.lastReplay")
+        assert started["frames"] >= 120 and "practice" in started["label"]
+        replay.get_by_text("km/h").first.wait_for(timeout=60_000)
+        replay.wait_for_timeout(2000)  # a few frames of the software renderer
+        png = replay.screenshot(path=str(artifacts_dir / "admin_replay.png"))
+    finally:
+        participant_ctx.close()
+        admin_ctx.close()
+    stats = screen_stats(png)
+    assert stats["asphalt"] > 0.05, stats
+    assert stats["hv_blue"] > 0.001 and stats["sv_orange"] > 0.001, stats

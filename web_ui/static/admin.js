@@ -34,6 +34,32 @@
     return td;
   }
 
+  function viewUrl(port) {
+    return `/viser-client/?websocket=ws://${location.hostname}:${port}`;
+  }
+
+  function anchor(href, text) {
+    const a = document.createElement("a");
+    a.href = href;
+    a.target = "_blank";
+    a.rel = "noopener";
+    a.textContent = text;
+    return a;
+  }
+
+  async function replay(trialId, button) {
+    button.disabled = true;
+    try {
+      const r = await api(`/api/admin/trials/${encodeURIComponent(trialId)}/replay`, { method: "POST" });
+      debug.lastReplay = r;
+      window.open(viewUrl(r.viser_port), "_blank", "noopener");
+    } catch (err) {
+      alert(`Could not replay the trial: ${err.message}`);
+    } finally {
+      button.disabled = false;
+    }
+  }
+
   function fmtTime(iso) {
     if (!iso) return "";
     const d = new Date(iso.endsWith("Z") || iso.includes("+") ? iso : iso + "Z");
@@ -57,12 +83,12 @@
       cell(tr, s.style_label ?? "");
       cell(tr, s.active ? "yes" : "");
       const link = cell(tr, "");
-      const a = document.createElement("a");
-      a.href = s.link;
-      a.target = "_blank";
-      a.rel = "noopener";
-      a.textContent = "open";
-      link.appendChild(a);
+      link.appendChild(anchor(s.link, "open"));
+      if (s.viser_port != null) {
+        // The session's own view: the researcher sees what the participant sees, live.
+        link.append(" · ");
+        link.appendChild(anchor(viewUrl(s.viser_port), "watch"));
+      }
       const tcell = cell(tr, "");
       const b = document.createElement("button");
       b.type = "button";
@@ -88,6 +114,12 @@
       cell(tr, String(t.ticks));
       cell(tr, String(t.missed_deadlines));
       cell(tr, t.trust_score_normalised == null ? "" : `${t.trust_score_normalised.toFixed(2)} (${t.trust_group})`);
+      const b = document.createElement("button");
+      b.type = "button";
+      b.textContent = "replay";
+      b.dataset.trialId = t.trial_id;
+      b.addEventListener("click", () => replay(t.trial_id, b));
+      cell(tr, "").appendChild(b);
       ui.trials.appendChild(tr);
     }
   }
