@@ -16,6 +16,7 @@ therefore never reach the database before the trial itself.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -35,6 +36,20 @@ PARENT_TABLES = ("trials",)
 
 MAX_PENDING_ROWS = 2_000_000
 """Refuse to grow past this many unflushed rows (about 15 min of 8 sessions with the DB down)."""
+
+
+WRITER_NICE = 10
+"""Nice increment of the writer thread: a flush is batch work, and a session loop waking for its tick
+(in the same process or another) should get the CPU first. Raising one's own nice needs no privilege."""
+
+
+def _lower_thread_priority(nice: int) -> None:
+    """Raise the calling thread's nice value by ``nice`` (Linux: a thread is a task with its own priority)."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+    except (AttributeError, OSError) as err:  # another OS, or a sandbox that forbids it
+        logger.info("writer thread keeps its priority (%s)", err)
 
 
 class Deferred:
@@ -206,6 +221,7 @@ class BatchWriter:
         self._thread.start()
 
     def _run(self) -> None:
+        _lower_thread_priority(WRITER_NICE)
         wake_s = self.batch_age_s / 5.0
         while not self._stop.wait(wake_s):
             self.poll()
