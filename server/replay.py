@@ -105,8 +105,9 @@ class Replay:
         """Draw frame ``index`` (of every ``stride``-th stored frame) with its HUD."""
         w = self.frames[index]
         hv = next((v for v in w.vehicles if v.role == ROLE_HV), None)
-        self.view.update(w, {"phase": "replay", "speed_mps": hv.speed_mps if hv is not None else 0.0,
-                             "t_s": w.t_s, "trial": self.label})
+        t_rel_s = w.t_s - self.frames[0].t_s
+        self.view.update(w, {"speed_mps": hv.speed_mps if hv is not None else 0.0, "t_s": w.t_s, "trial": self.label,
+                             "instructions": f"{t_rel_s:.1f} s of {self.duration_s:.1f} s, looping"})
         self.frames_drawn += 1
 
     def run(self) -> None:

@@ -92,7 +92,8 @@ def test_a_replay_plays_at_trial_time_loops_and_closes(replay_client: TestClient
     t0_clock, t0_trial = first_loop[0][0], first_loop[0][1]
     for clock_s, t_s, hud in first_loop:
         assert clock_s - t0_clock == pytest.approx(t_s - t0_trial), "each frame at its trial time"
-        assert hud["phase"] == "replay" and "practice" in hud["trial"]
+        assert hud["instructions"] == f"{t_s - t0_trial:.1f} s of {replay.duration_s:.1f} s, looping"
+        assert hud["trial"].startswith("Replay: practice")
     spacing = first_loop[1][1] - first_loop[0][1]
     assert spacing == pytest.approx(2 / 60.0), "30 Hz of a 60 Hz trial"
     loops = sum(1 for _c, t, _h in view.frames[1:] if t == t0_trial)
