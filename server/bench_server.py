@@ -61,6 +61,8 @@ class BenchRow:
     n_sessions: int
     session_workers: str
     """``process`` (a worker process per session) or ``thread`` (session threads in the web process)."""
+    churn: bool
+    """One more session joined halfway through the timed part (``--churn``)."""
     rate_hz: float
     seconds: float
     ticks: int
@@ -157,8 +159,10 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], barrier: asyncio.Barrier) -> None:
-    """One session's synthetic driver: connect, wait until every session drives, then drive for ``seconds``."""
+async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], barrier: asyncio.Barrier | None,
+                 started: asyncio.Event) -> None:
+    """One session's synthetic driver: connect, wait until every session drives (``barrier``; None for the
+    late session of ``--churn``), then drive for ``seconds``."""
     import websockets
 
     rng = np.random.default_rng(seed)
@@ -192,8 +196,10 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], 
         try:
             # A worker process may take seconds to start: the timed part begins when all sessions drive.
             await asyncio.wait_for(driving.wait(), timeout=STARTUP_TIMEOUT_S)
-            await asyncio.wait_for(barrier.wait(), timeout=STARTUP_TIMEOUT_S)
-            counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
+            if barrier is not None:
+                await asyncio.wait_for(barrier.wait(), timeout=STARTUP_TIMEOUT_S)
+                counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
+                started.set()
             t_end = time.monotonic() + seconds
             next_change = time.monotonic() + rng.uniform(0.2, 0.6)
             next_beat = time.monotonic()
@@ -256,9 +262,17 @@ def _tree_rss_mb(pid: int) -> float:
     return total_kb / 1024
 
 
+async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, int], started: asyncio.Event) -> None:
+    """``--churn``: one more session connects halfway through the timed part (its session loads and its
+    drive starts while the others drive) and drives on; what it sends after the timed part is not counted."""
+    await started.wait()
+    await asyncio.sleep(seconds / 2)
+    await _drive(url, seconds / 2, seed, counters, barrier=None, started=started)
+
+
 def bench_one(
     n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None,
-    session_workers: str = "process",
+    session_workers: str = "process", churn: bool = False,
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
@@ -295,7 +309,7 @@ def bench_one(
         try:
             _wait_healthy(base, proc)
             tokens = []
-            for i in range(n_sessions):
+            for i in range(n_sessions + (1 if churn else 0)):
                 r = httpx.post(f"{base}/api/admin/sessions", json={"participant_code": f"B{i:03d}", "study": "bench"},
                                auth=("admin", password), timeout=10.0)
                 r.raise_for_status()
@@ -303,14 +317,13 @@ def bench_one(
                 answer_until_drive(base, tokens[-1])
 
             async def drive_all() -> None:
-                barrier = asyncio.Barrier(len(tokens))
-                await asyncio.wait_for(
-                    asyncio.gather(*(
-                        _drive(f"ws://127.0.0.1:{port}/ws/p/{t}", seconds, seed=i, counters=counters, barrier=barrier)
-                        for i, t in enumerate(tokens)
-                    )),
-                    timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0,
-                )
+                barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
+                url = f"ws://127.0.0.1:{port}/ws/p/{{}}"
+                drivers = [_drive(url.format(t), seconds, seed=i, counters=counters, barrier=barrier, started=started)
+                           for i, t in enumerate(tokens[:n_sessions])]
+                if churn:
+                    drivers.append(_drive_late(url.format(tokens[-1]), seconds, n_sessions, counters, started))
+                await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0)
 
             asyncio.run(drive_all())
             rss_mb = _tree_rss_mb(proc.pid)
@@ -342,12 +355,13 @@ def bench_one(
     for row in inputs:
         changed = prev.get(row.session_id) != row.held
         prev[row.session_id] = row.held
-        if changed and row.applied_unix_ms is not None and row.client_ts_ms is not None:
+        in_window = row.client_ts_ms is not None and t0_s <= row.client_ts_ms / 1e3 < t0_s + seconds
+        if changed and in_window and row.applied_unix_ms is not None:
             k2s.append(row.applied_unix_ms - row.client_ts_ms)
             transit.append(row.recv_unix_ms - row.client_ts_ms)
             recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
     return BenchRow(
-        n_sessions=n_sessions, session_workers=session_workers, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        n_sessions=n_sessions, session_workers=session_workers, churn=churn, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
         ticks_per_session_per_s=len(timing) / n_sessions / seconds,
         lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
         lateness_max_ms=max(lateness) if lateness else float("nan"),
@@ -367,6 +381,7 @@ def run_bench(
     rate_hz: float = 60.0,
     conditions: tuple[str, ...] | None = None,
     session_workers: tuple[str, ...] = ("process", "thread"),
+    churn: bool = False,
 ) -> list[BenchRow]:
     """Bench every N with each way of running the session loops, side by side; print a table; return the rows."""
     if not 0.0 < seconds <= MAX_SECONDS:
@@ -380,12 +395,13 @@ def run_bench(
         for n in n_sessions_list:
             for workers in session_workers:
                 row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions,
-                                session_workers=workers)
+                                session_workers=workers, churn=churn)
                 rows.append(row)
                 _print_row(row, header=len(rows) == 1)
     print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
     print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
-    print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process")
+    print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;")
+    print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part")
     by = {(r.n_sessions, r.session_workers): r for r in rows}
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
@@ -401,7 +417,7 @@ def _print_row(r: BenchRow, header: bool) -> None:
     if header:
         print(f"{'workers':>8} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
               f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}")
-    print(f"{r.session_workers:>8} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+    print(f"{r.session_workers + ('+1' if r.churn else ''):>8} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
           f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
           f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
           f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
@@ -416,6 +432,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
     parser.add_argument("--workers", default="process,thread",
                         help="comma-separated ways to run the session loops, benched side by side (default process,thread)")
+    parser.add_argument("--churn", action="store_true",
+                        help="one more session joins halfway through each run (its load and start while N drive)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
@@ -425,7 +443,7 @@ def run(args: argparse.Namespace) -> int:
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     workers = tuple(w.strip() for w in args.workers.split(",") if w.strip())
     rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions,
-                     session_workers=workers)
+                     session_workers=workers, churn=args.churn)
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
     return 0

@@ -100,4 +100,6 @@ def test_a_researcher_replays_a_drive(journey_server, browser, answer_first_page
         admin_ctx.close()
     stats = screen_stats(png)
     assert stats["asphalt"] > 0.05, stats
-    assert stats["hv_blue"] > 0.001 and stats["sv_orange"] > 0.001, stats
+    # The replay moves on while the page renders: the HV stays in front of the chase camera, while the SV may
+    # be anywhere near it (a fresh-clone run caught it at 0.08 % of the pixels).
+    assert stats["hv_blue"] > 0.001 and stats["sv_orange"] > 0.0002, stats

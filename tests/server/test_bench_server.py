@@ -35,3 +35,12 @@ def test_bench_refuses_unbounded_runs() -> None:
         run_bench((0,), seconds=1.0)
     with pytest.raises(ValueError, match="process and/or thread"):
         run_bench((1,), seconds=1.0, session_workers=("fork",))
+
+
+@pytest.mark.slow
+def test_bench_churn_adds_a_session_halfway() -> None:
+    (row,) = run_bench((1,), seconds=4.0, rate_hz=60.0, conditions=("gap_acceptance",),
+                       session_workers=("thread",), churn=True)
+    assert row.churn
+    # The late session's ticks land in the timed part too: more than one session's worth per second.
+    assert row.ticks_per_session_per_s > 70.0, row
