@@ -63,6 +63,10 @@ class BenchRow:
     """``process`` (a worker process per session) or ``thread`` (session threads in the web process)."""
     churn: bool
     """One more session joined halfway through the timed part (``--churn``)."""
+    views: bool
+    """Each session drew its viser view at the render rate, to a client that takes every message (``--views``)."""
+    view_messages: int
+    """Messages the view clients received."""
     rate_hz: float
     seconds: float
     ticks: int
@@ -169,13 +173,17 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], 
     held: list[str] = []
     seq = 0
     driving = asyncio.Event()
+    view_task: asyncio.Task | None = None
     async with websockets.connect(url, max_queue=None) as ws:
 
         async def reader() -> None:
+            nonlocal view_task
             async for raw in ws:
                 msg = json.loads(raw)
                 if msg.get("type") != "state":
                     continue
+                if msg.get("viser_port") and view_task is None:  # --views: be the page's viser client
+                    view_task = asyncio.create_task(_drain_view(msg["viser_port"], counters))
                 if msg.get("phase") == "driving":
                     driving.set()
                 elif msg.get("phase") == "trial_end":
@@ -217,6 +225,26 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], 
                 await asyncio.sleep(max(0.0, min(next_change, next_beat) - time.monotonic()))
         finally:
             read_task.cancel()
+            if view_task is not None:
+                view_task.cancel()
+
+
+async def _drain_view(port: int, counters: dict[str, int]) -> None:
+    """A viser client that takes every scene message and draws nothing (the browser's part of the load)."""
+    import msgspec
+    import viser
+    import websockets
+    from viser._messages import ViewerCameraMessage
+
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                  max_queue=None, max_size=None) as view:
+        # The browser's first camera report is what makes viser count a client (as a page's view would).
+        camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1,
+                                     far=1000.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0),
+                                     up_direction=(0.0, 0.0, 1.0))
+        await view.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        async for _frame in view:
+            counters["view_messages"] = counters.get("view_messages", 0) + 1
 
 
 def _wait_healthy(base: str, proc: subprocess.Popen) -> None:
@@ -272,7 +300,7 @@ async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, i
 
 def bench_one(
     n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None,
-    session_workers: str = "process", churn: bool = False,
+    session_workers: str = "process", churn: bool = False, views: bool = False,
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
@@ -289,7 +317,7 @@ def bench_one(
         "TGLD_HOST": "127.0.0.1",
         "TGLD_PORT": str(port),
         "TGLD_ADMIN_PASSWORD": password,
-        "TGLD_ENABLE_VIEW": "false",
+        "TGLD_ENABLE_VIEW": "true" if views else "false",
         # No spare workers: a spare started while the others drive would load the CPU being measured.
         "TGLD_WORKER_SPARES": "0",
         "TGLD_SESSION_WORKERS": session_workers,
@@ -300,7 +328,8 @@ def bench_one(
     # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
     if rate_hz % 10.0:
         env["TGLD_DECISION_HZ"] = env["TGLD_TRUST_HZ"] = str(rate_hz)
-    cmd = [sys.executable, "-c", "import sys; from server.cli import main; sys.exit(main(['serve', '--no-view']))"]
+    serve_args = ["serve"] if views else ["serve", "--no-view"]
+    cmd = [sys.executable, "-c", f"import sys; from server.cli import main; sys.exit(main({serve_args!r}))"]
     log_path = workdir / f"bench_{session_workers}_{n_sessions}.log"
     base = f"http://127.0.0.1:{port}"
     counters = {"sent": 0}
@@ -361,7 +390,8 @@ def bench_one(
             transit.append(row.recv_unix_ms - row.client_ts_ms)
             recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
     return BenchRow(
-        n_sessions=n_sessions, session_workers=session_workers, churn=churn, rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        n_sessions=n_sessions, session_workers=session_workers, churn=churn, views=views,
+        view_messages=counters.get("view_messages", 0), rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
         ticks_per_session_per_s=len(timing) / n_sessions / seconds,
         lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
         lateness_max_ms=max(lateness) if lateness else float("nan"),
@@ -382,6 +412,7 @@ def run_bench(
     conditions: tuple[str, ...] | None = None,
     session_workers: tuple[str, ...] = ("process", "thread"),
     churn: bool = False,
+    views: bool = False,
 ) -> list[BenchRow]:
     """Bench every N with each way of running the session loops, side by side; print a table; return the rows."""
     if not 0.0 < seconds <= MAX_SECONDS:
@@ -395,13 +426,14 @@ def run_bench(
         for n in n_sessions_list:
             for workers in session_workers:
                 row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions,
-                                session_workers=workers, churn=churn)
+                                session_workers=workers, churn=churn, views=views)
                 rows.append(row)
                 _print_row(row, header=len(rows) == 1)
     print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
     print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
     print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;")
-    print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part")
+    print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
+    print("  +v = --views: every session draws its viser view, to a client that takes every message")
     by = {(r.n_sessions, r.session_workers): r for r in rows}
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
@@ -415,9 +447,10 @@ def run_bench(
 
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
-        print(f"{'workers':>8} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
+        print(f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
               f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}")
-    print(f"{r.session_workers + ('+1' if r.churn else ''):>8} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+    label = r.session_workers + ("+1" if r.churn else "") + ("+v" if r.views else "")
+    print(f"{label:>10} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
           f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
           f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
           f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
@@ -434,6 +467,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated ways to run the session loops, benched side by side (default process,thread)")
     parser.add_argument("--churn", action="store_true",
                         help="one more session joins halfway through each run (its load and start while N drive)")
+    parser.add_argument("--views", action="store_true",
+                        help="every session draws its viser view at the render rate (a headless client takes it)")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
@@ -443,7 +478,7 @@ def run(args: argparse.Namespace) -> int:
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     workers = tuple(w.strip() for w in args.workers.split(",") if w.strip())
     rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions,
-                     session_workers=workers, churn=args.churn)
+                     session_workers=workers, churn=args.churn, views=args.views)
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
     return 0
