@@ -47,6 +47,8 @@ import itertools
 import logging
 import multiprocessing
 import os
+import queue
+import select
 import signal
 import sys
 import threading
@@ -193,6 +195,12 @@ def _reply(send: Any, cid: int, ok: bool, value: Any) -> None:
 # -- the web side -------------------------------------------------------------------------------
 
 
+def _writable(conn: Connection) -> bool:
+    """True when the pipe can take more bytes now (it is not full: the worker is reading)."""
+    _r, w, _x = select.select([], [conn.fileno()], [], 0.0)
+    return bool(w)
+
+
 class _Worker:
     """A started worker process and our end of its pipe."""
 
@@ -237,7 +245,12 @@ class ProcessRuntime:
         """The port the worker's viser view tries first (viser moves on to the next free one)."""
         self._on_stopped = on_stopped
         self._worker = worker
-        self._send_lock = threading.Lock()
+        self._outbox: queue.SimpleQueue[tuple | None] = queue.SimpleQueue()
+        """Messages the sender thread writes, in order, when the pipe cannot take them at once."""
+        self._write_lock = threading.Lock()
+        self._state_lock = threading.Lock()
+        self._in_flight = 0
+        """Messages in the outbox or being written by the sender thread."""
         self._pending: dict[int, list[Any]] = {}
         self._ids = itertools.count(1)
         self._published: dict[str, Any] = {}
@@ -253,6 +266,9 @@ class ProcessRuntime:
         self.pid = worker.proc.pid
         self._reader = threading.Thread(target=self._read, name=f"tgld-worker-{self.session_id}", daemon=True)
         self._reader.start()
+        self._sender = threading.Thread(target=self._send_loop, name=f"tgld-worker-send-{self.session_id}",
+                                        daemon=True)
+        self._sender.start()
         try:
             self._call("init", spec, view_port)
         except BaseException:
@@ -335,6 +351,8 @@ class ProcessRuntime:
             self._worker.kill()
         # The reader ends on the pipe's EOF once the process is gone; close our end only after it.
         self._reader.join(STOP_TIMEOUT_S)
+        self._outbox.put(None)
+        self._sender.join(STOP_TIMEOUT_S)
         self._worker.conn.close()
         if self._on_stopped is not None:
             self._on_stopped()
@@ -343,13 +361,43 @@ class ProcessRuntime:
     # The pipe ----------------------------------------------------------------------------------
 
     def _send(self, msg: tuple) -> None:
+        """Send ``msg`` to the worker without ever blocking the caller; ``WorkerError`` once it is gone.
+
+        The caller writes it itself when nothing is queued and the pipe has room (no thread hop on the
+        input path). Otherwise the sender thread writes it, after the queued ones, so a stuck worker
+        blocks that thread and never the event loop.
+        """
         if self._dead is not None:
             raise WorkerError(self._dead)
+        with self._state_lock:
+            if self._in_flight or not self._write_lock.acquire(blocking=False):
+                self._enqueue(msg)
+                return
         try:
-            with self._send_lock:
+            if _writable(self._worker.conn):
                 self._worker.conn.send(msg)
-        except (OSError, ValueError) as err:
-            raise WorkerError(f"session {self.session_id}: its worker is gone ({err})") from None
+            else:
+                with self._state_lock:
+                    self._enqueue(msg)
+        except (OSError, ValueError):
+            raise WorkerError(f"session {self.session_id}: its worker is gone") from None
+        finally:
+            self._write_lock.release()
+
+    def _enqueue(self, msg: tuple) -> None:
+        self._in_flight += 1  # under _state_lock
+        self._outbox.put(msg)
+
+    def _send_loop(self) -> None:
+        while (msg := self._outbox.get()) is not None:
+            try:
+                with self._write_lock:
+                    self._worker.conn.send(msg)
+            except (OSError, ValueError):
+                return  # the worker is gone: the reader sees the pipe's EOF and fails what waits
+            finally:
+                with self._state_lock:
+                    self._in_flight -= 1
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
         cid = next(self._ids)

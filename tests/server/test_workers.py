@@ -256,6 +256,48 @@ def test_a_crashed_worker_costs_its_session_one_trial_and_nothing_else(process_s
         eng.dispose()
 
 
+def test_a_stuck_worker_never_blocks_the_sender(process_settings, db_url) -> None:
+    import os
+    import signal
+    import threading
+
+    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+    from server.manager import RuntimeManager
+    from server.runtime import InputMsg
+    from server.study import create_session, load_study_protocol
+
+    eng = make_engine(db_url)
+    upgrade_head(eng)
+    study = load_study_protocol(process_settings.protocol_path)
+    with session_scope(make_sessionmaker(eng)) as db:
+        token = create_session(db=db, participant_code="S1", study_name="w", protocol=study.protocol,
+                               default_gamma=0.5).token
+    pool = WorkerPool(process_settings, spares=0)
+    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
+                             clock_factory=None, view_factory=None, study=study, runtime_factory=pool.runtime)
+    rt = manager.load(token)
+    os.kill(rt.pid, signal.SIGSTOP)  # the worker reads nothing any more
+    try:
+        msg = InputMsg(held=frozenset(), throttle=None, brake=None, client_ts_ms=None, seq=None, raw="x" * 20_000)
+        done = threading.Event()
+
+        def flood() -> None:
+            for _ in range(200):  # 4 MB, far beyond what the socket pair buffers
+                rt.submit_input(msg)
+            done.set()
+
+        threading.Thread(target=flood, daemon=True).start()
+        assert done.wait(30.0), "submit_input blocked on a worker that does not read"
+        assert rt._in_flight > 0, "the rest waits in the outbox"
+    finally:
+        os.kill(rt.pid, signal.SIGCONT)
+    rt.connect()  # the worker catches up: the queued messages, then this call
+    assert rt.connections == 1 and rt._in_flight == 0
+    manager.stop_all()
+    pool.close()
+    eng.dispose()
+
+
 def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
     with pytest.raises(SettingsError, match="session_workers='thread'"):
         create_app(process_settings, clock_factory=FakeClock, autostart_runtimes=False)
