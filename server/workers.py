@@ -119,6 +119,29 @@ def worker_main(conn: Connection, settings: Settings) -> None:
 
     send(("ready", os.getpid()))
     rt = None
+
+    def handle(name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
+        """One call from the web process: build the runtime (``init``), flush the writer, or a runtime method."""
+        nonlocal rt
+        if name == "init":
+            from server.clock import RealClock
+            from server.runtime import SessionRuntime
+
+            spec, view_port = args
+            views = make_view_factory(settings.host, view_port) if settings.enable_view else None
+            rt = SessionRuntime(
+                **spec, scenario=env.scenario, writer=writer, clock=RealClock(), params=env.params,
+                view_factory=views, trust_factory=env.trust_factory, style_refiner=env.style_refiner,
+                gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
+                on_publish=lambda snap: send(("pub", snap)),
+            )
+            return None
+        if name == "flush":
+            return writer.flush()
+        if rt is None or name not in CALLS:
+            raise ValueError(f"no session runtime method {name!r} here")
+        return getattr(rt, name)(*args, **kwargs)
+
     try:
         while True:
             try:
@@ -130,35 +153,10 @@ def worker_main(conn: Connection, settings: Settings) -> None:
             if kind == "input":
                 if rt is not None:
                     rt.queue_input(msg[1])
-            elif kind == "call" and msg[2] == "init":
-                _, cid, _, (spec, view_port), _ = msg
-                try:
-                    from server.clock import RealClock
-                    from server.runtime import SessionRuntime
-
-                    views = make_view_factory(settings.host, view_port) if settings.enable_view else None
-                    rt = SessionRuntime(
-                        **spec, scenario=env.scenario, writer=writer, clock=RealClock(), params=env.params,
-                        view_factory=views, trust_factory=env.trust_factory, style_refiner=env.style_refiner,
-                        gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
-                        on_publish=lambda snap: send(("pub", snap)),
-                    )
-                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
-                    _reply(send, cid, False, err)
-                else:
-                    _reply(send, cid, True, None)
-            elif kind == "call" and msg[2] == "flush":
-                try:
-                    _reply(send, msg[1], True, writer.flush())
-                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
-                    _reply(send, msg[1], False, err)
             elif kind in ("call", "cast"):
-                cid, name, args = (msg[1], msg[2], msg[3]) if kind == "call" else (None, msg[1], msg[2])
-                kwargs = msg[4] if kind == "call" else {}
+                cid, name, args, kwargs = msg[1:5] if kind == "call" else (None, msg[1], msg[2], {})
                 try:
-                    if rt is None or name not in CALLS:
-                        raise ValueError(f"no session runtime method {name!r} here")
-                    value = getattr(rt, name)(*args, **kwargs)
+                    value = handle(name, args, kwargs)
                 except Exception as err:  # noqa: BLE001 - becomes the caller's exception
                     if cid is None:
                         logger.exception("session worker: %s failed", name)
