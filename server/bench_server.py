@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import datetime
 import json
 import logging
 import os
@@ -152,11 +151,6 @@ def answer_until_drive(base: str, token: str) -> None:
                 answers[item["id"]] = ins["scale"]["min"] + (ins["scale"]["points"] - 1) // 2
         r = httpx.post(f"{base}/api/p/{token}/steps/{step['index']}/answers", json={"answers": answers}, timeout=10.0)
         r.raise_for_status()
-
-
-def _utc_s(when: datetime.datetime) -> float:
-    """Epoch seconds of a stored UTC time (SQLite gives it back without its zone)."""
-    return (when if when.tzinfo else when.replace(tzinfo=datetime.UTC)).timestamp()
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -306,7 +300,7 @@ def bench_one(
     import httpx
     from sqlalchemy import create_engine, select
 
-    from server.models import InputMessage, TickTiming, Trial
+    from server.models import InputMessage, TickTiming, Trial, as_utc
 
     port = _free_port()
     db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
@@ -374,7 +368,7 @@ def bench_one(
     # Only the ticks of the timed part count: before it, other sessions' workers were still starting;
     # after it, the server shuts down.
     t0_s = counters.get("t_start_unix_ms", 0) / 1e3
-    timing = [t for t in timing if t0_s <= _utc_s(t.started_at) + t.tick / rate_hz < t0_s + seconds]
+    timing = [t for t in timing if t0_s <= as_utc(t.started_at).timestamp() + t.tick / rate_hz < t0_s + seconds]
     lateness = [t.lateness_ms for t in timing]
     work = [t.work_ms for t in timing]
     k2s: list[float] = []

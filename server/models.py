@@ -42,6 +42,11 @@ def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.UTC)
 
 
+def as_utc(when: dt.datetime) -> dt.datetime:
+    """A stored time with its UTC zone: SQLite hands a stored UTC time back without it."""
+    return when if when.tzinfo is not None else when.replace(tzinfo=dt.UTC)
+
+
 class Base(DeclarativeBase):
     """Declarative base of every table."""
 

@@ -15,7 +15,6 @@ questionnaire, the runtime past a drive.
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
 import functools
 import json
 import logging
@@ -45,7 +44,7 @@ from questionnaires import (
     validate_answers,
 )
 from server.errors import SessionStateError, SettingsError
-from server.models import Response, SessionRow, Trial
+from server.models import Response, SessionRow, Trial, as_utc
 from server.security import new_session_token
 
 logger = logging.getLogger(__name__)
@@ -268,14 +267,11 @@ def _same_answers(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
 
 
 def _result(resp: Response) -> dict[str, Any]:
-    ts = resp.submitted_at
-    if ts.tzinfo is None:  # SQLite hands the stored UTC time back without its zone
-        ts = ts.replace(tzinfo=dt.UTC)
     return {
         "response_id": resp.id,
         "step_index": resp.step_index,
         "instrument": resp.instrument,
-        "submitted_at": ts.isoformat(),
+        "submitted_at": as_utc(resp.submitted_at).isoformat(),
         "next_step_index": resp.step_index + 1,
     }
 
