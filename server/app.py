@@ -158,13 +158,10 @@ def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | ob
     """Makes a replay's view on a given port: a ``SessionView``, or the injected factory's view (tests)."""
     if view_factory is not _DEFAULT:
         return None if view_factory is None else (lambda scenario, _port: view_factory(scenario))
-    if not settings.enable_view:
+    if not settings.enable_view or make_view_factory(settings.host, 0) is None:
         return None
-    try:
-        from web_ui.view import SessionView
-    except ImportError:
-        return None
-    return lambda scenario, port: SessionView(road=scenario.road, host=settings.host, port=port)
+    # The workers' way to put a view on a given port: a factory whose first view takes ``port``.
+    return lambda scenario, port: make_view_factory(settings.host, port)(scenario)
 
 
 RETIRE_CHECK_S = 10.0
