@@ -16,6 +16,7 @@ by itself after ``REPLAY_LIFETIME_S``.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 from collections.abc import Callable
@@ -61,20 +62,19 @@ def trial_frames(engine: Engine, trial_id: str, scenario: Scenario) -> tuple[Tri
                           .order_by(Sample.tick, Sample.vid)).all()
     if not rows:
         raise NoSuchTrialError(f"trial {trial_id!r} has no samples")
-    frames: list[World] = []
-    tick, vehicles, t_s = rows[0].tick, [], rows[0].t_s
-    for r in (*rows, None):
-        if r is None or r.tick != tick:
-            frames.append(World(t_s=t_s, tick=tick, vehicles=tuple(vehicles), params=template.params))
-            if r is None:
-                break
-            tick, vehicles, t_s = r.tick, [], r.t_s
+    def vehicle(r: Any) -> Vehicle:
         length_m, width_m = sizes.get(r.vid, DEFAULT_SIZE_M)
-        vehicles.append(Vehicle(
+        return Vehicle(
             vid=r.vid, role=r.role, x_m=r.x_m, y_m=r.y_m, speed_mps=r.speed_mps, accel_mps2=r.accel_mps2,
             jerk_mps3=r.jerk_mps3, heading_rad=r.heading_rad, lane=r.lane, target_lane=r.target_lane,
             blinker=r.blinker, length_m=length_m, width_m=width_m,
-        ))
+        )
+
+    frames = []
+    for tick, group in itertools.groupby(rows, key=lambda r: r.tick):
+        tick_rows = list(group)
+        frames.append(World(t_s=tick_rows[0].t_s, tick=tick, vehicles=tuple(vehicle(r) for r in tick_rows),
+                            params=template.params))
     return trial, frames
 
 
@@ -87,7 +87,6 @@ class Replay:
         self.frames = frames
         self.view = view
         self.clock = clock
-        self.frames_drawn = 0
         self.requested_port = 0
         """The port asked of the view (viser moves on to the next free one; ``port`` is the real one)."""
         self.started_s = clock.now()
@@ -108,7 +107,6 @@ class Replay:
         t_rel_s = w.t_s - self.frames[0].t_s
         self.view.update(w, {"speed_mps": hv.speed_mps if hv is not None else 0.0, "t_s": w.t_s, "trial": self.label,
                              "instructions": f"{t_rel_s:.1f} s of {self.duration_s:.1f} s, looping"})
-        self.frames_drawn += 1
 
     def run(self) -> None:
         """The loop: each frame at its trial time, a pause at the end, again; until closed or too old."""
