@@ -258,12 +258,13 @@ class RuntimeManager:
             interrupt_after_s=self._interrupt_after_s,
         )
 
-    def flush_all(self) -> None:
-        """Write every buffered row now: the shared writer's, and each worker process's own."""
+    def flush_all(self, session_id: int | None = None) -> None:
+        """Write every buffered row now: the shared writer's, and each worker process's own (only the
+        worker of ``session_id`` when given)."""
         self.writer.flush()
         for rt in self.active():
             flush = getattr(rt, "flush", None)  # a worker's runtime; thread runtimes use the shared writer
-            if flush is not None:
+            if flush is not None and session_id in (None, rt.session_id):
                 try:
                     flush()
                 except RuntimeStoppedError:

@@ -56,7 +56,7 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
 @router.get("/sessions/{session_id}/trials", response_model=list[TrialPublic])
 def list_trials(session_id: int, db: SessionDep, manager: ManagerDep) -> list[TrialPublic]:
     """The trials of a session in the order they ran (every attempt), as stored now."""
-    manager.flush_all()
+    manager.flush_all(session_id)  # the admin page polls this: only this session's worker, not all of them
     rows = db.scalars(select(Trial).where(Trial.session_id == session_id).order_by(Trial.started_at)).all()
     return [TrialPublic(
         trial_id=t.id, index=t.index, kind=t.kind, step_key=t.step_key, attempt=t.attempt, condition=t.condition,
