@@ -39,6 +39,44 @@ def process_settings(settings):
     return settings.model_copy(update={"session_workers": "process", "worker_spares": 0})
 
 
+@pytest.fixture
+def session_db(process_settings, db_url):
+    """A migrated engine on the test DB, and ``new(code, **row_fields) -> token`` that stores a session."""
+    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
+    from server.study import create_session, load_study_protocol
+
+    eng = make_engine(db_url)
+    upgrade_head(eng)
+    protocol = load_study_protocol(process_settings.protocol_path).protocol
+
+    def new(code: str, **fields) -> str:
+        with session_scope(make_sessionmaker(eng)) as db:
+            row = create_session(db=db, participant_code=code, study_name="w", protocol=protocol, default_gamma=0.5)
+            for name, value in fields.items():
+                setattr(row, name, value)
+            return row.token
+
+    yield eng, new
+    eng.dispose()
+
+
+@pytest.fixture
+def worker_manager(process_settings, session_db):
+    """A ``RuntimeManager`` whose runtimes are worker processes (no spares), and the ``new`` of ``session_db``."""
+    from server.db import make_sessionmaker
+    from server.manager import RuntimeManager
+    from server.study import load_study_protocol
+
+    eng, new = session_db
+    pool = WorkerPool(process_settings, spares=0)
+    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
+                             clock_factory=None, view_factory=None,
+                             study=load_study_protocol(process_settings.protocol_path), runtime_factory=pool.runtime)
+    yield manager, new
+    manager.stop_all()
+    pool.close()
+
+
 def _wait_for(ws, predicate, what: str) -> dict:
     t_end = time.monotonic() + DEADLINE_S
     while time.monotonic() < t_end:
@@ -138,22 +176,14 @@ if __name__ == "__main__":
 """
 
 
-def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_settings, db_url, tmp_path) -> None:
+def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_settings, session_db, tmp_path) -> None:
     import os
     import signal
     import subprocess
     import sys
 
-    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
-    from server.study import create_session, load_study_protocol
-
-    eng = make_engine(db_url)
-    upgrade_head(eng)
-    with session_scope(make_sessionmaker(eng)) as db:
-        row = create_session(db=db, participant_code="W2", study_name="w",
-                             protocol=load_study_protocol(process_settings.protocol_path).protocol, default_gamma=0.5)
-        row.current_step, row.phase = 3, "ready"  # at the practice drive
-        token = row.token
+    eng, new = session_db
+    token = new("W2", current_step=3, phase="ready")  # at the practice drive
     script = tmp_path / "web.py"
     script.write_text(CRASHING_WEB_PROCESS)
     settings_json = process_settings.model_copy(
@@ -173,7 +203,6 @@ def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_set
         trial = db.scalars(select(Trial)).one()
         assert trial.status == "interrupted" and trial.ticks > 0
         assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
-    eng.dispose()
 
 
 def _alive(pid: int) -> bool:
@@ -185,32 +214,16 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_retired_worker_frees_its_process_and_its_view_port(process_settings, db_url) -> None:
-    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
-    from server.manager import RuntimeManager
-    from server.study import create_session, load_study_protocol
-
-    eng = make_engine(db_url)
-    upgrade_head(eng)
-    study = load_study_protocol(process_settings.protocol_path)
-    with session_scope(make_sessionmaker(eng)) as db:
-        tokens = [create_session(db=db, participant_code=f"R{i}", study_name="w", protocol=study.protocol,
-                                 default_gamma=0.5).token for i in range(2)]
-    pool = WorkerPool(process_settings, spares=0)
-    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
-                             clock_factory=None, view_factory=None, study=study, runtime_factory=pool.runtime)
-    try:
-        first = manager.load(tokens[0])
-        assert first.view_port == process_settings.viser_port_base
-        assert manager.retire_idle(0.0, idle_after_s=1.0) == []
-        assert manager.retire_idle(1.0, idle_after_s=1.0) == [first.session_id]
-        assert first._worker.proc.exitcode == 0, "the retired session's worker has exited"
-        second = manager.load(tokens[1])
-        assert second.view_port == process_settings.viser_port_base, "the freed port is used again"
-    finally:
-        manager.stop_all()
-        pool.close()
-        eng.dispose()
+def test_a_retired_worker_frees_its_process_and_its_view_port(process_settings, worker_manager) -> None:
+    manager, new = worker_manager
+    tokens = [new(f"R{i}") for i in range(2)]
+    first = manager.load(tokens[0])
+    assert first.view_port == process_settings.viser_port_base
+    assert manager.retire_idle(0.0, idle_after_s=1.0) == []
+    assert manager.retire_idle(1.0, idle_after_s=1.0) == [first.session_id]
+    assert first._worker.proc.exitcode == 0, "the retired session's worker has exited"
+    second = manager.load(tokens[1])
+    assert second.view_port == process_settings.viser_port_base, "the freed port is used again"
 
 
 def test_a_crashed_worker_costs_its_session_one_trial_and_nothing_else(process_settings, db_url) -> None:
@@ -256,26 +269,15 @@ def test_a_crashed_worker_costs_its_session_one_trial_and_nothing_else(process_s
         eng.dispose()
 
 
-def test_a_stuck_worker_never_blocks_the_sender(process_settings, db_url) -> None:
+def test_a_stuck_worker_never_blocks_the_sender(worker_manager) -> None:
     import os
     import signal
     import threading
 
-    from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
-    from server.manager import RuntimeManager
     from server.runtime import InputMsg
-    from server.study import create_session, load_study_protocol
 
-    eng = make_engine(db_url)
-    upgrade_head(eng)
-    study = load_study_protocol(process_settings.protocol_path)
-    with session_scope(make_sessionmaker(eng)) as db:
-        token = create_session(db=db, participant_code="S1", study_name="w", protocol=study.protocol,
-                               default_gamma=0.5).token
-    pool = WorkerPool(process_settings, spares=0)
-    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
-                             clock_factory=None, view_factory=None, study=study, runtime_factory=pool.runtime)
-    rt = manager.load(token)
+    manager, new = worker_manager
+    rt = manager.load(new("S1"))
     os.kill(rt.pid, signal.SIGSTOP)  # the worker reads nothing any more
     try:
         msg = InputMsg(held=frozenset(), throttle=None, brake=None, client_ts_ms=None, seq=None, raw="x" * 20_000)
@@ -293,9 +295,6 @@ def test_a_stuck_worker_never_blocks_the_sender(process_settings, db_url) -> Non
         os.kill(rt.pid, signal.SIGCONT)
     rt.connect()  # the worker catches up: the queued messages, then this call
     assert rt.connections == 1 and rt._in_flight == 0
-    manager.stop_all()
-    pool.close()
-    eng.dispose()
 
 
 def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
