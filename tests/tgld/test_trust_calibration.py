@@ -1,0 +1,102 @@
+"""The isotonic calibration of raw p_j (eq. 15) onto the trust scale."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tgld.errors import ParameterError
+from tgld.trust.calibration import (
+    calibration_from_json,
+    calibration_to_json,
+    fit_trust_calibration,
+    isotonic_fit,
+    load_calibration,
+    save_calibration,
+)
+
+unit = st.floats(min_value=0.0, max_value=1.0, allow_nan=False)
+
+
+def _fit(raw, target, **kw):
+    return fit_trust_calibration(raw, target, source="test", fitted_at="2026-12-16T00:00:00Z", n_min=2, **kw)
+
+
+def test_pav_pools_violators_into_their_mean():
+    x, y, n = isotonic_fit([0.1, 0.2, 0.3, 0.4], [0.2, 0.6, 0.4, 0.8])
+    np.testing.assert_allclose(y, [0.2, 0.5, 0.8])
+    np.testing.assert_allclose(x, [0.1, 0.25, 0.4])
+    assert n.tolist() == [1, 2, 1]
+
+
+def test_ties_in_raw_get_one_value():
+    x, y, _ = isotonic_fit([0.3, 0.3, 0.5], [0.1, 0.5, 0.9])
+    np.testing.assert_allclose(x, [0.3, 0.5])
+    np.testing.assert_allclose(y, [0.3, 0.9])
+
+
+def test_a_monotone_scale_error_is_undone():
+    rng = np.random.default_rng(0)
+    tau = rng.uniform(0.05, 0.95, 400)
+    raw = 0.4 * tau**1.5 + 0.02 * rng.standard_normal(400)  # right rank, wrong scale
+    raw = np.clip(raw, 0.0, 1.0)
+    cal = _fit(raw, tau, target_name="trust_latent")
+    err_cal = np.mean(np.abs(cal.apply_array(raw) - tau))
+    err_raw = np.mean(np.abs(raw - tau))
+    assert err_cal < 0.1 < err_raw
+    assert cal.meta.rmse < cal.meta.rmse_identity
+    assert cal.meta.n == 400 and cal.meta.target == "trust_latent"
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(unit, unit), min_size=3, max_size=60), st.lists(unit, min_size=1, max_size=20))
+def test_calibrated_values_are_monotone_and_in_range(pairs, queries):
+    raw, target = zip(*pairs, strict=True)
+    cal = _fit(raw, target)
+    q = np.sort(np.asarray(queries))
+    out = cal.apply_array(q)
+    assert np.all(np.diff(out) >= -1e-12)
+    assert np.all((out >= 0.0) & (out <= 1.0))
+    assert [cal.apply(float(v)) for v in q] == pytest.approx(out.tolist())
+
+
+def test_json_round_trip(tmp_path):
+    cal = _fit([0.1, 0.2, 0.5, 0.7], [0.2, 0.3, 0.6, 0.9])
+    path = tmp_path / "cal.json"
+    save_calibration(cal, path)
+    assert load_calibration(path) == cal
+    assert calibration_from_json(calibration_to_json(cal)) == cal
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("not json", "not JSON"),
+        ('{"format": "other"}', "format"),
+        (
+            '{"format": "tgld-trust-calibration/1", "knots_raw": [0.5, 0.2], "knots_trust": [0.1, 0.2], "meta": '
+            '{"source": "s", "n": 2, "fitted_at": "t", "rmse": 0, "mae": 0, "rmse_identity": 0, "target": "x"}}',
+            "strictly increasing",
+        ),
+        (
+            '{"format": "tgld-trust-calibration/1", "knots_raw": [0.1, 0.2], "knots_trust": [0.3, 0.2], "meta": '
+            '{"source": "s", "n": 2, "fitted_at": "t", "rmse": 0, "mae": 0, "rmse_identity": 0, "target": "x"}}',
+            "non-decreasing",
+        ),
+        ('{"format": "tgld-trust-calibration/1", "knots_raw": [0.1], "knots_trust": [0.3]}', "missing"),
+    ],
+)
+def test_bad_files_are_clear_errors(text, fragment):
+    with pytest.raises(ParameterError, match=fragment):
+        calibration_from_json(text)
+
+
+def test_bad_input_to_fit_is_a_clear_error():
+    with pytest.raises(ParameterError, match="at least 20"):
+        fit_trust_calibration([0.1] * 5, [0.2] * 5, source="s", fitted_at="t")
+    with pytest.raises(ParameterError, match="3 raw values but 2"):
+        _fit([0.1, 0.2, 0.3], [0.1, 0.2])
+    with pytest.raises(ParameterError, match=r"\[0, 1\]"):
+        _fit([0.1, 1.5, 0.3], [0.1, 0.2, 0.3])
