@@ -87,7 +87,8 @@ class TrustCalibration:
     def apply_array(self, raw: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Calibrated trust of an array of raw values."""
         r = np.clip(np.asarray(raw, dtype=float), 0.0, 1.0)
-        return np.interp(r, self.knots_raw, self.knots_trust).astype(np.float64)
+        out: npt.NDArray[np.float64] = np.interp(r, self.knots_raw, self.knots_trust).astype(np.float64)
+        return out
 
 
 def isotonic_fit(
