@@ -32,7 +32,15 @@ produce a result:
    a logistic spread of 5 m.
 
 The intended acceleration reaches the car through a first-order lag of
-0.4 s (foot and pedal), so the synthetic driver's jerk stays human.
+0.4 s (foot and pedal) whose rate is bounded by a style-dependent comfort
+jerk (0.8 + 2.0 gamma m/s^3: 1.4 defensive, 2.2 aggressive), raised to an
+emergency bound only when car following asks for harder than comfortable
+braking. A plain lag turned each step change of intent (a response
+starting, a re-decision) into a jerk of (delta a) / 0.4 s, about 5 m/s^3;
+the paper's drivers peak at 2.47 m/s^3 (Fig. 6). Jerk bounds, delays and
+speeds come from a population file (``tgld.population``); the numbers above
+are the default population's, and docs/drivers.md gives their sources.
+A population may also let trust shift the willingness to yield.
 
 State in, state out: ``driver_step`` returns the command and the new
 state; randomness comes from the injected generator.
@@ -40,6 +48,7 @@ state; randomness comes from the injected generator.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -47,6 +56,7 @@ import numpy as np
 
 from tgld.errors import ParameterError
 from tgld.idm import IdmParams, idm_accel_mps2
+from tgld.population import Population, load_population
 from tgld.sim import World, bumper_gap_m, idm_for
 from tgld.vehicle import BLINKER_LEFT, ROLE_HV, ROLE_SV, Command
 
@@ -87,21 +97,37 @@ class DriverParams:
     """A response is given up after this long [s]."""
     actuation_lag_s: float = 0.4
     """First-order lag between intended and realised acceleration (foot and pedal) [s]."""
+    reaction_log_sd: float = 0.2
+    """Std of the log of the reaction delay's multiplicative jitter [-]."""
+    decisiveness_base: float = 0.3
+    """Decisiveness at tau = 0 [-]."""
+    decisiveness_trust: float = 0.7
+    """Extra decisiveness per unit tau [-]."""
+    hesitation_max_per_s: float = 0.5
+    """Hazard of re-deciding at tau = 0 [1/s]."""
+    noise_base_mps2: float = 0.1
+    """Noise std at tau = 1 [m/s^2]."""
+    noise_distrust_mps2: float = 0.5
+    """Extra noise std at tau = 0 [m/s^2]."""
+    comfort_jerk_mps3: float = 1.8
+    """Bound on the rate of change of the realised acceleration in normal driving [m/s^3]."""
+    emergency_jerk_mps3: float = 10.0
+    """The bound when car following asks for harder than comfortable braking [m/s^3]."""
 
     @property
     def decisiveness(self) -> float:
-        """Weight of the chosen response, 0.3 + 0.7 tau [-]."""
-        return 0.3 + 0.7 * self.trust
+        """Weight of the chosen response, base + trust * tau (default 0.3 + 0.7 tau) [-]."""
+        return self.decisiveness_base + self.decisiveness_trust * self.trust
 
     @property
     def hesitation_rate_per_s(self) -> float:
-        """Hazard of re-deciding the response, 0.5 (1 - tau) [1/s]."""
-        return 0.5 * (1.0 - self.trust)
+        """Hazard of re-deciding the response, max (1 - tau) (default 0.5 (1 - tau)) [1/s]."""
+        return self.hesitation_max_per_s * (1.0 - self.trust)
 
     @property
     def noise_sigma_mps2(self) -> float:
-        """Stationary std of the acceleration noise, 0.1 + 0.5 (1 - tau) [m/s^2]."""
-        return 0.1 + 0.5 * (1.0 - self.trust)
+        """Stationary std of the acceleration noise, base + distrust (1 - tau) (default 0.1 + 0.5 (1 - tau)) [m/s^2]."""
+        return self.noise_base_mps2 + self.noise_distrust_mps2 * (1.0 - self.trust)
 
 
 def style_idm(gamma: float) -> IdmParams:
@@ -120,14 +146,57 @@ def style_idm(gamma: float) -> IdmParams:
     )
 
 
-def make_driver(gamma: float, trust: float) -> DriverParams:
-    """A synthetic driver of style ``gamma`` and latent trust ``trust``."""
+def make_driver(
+    gamma: float, trust: float, population: Population | None = None, rng: np.random.Generator | None = None
+) -> DriverParams:
+    """A synthetic driver of style ``gamma`` and latent trust ``trust`` from ``population``.
+
+    ``population`` defaults to the default population file (``tgld.population.DEFAULT_POPULATION``).
+    With ``rng``, the driver's jerk bound is drawn log-normally around the style median (drivers
+    differ); without, it is the median.
+    """
     if not 0.0 <= trust <= 1.0:
         raise ParameterError(f"trust: must be in [0, 1], got {trust!r}")
-    idm = style_idm(gamma)
+    pop = population if population is not None else _default_population()
+    # Car following by style (style_idm, the trust estimator's reference model too); the desired
+    # speed comes from the population, calibrated to the paper's group speeds (docs/drivers.md).
+    idm = replace(
+        style_idm(gamma),
+        desired_speed_mps=pop.desired_speed_base_mps + pop.desired_speed_per_gamma_mps * (gamma - 0.5),
+    )
     pass_idm = replace(idm, time_headway_s=0.5 * idm.time_headway_s, desired_speed_mps=idm.desired_speed_mps + 3.0)
-    # Aggressive drivers want the SV further ahead before they give way.
-    return DriverParams(gamma=gamma, trust=trust, idm=idm, yield_margin_m=20.0 * (gamma - 0.5), pass_idm=pass_idm)
+    # Aggressive drivers want the SV further ahead before they give way; a population may let
+    # trust shift that margin (cooperative: negative shift, exploiting: positive).
+    margin = pop.yield_margin_per_gamma_m * (gamma - 0.5) + pop.yield_trust_shift_m * (trust - 0.5)
+    return DriverParams(
+        gamma=gamma,
+        trust=trust,
+        idm=idm,
+        notice_range_m=pop.notice_range_m,
+        reaction_base_s=pop.reaction_base_s,
+        reaction_trust_s=pop.reaction_distrust_s,
+        yield_margin_m=margin,
+        yield_spread_m=pop.yield_spread_m,
+        pass_idm=pass_idm,
+        noise_tau_s=pop.noise_correlation_s,
+        max_response_s=pop.max_response_s,
+        actuation_lag_s=pop.actuation_lag_s,
+        reaction_log_sd=pop.reaction_log_sd,
+        decisiveness_base=pop.decisiveness_base,
+        decisiveness_trust=pop.decisiveness_trust,
+        hesitation_max_per_s=pop.hesitation_rate_per_s,
+        noise_base_mps2=pop.noise_base_mps2,
+        noise_distrust_mps2=pop.noise_distrust_mps2,
+        comfort_jerk_mps3=(pop.comfort_jerk_base_mps3 + pop.comfort_jerk_per_gamma_mps3 * gamma)
+        * (math.exp(pop.comfort_jerk_log_sd * rng.standard_normal()) if rng is not None else 1.0),
+        emergency_jerk_mps3=pop.emergency_jerk_mps3,
+    )
+
+
+@functools.cache
+def _default_population() -> Population:
+    """The default population file, read once per process (the one data file drivers load)."""
+    return load_population()
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,7 +259,7 @@ def driver_step(
             if sv.blinker == BLINKER_LEFT and abs(sv.x_m - hv.x_m) <= p.notice_range_m:
                 noticed = t
                 delay = (p.reaction_base_s + p.reaction_trust_s * (1.0 - p.trust)) * math.exp(
-                    0.2 * rng.standard_normal()
+                    p.reaction_log_sd * rng.standard_normal()
                 )
                 react_at = t + delay
         elif response == RESPONSE_NONE:
@@ -214,7 +283,13 @@ def driver_step(
             # Press on: close up to the real leader with a shorter headway and a higher speed.
             a_pass = idm_for(world.vehicles, hv, p.pass_idm, road)
             a = (1.0 - p.decisiveness) * a + p.decisiveness * a_pass
+    # Foot and pedal: a first-order lag whose rate is bounded by the comfort jerk, so a step change
+    # of intent becomes a ramp (paper Fig. 6: HV max jerk <= 2.47 m/s^3). Braking harder than
+    # comfortable gets the emergency bound, so a real hazard is not met at comfort jerk.
     lag = 1.0 - math.exp(-dt_s / p.actuation_lag_s)
-    a_out = s.accel_mps2 + (a + noise - s.accel_mps2) * lag
+    target = a + noise
+    j_max = p.emergency_jerk_mps3 if a < -p.idm.comfort_decel_mps2 else p.comfort_jerk_mps3
+    step = min(max((target - s.accel_mps2) * lag, -j_max * dt_s), j_max * dt_s)
+    a_out = s.accel_mps2 + step
     new_state = DriverState(noticed, react_at, response, response_t, engaged, noise, done, a_out)
     return Command(accel_mps2=a_out), new_state

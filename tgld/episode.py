@@ -204,6 +204,7 @@ def advance(
             perception_range_m=cfg.scenario.perception_range_m,
             lane_change_duration_s=cfg.scenario.sv_lane_change_duration_s,
             decision_dt_s=1.0 / rates.decision_hz,
+            intention_x_m=cfg.scenario.intention_x_m,
         )
         decision, ctrl_state = cfg.controller.decide(ctx, ctrl_state, rng)
         decision_rec = decision.record

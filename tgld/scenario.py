@@ -77,6 +77,7 @@ class _SvModel(BaseModel):
     perception_range_m: float = Field(gt=0.0)
     controller: Literal["tgld", "baseline", "gap_acceptance"]
     lane_change_duration_s: float = Field(ge=2.0, le=8.0)
+    intention_x_m: float | None = Field(default=None, ge=0.0)
 
 
 class _VehicleModel(BaseModel):
@@ -217,6 +218,9 @@ class Scenario:
     """Uniform +- jitter of start positions in randomised trials [m]."""
     speed_jitter_mps: float
     """Uniform +- jitter of start speeds in randomised trials [m/s]."""
+    intention_x_m: float | None = None
+    """SV front position at which its lane-change intention forms and the blinker comes on [m];
+    None: each controller's own rule (TGLD: the acceleration lane within reach of its horizon)."""
 
     @property
     def road(self) -> Road:
@@ -273,6 +277,12 @@ def _check_vehicles(m: _ScenarioModel) -> list[str]:
             )
         if not 0.0 <= v.x_m <= road.length_m:
             problems.append(f"vehicles[{i}].x_m: {v.x_m} m is off the road (0..{road.length_m} m)")
+    ix = m.sv.intention_x_m
+    if ix is not None and not road.ramp_start_m <= ix < road.ramp_end_m:
+        problems.append(f"sv.intention_x_m: {ix} m is off the ramp ({road.ramp_start_m}..{road.ramp_end_m} m)")
+    sv_specs = [v for v in vs if v.role == "sv"]
+    if ix is not None and sv_specs and sv_specs[0].x_m + 0.5 * sv_specs[0].length_m > ix:
+        problems.append(f"sv.intention_x_m: {ix} m lies behind the SV's start front; the intention would form at t = 0")
     roles = [v.role for v in vs]
     for role in ("sv", "hv"):
         if roles.count(role) != 1:
@@ -317,6 +327,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
         vehicles=tuple(VehicleSpec(**v.model_dump()) for v in m.vehicles),
         position_jitter_m=m.randomise.position_jitter_m,
         speed_jitter_mps=m.randomise.speed_jitter_mps,
+        intention_x_m=m.sv.intention_x_m,
     )
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from tgld.drivers import GAMMA_AGGRESSIVE, GAMMA_DEFENSIVE, DriverParams, DriverState, driver_step, make_driver
 from tgld.episode import EpisodeConfig, Event, TrustModel, advance, sample_rows, start_episode, start_events
 from tgld.metrics import Track, TrialMetrics, trial_metrics
+from tgld.population import Population
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario
 from tgld.sim import follower_in_lane, leader_in_lane, share_lane
@@ -227,8 +228,9 @@ def run_study_trial(
     *,
     trust_model: TrustModel | None = None,
     sample_every: int = 6,
+    population: Population | None = None,
 ) -> StudyTrial:
     """Run one cell of ``study_design`` (the caller chooses the order and the processes)."""
-    driver = make_driver(participant.gamma, trust)
+    driver = make_driver(participant.gamma, trust, population, np.random.default_rng(child_seed(seq, 4)))
     res = run_trial(scenario, controller, driver, seq, trust_model=trust_model, sample_every=sample_every)
     return StudyTrial(participant, controller, trial, trust, res)

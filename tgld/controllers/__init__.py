@@ -35,6 +35,8 @@ class DecisionContext:
     """Duration of the SV's lane change [s]."""
     decision_dt_s: float
     """Time until the next decision [s]."""
+    intention_x_m: float | None = None
+    """SV front position at which the lane-change intention forms [m] (scenario ``sv.intention_x_m``)."""
 
 
 class Candidate(NamedTuple):

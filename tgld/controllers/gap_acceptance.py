@@ -128,7 +128,8 @@ class GapAcceptanceController:
         # On the ramp.
         blinker_t = state.blinker_on_t_s
         blinker = sv.blinker
-        if sv.lane == RAMP_LANE and sv.x_m >= road.merge_start_m - p.signal_before_merge_m:
+        on_x_m = road.merge_start_m - p.signal_before_merge_m if ctx.intention_x_m is None else ctx.intention_x_m
+        if sv.lane == RAMP_LANE and (sv.x_m if ctx.intention_x_m is None else sv.front_x_m) >= on_x_m:
             blinker = BLINKER_LEFT
             if blinker_t is None:
                 blinker_t = world.t_s

@@ -409,7 +409,8 @@ class TgldController:
         # On the ramp: the lane-change intention forms once the acceleration lane is within reach
         # of the planning horizon; the blinker comes on then and stays on until the merge.
         blinker_t = state.blinker_on_t_s
-        if blinker_t is None and sv.front_x_m + sv.speed_mps * p.horizon_s >= road.merge_start_m:
+        reach_x_m = sv.front_x_m + sv.speed_mps * p.horizon_s if ctx.intention_x_m is None else sv.front_x_m
+        if blinker_t is None and reach_x_m >= (road.merge_start_m if ctx.intention_x_m is None else ctx.intention_x_m):
             blinker_t = t
         blinker = BLINKER_LEFT if blinker_t is not None else BLINKER_OFF
 

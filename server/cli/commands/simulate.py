@@ -22,13 +22,21 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from questionnaires.instrument import Instrument, load_instrument
+from questionnaires.protocol import Protocol, load_protocol, style_from_scale, trust_group
+from questionnaires.scoring import score
 from tgld.analysis import METRICS
 from tgld.controllers import DECISION_COLUMNS
 from tgld.episode import SAMPLE_COLUMNS
 from tgld.metrics import TrialMetrics
+from tgld.population import DEFAULT_POPULATION, Population, PopulationError, load_population, population_names
+from tgld.responses import LikertSpec, likert_answers
 from tgld.scenario import CONTROLLERS, Scenario, load_scenario
-from tgld.study import StudyTrial, run_study_trial, study_design
+from tgld.study import StudyTrial, child_seed, run_study_trial, study_design
 from tgld.trust import TRUST_MODELS, make_trust_model
+
+SYNTHETIC_PROTOCOL_PATH = Path(__file__).resolve().parents[3] / "data" / "protocols" / "synthetic_two_styles.yaml"
+"""The headless study's protocol: the default one with the paper's two styles (one cut point)."""
 
 NAME = "simulate"
 HELP = "Run the study headless with synthetic drivers and write CSV, JSON and figures."
@@ -40,7 +48,9 @@ TRIAL_COLUMNS = (
     "participant_index",
     "style",
     "gamma",
+    "style_score",
     "trust_latent",
+    "trust_score",
     "trust_group",
     "group",
     "controller",
@@ -88,6 +98,18 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="decisions.csv rows: the decision-level quantities plus the chosen candidate's (default), "
         "or every candidate's (about 30,000 rows per TGLD trial)",
     )
+    parser.add_argument(
+        "--population",
+        default=DEFAULT_POPULATION,
+        help=f"synthetic drivers: {', '.join(population_names())} or a population .toml (default {DEFAULT_POPULATION})",
+    )
+    parser.add_argument(
+        "--protocol",
+        type=Path,
+        default=SYNTHETIC_PROTOCOL_PATH,
+        help="protocol whose trust threshold and style cut points make the groups from the synthetic "
+        "questionnaires (default: data/protocols/synthetic_two_styles.yaml, the paper's two styles)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -105,10 +127,48 @@ def _fmt(v) -> str:
 
 
 def _run_cell(cell) -> StudyTrial:
-    scenario, p, c, k, seq, trust, sample_every, trust_name = cell
+    scenario, p, c, k, seq, trust, sample_every, trust_name, population = cell
     # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
     tm = make_trust_model(trust_name, p.gamma)
-    return run_study_trial(scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every)
+    return run_study_trial(
+        scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every, population=population
+    )
+
+
+def _likert_specs(instrument: Instrument) -> list[LikertSpec]:
+    assert instrument.scale is not None
+    return [LikertSpec(i.id, i.reverse, instrument.scale.points, instrument.scale.min) for i in instrument.likert_items]
+
+
+_STYLE_CODES = {"defensive": "D", "normal": "N", "aggressive": "A"}
+
+
+def questionnaire_scores(
+    protocol: Protocol, participant_index: int, gamma: float, trust: float, seed: int, seq: np.random.SeedSequence
+) -> dict[str, object]:
+    """The synthetic participant's scores, scored by the live study's code (questionnaires.scoring).
+
+    Answers come from ``tgld.responses`` (latent value plus noise): the aggressive-driving scale
+    once per participant (latent = gamma; its stream depends on the study seed and the participant
+    only, so every trial of a participant sees the same answers), the trust checklist after every
+    trial (latent = the trial's tau; stream child 5 of the trial seed, shared by the controllers of
+    a paired trial, as one questionnaire per trial cell).
+    """
+    style_inst = load_instrument(protocol.style.instrument)
+    trust_inst = load_instrument(protocol.trust.instrument)
+    style_rng = np.random.default_rng(np.random.SeedSequence([seed, 104_729, participant_index]))
+    style_score = score(style_inst, likert_answers(gamma, _likert_specs(style_inst), style_rng)).normalised
+    trust_rng = np.random.default_rng(child_seed(seq, 5))
+    trust_score = score(trust_inst, likert_answers(trust, _likert_specs(trust_inst), trust_rng)).normalised
+    style = _STYLE_CODES[style_from_scale(protocol, style_score)]
+    tg = "H" if trust_group(protocol, trust_score) == "high" else "L"
+    return {
+        "style": style,
+        "style_score": style_score,
+        "trust_score": trust_score,
+        "trust_group": tg,
+        "group": f"{style}-{tg}",
+    }
 
 
 def simulate(
@@ -124,6 +184,8 @@ def simulate(
     progress: bool = True,
     trust: str = "mc_lstm",
     decision_detail: str = "chosen",
+    population: Population | None = None,
+    protocol: Protocol | None = None,
 ) -> dict:
     """Run the study and write its files; returns the summary."""
     if participants < 1 or trials_per_condition < 1:
@@ -133,8 +195,10 @@ def simulate(
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
     make_trust_model(trust, 0.5)  # fail fast on a bad name or bad weights, before any trial runs
+    pop = population if population is not None else load_population()
+    proto = protocol if protocol is not None else load_protocol(SYNTHETIC_PROTOCOL_PATH)
     cells = [
-        (scenario, p, c, k, seq, tau, sample_every, trust)
+        (scenario, p, c, k, seq, tau, sample_every, trust, pop)
         for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
     ]
     bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
@@ -165,15 +229,14 @@ def simulate(
                         wd.writerow((trial_id, *(_fmt(r[c]) for c in DECISION_COLUMNS)))
                 for e in res.events:
                     we.writerow((trial_id, _fmt(e.t_s), e.kind, e.vid, e.detail))
+                seq = cells[trial_id][4]
                 row = {
                     "trial_id": trial_id,
                     "participant": st.participant.code,
                     "participant_index": st.participant.index,
-                    "style": st.participant.style,
                     "gamma": st.participant.gamma,
                     "trust_latent": st.trust,
-                    "trust_group": st.trust_group,
-                    "group": st.group,
+                    **questionnaire_scores(proto, st.participant.index, st.participant.gamma, st.trust, seed, seq),
                     "controller": st.controller,
                     "trial": st.trial,
                     "seed": seed,
@@ -197,6 +260,7 @@ def simulate(
             w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
     summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
     summary["trust_model"] = trust
+    summary["population"] = pop.name
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
 
@@ -240,6 +304,12 @@ def summarise(rows: list[dict], *, scenario: Scenario, controllers: tuple[str, .
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``tgld simulate``."""
     scenario = load_scenario(args.scenario)
+    try:
+        population = load_population(args.population)
+        protocol = load_protocol(args.protocol)
+    except (PopulationError, ValueError) as err:
+        print(f"tgld simulate: error: {err}", file=sys.stderr)
+        return 2
     names = tuple(n.strip() for n in (args.controllers or "tgld,baseline").split(",") if n.strip())
     for n in names:
         if n not in CONTROLLERS:
@@ -260,6 +330,8 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             trust=args.trust,
             decision_detail=args.decision_detail,
+            population=population,
+            protocol=protocol,
         )
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
