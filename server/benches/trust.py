@@ -32,6 +32,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         default="gap_acceptance",
         help="SV controller of the evaluation trials (default gap_acceptance, as in calibration; tgld closes the loop)",
     )
+    parser.add_argument("--population", default=None, help="synthetic drivers of the rho trials (default: the default population)")
     parser.add_argument("--rho-trials", type=int, default=200, help="evaluation trials for rho (default 200, 0 skips)")
     parser.add_argument(
         "--rmse-trials", type=int, default=100, help="held-out trials for the RMSE (default 100, 0 skips)"
@@ -160,9 +161,13 @@ def run(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rho_trials)
+        from tgld.population import load_population
+
+        pop = load_population(args.population)
         ev = evaluate_online(
-            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials")
+            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials"), population=pop
         )
+        print(f"population {pop.name}: mean |p_j - tau| = {float(np.mean(np.abs(ev.p_j - ev.tau))):.3f}")
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
         print(
             f"Spearman rho(p_j at merge, latent tau) on trials {idx.start}-{idx.stop - 1}: {ev.spearman_rho:+.3f}  ({by})  target >= 0.6"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from multiprocessing import Pool
 
 import numpy as np
@@ -169,8 +170,15 @@ class _Spy:
 
 
 def test_cooperative_agreement_is_executed_by_the_partner_av(scenario):
-    # Default start: the SV is beside the HV1|AV3 gap, whose follower AV3 can cooperate.
-    ep, recs, partner_cmds = _run_logged(scenario, "tgld", make_driver(0.3, 0.8), 3)
+    # The SV beside the HV1|AV3 gap, whose follower AV3 can cooperate (the start before the
+    # scenario's intention point moved upstream), intention at the first decision.
+    xs = {"SV": 60.0, "AV2": 95.0, "HV1": 70.0, "AV3": 45.0}
+    beside = dataclasses.replace(
+        scenario,
+        vehicles=tuple(dataclasses.replace(v, x_m=xs[v.vid]) for v in scenario.vehicles),
+        intention_x_m=None,
+    )
+    ep, recs, partner_cmds = _run_logged(beside, "tgld", make_driver(0.3, 0.8), 3)
     assert ep.end_reason == END_MERGED
     kinds = {extra(r).get("game_kind") for r in recs if r.candidates}
     assert float(KIND_AV) in kinds

@@ -103,3 +103,12 @@ def test_randomised_start_keeps_vehicles_apart(scenario):
         assert all(b - a >= 4.8 + 2.0 for a, b in zip(xs, xs[1:], strict=False))
         sv = next(v for v in w.vehicles if v.role == ROLE_SV)
         assert sv.lane == 0
+
+
+def test_intention_point_off_the_ramp_is_refused():
+    _bad(lambda d: d["sv"].update(intention_x_m=500.0), r"sv\.intention_x_m: .*off the ramp")
+
+
+def test_intention_point_is_read():
+    sc = load_scenario()
+    assert sc.intention_x_m == sc.road.merge_start_m

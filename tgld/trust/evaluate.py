@@ -24,6 +24,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from tgld.drivers import make_driver
+from tgld.population import Population
 from tgld.scenario import Scenario
 from tgld.study import run_trial
 from tgld.trust.data import TrialTrack, stack_windows, synthetic_driver_draw
@@ -138,8 +139,9 @@ def evaluate_online(
     gammas: tuple[float, ...] = EVAL_GAMMAS,
     style: str = "true",
     progress: Callable[[Iterable], Iterable] | None = None,
+    population: Population | None = None,
 ) -> TrustEvaluation:
-    """Run synthetic trials with the estimator in the loop.
+    """Run synthetic trials with the estimator in the loop (drivers from ``population``, default if None).
 
     ``style`` is what the estimator is told about gamma: ``"true"`` (the
     driver's), ``"classified"`` (the shipped style classifier's reading of a
@@ -164,7 +166,8 @@ def evaluate_online(
         else:
             g_est = practice_trial_gamma(scenario, clf, gamma, tau, i, controller)
         est = estimator.with_gamma(g_est)
-        res = run_trial(scenario, controller, make_driver(gamma, tau), seq, trust_model=est, sample_every=10_000)
+        drv = make_driver(gamma, tau, population)
+        res = run_trial(scenario, controller, drv, seq, trust_model=est, sample_every=10_000)
         taus.append(tau)
         gams.append(gamma)
         ps.append(res.final_p_j)
