@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -13,12 +14,26 @@ from server.security import generate_password, hash_password, verify_password
 
 logger = logging.getLogger(__name__)
 
+DEMO_STUDY_NAMES = frozenset({"demo"})
+"""Studies flagged ``is_demo`` when created (``tgld serve`` makes its demo session in ``demo``)."""
+
+
+def check_name(kind: str, value: str) -> str:
+    """``value`` when it follows ``schemas.NAME_PATTERN`` (the API checks it first); ``ValueError`` otherwise."""
+    from server.schemas import NAME_PATTERN
+
+    if not re.fullmatch(NAME_PATTERN, value):
+        raise ValueError(
+            f"{kind} {value!r}: use letters, digits, '_', '.' and '-', starting with a letter or a digit"
+        )
+    return value
+
 
 def get_or_create_study(*, db: Session, name: str) -> Study:
     """The study called ``name``, created when missing."""
     study = db.scalar(select(Study).where(Study.name == name))
     if study is None:
-        study = Study(name=name)
+        study = Study(name=check_name("study name", name), is_demo=name in DEMO_STUDY_NAMES)
         db.add(study)
         db.flush()
     return study
@@ -28,7 +43,7 @@ def get_or_create_participant(*, db: Session, study: Study, code: str) -> Partic
     """The participant ``code`` of ``study``, created when missing."""
     p = db.scalar(select(Participant).where(Participant.study_id == study.id, Participant.code == code))
     if p is None:
-        p = Participant(study_id=study.id, code=code)
+        p = Participant(study_id=study.id, code=check_name("participant code", code))
         db.add(p)
         db.flush()
     return p

@@ -57,6 +57,8 @@ class Study(Base):
     __tablename__ = "studies"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(120), unique=True)
+    is_demo: Mapped[bool] = mapped_column(Boolean, default=False)
+    """A demo or test study (``tgld serve``'s ``demo``): flagged in the export and left out by default."""
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
@@ -249,6 +251,26 @@ class Response(Base):
     instrument_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     step_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
     submitted_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class TrialMetricsRow(Base):
+    """The ``tgld.metrics.TrialMetrics`` of one trial, computed from its stored samples and events.
+
+    ``metrics`` maps every ``TrialMetrics`` field to its value (JSON, so a new
+    metric field needs no migration); non-finite floats are stored as the
+    strings ``"nan"``, ``"inf"`` and ``"-inf"`` (PostgreSQL's JSON refuses them).
+    """
+
+    __tablename__ = "trial_metrics"
+    trial_id: Mapped[str] = mapped_column(ForeignKey("trials.id"), primary_key=True)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON)
+    final_p_j: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """p_j of the last SV decision at or before the merge (else before the end) [-]; None without decisions."""
+    final_p_j_raw: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """The raw p_j (paper eq. 15) of that decision [-]; None when not recorded."""
+    end_tick: Mapped[int] = mapped_column(Integer)
+    """Last tick counted (the drive's end; the pull-over is not part of the trial)."""
+    computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
 class AdminCredential(Base):

@@ -10,7 +10,10 @@ the rest.
 
 Within a flush the order is: inserts into parent tables (trials), then the
 other inserts table by table, then updates in arrival order. A trial's rows
-therefore never reach the database before the trial itself.
+therefore never reach the database before the trial itself. Callbacks queued
+with ``after_commit`` run on the writer thread once everything queued before
+them is committed (the metrics of a trial that has just ended read its
+samples back this way), before ``flush`` returns.
 """
 
 from __future__ import annotations
@@ -87,6 +90,7 @@ class WriterStats:
 class _Pending:
     inserts: dict[str, list[Mapping[str, Any]]] = field(default_factory=dict)
     updates: list[tuple[str, Any, Mapping[str, Any]]] = field(default_factory=list)
+    callbacks: list[Callable[[Engine], None]] = field(default_factory=list)
     n_rows: int = 0
     oldest_s: float | None = None
 
@@ -139,6 +143,20 @@ class BatchWriter:
             if p.oldest_s is None:
                 p.oldest_s = now
 
+    def after_commit(self, fn: Callable[[Engine], None]) -> None:
+        """Run ``fn(engine)`` on the writer thread after everything queued so far is committed.
+
+        An exception in ``fn`` is logged and does not stop the writer. A flush
+        that fails keeps its callbacks for the next attempt.
+        """
+        now = self._clock.now()
+        with self._lock:
+            p = self._pending
+            p.callbacks.append(fn)
+            p.n_rows += 1
+            if p.oldest_s is None:
+                p.oldest_s = now
+
     @property
     def pending_rows(self) -> int:
         """Rows and updates not yet committed."""
@@ -185,6 +203,11 @@ class BatchWriter:
             s.flushes += 1
             s.max_flush_ms = max(s.max_flush_ms, ms)
             s.max_age_at_flush_ms = max(s.max_age_at_flush_ms, age_ms)
+            for fn in batch.callbacks:
+                try:
+                    fn(self._engine)
+                except Exception:  # noqa: BLE001 - a failing callback must not stop the writer
+                    logger.exception("after-commit callback %r failed", fn)
             return batch.n_rows
 
     def _write(self, batch: _Pending) -> None:
@@ -206,6 +229,7 @@ class BatchWriter:
             for name, rows in cur.inserts.items():
                 batch.inserts.setdefault(name, []).extend(rows)
             batch.updates.extend(cur.updates)
+            batch.callbacks.extend(cur.callbacks)
             batch.n_rows += cur.n_rows
             if batch.oldest_s is None:
                 batch.oldest_s = cur.oldest_s

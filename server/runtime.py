@@ -75,6 +75,7 @@ import numpy as np
 
 from questionnaires import Protocol as StudyProtocolModel
 from questionnaires import Step, step_after_interruption
+from server import trial_metrics
 from server.clock import Clock
 from server.errors import RuntimeStoppedError
 from server.persistence import BatchWriter, Deferred
@@ -712,6 +713,7 @@ class SessionRuntime:
             "status": status, "end_reason": reason, "ended_at": _utc(self._wall_ms()),
             "ticks": tr.world.tick, "missed_deadlines": tr.missed,
         })
+        trial_metrics.on_trial_end(self.writer, tr.trial_id, tr.world.tick, self.scenario)
 
     def _event(self, kind: str, *, vid: str = "", detail: str = "", t_s: float | None = None) -> None:
         tr = self.trial

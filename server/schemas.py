@@ -6,13 +6,17 @@ import datetime as dt
 
 from pydantic import BaseModel, ConfigDict, Field
 
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+"""Participant codes and study names: ASCII letters, digits, ``_``, ``.`` and ``-``, starting with a letter or
+a digit, so that no code or name can start a spreadsheet formula (``=``, ``+``, ``-``, ``@``) in an export."""
+
 
 class SessionCreate(BaseModel):
     """A new session for a participant."""
 
     model_config = ConfigDict(extra="forbid")
-    participant_code: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
-    study: str = Field(default="default", min_length=1, max_length=120)
+    participant_code: str = Field(min_length=1, max_length=64, pattern=NAME_PATTERN)
+    study: str = Field(default="default", min_length=1, max_length=120, pattern=NAME_PATTERN)
 
 
 class SessionCreated(BaseModel):
