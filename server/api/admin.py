@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import re
+
 from fastapi import APIRouter, Depends, HTTPException, status
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from server import crud, export, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
-from server.models import Trial
+from server.models import Study, Trial
 from server.schemas import (
     ExportTables,
     ReplayStarted,
@@ -90,15 +92,35 @@ def export_tables() -> ExportTables:
 
 
 @router.get("/export/{table}.csv", response_class=StreamingResponse)
-def export_table(table: str, state: StateDep, manager: ManagerDep) -> StreamingResponse:
-    """One export table as CSV (``dictionary`` gives the data dictionary)."""
+def export_table(
+    table: str, state: StateDep, manager: ManagerDep, study: str | None = None, include_demo: bool = False
+) -> StreamingResponse:
+    """One export table as CSV (``dictionary`` gives the data dictionary); ``?study=NAME`` keeps one study."""
     if table not in export.TABLES and table != export.DICTIONARY_NAME:
         raise HTTPException(
             status_code=404, detail=f"no export table {table!r}; choose one of {sorted(export.TABLES)} or dictionary"
         )
     manager.flush_all()  # the worker processes' buffers too: the export holds everything up to now
     return StreamingResponse(
-        export.iter_csv(state.engine, table),
+        export.iter_csv(state.engine, table, export.ExportFilter(study=study, include_demo=include_demo)),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="{table}.csv"'},
+    )
+
+
+@router.get("/export.zip", response_class=StreamingResponse)
+def export_zip(
+    state: StateDep, manager: ManagerDep, study: str | None = None, include_demo: bool = False
+) -> StreamingResponse:
+    """The whole dataset (``?study=NAME`` for one study) as a zip: every table as CSV and Parquet, the dictionary."""
+    if study is not None:
+        with state.engine.connect() as conn:
+            if conn.scalar(select(Study.id).where(Study.name == study)) is None:
+                raise HTTPException(status_code=404, detail=f"no study {study!r}")
+    manager.flush_all()
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", f"{study or 'tgld'}-export.zip")
+    return StreamingResponse(
+        export.iter_zip(state.engine, export.ExportFilter(study=study, include_demo=include_demo)),
+        media_type="application/zip",
+        headers={"Content-Disposition": f'attachment; filename="{name}"'},
     )

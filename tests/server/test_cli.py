@@ -59,7 +59,7 @@ def test_export_writes_every_table_with_its_dictionary(env_db: str, tmp_path: Pa
         assert {(name, c) for c in header} <= described, name
     with (out / "sessions.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [r["participant_code"] for r in rows] == ["P1"]
+    assert [r["participant"] for r in rows] == ["P1"]
 
 
 @pytest.mark.parametrize("pw", ["changeme", "password", "short"])

@@ -230,10 +230,11 @@ def test_a_whole_session_scores_trust_groups_and_exports_analysis_groups(quick_c
         label = row.style_label
     text = c.get("/api/admin/export/trials.csv", auth=AUTH).text
     rows = list(csv.DictReader(io.StringIO(text)))
-    letter = {"defensive": "D", "aggressive": "A"}.get(label)
-    expected = [f"{letter}-H", f"{letter}-L"] if letter else ["", ""]
-    assert [r["analysis_group"] for r in rows] == ["", *expected]
-    assert [r["trust_group"] for r in rows] == ["", "high", "low"]
+    letter = {"defensive": "D", "normal": "N", "aggressive": "A"}[label]
+    assert [r["group"] for r in rows] == ["", f"{letter}-H", f"{letter}-L"], "simulate's group codes"
+    assert [r["trust_group"] for r in rows] == ["", "H", "L"]
+    assert [r["style"] for r in rows][1:] == [letter, letter]
+    assert [r["trial"] for r in rows] == ["", "0", "0"], "practice has no trial number; one trial per block"
     resp = list(csv.DictReader(io.StringIO(c.get("/api/admin/export/responses.csv", auth=AUTH).text)))
     names = {r["name"] for r in resp if r["kind"] == "score" and r["instrument"] == "jian_trust"}
     assert {"total", "normalised", "subscale:trust", "subscale:distrust"} <= names

@@ -199,13 +199,16 @@ def test_decision_records_are_stored_whole_and_export_in_long_format(engine) -> 
         stored = db.scalars(select(Decision).order_by(Decision.id)).all()
         assert [d.tick for d in stored] == [r.tick for r in records]
         assert [len(d.rows) for d in stored] == [len(r.to_rows()) for r in records]
-    text = "".join(export.iter_csv(engine, "decisions"))
+    decisions = list(csv.DictReader(io.StringIO("".join(export.iter_csv(engine, "decisions")))))
+    assert [int(d["tick"]) for d in decisions] == [r.tick for r in records], "one row per decision"
+    text = "".join(export.iter_csv(engine, "decision_values"))
     rows = list(csv.DictReader(io.StringIO(text)))
-    expected = [row for r in records for row in r.to_rows()]
+    expected = [row for r in records for row in r.to_rows() if row["quantity"] != ""]
     assert len(rows) == len(expected)
     for got, want in zip(rows, expected, strict=True):
-        assert got["quantity"] == want["quantity"] and got["candidate_action"] == want["candidate_action"]
-        assert got["chosen_action"] == want["chosen_action"] and int(got["tick"]) == want["tick"]
+        assert got["quantity"] == export.split_quantity(want["quantity"]).quantity
+        assert got["candidate_action"] == export.split_action(want["candidate_action"]).action
+        assert int(got["tick"]) == want["tick"]
         if want["value"] == want["value"]:  # NaN is exported empty
             assert float(got["value"]) == pytest.approx(want["value"])
 

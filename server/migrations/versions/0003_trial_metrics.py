@@ -31,8 +31,9 @@ def upgrade() -> None:
         sa.Column('end_tick', sa.Integer(), nullable=False),
         sa.Column('computed_at', sa.DateTime(timezone=True), nullable=False),
     )
-    with op.batch_alter_table('studies', schema=None) as batch_op:
-        batch_op.add_column(sa.Column('is_demo', sa.Boolean(), nullable=False, server_default=sa.false()))
+    # A plain ADD COLUMN (SQLite can add a NOT NULL column with a default): a batch copy of the studies
+    # table would have to drop it under the sessions' and participants' foreign keys.
+    op.add_column('studies', sa.Column('is_demo', sa.Boolean(), nullable=False, server_default=sa.false()))
     op.execute("UPDATE studies SET is_demo = TRUE WHERE name = 'demo'")
 
 
