@@ -113,6 +113,9 @@ class Table:
     query: Callable[[], Select[Any]]
     rows: RowFn | None = None
     """Turns one result row into output rows (default: the row itself)."""
+    keyed: bool = False
+    """The query selects the trial id and the table's own columns only: the six ``_TRIAL_KEY`` columns come
+    from one lookup of the trials (a join per sample row would cost more than the rest of the export)."""
 
 
 def _field_docs(cls: type) -> dict[str, str]:
@@ -157,6 +160,10 @@ def _join_session(q: Select[Any], session_col: Any) -> Select[Any]:
     else:
         q = q.join(SessionRow, SessionRow.id == session_col)
     return q.join(Participant, Participant.id == SessionRow.participant_id).join(Study, Study.id == SessionRow.study_id)
+
+
+def _per_trial(model: Any, *cols: Any) -> Select[Any]:
+    return select(model.trial_id, *cols).order_by(model.id)
 
 
 def _trial_join(*cols: Any) -> Select[Any]:
@@ -211,17 +218,17 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _samples_q() -> Select[Any]:
-    return _trial_join(Sample.tick, Sample.t_s, Sample.vid, Sample.role, Sample.x_m, Sample.y_m, Sample.speed_mps,
-                       Sample.accel_mps2, Sample.jerk_mps3, Sample.heading_rad, Sample.lane, Sample.target_lane,
-                       Sample.blinker).join(Sample, Sample.trial_id == Trial.id).order_by(Sample.id)
+    return _per_trial(Sample, Sample.tick, Sample.t_s, Sample.vid, Sample.role, Sample.x_m, Sample.y_m,
+                      Sample.speed_mps, Sample.accel_mps2, Sample.jerk_mps3, Sample.heading_rad, Sample.lane,
+                      Sample.target_lane, Sample.blinker)
 
 
 def _decisions_q() -> Select[Any]:
-    return _trial_join(
-        Decision.id, Decision.tick, Decision.t_s, Decision.controller, Decision.p_j, Decision.gamma,
+    return _per_trial(
+        Decision, Decision.id, Decision.tick, Decision.t_s, Decision.controller, Decision.p_j, Decision.gamma,
         Decision.chosen_action, Decision.chosen_gap, Decision.accel_mps2, Decision.lane_change, Decision.blinker,
         Decision.override,
-    ).join(Decision, Decision.trial_id == Trial.id).order_by(Decision.id)
+    )
 
 
 def _decisions_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
@@ -230,8 +237,7 @@ def _decisions_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _decision_values_q() -> Select[Any]:
-    return _trial_join(Decision.id, Decision.tick, Decision.rows).join(Decision, Decision.trial_id == Trial.id
-                                                                        ).order_by(Decision.id)
+    return _per_trial(Decision, Decision.id, Decision.tick, Decision.rows)
 
 
 def _decision_values_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
@@ -244,8 +250,8 @@ def _decision_values_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _events_q() -> Select[Any]:
-    return _trial_join(EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid, EventRow.detail, EventRow.unix_ms
-                       ).join(EventRow, EventRow.trial_id == Trial.id).order_by(EventRow.id)
+    return _per_trial(EventRow, EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid, EventRow.detail,
+                      EventRow.unix_ms)
 
 
 def _inputs_q() -> Select[Any]:
@@ -263,8 +269,8 @@ def _inputs_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _timing_q() -> Select[Any]:
-    return _trial_join(TickTiming.tick, TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines
-                       ).join(TickTiming, TickTiming.trial_id == Trial.id).order_by(TickTiming.id)
+    return _per_trial(TickTiming, TickTiming.tick, TickTiming.lateness_ms, TickTiming.work_ms,
+                      TickTiming.missed_deadlines)
 
 
 def _responses_q() -> Select[Any]:
@@ -388,7 +394,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("lane", "lane (0 ramp, 1 right, 2 left)", "int"),
         Column("target_lane", "lane being driven to", "int"),
         Column("blinker", "-1 right, 0 off, +1 left", "int"),
-    ), _samples_q),
+    ), _samples_q, keyed=True),
     Table("decisions", "one row per SV decision", (
         *_DECISION_KEY,
         Column("t_s", "simulation time of the decision [s]", "float"),
@@ -404,7 +410,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("lane_change", "1 when this decision starts the lane change", "int"),
         Column("blinker", "SV blinker after the decision", "int"),
         Column("override", "why the safety layer overrode the game (empty when it did not)"),
-    ), _decisions_q, _decisions_rows),
+    ), _decisions_q, _decisions_rows, keyed=True),
     Table("decision_values", "one row per quantity of a decision (long format; join decisions on decision_id)", (
         *_DECISION_KEY,
         Column("candidate_action", "kind of the evaluated option (game, ...); empty for decision-level quantities"),
@@ -416,7 +422,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("response_accel_mps2", "the FV response a response-distribution quantity is about [m/s^2]; "
                                       "empty for other quantities", "float"),
         Column("value", "value of the quantity", "float"),
-    ), _decision_values_q, _decision_values_rows),
+    ), _decision_values_q, _decision_values_rows, keyed=True),
     Table("events", "one row per trial event", (
         *_TRIAL_KEY,
         Column("tick", "simulation tick", "int"),
@@ -426,7 +432,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("vid", "vehicle concerned (empty when none)"),
         Column("detail", "free text"),
         Column("unix_ms", "wall-clock time when recorded [ms since 1970-01-01 UTC]", "float"),
-    ), _events_q),
+    ), _events_q, keyed=True),
     Table("inputs", "one row per input message from the participant's browser", (
         *_KEY,
         Column("trial_id", "trial running when it arrived (empty between trials)"),
@@ -446,7 +452,7 @@ TABLES: dict[str, Table] = {t.name: t for t in (
         Column("lateness_ms", "start minus deadline [ms]", "float"),
         Column("work_ms", "time spent in the tick [ms]", "float"),
         Column("missed_deadlines", "deadlines dropped just before this tick", "int"),
-    ), _timing_q),
+    ), _timing_q, keyed=True),
     Table("responses", "one row per questionnaire answer or score", (
         *_KEY,
         Column("trial_id", "trial the questionnaire follows (empty when none)"),
@@ -504,12 +510,29 @@ def _lookups(conn: Connection, f: ExportFilter) -> _Lookups:
     return lk
 
 
-def _cleaner(columns: tuple[Column, ...], fmt: str) -> Callable[[tuple[Any, ...]], tuple[Any, ...]]:
-    """Per-column cell rules: guard text, stringify ids and seeds, format times, bools as 1/0 in CSV."""
-    def text(v: Any) -> Any:
-        if v is None:
-            return None
-        return guard_text(v) if isinstance(v, str) else str(v)
+_CACHE_MAX = 100_000
+"""Distinct values a text column's guard remembers (codes, ids and labels repeat on every row)."""
+
+
+class _TextGuard(dict[Any, Any]):
+    """Guarded text of each value seen (codes, ids and labels repeat on every row): a lookup per cell."""
+
+    def __missing__(self, v: Any) -> Any:
+        g = None if v is None else (guard_text(v) if isinstance(v, str) else str(v))
+        if len(self) >= _CACHE_MAX:  # free text (event details, answers): do not remember everything
+            self.clear()
+        self[v] = g
+        return g
+
+
+def _text_column(values: Iterable[Any], cache: _TextGuard) -> list[Any]:
+    """Guarded text cells; ids and seeds that are not strings become strings."""
+    return list(map(cache.__getitem__, values))
+
+
+def _column_cleaner(columns: tuple[Column, ...], fmt: str) -> Callable[[list[Any]], list[Any]]:
+    """Cleans one batch given as columns: guard text, stringify ids and seeds, times, bools as 1/0 in CSV."""
+    caches: dict[int, _TextGuard] = {i: _TextGuard() for i, c in enumerate(columns) if c.type == "string"}
 
     def stamp(v: Any) -> Any:
         if fmt == "csv":
@@ -519,55 +542,119 @@ def _cleaner(columns: tuple[Column, ...], fmt: str) -> Callable[[tuple[Any, ...]
     def flag(v: Any) -> Any:
         return None if v is None else (int(bool(v)) if fmt == "csv" else bool(v))
 
-    fns: dict[str, Callable[[Any], Any]] = {"string": text, "timestamp": stamp, "bool": flag}
-    rules = [(i, fns[c.type]) for i, c in enumerate(columns) if c.type in fns]
+    per_cell: dict[int, Callable[[Any], Any]] = {}
+    for i, c in enumerate(columns):
+        if c.type == "timestamp":
+            per_cell[i] = stamp
+        elif c.type == "bool":
+            per_cell[i] = flag
 
-    def clean(row: tuple[Any, ...]) -> tuple[Any, ...]:
-        out = list(row)
-        for i, fn in rules:
-            out[i] = fn(out[i])
-        return tuple(out)
+    def clean(cols: list[Any]) -> list[Any]:
+        out = list(cols)
+        for i, cache in caches.items():
+            out[i] = _text_column(out[i], cache)
+        for i, fn in per_cell.items():
+            out[i] = [fn(v) for v in out[i]]
+        return out
 
     return clean
 
 
-def iter_rows(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
-              ) -> Iterator[tuple[Any, ...]]:
-    """Header, then every row of table ``name`` (or of the dictionary), cleaned for ``fmt`` (csv or parquet)."""
+def header(name: str) -> tuple[str, ...]:
+    """Column names of table ``name`` (or of the dictionary)."""
+    return DICTIONARY_COLUMNS if name == DICTIONARY_NAME else tuple(c.name for c in TABLES[name].columns)
+
+
+def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
+                 ) -> Iterator[list[Any]]:
+    """Table ``name`` in batches of about ``CHUNK_ROWS`` rows, each as a list of columns, cleaned for ``fmt``
+    (csv or parquet)."""
     if name == DICTIONARY_NAME:
-        yield DICTIONARY_COLUMNS
-        clean_d = _cleaner(tuple(Column(c, c) for c in DICTIONARY_COLUMNS), fmt)
-        yield from (clean_d(r) for r in dictionary_rows())
+        clean_d = _column_cleaner(tuple(Column(c, c) for c in DICTIONARY_COLUMNS), fmt)
+        yield clean_d([list(c) for c in zip(*dictionary_rows(), strict=True)])
         return
     t = TABLES[name]
-    yield tuple(c.name for c in t.columns)
-    clean = _cleaner(t.columns, fmt)
+    n_key = len(_TRIAL_KEY) if t.keyed else 0
+    # Keyed tables get their key columns cleaned once, in the lookup.
+    clean = _column_cleaner(tuple(Column(c.name, c.description, "int") for c in t.columns[:n_key]) + t.columns[n_key:]
+                            if t.keyed and t.rows is None else t.columns, fmt)
     with engine.connect() as conn:
         lk = _lookups(conn, f) if t.rows is not None else _Lookups()
-        result = conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(_apply_filter(t.query(), f))
-        if t.rows is None:
-            for r in result:
-                yield clean(tuple(r))
+        q = t.query()
+        keys: dict[str, tuple[Any, ...]] = {}
+        if t.keyed:
+            keys = _trial_keys(conn, f, guarded=t.rows is None)
+            q = q.where(q.selected_columns[0].in_(_apply_filter(_trial_join(), f).with_only_columns(Trial.id)))
         else:
-            for r in result:
-                for out in t.rows(r, lk):
-                    yield clean(out)
+            q = _apply_filter(q, f)
+        if t.keyed and t.rows is None:
+            parts: Iterator[Any] = _raw_parts(conn, q)
+        else:
+            parts = conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(q).partitions()
+        for part in parts:
+            if t.rows is None:
+                cols = [list(c) for c in zip(*part, strict=True)]
+                if t.keyed and cols:
+                    cols = [list(c) for c in zip(*(keys[tid] for tid in cols[0]), strict=True)] + cols[1:]
+            else:
+                rows: Iterable[Any] = [(*keys[r[0]], *r[1:]) for r in part] if t.keyed else part
+                cols = [list(c) for c in zip(*(o for r in rows for o in t.rows(r, lk)), strict=True)]
+            if cols:
+                yield clean(cols)
 
 
-def _csv_cell(v: Any) -> Any:
-    return "" if v is None else v
+def _raw_parts(conn: Connection, q: Select[Any]) -> Iterator[list[Any]]:
+    """The rows of ``q`` in lists of ``CHUNK_ROWS``, straight from a DBAPI cursor (server-side on PostgreSQL).
+
+    For queries of plain numbers and strings only (no type needs SQLAlchemy's
+    result processing): building a ``Row`` per sample costs more than the
+    database does. The statement is compiled by SQLAlchemy and its parameters
+    are bound by the driver, as for any other query.
+    """
+    compiled = q.compile(dialect=conn.dialect)
+    params = compiled.construct_params()
+    bound: Any = [params[k] for k in compiled.positiontup or ()] if compiled.positional else params
+    driver = conn.connection.driver_connection
+    assert driver is not None
+    cur = driver.cursor(name="tgld_export") if conn.dialect.name == "postgresql" else driver.cursor()
+    try:
+        cur.execute(compiled.string, bound)
+        while part := cur.fetchmany(CHUNK_ROWS):
+            yield part
+    finally:
+        cur.close()
+
+
+def _trial_keys(conn: Connection, f: ExportFilter, *, guarded: bool) -> dict[str, tuple[Any, ...]]:
+    """The ``_TRIAL_KEY`` values of every selected trial, by trial id (``guarded``: cleaned as text cells)."""
+    out: dict[str, tuple[Any, ...]] = {}
+    for r in conn.execute(_apply_filter(_trial_join(), f)):
+        vals = tuple(r)
+        if guarded:
+            vals = tuple(v if c.type != "string" or v is None else guard_text(str(v))
+                         for c, v in zip(_TRIAL_KEY, vals, strict=True))
+        out[r[3]] = vals
+    return out
+
+
+def iter_rows(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
+              ) -> Iterator[tuple[Any, ...]]:
+    """Header, then every row of table ``name`` (or of the dictionary), cleaned for ``fmt``."""
+    yield header(name)
+    for cols in iter_batches(engine, name, f, fmt=fmt):
+        yield from zip(*cols, strict=True)
 
 
 def iter_csv(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Iterator[str]:
-    """Table ``name`` as CSV text chunks."""
+    """Table ``name`` as CSV text chunks (one per batch; ``None`` is written empty)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    for i, row in enumerate(iter_rows(engine, name, f)):
-        w.writerow([_csv_cell(v) for v in row])
-        if i % 1000 == 999:
-            yield buf.getvalue()
-            buf.seek(0)
-            buf.truncate()
+    w.writerow(header(name))
+    for cols in iter_batches(engine, name, f):
+        w.writerows(zip(*cols, strict=True))
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
     yield buf.getvalue()
 
 
@@ -581,33 +668,29 @@ def _arrow_schema(name: str) -> Any:
 
 
 def write_parquet(engine: Engine, name: str, sink: IO[bytes], f: ExportFilter = ExportFilter()) -> int:
-    """Table ``name`` as Parquet into ``sink`` (row groups of ``PARQUET_BATCH_ROWS``); returns the data rows."""
+    """Table ``name`` as Parquet into ``sink`` (row groups of about ``PARQUET_BATCH_ROWS``); returns the rows."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     schema = _arrow_schema(name)
-    rows = iter_rows(engine, name, f, fmt="parquet")
-    next(rows)
     n = 0
+    pending: list[Any] = []
+    pending_rows = 0
     with pq.ParquetWriter(sink, schema) as w:
-        batch: list[tuple[Any, ...]] = []
-        for row in rows:
-            batch.append(row)
-            if len(batch) == PARQUET_BATCH_ROWS:
-                w.write_batch(pa.RecordBatch.from_arrays(_columns(batch, schema), schema=schema))
-                n += len(batch)
-                batch = []
-        if batch or n == 0:
-            w.write_batch(pa.RecordBatch.from_arrays(_columns(batch, schema), schema=schema))
-            n += len(batch)
+        for cols in iter_batches(engine, name, f, fmt="parquet"):
+            batch = pa.RecordBatch.from_arrays(
+                [pa.array(c, type=fld.type) for c, fld in zip(cols, schema, strict=True)], schema=schema
+            )
+            pending.append(batch)
+            pending_rows += batch.num_rows
+            if pending_rows >= PARQUET_BATCH_ROWS:
+                w.write_table(pa.Table.from_batches(pending, schema=schema))
+                n += pending_rows
+                pending, pending_rows = [], 0
+        if pending or n == 0:
+            w.write_table(pa.Table.from_batches(pending, schema=schema))
+            n += pending_rows
     return n
-
-
-def _columns(batch: list[tuple[Any, ...]], schema: Any) -> list[Any]:
-    import pyarrow as pa
-
-    cols = list(zip(*batch, strict=True)) if batch else [() for _ in schema]
-    return [pa.array(list(c), type=fld.type) for c, fld in zip(cols, schema, strict=True)]
 
 
 # -- writing ---------------------------------------------------------------------------------
@@ -624,12 +707,13 @@ def write_all(engine: Engine, out_dir: Path, f: ExportFilter = ExportFilter(), *
     out_dir.mkdir(parents=True, exist_ok=True)
     counts: dict[str, int] = {}
     for name in table_names():
-        n = -1  # the header is not a data row
+        n = 0
         with (out_dir / f"{name}.csv").open("w", encoding="utf-8", newline="") as fh:
             w = csv.writer(fh, lineterminator="\n")
-            for row in iter_rows(engine, name, f):
-                w.writerow([_csv_cell(v) for v in row])
-                n += 1
+            w.writerow(header(name))
+            for cols in iter_batches(engine, name, f):
+                w.writerows(zip(*cols, strict=True))
+                n += len(cols[0])
         if parquet:
             with (out_dir / f"{name}.parquet").open("wb") as fh:
                 write_parquet(engine, name, fh, f)
