@@ -134,6 +134,10 @@ def metrics_from_samples(
     hv_vid = str(vid[hv_rows][0])
     last_tick = int(tick.max())
 
+    for v in (sv_vid, hv_vid):
+        if v not in lengths_m:
+            raise ValueError(f"no body length for vehicle {v!r}: it is not a vehicle of the scenario")
+
     def track(rows: npt.NDArray[np.bool_], v: str) -> Track:
         # Generic over Track's fields: every array field is a sample column of the same name.
         arrays = {f.name: cols[f.name][rows].astype(np.float64) for f in fields(Track) if f.name != "length_m"}
