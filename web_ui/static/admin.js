@@ -159,6 +159,13 @@
     }
   }
 
+  // The dataset zip of one study, or of every study when the field is empty (demo studies are left out).
+  const zipStudy = $("zip-study");
+  zipStudy.addEventListener("input", () => {
+    const name = zipStudy.value.trim();
+    $("zip-link").href = name ? `/api/admin/export.zip?study=${encodeURIComponent(name)}` : "/api/admin/export.zip";
+  });
+
   ui.form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     ui.createError.hidden = true;
