@@ -62,7 +62,7 @@ DICTIONARY_NAME = "dictionary"
 """Name of the data dictionary table."""
 CHUNK_ROWS = 5000
 """Rows fetched per round trip."""
-PARQUET_BATCH_ROWS = 65_536
+PARQUET_BATCH_ROWS = 16_384
 """Rows per Parquet row group."""
 TYPES = ("string", "int", "float", "bool", "timestamp")
 """Column types of the dictionary: the Parquet type; in CSV a bool is 1/0 and a timestamp ISO 8601 UTC ``Z``."""
@@ -645,26 +645,57 @@ def iter_rows(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fm
         yield from zip(*cols, strict=True)
 
 
-def iter_csv(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Iterator[str]:
-    """Table ``name`` as CSV text chunks (one per batch; ``None`` is written empty)."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header(name))
-    for cols in iter_batches(engine, name, f):
-        w.writerows(zip(*cols, strict=True))
-        yield buf.getvalue()
-        buf.seek(0)
-        buf.truncate()
-    yield buf.getvalue()
-
-
-def _arrow_schema(name: str) -> Any:
+def _arrow_schema(name: str, fmt: str = "parquet") -> Any:
+    """The Arrow schema of table ``name``; for CSV, bools are 1/0 integers and times ISO strings."""
     import pyarrow as pa
 
     types = {"string": pa.string(), "int": pa.int64(), "float": pa.float64(), "bool": pa.bool_(),
              "timestamp": pa.timestamp("us", tz="UTC")}
+    if fmt == "csv":
+        types |= {"bool": pa.int64(), "timestamp": pa.string()}
     cols = (Column(c, c) for c in DICTIONARY_COLUMNS) if name == DICTIONARY_NAME else TABLES[name].columns
     return pa.schema([pa.field(c.name, types[c.type]) for c in cols])
+
+
+def _record_batch(cols: list[Any], schema: Any) -> Any:
+    import pyarrow as pa
+
+    return pa.RecordBatch.from_arrays([pa.array(c, type=fld.type) for c, fld in zip(cols, schema, strict=True)],
+                                      schema=schema)
+
+
+def iter_csv_bytes(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Iterator[bytes]:
+    """Table ``name`` as UTF-8 CSV chunks, one per batch (``_csv_chunks`` without the row counts)."""
+    for chunk, _n in _csv_chunks(engine, name, f):
+        yield chunk
+
+
+def _csv_chunks(engine: Engine, name: str, f: ExportFilter) -> Iterator[tuple[bytes, int]]:
+    """Table ``name`` as (UTF-8 CSV chunk, data rows in it), one per batch, the header first.
+
+    Arrow's C++ CSV writer formats the cells (shortest round-trip floats,
+    ``inf``/``nan``, an empty cell for a missing value, text in quotes): a
+    fifth less CPU than ``csv.writer`` on a million samples. The header is
+    written by ``csv``, unquoted.
+    """
+    import pyarrow.csv as pacsv
+
+    head = io.StringIO()
+    csv.writer(head, lineterminator="\n").writerow(header(name))
+    yield head.getvalue().encode("utf-8"), 0
+    schema = _arrow_schema(name, "csv")
+    pipe = _Pipe()
+    with pacsv.CSVWriter(pipe, schema, write_options=pacsv.WriteOptions(include_header=False)) as w:
+        for cols in iter_batches(engine, name, f):
+            w.write_batch(_record_batch(cols, schema))
+            yield pipe.drain(), len(cols[0])
+    yield pipe.drain(), 0
+
+
+def iter_csv(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Iterator[str]:
+    """Table ``name`` as CSV text chunks (``iter_csv_bytes`` decoded)."""
+    for chunk in iter_csv_bytes(engine, name, f):
+        yield chunk.decode("utf-8")
 
 
 def write_parquet(engine: Engine, name: str, sink: IO[bytes], f: ExportFilter = ExportFilter()) -> int:
@@ -678,9 +709,7 @@ def write_parquet(engine: Engine, name: str, sink: IO[bytes], f: ExportFilter = 
     pending_rows = 0
     with pq.ParquetWriter(sink, schema) as w:
         for cols in iter_batches(engine, name, f, fmt="parquet"):
-            batch = pa.RecordBatch.from_arrays(
-                [pa.array(c, type=fld.type) for c, fld in zip(cols, schema, strict=True)], schema=schema
-            )
+            batch = _record_batch(cols, schema)
             pending.append(batch)
             pending_rows += batch.num_rows
             if pending_rows >= PARQUET_BATCH_ROWS:
@@ -708,12 +737,10 @@ def write_all(engine: Engine, out_dir: Path, f: ExportFilter = ExportFilter(), *
     counts: dict[str, int] = {}
     for name in table_names():
         n = 0
-        with (out_dir / f"{name}.csv").open("w", encoding="utf-8", newline="") as fh:
-            w = csv.writer(fh, lineterminator="\n")
-            w.writerow(header(name))
-            for cols in iter_batches(engine, name, f):
-                w.writerows(zip(*cols, strict=True))
-                n += len(cols[0])
+        with (out_dir / f"{name}.csv").open("wb") as fh:
+            for chunk, rows in _csv_chunks(engine, name, f):
+                fh.write(chunk)
+                n += rows
         if parquet:
             with (out_dir / f"{name}.parquet").open("wb") as fh:
                 write_parquet(engine, name, fh, f)
@@ -769,8 +796,8 @@ def iter_zip(engine: Engine, f: ExportFilter = ExportFilter(), *, parquet: bool 
         yield pipe.drain()
         for name in table_names():
             with zf.open(f"{name}.csv", "w", force_zip64=True) as member:
-                for chunk in iter_csv(engine, name, f):
-                    member.write(chunk.encode("utf-8"))
+                for chunk in iter_csv_bytes(engine, name, f):
+                    member.write(chunk)
                     out = pipe.drain()
                     if out:
                         yield out

@@ -102,7 +102,7 @@ def export_table(
         )
     manager.flush_all()  # the worker processes' buffers too: the export holds everything up to now
     return StreamingResponse(
-        export.iter_csv(state.engine, table, export.ExportFilter(study=study, include_demo=include_demo)),
+        export.iter_csv_bytes(state.engine, table, export.ExportFilter(study=study, include_demo=include_demo)),
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="{table}.csv"'},
     )

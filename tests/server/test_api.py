@@ -235,7 +235,7 @@ def test_export_api_serves_the_same_tables(client: TestClient) -> None:
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
     lines = r.text.strip().splitlines()
     assert lines[0].startswith("study,participant,session_id,trial_id,trial_index,condition,tick,t_s,vid")
-    assert len(lines) == 1 + 13 * 4 and lines[1].startswith("pilot,P7,")
+    assert len(lines) == 1 + 13 * 4 and lines[1].startswith('"pilot","P7",')
     assert client.get("/api/admin/export/dictionary.csv", auth=AUTH).status_code == 200
     assert client.get("/api/admin/export/nope.csv", auth=AUTH).status_code == 404
 

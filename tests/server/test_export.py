@@ -213,16 +213,17 @@ def test_decisions_are_tidy(dataset: Engine) -> None:
     f = export.ExportFilter(study="pilot")
     decisions = _csv(dataset, "decisions", f)
     assert [(d["chosen_action"], d["chosen_option_accel_mps2"], d["chosen_option_lane"]) for d in decisions] == [
-        ("game", "1.0", "left"), ("follow", "", "")]
+        ("game", "1", "left"), ("follow", "", "")]
     assert decisions[0]["decision_id"] and decisions[0]["lane_change"] == "1"
     values = _csv(dataset, "decision_values", f)
     assert all(v["quantity"] for v in values), "no empty quantity: a decision without quantities has its own row"
     assert len(values) == 5
-    resp = [(v["quantity"], v["response_accel_mps2"], v["value"]) for v in values if v["response_accel_mps2"]]
-    assert resp == [("p_fv", "-1.0", "0.25"), ("p_fv", "1.0", "0.75")]
-    cand = [(v["candidate_action"], v["candidate_option_accel_mps2"], v["candidate_option_lane"]) for v in values
-            if v["candidate_action"]]
-    assert cand == [("game", "0.0", "keep"), ("game", "-1.0", "keep")]
+    resp = [(v["quantity"], float(v["response_accel_mps2"]), float(v["value"])) for v in values
+            if v["response_accel_mps2"]]
+    assert resp == [("p_fv", -1.0, 0.25), ("p_fv", 1.0, 0.75)]
+    cand = [(v["candidate_action"], float(v["candidate_option_accel_mps2"]), v["candidate_option_lane"])
+            for v in values if v["candidate_action"]]
+    assert cand == [("game", 0.0, "keep"), ("game", -1.0, "keep")]
     assert all("=" not in v["quantity"] and "=" not in v["candidate_action"] for v in values)
 
 
