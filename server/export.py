@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from sqlalchemy import Connection, Engine, Select, select
+from sqlalchemy import Connection, Engine, Select, bindparam, select
 
 from server.models import (
     Decision,
@@ -162,8 +162,14 @@ def _join_session(q: Select[Any], session_col: Any) -> Select[Any]:
     return q.join(Participant, Participant.id == SessionRow.participant_id).join(Study, Study.id == SessionRow.study_id)
 
 
-def _per_trial(model: Any, *cols: Any) -> Select[Any]:
-    return select(model.trial_id, *cols).order_by(model.id)
+TRIAL_PARAM = "export_trial_id"
+"""Bound parameter of the per-trial queries."""
+
+
+def _per_trial(model: Any, *cols: Any, order: tuple[Any, ...] = ()) -> Select[Any]:
+    """The rows of one trial (``TRIAL_PARAM``), in an order its ``trial_id`` index gives without a sort."""
+    return (select(model.trial_id, *cols).where(model.trial_id == bindparam(TRIAL_PARAM))
+            .order_by(*(order or (model.id,))))
 
 
 def _trial_join(*cols: Any) -> Select[Any]:
@@ -220,7 +226,7 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 def _samples_q() -> Select[Any]:
     return _per_trial(Sample, Sample.tick, Sample.t_s, Sample.vid, Sample.role, Sample.x_m, Sample.y_m,
                       Sample.speed_mps, Sample.accel_mps2, Sample.jerk_mps3, Sample.heading_rad, Sample.lane,
-                      Sample.target_lane, Sample.blinker)
+                      Sample.target_lane, Sample.blinker, order=(Sample.tick, Sample.id))
 
 
 def _decisions_q() -> Select[Any]:
@@ -580,17 +586,15 @@ def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *,
                             if t.keyed and t.rows is None else t.columns, fmt)
     with engine.connect() as conn:
         lk = _lookups(conn, f) if t.rows is not None else _Lookups()
-        q = t.query()
         keys: dict[str, tuple[Any, ...]] = {}
         if t.keyed:
+            # One query per trial, in the trials table's order: the trial_id index gives the rows in order,
+            # where one query over every trial would sort the whole table first (time, and memory).
             keys = _trial_keys(conn, f, guarded=t.rows is None)
-            q = q.where(q.selected_columns[0].in_(_apply_filter(_trial_join(), f).with_only_columns(Trial.id)))
+            parts: Iterator[Any] = (p for tid in keys for p in _trial_parts(conn, t.query(), tid, raw=t.rows is None))
         else:
-            q = _apply_filter(q, f)
-        if t.keyed and t.rows is None:
-            parts: Iterator[Any] = _raw_parts(conn, q)
-        else:
-            parts = conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(q).partitions()
+            parts = conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(
+                _apply_filter(t.query(), f)).partitions()
         for part in parts:
             if t.rows is None:
                 cols = [list(c) for c in zip(*part, strict=True)]
@@ -603,16 +607,21 @@ def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *,
                 yield clean(cols)
 
 
-def _raw_parts(conn: Connection, q: Select[Any]) -> Iterator[list[Any]]:
-    """The rows of ``q`` in lists of ``CHUNK_ROWS``, straight from a DBAPI cursor (server-side on PostgreSQL).
+def _trial_parts(conn: Connection, q: Select[Any], trial_id: str, *, raw: bool) -> Iterator[Any]:
+    """The rows of ``q`` for one trial in lists of ``CHUNK_ROWS``.
 
-    For queries of plain numbers and strings only (no type needs SQLAlchemy's
+    ``raw``: straight from a DBAPI cursor (server-side on PostgreSQL), for
+    queries of plain numbers and strings only (no type needs SQLAlchemy's
     result processing): building a ``Row`` per sample costs more than the
-    database does. The statement is compiled by SQLAlchemy and its parameters
-    are bound by the driver, as for any other query.
+    database does. The statement is compiled by SQLAlchemy and its
+    parameters are bound by the driver, as for any other query.
     """
+    if not raw:
+        yield from conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(
+            q, {TRIAL_PARAM: trial_id}).partitions()
+        return
     compiled = q.compile(dialect=conn.dialect)
-    params = compiled.construct_params()
+    params = compiled.construct_params({TRIAL_PARAM: trial_id})
     bound: Any = [params[k] for k in compiled.positiontup or ()] if compiled.positional else params
     driver = conn.connection.driver_connection
     assert driver is not None
@@ -628,7 +637,7 @@ def _raw_parts(conn: Connection, q: Select[Any]) -> Iterator[list[Any]]:
 def _trial_keys(conn: Connection, f: ExportFilter, *, guarded: bool) -> dict[str, tuple[Any, ...]]:
     """The ``_TRIAL_KEY`` values of every selected trial, by trial id (``guarded``: cleaned as text cells)."""
     out: dict[str, tuple[Any, ...]] = {}
-    for r in conn.execute(_apply_filter(_trial_join(), f)):
+    for r in conn.execute(_apply_filter(_trial_join(), f).order_by(SessionRow.id, Trial.index, Trial.started_at)):
         vals = tuple(r)
         if guarded:
             vals = tuple(v if c.type != "string" or v is None else guard_text(str(v))

@@ -5,7 +5,8 @@ A temporary SQLite database gets one study, one session, one trial and
 format is then exported in a fresh child process (``python -m
 server.benches.export --child``), which reports its wall time and its peak
 resident set size (``ru_maxrss``), and its RSS after the imports and before
-the export (so the export's own share is visible). Formats: ``samples.csv``
+the export (interpreter, SQLAlchemy and Arrow loaded and initialised:
+the export's own share is the difference). Formats: ``samples.csv``
 (the table alone, as ``GET /api/admin/export/samples.csv`` streams it),
 ``samples.parquet``, and the whole zip (every table as CSV and Parquet).
 Targets (issue 12): < 10 s and < 200 MB for one million rows.
@@ -89,9 +90,16 @@ def _rss_mb() -> float:
 
 def child(url: str, out: Path, fmt: str) -> dict[str, float]:
     """Export once in this process; returns wall time [s], RSS before and peak [MB], and the output size."""
+    import pyarrow as pa
+    import pyarrow.csv
+    import pyarrow.parquet  # noqa: F401 - loaded before the baseline: the libraries are not the export's memory
+
     from server import export
     from server.db import make_engine
 
+    # Arrow's first conversion initialises its runtime once (about 65 MB here, whatever the data): part of
+    # the baseline, not of the export.
+    pa.RecordBatch.from_arrays([pa.array([1.0]), pa.array(["x"]), pa.array([1])], names=["f", "s", "i"])
     eng = make_engine(url)
     with eng.connect():
         pass
