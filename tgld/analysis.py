@@ -1,14 +1,20 @@
 """The paper's analysis (Sec. III-C, III-D) of a study's trials: pure functions from rows to tables.
 
-Input rows are the rows of ``trials.csv`` (as written by ``tgld simulate``), either as strings
-straight from ``csv.DictReader`` or already typed; ``parse_trials`` types them. Outputs are lists
-of flat dicts (one row per observation) and plain dicts, ready to write as CSV or JSON.
+Input rows follow the one trials schema (``docs/analysis.md``, the contract of ``tgld simulate`` and
+of the live export): as strings straight from ``csv.DictReader`` or already typed (the database
+path hands the export's row iterators over). ``prepare_trials`` checks and types them; ``analyse``
+makes every table. Tables are lists of flat dicts (one row per observation), ready for CSV/JSON.
 
-- ``group_summary``: per controller, design group (D-H, D-L, A-H, A-L) and metric: n, median,
-  quartiles and IQR (Figs. 4-6).
-- ``paired_wilcoxon``: the ablation of Sec. III-D, TGLD vs the baseline, paired on
-  (participant, trial) (the study runs both controllers on the same seeds), two-sided Wilcoxon
-  signed-rank test (``scipy.stats.wilcoxon``).
+- ``group_summary``: per controller, design group (D-H, D-L, A-H, A-L, N-* when present, all) and
+  metric: n, median, quartiles and IQR (Figs. 4-6).
+- ``ablation``: the ablation of Sec. III-D, TGLD against every other controller present, two-sided
+  Wilcoxon signed-rank test (``scipy.stats.wilcoxon``). Pairing (``Pairing``): on
+  (participant, trial) for seed-paired synthetic studies; within participants (the participant's
+  median per condition) for live studies, which are not seed-paired.
+- ``online_vs_reported``: the final online trust estimate p_j of each trial beside that trial's
+  questionnaire (Jian) score, Spearman rho with a seeded percentile-bootstrap interval.
+- ``trust_trajectories`` / ``pj_over_time``: each participant's trust across trials, and p_j over
+  the decisions of each trial, beside the questionnaire.
 
 Infinite values: ``min_thw_s`` is ``inf`` when SV and HV never share a lane in the interaction
 window (no car-following between them, so no THW). Medians and quartiles are taken over the
@@ -19,15 +25,24 @@ finite difference, and replacing ``inf`` by an arbitrary cap would invent its si
 
 from __future__ import annotations
 
+import enum
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy import stats
+
+from tgld.errors import TgldError
 
 GROUPS = ("D-H", "D-L", "A-H", "A-L")
 """The paper's design groups: style (Defensive, Aggressive) by trust (High, Low)."""
+EXTRA_GROUPS = ("N-H", "N-L")
+"""Normal-style groups: reported when a study has normal drivers (the paper's design has none)."""
+_GROUP_RE = re.compile(r"^[DNA]-[HL]$")
 
 METRICS = (
     "min_thw_s",
@@ -42,19 +57,62 @@ METRICS = (
 WILCOXON_METRICS = METRICS
 """Metrics of the ablation test (the paper names min THW, min distance, average speed and max jerk)."""
 
+REFERENCE = "tgld"
+"""The controller every other one is compared with."""
+
+REQUIRED_COLUMNS = ("trial_id", "participant", "trial", "controller", *METRICS)
+"""Columns without which no table can be made (the group columns are checked on their own)."""
+
+LIVE_MARKER_COLUMN = "session_id"
+"""A live-only column of the trials schema: its presence means a live study (not seed-paired)."""
+
 _FLOAT_FIELDS = (
     *METRICS,
     "gamma",
+    "style_score",
+    "trust_score",
     "trust_latent",
     "final_p_j",
+    "final_p_j_raw",
     "merge_time_s",
     "intention_to_merge_s",
     "merge_position_m",
     "window_start_s",
     "window_end_s",
 )
-_INT_FIELDS = ("participant_index", "trial", "ticks")
+_INT_FIELDS = ("participant_index", "trial", "ticks", "attempt", "block")
 _BOOL_FIELDS = ("collision", "merge_completed")
+_STR_FIELDS = ("trial_id", "participant", "controller", "seed", "group", "style", "trust_group")
+_NOT_FINISHED = ("running", "paused", "interrupted")
+"""Live trial statuses left out of the analysis: the drive did not run to its end."""
+
+
+class AnalysisInputError(TgldError):
+    """The trials cannot be analysed (missing column, no trials, one condition only, ...)."""
+
+
+class Pairing(enum.Enum):
+    """How the paired test matches a TGLD observation with one of the other controller."""
+
+    TRIAL = "trial"
+    """Synthetic studies: (participant, trial) pairs; both controllers drove the same seeded trial."""
+    PARTICIPANT_MEDIAN = "participant_median"
+    """Live studies: one pair per participant, that participant's median over each condition's trials."""
+
+    @property
+    def description(self) -> str:
+        """One line for the output."""
+        if self is Pairing.TRIAL:
+            return "paired on (participant, trial): both controllers drove the same seeded trial"
+        return (
+            "paired within participants: each participant's median over their trials of each condition "
+            "(live trials are not seed-paired)"
+        )
+
+
+def pairing_for(columns: Iterable[str]) -> Pairing:
+    """Live trials (they carry ``session_id``) pair within participants; synthetic ones on the trial."""
+    return Pairing.PARTICIPANT_MEDIAN if LIVE_MARKER_COLUMN in set(columns) else Pairing.TRIAL
 
 
 def _to_bool(v: Any) -> bool:
@@ -63,27 +121,100 @@ def _to_bool(v: Any) -> bool:
     s = str(v).strip().lower()
     if s in ("true", "1", "yes"):
         return True
-    if s in ("false", "0", "no", ""):
+    if s in ("false", "0", "no", "", "none"):
         return False
     raise ValueError(f"not a boolean: {v!r}")
 
 
+def _to_float(v: Any) -> float:
+    if v is None or v == "":
+        return math.nan
+    return float(v)
+
+
 def parse_trials(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Typed copies of ``trials.csv`` rows (floats, ints and booleans where the columns hold them)."""
+    """Typed copies of trials rows (floats, ints, booleans and strings where the schema holds them)."""
     out = []
     for r in rows:
         d = dict(r)
         for k in _FLOAT_FIELDS:
             if k in d:
-                d[k] = float(d[k]) if d[k] not in ("", None) else math.nan
+                d[k] = _to_float(d[k])
         for k in _INT_FIELDS:
             if k in d and d[k] not in ("", None):
                 d[k] = int(float(d[k]))
         for k in _BOOL_FIELDS:
             if k in d:
                 d[k] = _to_bool(d[k])
+        for k in _STR_FIELDS:
+            if k in d:
+                d[k] = "" if d[k] is None else str(d[k])
         out.append(d)
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class PreparedTrials:
+    """Checked, typed trials ready for ``analyse``."""
+
+    trials: tuple[dict[str, Any], ...]
+    """The trials analysed (finished trials only)."""
+    columns: tuple[str, ...]
+    """Columns of the input."""
+    pairing: Pairing
+    """How the paired test matches observations."""
+    n_left_out: int
+    """Input rows left out: practice drives and live drives that did not finish."""
+
+
+def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> PreparedTrials:
+    """Check and type trials rows for ``analyse``; ``source`` names them in error messages.
+
+    Raises ``AnalysisInputError`` for: no rows, a missing column, no finished trial, no TGLD
+    trials, or a single condition.
+    """
+    if not rows:
+        raise AnalysisInputError(f"{source} holds no trials")
+    columns = tuple(rows[0].keys())
+    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    if "group" not in columns and not ("style" in columns and "trust_group" in columns):
+        missing.append("group (or style and trust_group)")
+    if missing:
+        raise AnalysisInputError(
+            f"{source} lacks column(s) {', '.join(missing)} of the trials schema (docs/analysis.md)"
+        )
+    try:
+        typed = parse_trials(rows)
+    except ValueError as err:
+        raise AnalysisInputError(f"{source}: unexpected content: {err}") from None
+    kept = []
+    for t in typed:
+        if t.get("kind", "trial") != "trial":
+            continue  # practice drives are not part of the design
+        if t.get("status", "") in _NOT_FINISHED:
+            continue
+        if "group" not in t:
+            t["group"] = f"{t['style']}-{t['trust_group']}" if t["style"] and t["trust_group"] else ""
+        kept.append(t)
+    if not kept:
+        raise AnalysisInputError(f"{source} holds no finished trials ({len(typed)} rows, none a finished trial)")
+    controllers = sorted({t["controller"] for t in kept})
+    if len(controllers) < 2:
+        raise AnalysisInputError(
+            f"{source} holds one condition only ({controllers[0]}): the analysis compares conditions"
+        )
+    if REFERENCE not in controllers:
+        raise AnalysisInputError(
+            f"{source} has no {REFERENCE} trials (conditions: {', '.join(controllers)}): "
+            f"the analysis compares {REFERENCE} with the others"
+        )
+    return PreparedTrials(tuple(kept), columns, pairing_for(columns), len(typed) - len(kept))
+
+
+def groups_present(trials: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
+    """The paper's four groups, then the normal-style groups that occur."""
+    seen = {t["group"] for t in trials}
+    return (*GROUPS, *(g for g in EXTRA_GROUPS if g in seen))
 
 
 def describe(values: Sequence[float]) -> dict[str, float]:
@@ -108,9 +239,12 @@ def describe(values: Sequence[float]) -> dict[str, float]:
 
 
 def group_summary(
-    trials: Sequence[Mapping[str, Any]], metrics: Sequence[str] = METRICS, groups: Sequence[str] = GROUPS
+    trials: Sequence[Mapping[str, Any]],
+    metrics: Sequence[str] = METRICS,
+    groups: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
-    """One row per (controller, group, metric) with ``describe``'s figures; group "all" pools the groups."""
+    """One row per (controller, group, metric) with ``describe``'s figures; group "all" pools every trial."""
+    groups = groups_present(trials) if groups is None else tuple(groups)
     controllers = sorted({t["controller"] for t in trials})
     out = []
     for c in controllers:
@@ -127,11 +261,12 @@ def outcome_summary(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
     out = []
     for c in sorted({t["controller"] for t in trials}):
         mine = [t for t in trials if t["controller"] == c]
-        mt = [t["merge_time_s"] for t in mine if t.get("merge_completed")]
+        mt = [t["merge_time_s"] for t in mine if t.get("merge_completed") and math.isfinite(t.get("merge_time_s", math.nan))]
         out.append(
             {
                 "controller": c,
                 "trials": len(mine),
+                "participants": len({t["participant"] for t in mine}),
                 "merged": sum(bool(t.get("merge_completed")) for t in mine),
                 "collisions": sum(bool(t.get("collision")) for t in mine),
                 "timeouts": sum(t.get("end_reason") == "timeout" for t in mine),
@@ -141,25 +276,60 @@ def outcome_summary(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
     return out
 
 
-def paired(
-    trials: Sequence[Mapping[str, Any]], metric: str, a: str, b: str
-) -> tuple[np.ndarray, np.ndarray, list[tuple[str, int]]]:
-    """Values of ``metric`` for controllers ``a`` and ``b`` paired on (participant, trial), in key order."""
-    by: dict[tuple[str, int], dict[str, float]] = {}
+@dataclass(frozen=True, slots=True)
+class PairedValues:
+    """The two sides of a paired comparison, key by key."""
+
+    a: npt.NDArray[np.float64]
+    b: npt.NDArray[np.float64]
+    keys: tuple[str, ...]
+    """One key per pair: ``participant/trial`` or ``participant``."""
+    n_unmatched: int
+    """Units (trials or participants) with observations of one side only."""
+
+
+def paired(trials: Sequence[Mapping[str, Any]], metric: str, a: str, b: str, pairing: Pairing) -> PairedValues:
+    """Values of ``metric`` for controllers ``a`` and ``b`` matched as ``pairing`` says, in key order.
+
+    ``PARTICIPANT_MEDIAN``: each side is the median of the participant's finite values of that
+    condition (NaN when the participant has none, so the pair is dropped as non-finite).
+    """
+    if pairing is Pairing.TRIAL:
+        by: dict[str, dict[str, float]] = {}
+        for t in trials:
+            if t["controller"] in (a, b):
+                by.setdefault(f"{t['participant']}/{int(t['trial'])}", {})[t["controller"]] = float(t[metric])
+        keys = sorted(k for k, v in by.items() if a in v and b in v)
+        return PairedValues(
+            np.array([by[k][a] for k in keys], dtype=float),
+            np.array([by[k][b] for k in keys], dtype=float),
+            tuple(keys),
+            len(by) - len(keys),
+        )
+    lists: dict[str, dict[str, list[float]]] = {}
     for t in trials:
         if t["controller"] in (a, b):
-            key = (str(t["participant"]), int(t["trial"]))
-            by.setdefault(key, {})[t["controller"]] = float(t[metric])
-    keys = sorted(k for k, v in by.items() if a in v and b in v)
-    return (
-        np.array([by[k][a] for k in keys], dtype=float),
-        np.array([by[k][b] for k in keys], dtype=float),
-        keys,
+            lists.setdefault(str(t["participant"]), {}).setdefault(t["controller"], []).append(float(t[metric]))
+    keys = sorted(k for k, v in lists.items() if a in v and b in v)
+
+    def med(vs: list[float]) -> float:
+        f = [v for v in vs if math.isfinite(v)]
+        return float(np.median(f)) if f else math.nan
+
+    return PairedValues(
+        np.array([med(lists[k][a]) for k in keys], dtype=float),
+        np.array([med(lists[k][b]) for k in keys], dtype=float),
+        tuple(keys),
+        len(lists) - len(keys),
     )
 
 
 def paired_wilcoxon(
-    trials: Sequence[Mapping[str, Any]], metric: str, a: str = "tgld", b: str = "baseline"
+    trials: Sequence[Mapping[str, Any]],
+    metric: str,
+    a: str = REFERENCE,
+    b: str = "baseline",
+    pairing: Pairing = Pairing.TRIAL,
 ) -> dict[str, Any]:
     """Two-sided paired Wilcoxon signed-rank test of ``a`` vs ``b`` on ``metric``.
 
@@ -168,16 +338,18 @@ def paired_wilcoxon(
     differences are dropped by the test (``zero_method="wilcox"``); ``n_nonzero`` counts the
     pairs that carry a rank.
     """
-    xa, xb, _ = paired(trials, metric, a, b)
-    ok = np.isfinite(xa) & np.isfinite(xb)
-    xa, xb = xa[ok], xb[ok]
+    pv = paired(trials, metric, a, b, pairing)
+    ok = np.isfinite(pv.a) & np.isfinite(pv.b)
+    xa, xb = pv.a[ok], pv.b[ok]
     d = xa - xb
     res: dict[str, Any] = {
         "metric": metric,
         "a": a,
         "b": b,
+        "pairing": pairing.value,
         "n_pairs": int(ok.sum()),
         "n_dropped_nonfinite": int((~ok).sum()),
+        "n_unmatched": pv.n_unmatched,
         "median_a": float(np.median(xa)) if xa.size else math.nan,
         "median_b": float(np.median(xb)) if xb.size else math.nan,
         "median_diff": float(np.median(d)) if d.size else math.nan,
@@ -200,36 +372,259 @@ def paired_wilcoxon(
 
 
 def ablation(
-    trials: Sequence[Mapping[str, Any]], metrics: Sequence[str] = WILCOXON_METRICS, a: str = "tgld", b: str = "baseline"
+    trials: Sequence[Mapping[str, Any]],
+    pairing: Pairing,
+    metrics: Sequence[str] = WILCOXON_METRICS,
+    a: str = REFERENCE,
 ) -> list[dict[str, Any]]:
-    """``paired_wilcoxon`` for every metric."""
-    return [paired_wilcoxon(trials, m, a, b) for m in metrics]
+    """``paired_wilcoxon`` of ``a`` against every other controller present, for every metric."""
+    others = sorted({t["controller"] for t in trials} - {a})
+    return [paired_wilcoxon(trials, m, a, b, pairing) for b in others for m in metrics]
 
 
-def analyse(trials: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Everything the analysis reports, as one JSON-ready dict."""
-    controllers = sorted({t["controller"] for t in trials})
-    out: dict[str, Any] = {
-        "n_trials": len(trials),
-        "controllers": controllers,
-        "outcomes": outcome_summary(trials),
-        "groups": group_summary(trials),
-    }
-    if "tgld" in controllers and "baseline" in controllers:
-        out["wilcoxon_tgld_vs_baseline"] = ablation(trials)
+def spearman_rows(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Spearman rho of each row of ``x`` (k, n) with the same row of ``y``; NaN where a row is constant."""
+    rx = stats.rankdata(x, axis=1)
+    ry = stats.rankdata(y, axis=1)
+    rx = rx - rx.mean(axis=1, keepdims=True)
+    ry = ry - ry.mean(axis=1, keepdims=True)
+    den = np.sqrt((rx * rx).sum(axis=1) * (ry * ry).sum(axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (rx * ry).sum(axis=1) / den
+    return np.where(den > 0, rho, np.nan)
+
+
+@dataclass(frozen=True, slots=True)
+class BootstrapParams:
+    """The bootstrap of the Spearman interval."""
+
+    n_resamples: int = 2000
+    """Resamples of the trials (with replacement)."""
+    confidence: float = 0.95
+    """Coverage of the percentile interval."""
+
+
+def spearman_ci(
+    x: npt.NDArray[np.float64], y: npt.NDArray[np.float64], rng: np.random.Generator, params: BootstrapParams
+) -> tuple[float, float, float, float]:
+    """(rho, p, low, high): Spearman rho, its p-value and a percentile-bootstrap interval over pairs.
+
+    Resamples in which one side is constant have no rho and are skipped; with fewer than 3 pairs
+    everything is NaN.
+    """
+    n = x.size
+    if n < 3:
+        return math.nan, math.nan, math.nan, math.nan
+    res = stats.spearmanr(x, y)
+    rho, p = float(res.statistic), float(res.pvalue)
+    idx = rng.integers(0, n, size=(params.n_resamples, n))
+    boot = spearman_rows(x[idx], y[idx])
+    boot = boot[np.isfinite(boot)]
+    if boot.size == 0:
+        return rho, p, math.nan, math.nan
+    alpha = (1.0 - params.confidence) / 2.0
+    lo, hi = np.quantile(boot, [alpha, 1.0 - alpha])
+    return rho, p, float(lo), float(hi)
+
+
+def online_vs_reported(
+    trials: Sequence[Mapping[str, Any]],
+    rng: np.random.Generator,
+    *,
+    target: str = "trust_score",
+    params: BootstrapParams = BootstrapParams(),
+) -> list[dict[str, Any]]:
+    """Spearman rho of each trial's final p_j against its ``target`` score, per controller and pooled.
+
+    Rows: controller ("all" pools them), target, n (trials with both values finite), rho, p-value,
+    bootstrap interval and a note. A missing ``target`` column gives one row that says so.
+    """
+    if not trials or target not in trials[0] or "final_p_j" not in trials[0]:
+        missing = target if not trials or target not in trials[0] else "final_p_j"
+        return [{"controller": "all", "target": target, "n": 0, "rho": math.nan, "p_value": math.nan,
+                 "ci_low": math.nan, "ci_high": math.nan, "confidence": params.confidence,
+                 "note": f"no {missing} column in the trials"}]
+    out = []
+    for c in (*sorted({t["controller"] for t in trials}), "all"):
+        sel = [t for t in trials if c == "all" or t["controller"] == c]
+        x = np.array([t["final_p_j"] for t in sel], dtype=float)
+        y = np.array([t[target] for t in sel], dtype=float)
+        ok = np.isfinite(x) & np.isfinite(y)
+        rho, p, lo, hi = spearman_ci(x[ok], y[ok], rng, params)
+        note = "" if ok.sum() >= 3 else "fewer than 3 trials with both values"
+        if not note and not math.isfinite(rho):
+            note = "one side is constant"
+        out.append({"controller": c, "target": target, "n": int(ok.sum()), "rho": rho, "p_value": p,
+                    "ci_low": lo, "ci_high": hi, "confidence": params.confidence, "note": note})
     return out
 
 
+def _order_key(t: Mapping[str, Any], position: int) -> tuple[str, int]:
+    # Live rows carry their start time (ISO 8601 UTC, so it sorts as text); synthetic trials have no
+    # chronology, and the order of trials.csv (the design's run order) stands in for it.
+    return (str(t.get("started_at", "")), position)
+
+
+def trust_trajectories(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Each participant's trials in the order they ran: ``seq`` (0-based), final p_j and the scores."""
+    by: dict[str, list[tuple[tuple[str, int], Mapping[str, Any]]]] = {}
+    for i, t in enumerate(trials):
+        by.setdefault(str(t["participant"]), []).append((_order_key(t, i), t))
+    out = []
+    for p in sorted(by):
+        for seq, (_, t) in enumerate(sorted(by[p], key=lambda kt: kt[0])):
+            out.append({
+                "participant": p,
+                "seq": seq,
+                "trial_id": t["trial_id"],
+                "controller": t["controller"],
+                "trial": t["trial"],
+                "group": t["group"],
+                "final_p_j": t.get("final_p_j", math.nan),
+                "trust_score": t.get("trust_score", math.nan),
+                "trust_latent": t.get("trust_latent", math.nan),
+            })
+    return out
+
+
+def pj_over_time(
+    decisions: Iterable[Mapping[str, Any]], trajectories: Sequence[Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """p_j at every decision of every analysed trial: participant, seq, trial_id, t_s, p_j.
+
+    ``decisions`` are decisions rows (long form: several rows per decision); one point is kept per
+    (trial, tick). Trials not in ``trajectories`` are skipped.
+    """
+    where = {str(r["trial_id"]): r for r in trajectories}
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for d in decisions:
+        tid = str(d["trial_id"])
+        r = where.get(tid)
+        if r is None:
+            continue
+        key = (tid, str(d["tick"]))
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append({"participant": r["participant"], "seq": r["seq"], "trial_id": tid,
+                    "t_s": _to_float(d["t_s"]), "p_j": _to_float(d["p_j"])})
+    out.sort(key=lambda x: (x["participant"], x["seq"], x["t_s"]))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Analysis:
+    """Every table of the analysis."""
+
+    n_trials: int
+    n_left_out: int
+    controllers: tuple[str, ...]
+    groups: tuple[str, ...]
+    pairing: Pairing
+    outcomes: list[dict[str, Any]]
+    group_table: list[dict[str, Any]]
+    wilcoxon: list[dict[str, Any]]
+    trust: list[dict[str, Any]]
+    """``online_vs_reported`` against the questionnaire score (``trust_score``)."""
+    trust_latent: list[dict[str, Any]]
+    """The same against the synthetic ground truth (``trust_latent``), empty for live studies."""
+    trajectories: list[dict[str, Any]]
+    pj_series: list[dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
+    """Plain sentences about what could not be computed and why."""
+
+    def tables(self) -> dict[str, list[dict[str, Any]]]:
+        """The tables by file name (without ``.csv``)."""
+        return {
+            "outcomes": self.outcomes,
+            "groups": self.group_table,
+            "wilcoxon": self.wilcoxon,
+            "trust_vs_reported": self.trust + self.trust_latent,
+            "trust_trajectories": self.trajectories,
+            "pj_over_time": self.pj_series,
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """Everything, as one JSON-ready dict (NaN and inf still to be made safe by the writer)."""
+        return {
+            "n_trials": self.n_trials,
+            "n_left_out": self.n_left_out,
+            "controllers": list(self.controllers),
+            "groups": list(self.groups),
+            "pairing": self.pairing.value,
+            "pairing_description": self.pairing.description,
+            "notes": list(self.notes),
+            **{k: v for k, v in self.tables().items() if k != "pj_over_time"},
+        }
+
+
+def analyse(
+    prepared: PreparedTrials,
+    rng: np.random.Generator,
+    *,
+    decisions: Iterable[Mapping[str, Any]] | None = None,
+    bootstrap: BootstrapParams = BootstrapParams(),
+) -> Analysis:
+    """Every table of the analysis of ``prepared`` (``rng`` drives the bootstrap only)."""
+    trials = prepared.trials
+    notes = []
+    trust = online_vs_reported(trials, rng, params=bootstrap)
+    if trust[0]["note"].startswith("no "):
+        notes.append(
+            f"online vs reported trust: {trust[0]['note']} (a synthetic study without the questionnaire "
+            "model has no trust_score)"
+        )
+    latent = online_vs_reported(trials, rng, target="trust_latent", params=bootstrap) if (
+        "trust_latent" in prepared.columns) else []
+    traj = trust_trajectories(trials)
+    series = pj_over_time(decisions, traj) if decisions is not None else []
+    if decisions is None:
+        notes.append("p_j over time: no decisions table given")
+    return Analysis(
+        n_trials=len(trials),
+        n_left_out=prepared.n_left_out,
+        controllers=tuple(sorted({t["controller"] for t in trials})),
+        groups=groups_present(trials),
+        pairing=prepared.pairing,
+        outcomes=outcome_summary(trials),
+        group_table=group_summary(trials),
+        wilcoxon=ablation(trials, prepared.pairing),
+        trust=trust,
+        trust_latent=latent,
+        trajectories=traj,
+        pj_series=series,
+        notes=notes,
+    )
+
+
 __all__ = [
+    "EXTRA_GROUPS",
     "GROUPS",
     "METRICS",
+    "REFERENCE",
+    "REQUIRED_COLUMNS",
     "WILCOXON_METRICS",
+    "Analysis",
+    "AnalysisInputError",
+    "BootstrapParams",
+    "PairedValues",
+    "Pairing",
+    "PreparedTrials",
     "ablation",
     "analyse",
     "describe",
     "group_summary",
+    "groups_present",
+    "online_vs_reported",
     "outcome_summary",
     "paired",
     "paired_wilcoxon",
+    "pairing_for",
     "parse_trials",
+    "pj_over_time",
+    "prepare_trials",
+    "spearman_ci",
+    "spearman_rows",
+    "trust_trajectories",
 ]
