@@ -78,14 +78,24 @@ def _export_dicts(engine: Engine, table: str) -> Iterator[dict[str, Any]]:
         yield dict(zip(header, row, strict=True))
 
 
-def load_database(engine: Engine, study: str) -> TrialSource:
-    """The export's trials (and decisions) rows of ``study``."""
+def database_trials(engine: Engine, study: str) -> list[dict[str, Any]]:
+    """The export's trials rows of ``study`` (``AnalysisInputError`` when there are none)."""
     rows = [r for r in _export_dicts(engine, "trials") if r.get("study") == study]
     if not rows:
         raise AnalysisInputError(f"study {study!r} has no trials in the database")
+    return rows
+
+
+def database_source(engine: Engine, study: str, rows: list[dict[str, Any]]) -> TrialSource:
+    """``rows`` (``database_trials``) with the export's decisions rows of those trials."""
     ids = {str(r["trial_id"]) for r in rows}
     decisions = _decision_subset(r for r in _export_dicts(engine, "decisions") if str(r["trial_id"]) in ids)
     return TrialSource(f"study {study!r}", rows, decisions)
+
+
+def load_database(engine: Engine, study: str) -> TrialSource:
+    """The export's trials (and decisions) rows of ``study``."""
+    return database_source(engine, study, database_trials(engine, study))
 
 
 def study_names(engine: Engine) -> list[str]:
