@@ -212,9 +212,9 @@ def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> Prepare
 
 
 def groups_present(trials: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
-    """The paper's four groups, then the normal-style groups that occur."""
+    """The paper's four groups, then both normal-style groups when either occurs."""
     seen = {t["group"] for t in trials}
-    return (*GROUPS, *(g for g in EXTRA_GROUPS if g in seen))
+    return (*GROUPS, *EXTRA_GROUPS) if seen & set(EXTRA_GROUPS) else GROUPS
 
 
 def describe(values: Sequence[float]) -> dict[str, float]:
@@ -409,12 +409,12 @@ def spearman_ci(
 ) -> tuple[float, float, float, float]:
     """(rho, p, low, high): Spearman rho, its p-value and a percentile-bootstrap interval over pairs.
 
-    Resamples in which one side is constant have no rho and are skipped; with fewer than 3 pairs
-    everything is NaN.
+    Resamples in which one side is constant have no rho and are skipped; with fewer than 3 pairs,
+    or a constant side, everything is NaN.
     """
     n = x.size
-    if n < 3:
-        return math.nan, math.nan, math.nan, math.nan
+    if n < 3 or np.all(x == x[0]) or np.all(y == y[0]):
+        return math.nan, math.nan, math.nan, math.nan  # no rank correlation of a constant
     res = stats.spearmanr(x, y)
     rho, p = float(res.statistic), float(res.pvalue)
     idx = rng.integers(0, n, size=(params.n_resamples, n))

@@ -1,23 +1,43 @@
-"""The paper's analysis: group summaries, the paired Wilcoxon ablation, the CLI and figures."""
+"""The paper's analysis: checks of the input, group summaries, both pairings of the Wilcoxon test,
+online against reported trust, trajectories and the calibration pairs."""
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
-from server.cli import main
-from tgld.analysis import METRICS, analyse, describe, group_summary, paired, paired_wilcoxon, parse_trials
+from tgld.analysis import (
+    METRICS,
+    AnalysisInputError,
+    BootstrapParams,
+    Pairing,
+    ablation,
+    analyse,
+    calibration_pairs,
+    describe,
+    group_summary,
+    online_vs_reported,
+    paired,
+    paired_wilcoxon,
+    pairing_for,
+    parse_trials,
+    pj_over_time,
+    prepare_trials,
+    spearman_ci,
+    spearman_rows,
+    trust_trajectories,
+)
 
 
-def trial(controller, participant, k, group="D-H", **metrics):
+def trial(controller, participant, k, group="D-H", **extra):
     row = {
+        "trial_id": f"{participant}-{controller}-{k}",
         "participant": participant,
-        "participant_index": int(participant[1:]),
         "trial": k,
         "controller": controller,
         "group": group,
@@ -29,7 +49,8 @@ def trial(controller, participant, k, group="D-H", **metrics):
         "merge_time_s": 10.0,
     }
     for m in METRICS:
-        row[m] = metrics.get(m, 1.0)
+        row[m] = extra.pop(m, 1.0)
+    row.update(extra)
     return row
 
 
@@ -42,16 +63,21 @@ def test_describe_by_hand_and_inf_handling():
     assert math.isnan(describe([math.inf])["median"])
 
 
-def test_group_summary_rows():
+def test_group_summary_rows_and_normal_groups_only_when_present():
     t = [trial("tgld", "S001", 0, "D-H", min_thw_s=2.0), trial("tgld", "S002", 0, "A-L", min_thw_s=4.0)]
     rows = {(r["group"], r["metric"]): r for r in group_summary(t)}
     assert rows[("D-H", "min_thw_s")]["median"] == 2.0
     assert rows[("A-L", "min_thw_s")]["median"] == 4.0
     assert rows[("all", "min_thw_s")]["median"] == 3.0
     assert rows[("D-L", "min_thw_s")]["n"] == 0
+    assert not any(g.startswith("N-") for g, _ in rows)
+    t.append(trial("tgld", "S003", 0, "N-H", min_thw_s=9.0))
+    rows = {(r["group"], r["metric"]): r for r in group_summary(t)}
+    assert rows[("N-H", "min_thw_s")]["median"] == 9.0 and rows[("N-L", "min_thw_s")]["n"] == 0
+    assert rows[("all", "min_thw_s")]["n"] == 3
 
 
-def test_pairs_on_participant_and_trial_regardless_of_row_order():
+def test_trial_pairing_matches_participant_and_trial_regardless_of_row_order():
     t = [
         trial("baseline", "S002", 1, avg_speed_sv_mps=5.0),
         trial("tgld", "S001", 0, avg_speed_sv_mps=1.0),
@@ -59,9 +85,32 @@ def test_pairs_on_participant_and_trial_regardless_of_row_order():
         trial("baseline", "S001", 0, avg_speed_sv_mps=2.0),
         trial("tgld", "S003", 0, avg_speed_sv_mps=9.0),  # no partner: not paired
     ]
-    a, b, keys = paired(t, "avg_speed_sv_mps", "tgld", "baseline")
-    assert keys == [("S001", 0), ("S002", 1)]
-    assert list(a) == [1.0, 6.0] and list(b) == [2.0, 5.0]
+    pv = paired(t, "avg_speed_sv_mps", "tgld", "baseline", Pairing.TRIAL)
+    assert pv.keys == ("S001/0", "S002/1") and pv.n_unmatched == 1
+    assert list(pv.a) == [1.0, 6.0] and list(pv.b) == [2.0, 5.0]
+
+
+def test_participant_pairing_takes_each_participants_median_per_condition():
+    # S001 drove tgld 3 times and the baseline twice (a repeat); S002 has an inf in one tgld trial.
+    t = [
+        trial("tgld", "S001", 0, min_thw_s=1.0), trial("tgld", "S001", 1, min_thw_s=5.0),
+        trial("tgld", "S001", 2, min_thw_s=2.0),
+        trial("baseline", "S001", 0, min_thw_s=4.0), trial("baseline", "S001", 1, min_thw_s=6.0),
+        trial("tgld", "S002", 0, min_thw_s=math.inf), trial("tgld", "S002", 1, min_thw_s=3.0),
+        trial("baseline", "S002", 0, min_thw_s=1.0),
+        trial("baseline", "S003", 0, min_thw_s=1.0),  # one condition only: unmatched
+    ]
+    pv = paired(t, "min_thw_s", "tgld", "baseline", Pairing.PARTICIPANT_MEDIAN)
+    assert pv.keys == ("S001", "S002") and pv.n_unmatched == 1
+    assert list(pv.a) == [2.0, 3.0], "medians over the finite values"
+    assert list(pv.b) == [5.0, 1.0]
+    res = paired_wilcoxon(t, "min_thw_s", pairing=Pairing.PARTICIPANT_MEDIAN)
+    assert res["n_pairs"] == 2 and res["pairing"] == "participant_median" and res["n_unmatched"] == 1
+
+
+def test_pairing_is_chosen_by_the_live_only_column():
+    assert pairing_for(["trial_id", "participant", "trust_latent"]) is Pairing.TRIAL
+    assert pairing_for(["trial_id", "participant", "session_id"]) is Pairing.PARTICIPANT_MEDIAN
 
 
 def test_wilcoxon_matches_scipy_and_drops_nonfinite_pairs():
@@ -89,41 +138,139 @@ def test_wilcoxon_with_identical_sides_reports_instead_of_failing():
     assert math.isnan(res["p_value"]) and res["note"] == "all differences zero"
 
 
-def test_parse_trials_types_csv_strings():
+def test_ablation_compares_tgld_with_every_other_controller():
+    t = [trial(c, f"S{i:03d}", 0, min_thw_s=float(i + j)) for i in range(6)
+         for j, c in enumerate(("tgld", "baseline", "static_trust", "tgld_no_reward"))]
+    rows = ablation(t, Pairing.TRIAL)
+    assert {(r["a"], r["b"]) for r in rows} == {("tgld", b) for b in ("baseline", "static_trust", "tgld_no_reward")}
+    assert len(rows) == 3 * len(METRICS)
+
+
+def test_parse_trials_types_csv_strings_and_database_values():
     row = {k: str(v) for k, v in trial("tgld", "S001", 0).items()}
     row["min_thw_s"] = "inf"
     row["collision"] = "False"
+    row["trust_score"] = ""
     (t,) = parse_trials([row])
     assert t["min_thw_s"] == math.inf and t["collision"] is False and t["trial"] == 0
+    assert math.isnan(t["trust_score"])
+    (d,) = parse_trials([{**trial("tgld", "S001", 0), "trust_score": None, "seed": 2**62 + 1, "collision": True}])
+    assert math.isnan(d["trust_score"]) and d["seed"] == str(2**62 + 1) and d["collision"] is True
 
 
-def test_analyze_cli_writes_tables_json_and_figures(tmp_path):
-    rng = np.random.default_rng(1)
-    rows = []
-    for i in range(12):
-        g = ("D-H", "D-L", "A-H", "A-L")[i % 4]
-        for c in ("tgld", "baseline"):
-            m = {k: float(rng.uniform(1.0, 15.0)) for k in METRICS}
-            if i == 0:
-                m["min_thw_s"] = math.inf
-            rows.append(trial(c, f"S{i:03d}", 0, g, **m))
-    with open(tmp_path / "trials.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    assert main(["analyze", str(tmp_path)]) == 0
-    out = tmp_path / "analysis"
-    for name in ("groups.csv", "outcomes.csv", "wilcoxon.csv", "summary.json"):
-        assert (out / name).stat().st_size > 0
-    for name in ("fig4_safety.png", "fig5_efficiency.png", "fig6_comfort.png", "fig7_ablation.png"):
-        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["n_trials"] == 24
-    thw = next(r for r in summary["wilcoxon_tgld_vs_baseline"] if r["metric"] == "min_thw_s")
-    assert thw["n_pairs"] == 11 and thw["n_dropped_nonfinite"] == 1
-    assert analyse(parse_trials(rows))["outcomes"][0]["trials"] == 12
+def two_conditions(n: int = 4) -> list[dict]:
+    return [trial(c, f"S{i:03d}", 0) for i in range(n) for c in ("tgld", "baseline")]
 
 
-def test_analyze_cli_reports_a_missing_file(tmp_path, capsys):
-    assert main(["analyze", str(tmp_path)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+def test_prepare_refuses_bad_input_with_a_readable_message():
+    with pytest.raises(AnalysisInputError, match="holds no trials"):
+        prepare_trials([], source="x")
+    rows = [{k: v for k, v in r.items() if k != "min_thw_s"} for r in two_conditions()]
+    with pytest.raises(AnalysisInputError, match="lacks column.*min_thw_s"):
+        prepare_trials(rows, source="x")
+    rows = [{k: v for k, v in r.items() if k not in ("group", "trust_group")} for r in two_conditions()]
+    with pytest.raises(AnalysisInputError, match="group"):
+        prepare_trials(rows, source="x")
+    with pytest.raises(AnalysisInputError, match="one condition only"):
+        prepare_trials([trial("tgld", "S001", 0), trial("tgld", "S002", 0)], source="x")
+    with pytest.raises(AnalysisInputError, match="no tgld trials"):
+        prepare_trials([trial("baseline", "S001", 0), trial("gap_acceptance", "S001", 0)], source="x")
+    rows = [{**r, "status": "interrupted"} for r in two_conditions()]
+    with pytest.raises(AnalysisInputError, match="no finished trials"):
+        prepare_trials(rows, source="x")
+
+
+def test_prepare_leaves_out_practice_and_unfinished_drives_and_derives_the_group():
+    rows = [{**r, "kind": "trial", "status": "completed", "session_id": "1"} for r in two_conditions()]
+    rows.append({**trial("gap_acceptance", "S000", 0), "kind": "practice", "status": "completed", "session_id": "1"})
+    rows.append({**trial("tgld", "S000", 1), "kind": "trial", "status": "interrupted", "session_id": "1"})
+    for r in rows:
+        del r["group"]
+    p = prepare_trials(rows, source="x")
+    assert p.n_left_out == 2 and len(p.trials) == 8
+    assert p.pairing is Pairing.PARTICIPANT_MEDIAN
+    assert {t["group"] for t in p.trials} == {"D-H"}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1)), min_size=3, max_size=30))
+def test_vectorised_spearman_equals_scipy(pairs):
+    x = np.array([[p[0] for p in pairs]])
+    y = np.array([[p[1] for p in pairs]])
+    ours = spearman_rows(x, y)[0]
+    if np.all(x == x[0, 0]) or np.all(y == y[0, 0]):
+        assert np.isnan(ours)
+        return
+    ref = stats.spearmanr(x[0], y[0]).statistic
+    if np.isnan(ref):
+        assert np.isnan(ours)
+    else:
+        assert ours == pytest.approx(ref, abs=1e-9)
+
+
+def test_spearman_interval_is_seeded_and_brackets_rho():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 1, 40)
+    y = x + rng.normal(0, 0.2, 40)
+    a = spearman_ci(x, y, np.random.default_rng(7), BootstrapParams(500))
+    b = spearman_ci(x, y, np.random.default_rng(7), BootstrapParams(500))
+    assert a == b
+    rho, p, lo, hi = a
+    assert rho == pytest.approx(stats.spearmanr(x, y).statistic)
+    assert lo < rho < hi and 0.5 < rho and p < 0.001
+    assert all(math.isnan(v) for v in spearman_ci(x[:2], y[:2], rng, BootstrapParams(10)))
+
+
+def test_online_vs_reported_per_controller_and_a_note_without_scores():
+    t = [trial(c, f"S{i:03d}", 0, final_p_j=i / 10, trust_score=i / 9) for i in range(8) for c in ("tgld", "baseline")]
+    rows = {r["controller"]: r for r in online_vs_reported(t, np.random.default_rng(0))}
+    assert set(rows) == {"tgld", "baseline", "all"}
+    assert rows["all"]["n"] == 16 and rows["tgld"]["rho"] == pytest.approx(1.0)
+    (only,) = online_vs_reported([trial("tgld", "S001", 0, final_p_j=0.4)], np.random.default_rng(0))
+    assert only["n"] == 0 and "no trust_score column" in only["note"]
+    constant = [trial(c, f"S{i:03d}", 0, final_p_j=0.5, trust_score=i / 9) for i in range(5) for c in ("tgld",)]
+    assert online_vs_reported(constant, np.random.default_rng(0))[0]["note"] == "one side is constant"
+
+
+def test_trajectories_follow_the_start_time_and_pj_over_time_keeps_one_point_per_decision():
+    t = [
+        trial("tgld", "S001", 0, started_at="2026-01-01T10:05:00Z", final_p_j=0.2, trust_score=0.3),
+        trial("baseline", "S001", 0, started_at="2026-01-01T10:00:00Z", final_p_j=0.1, trust_score=0.4),
+    ]
+    traj = trust_trajectories(t)
+    assert [(r["seq"], r["controller"]) for r in traj] == [(0, "baseline"), (1, "tgld")]
+    decisions = [
+        {"trial_id": "S001-tgld-0", "tick": "6", "t_s": "0.1", "p_j": "0.5", "quantity": "a"},
+        {"trial_id": "S001-tgld-0", "tick": "6", "t_s": "0.1", "p_j": "0.5", "quantity": "b"},
+        {"trial_id": "S001-tgld-0", "tick": "0", "t_s": "0.0", "p_j": "0.4", "quantity": "a"},
+        {"trial_id": "other", "tick": "0", "t_s": "0.0", "p_j": "0.9", "quantity": "a"},
+    ]
+    series = pj_over_time(decisions, traj)
+    assert [(r["seq"], r["t_s"], r["p_j"]) for r in series] == [(1, 0.0, 0.4), (1, 0.1, 0.5)]
+
+
+def test_analyse_makes_every_table_and_says_what_it_could_not_compute():
+    t = [trial(c, f"S{i:03d}", k, final_p_j=0.1 * i, trust_latent=0.1 * i + 0.01 * k)
+         for i in range(5) for k in range(2) for c in ("tgld", "baseline")]
+    a = analyse(prepare_trials(t, source="x"), np.random.default_rng(0), bootstrap=BootstrapParams(50))
+    assert set(a.tables()) == {"outcomes", "groups", "wilcoxon", "trust_vs_reported", "trust_trajectories",
+                               "pj_over_time"}
+    assert a.pairing is Pairing.TRIAL and a.n_trials == 20
+    assert any("no trust_score" in n for n in a.notes) and any("no decisions" in n for n in a.notes)
+    latent = [r for r in a.trust_latent if r["controller"] == "all"]
+    assert latent and latent[0]["rho"] > 0.9
+
+
+def test_calibration_pairs_keep_finished_trials_with_both_values():
+    rows = [
+        {"trial_id": "1", "final_p_j_raw": "0.2", "trust_score": "0.4", "kind": "trial", "status": "completed"},
+        {"trial_id": "2", "final_p_j_raw": "0.3", "trust_score": "", "kind": "trial", "status": "completed"},
+        {"trial_id": "3", "final_p_j_raw": "0.3", "trust_score": "0.5", "kind": "trial", "status": "interrupted"},
+        {"trial_id": "4", "final_p_j_raw": "0.3", "trust_score": "0.5", "kind": "practice", "status": "completed"},
+    ]
+    p = calibration_pairs(rows, source="x")
+    assert list(p.raw) == [0.2] and list(p.target) == [0.4] and p.n_trials == 2
+    with pytest.raises(AnalysisInputError, match="trust_latent"):
+        calibration_pairs([{"trial_id": "1", "final_p_j_raw": 0.1, "trust_latent": 0.2}], source="x")
+    with pytest.raises(AnalysisInputError, match="none of its 1 finished"):
+        calibration_pairs(rows[1:2], source="x")
