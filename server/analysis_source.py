@@ -69,10 +69,11 @@ def load_folder(folder: Path) -> TrialSource:
     return TrialSource(str(src), rows, decisions)
 
 
-def _export_dicts(engine: Engine, table: str) -> Iterator[dict[str, Any]]:
+def _export_dicts(engine: Engine, table: str, study: str | None) -> Iterator[dict[str, Any]]:
+    """Rows of export table ``table`` as ``tgld export [--study NAME]`` writes them (demo studies left out)."""
     from server import export
 
-    it = export.iter_rows(engine, table)
+    it = export.iter_rows(engine, table, export.ExportFilter(study=study))
     header = next(it)
     for row in it:
         yield dict(zip(header, row, strict=True))
@@ -80,16 +81,16 @@ def _export_dicts(engine: Engine, table: str) -> Iterator[dict[str, Any]]:
 
 def database_trials(engine: Engine, study: str) -> list[dict[str, Any]]:
     """The export's trials rows of ``study`` (``AnalysisInputError`` when there are none)."""
-    rows = [r for r in _export_dicts(engine, "trials") if r.get("study") == study]
+    rows = list(_export_dicts(engine, "trials", study))
     if not rows:
-        raise AnalysisInputError(f"study {study!r} has no trials in the database")
+        raise AnalysisInputError(f"study {study!r} has no trials in the database (demo studies are left out)")
     return rows
 
 
 def database_source(engine: Engine, study: str, rows: list[dict[str, Any]]) -> TrialSource:
     """``rows`` (``database_trials``) with the export's decisions rows of those trials."""
     ids = {str(r["trial_id"]) for r in rows}
-    decisions = _decision_subset(r for r in _export_dicts(engine, "decisions") if str(r["trial_id"]) in ids)
+    decisions = _decision_subset(r for r in _export_dicts(engine, "decisions", study) if str(r["trial_id"]) in ids)
     return TrialSource(f"study {study!r}", rows, decisions)
 
 
@@ -100,7 +101,7 @@ def load_database(engine: Engine, study: str) -> TrialSource:
 
 def study_names(engine: Engine) -> list[str]:
     """Names of the studies that have trials rows in the export, sorted."""
-    return sorted({str(r["study"]) for r in _export_dicts(engine, "trials") if r.get("study") not in (None, "")})
+    return sorted({str(r["study"]) for r in _export_dicts(engine, "trials", None) if r.get("study") not in (None, "")})
 
 
 @dataclass(frozen=True, slots=True)
