@@ -123,6 +123,9 @@ def _bubbles(trials: Sequence[Mapping[str, Any]], a: Analysis, spec: FigureSpec)
         ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(j)
         size = 400.0 / (1.0 + j[ok])
         ax.scatter(x[ok], y[ok], s=size, alpha=0.45, color=colour(c, a.controllers), label=f"{c} (n={ok.sum()})")
+    if not any(t["controller"] in a.controllers and math.isfinite(t["min_thw_s"]) for t in trials):
+        ax.text(0.5, 0.5, "no trial with a finite minimum THW\n(SV and HV never shared a lane)",
+                ha="center", va="center", transform=ax.transAxes, fontsize=9)
     ax.set_xlabel(_LABELS["min_thw_s"])
     ax.set_ylabel(_LABELS["avg_speed_sv_mps"])
     ax.set_title(f"{spec.title}; bubble area ∝ 1 / (1 + SV max |jerk|)", fontsize=9)
@@ -161,8 +164,11 @@ def _scatter(trials: Sequence[Mapping[str, Any]], a: Analysis, spec: FigureSpec)
     ax.plot([0, 1], [0, 1], color="#bbbbbb", lw=0.8, ls="--")
     ax.set_xlabel(xlabel, fontsize=8)
     ax.set_ylabel("online trust: final p_j of the trial [0, 1]")
-    ci = f"{pooled['confidence']:.0%} CI [{pooled['ci_low']:.2f}, {pooled['ci_high']:.2f}]"
-    ax.set_title(f"Spearman ρ = {pooled['rho']:.2f}, {ci}, n = {pooled['n']}", fontsize=9)
+    if math.isfinite(pooled["rho"]):
+        ci = f"{pooled['confidence']:.0%} CI [{pooled['ci_low']:.2f}, {pooled['ci_high']:.2f}]"
+        ax.set_title(f"Spearman ρ = {pooled['rho']:.2f}, {ci}, n = {pooled['n']}", fontsize=9)
+    else:
+        ax.set_title(f"Spearman ρ undefined: {pooled['note']}, n = {pooled['n']}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return fig

@@ -104,6 +104,7 @@ def run_live_study(
     trials_per_condition: int = 1,
 ) -> None:
     """Every participant walks the whole protocol; the database holds the study when this returns."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     settings = study_settings(tmp_path, db_url, timeout_s=timeout_s, trials_per_condition=trials_per_condition)
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
