@@ -74,6 +74,17 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     traj = _read(exp / "analysis" / "trust_trajectories.csv")[1]
     assert [r["participant"] for r in traj] == ["P001", "P001", "P002", "P002", "P003", "P003"]
     assert [round(float(r["trust_score"]), 2) for r in traj] == [0.81, 0.17, 0.17, 0.81, 0.5, 0.81]
+    # calibrate-trust reads the same rows; the constant trust model gives one value (0.5, its raw value
+    # too), so a flat map at the mean score.
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate-trust", "--database-url", db_url, "--study", "pilot", "--n-min", "3",
+                 "--raw-column", "final_p_j", "--out", str(cal)]) == 0
+    from tgld.trust.calibration import load_calibration
+
+    c = load_calibration(cal)
+    assert c.meta.n == 6 and c.meta.target == "trust_score" and "pilot" in c.meta.source
+    assert c.knots_trust[0] == c.knots_trust[-1] == pytest.approx(
+        sum(float(r["trust_score"]) for r in traj) / 6), "no monotone signal: the mean score"
     for name in ("fig4_safety", "trust_scatter", "pj_over_time"):
         assert (exp / "analysis" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert b"<svg" in (exp / "analysis" / f"{name}.svg").read_bytes()[:400]
