@@ -72,8 +72,9 @@ def colour(controller: str, controllers: Sequence[str]) -> str:
 
 
 def _finite(values: Sequence[float]) -> npt.NDArray[np.float64]:
-    a = np.asarray(values, dtype=float)
-    return a[np.isfinite(a)]
+    a: npt.NDArray[np.float64] = np.asarray(values, dtype=float)
+    out: npt.NDArray[np.float64] = a[np.isfinite(a)]
+    return out
 
 
 def _boxes(trials: Sequence[Mapping[str, Any]], a: Analysis, spec: FigureSpec) -> Figure:
