@@ -50,23 +50,53 @@ def _decision_subset(rows: Iterator[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _read(reader: csv.DictReader[str], decisions: bool) -> tuple[list[dict[str, Any]] | None, list[str]]:
+    fields = list(reader.fieldnames or [])
+    if not decisions:
+        return list(reader), fields
+    if all(c in fields for c in ("trial_id", "tick", "t_s", "p_j")):
+        return _decision_subset(iter(reader)), fields
+    return None, fields
+
+
 def load_folder(folder: Path) -> TrialSource:
-    """``folder/trials.csv`` (and ``decisions.csv`` when present) of a simulate or export folder."""
+    """``trials.csv`` (and ``decisions.csv`` when present) of a simulate or export folder, or of an
+    export zip (``tgld export --zip``, the admin page's download)."""
+    if folder.suffix == ".zip" and folder.is_file():
+        return _load_zip(folder)
     src = folder / TABLE_FILE
     try:
         with open(src, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+            rows, _ = _read(csv.DictReader(f), decisions=False)
     except OSError as err:
         raise AnalysisInputError(f"cannot read {src}: {err.strerror}") from None
     decisions = None
     dpath = folder / DECISIONS_FILE
     if dpath.is_file():
         with open(dpath, newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f)
-            fields = reader.fieldnames or []
-            if all(c in fields for c in ("trial_id", "tick", "t_s", "p_j")):
-                decisions = _decision_subset(iter(reader))
-    return TrialSource(str(src), rows, decisions)
+            decisions, _ = _read(csv.DictReader(f), decisions=True)
+    return TrialSource(str(src), rows or [], decisions)
+
+
+def _load_zip(path: Path) -> TrialSource:
+    import io
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if TABLE_FILE not in names:
+                raise AnalysisInputError(f"{path} holds no {TABLE_FILE}")
+            with zf.open(TABLE_FILE) as raw:
+                rows, _ = _read(csv.DictReader(io.TextIOWrapper(raw, encoding="utf-8", newline="")), decisions=False)
+            decisions = None
+            if DECISIONS_FILE in names:
+                with zf.open(DECISIONS_FILE) as raw:
+                    decisions, _ = _read(csv.DictReader(io.TextIOWrapper(raw, encoding="utf-8", newline="")),
+                                         decisions=True)
+    except zipfile.BadZipFile as err:
+        raise AnalysisInputError(f"{path}: not a zip file ({err})") from None
+    return TrialSource(f"{path}:{TABLE_FILE}", rows or [], decisions)
 
 
 def _export_dicts(engine: Engine, table: str, study: str | None) -> Iterator[dict[str, Any]]:

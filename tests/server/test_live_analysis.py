@@ -56,6 +56,10 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     out = capsys.readouterr().out
     assert "paired within participants" in out and "paired on (participant, trial)" in out
 
+    # The zip a researcher downloads analyses the same: the export's own files, in one.
+    zipped = tmp_path / "pilot.zip"
+    assert main(["export", "--out", str(zipped), "--zip", "--database-url", db_url, "--study", "pilot"]) == 0
+    assert main(["analyze", str(zipped), "--out", str(tmp_path / "from_zip"), "--no-figures", "--bootstrap", "200"]) == 0
     for name in TABLES:
         live_cols, live_rows = _read(exp / "analysis" / f"{name}.csv")
         sim_cols, sim_rows = _read(sim / "analysis" / f"{name}.csv")
@@ -63,6 +67,7 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
         assert live_rows and sim_rows, name
         # The database path reads the export's rows: the same numbers, to the last digit.
         assert (exp / "analysis" / f"{name}.csv").read_text() == (tmp_path / "db" / f"{name}.csv").read_text(), name
+        assert (exp / "analysis" / f"{name}.csv").read_text() == (tmp_path / "from_zip" / f"{name}.csv").read_text()
     live_summary = json.loads((exp / "analysis" / "summary.json").read_text())
     db_summary = json.loads((tmp_path / "db" / "summary.json").read_text())
     assert {k: v for k, v in live_summary.items() if k != "source"} == {

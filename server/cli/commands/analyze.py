@@ -1,7 +1,7 @@
 """``tgld analyze``: the paper's analysis of a study, from a simulate folder, an export folder or the database.
 
 ``tgld analyze DIR`` reads ``DIR/trials.csv`` (and ``DIR/decisions.csv``) of ``tgld simulate`` or
-``tgld export`` and writes into ``DIR/analysis/`` (or ``--out``);
+``tgld export`` (or the zip of ``tgld export --zip``) and writes into ``DIR/analysis/`` (or ``--out``);
 ``tgld analyze --database-url URL --study NAME --out OUT`` reads the same rows the export would.
 Files written:
 - ``outcomes.csv``: per controller: trials, participants, merges, collisions, timeouts;
@@ -41,7 +41,7 @@ HELP = (
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld analyze [DIR | --database-url URL --study NAME] [--out OUT] [--no-figures] [--seed N]``."""
     parser.add_argument("dir", type=Path, nargs="?", metavar="DIR",
-                        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv)")
+                        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv), or an export zip")
     parser.add_argument("--database-url", help="read the study database instead of a folder (with --study)")
     parser.add_argument("--study", help="study name (with --database-url)")
     parser.add_argument("--out", type=Path, help="output folder (default DIR/analysis; required with --database-url)")
