@@ -1,7 +1,8 @@
 """``tgld analyze``: the paper's analysis of a study, from a simulate folder, an export folder or the database.
 
 ``tgld analyze DIR`` reads ``DIR/trials.csv`` (and ``DIR/decisions.csv``) of ``tgld simulate`` or
-``tgld export`` (or the zip of ``tgld export --zip``) and writes into ``DIR/analysis/`` (or ``--out``);
+``tgld export`` (or the zip of ``tgld export --zip``) and writes into ``DIR/analysis/`` (``NAME-analysis/`` beside a
+zip; or ``--out``);
 ``tgld analyze --database-url URL --study NAME --out OUT`` reads the same rows the export would.
 Files written:
 - ``outcomes.csv``: per controller: trials, participants, merges, collisions, timeouts;
@@ -71,7 +72,8 @@ def source_of(args: argparse.Namespace) -> tuple[TrialSource, Path]:
             engine.dispose()
     if args.dir is None:
         raise AnalysisInputError("give DIR (a simulate or export folder) or --database-url URL --study NAME")
-    return load_folder(args.dir), args.out or args.dir / "analysis"
+    default = args.dir.parent / f"{args.dir.stem}-analysis" if args.dir.is_file() else args.dir / "analysis"
+    return load_folder(args.dir), args.out or default
 
 
 def write_outputs(run_: AnalysisRun, out: Path, *, figures: bool) -> list[Path]:
