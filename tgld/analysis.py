@@ -37,6 +37,7 @@ import numpy.typing as npt
 from scipy import stats
 
 from tgld.errors import TgldError
+from tgld.fidelity import fidelity_rows
 
 GROUPS = ("D-H", "D-L", "A-H", "A-L")
 """The paper's design groups: style (Defensive, Aggressive) by trust (High, Low)."""
@@ -571,6 +572,8 @@ class Analysis:
     """The same against the synthetic ground truth (``trust_latent``), empty for live studies."""
     trajectories: list[dict[str, Any]]
     pj_series: list[dict[str, Any]]
+    fidelity: list[dict[str, Any]] = field(default_factory=list)
+    """``tgld.fidelity``: the paper's reported values beside our TGLD medians [IQR] (``paper_fidelity.csv``)."""
     notes: list[str] = field(default_factory=list)
     """Plain sentences about what could not be computed and why."""
 
@@ -583,6 +586,7 @@ class Analysis:
             "trust_vs_reported": self.trust + self.trust_latent,
             "trust_trajectories": self.trajectories,
             "pj_over_time": self.pj_series,
+            "paper_fidelity": self.fidelity,
         }
 
     def summary(self) -> dict[str, Any]:
@@ -634,6 +638,7 @@ def analyse(
         trust_latent=latent,
         trajectories=traj,
         pj_series=series,
+        fidelity=[r.as_row() for r in fidelity_rows(trials)] if any(t["controller"] == "tgld" for t in trials) else [],
         notes=notes,
     )
 

@@ -10,6 +10,7 @@ Files written:
 - ``wilcoxon.csv``: TGLD against every other controller, paired as ``pairing`` says;
 - ``trust_vs_reported.csv``: Spearman rho of the final p_j against the trial's questionnaire score;
 - ``trust_trajectories.csv``, ``pj_over_time.csv``: trust across trials, p_j across decisions;
+- ``paper_fidelity.csv``: the paper's reported values beside our TGLD group medians [IQR] and whether they lie within tolerance (``tgld.fidelity``);
 - ``summary.json``: all of the above but p_j over time;
 - every figure of ``tgld.figures.FIGURES`` as PNG and SVG.
 """

@@ -263,8 +263,10 @@ def simulate(
     summary["population"] = pop.name
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
+    from server.export import write_simulate_dictionary
 
     write_first_figures(out / "figures", trial_rows, first_samples)
+    write_simulate_dictionary(out)  # dictionary.csv, in the export's format
     return summary
 
 
