@@ -15,10 +15,8 @@ import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -29,129 +27,19 @@ from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
 from server.errors import SessionStateError, SettingsError, UnknownSessionError
-from server.manager import RuntimeManager, make_view_factory, recover_interrupted
+from server.manager import RuntimeManager, recover_interrupted
 from server.persistence import BatchWriter
 from server.replay import REPLAY_PORT_OFFSETS, ReplayRegistry
-from server.runtime import (
-    RuntimeParams,
-    StyleRefiner,
-    TrustFactory,
-    ViewFactory,
-    install_gc_monitor,
-    scenario_with_rates,
-    warm_up,
-)
+from server.runtime.gc_monitor import install_gc_monitor
+from server.runtime.render_pump import ViewFactory
 from server.settings import Settings
-from server.study import StudyProtocol, load_study_protocol
-from tgld.errors import ModelWeightsError, TgldError
-from tgld.scenario import Scenario, load_scenario
+from server.startup import make_view_factory, runtime_env
+from server.workers import WorkerPool
+from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
 
 _DEFAULT = object()
-
-
-def load_settings_scenario(settings: Settings) -> Scenario:
-    """The scenario of ``settings`` with its rate overrides."""
-    scenario = load_scenario(settings.scenario_path)
-    return scenario_with_rates(scenario, settings.sim_hz, settings.decision_hz, settings.trust_hz)
-
-
-def study_conditions(study: StudyProtocol) -> tuple[str, ...]:
-    """Every SV controller the protocol uses (practice first), for the warm-up."""
-    p = study.protocol
-    practice = [pg.condition for pg in p.sequence if pg.kind == "practice"]
-    return tuple(dict.fromkeys([*practice, *p.blocks.conditions]))
-
-
-def runtime_params(settings: Settings, scenario: Scenario) -> RuntimeParams:
-    """The ``tgld``-free parameter record of the session loops."""
-    render_hz = settings.render_hz or scenario.rates.sim_hz
-    return RuntimeParams(
-        deadman_timeout_s=settings.deadman_timeout_s,
-        max_catchup_ticks=settings.max_catchup_ticks,
-        pull_over_decel_mps2=settings.pull_over_decel_mps2,
-        render_every_ticks=max(1, round(scenario.rates.sim_hz / render_hz)),
-    )
-
-
-def make_trust_factory(settings: Settings) -> TrustFactory | None:
-    """The trust model factory of ``settings``; None means the library's constant p_j = 0.5 (``constant``).
-
-    Missing or bad LSTM weights stop the start-up with ``SettingsError``: a
-    study must never run silently on another trust model than it asked for.
-    """
-    if settings.trust_model == "constant":
-        return None
-    from tgld.trust import load_predictor, make_trust_model
-
-    try:
-        load_predictor()
-    except ModelWeightsError as err:
-        raise SettingsError(
-            f"TGLD_TRUST_MODEL={settings.trust_model}: the trust model cannot load its weights ({err}). "
-            "Restore data/models, train them with `tgld train-predictor`, or set TGLD_TRUST_MODEL=constant "
-            "to run with p_j = 0.5 on purpose."
-        ) from None
-    import torch
-
-    # One intra-op thread: the predictor's tensors are tiny, and torch's thread pool fighting the
-    # session threads for 2 cores made one trust update take 280 ms instead of 0.2 ms (measured here).
-    torch.set_num_threads(1)
-    name = settings.trust_model
-    return lambda gamma: make_trust_model(name, gamma)
-
-
-def make_style_refiner(scenario: Scenario) -> StyleRefiner:
-    """gamma from a practice drive's trust-feature track, by the shipped classifier (``tgld.style``).
-
-    Missing weights stop the start-up with ``SettingsError``, like the trust model's.
-    """
-    from tgld.style import load_style_classifier, track_style_features
-
-    try:
-        clf = load_style_classifier()
-    except ModelWeightsError as err:
-        raise SettingsError(f"the driving-style classifier cannot load ({err})") from None
-    dt_s = 1.0 / scenario.rates.trust_hz
-
-    def refine(features: np.ndarray) -> float:
-        return float(clf.predict_gamma(track_style_features(features, dt_s))[0])
-
-    return refine
-
-
-@dataclass(frozen=True, slots=True)
-class RuntimeEnv:
-    """What every session loop of a process shares, built from the settings (the web process or a worker)."""
-
-    settings: Settings
-    scenario: Scenario
-    study: StudyProtocol
-    params: RuntimeParams
-    trust_factory: TrustFactory | None
-    style_refiner: StyleRefiner
-
-    def warm_up(self) -> None:
-        """Import and run every controller and the trust model once (``server.runtime.warm_up``)."""
-        warm_up(self.scenario, study_conditions(self.study), self.trust_factory,
-                ticks=self.scenario.rates.ticks_per_decision + 1)
-
-
-def runtime_env(settings: Settings) -> RuntimeEnv:
-    """Scenario, protocol, loop parameters, trust model and style classifier of ``settings``.
-
-    Raises ``SettingsError`` (or the scenario's and protocol's own errors) when any of them cannot load.
-    """
-    scenario = load_settings_scenario(settings)
-    return RuntimeEnv(
-        settings=settings,
-        scenario=scenario,
-        study=load_study_protocol(settings.protocol_path),
-        params=runtime_params(settings, scenario),
-        trust_factory=make_trust_factory(settings),
-        style_refiner=make_style_refiner(scenario),
-    )
 
 
 def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | object) -> Any:
@@ -215,8 +103,6 @@ def create_app(
         writer.start()
         pool = None
         if settings.session_workers == "process":
-            from server.workers import WorkerPool
-
             pool = WorkerPool(settings, spares=settings.worker_spares, scenario=scenario)
             pool.start()
         else:

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass
-from typing import Annotated, Any
+from dataclasses import dataclass, field
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPBasic, HTTPBasicCredentials
@@ -15,6 +16,7 @@ from starlette.requests import HTTPConnection
 from server import crud
 from server.manager import RuntimeManager
 from server.persistence import BatchWriter
+from server.replay import ReplayRegistry
 from server.settings import Settings
 from server.study import StudyProtocol
 from tgld.scenario import Scenario
@@ -31,8 +33,11 @@ class AppState:
     manager: RuntimeManager
     scenario: Scenario
     study: StudyProtocol
-    replays: Any = None
-    """The open trial replays (``server.replay.ReplayRegistry``)."""
+    replays: ReplayRegistry
+    """The open trial replays."""
+    refused_messages: Counter[str] = field(default_factory=Counter)
+    """Websocket messages refused, by reason (``too_long``, ``not_json``, ``unknown_type``, ``bad_input``, ...).
+    Counted on the event loop only."""
 
 
 def get_state(request: HTTPConnection) -> AppState:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import inspect
 import logging
 import threading
 from collections.abc import Callable
 from functools import partial
-from typing import Any
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
@@ -18,13 +16,17 @@ from server.clock import Clock
 from server.errors import RuntimeStoppedError
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
-from server.runtime import PHASES, RuntimeParams, SessionRuntime, StyleRefiner, TrustFactory, View, ViewFactory
+from server.runtime.interface import Runtime, SessionSpec
+from server.runtime.params import RuntimeParams, StyleRefiner, TrustFactory
+from server.runtime.phases import PHASES
+from server.runtime.render_pump import ViewFactory
+from server.runtime.session import SessionRuntime
 from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session_protocol
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
 
-RuntimeFactory = Callable[[Callable[[], dict[str, Any]]], Any]
+RuntimeFactory = Callable[[Callable[[], SessionSpec]], Runtime]
 """Makes a session's runtime from a reader of its database arguments (``RuntimeManager._read_spec``), which
 it calls as late as it can: a ``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
 WORLD_PHASES = frozenset({"driving", "pull_over", "paused"})
@@ -43,29 +45,6 @@ PHASE_MESSAGES = {
 }
 """Short instruction shown for each phase."""
 assert set(PHASE_MESSAGES) == set(PHASES)
-
-
-def make_view_factory(host: str, port_base: int) -> ViewFactory | None:
-    """A factory of ``web_ui.view.SessionView`` on ``host``, or None when ``web_ui`` has none."""
-    try:
-        from web_ui.view import SessionView
-    except ImportError as err:
-        logger.warning("no driving view available (%s); sessions run headless", err)
-        return None
-    takes_port = "port" in inspect.signature(SessionView).parameters
-    lock = threading.Lock()
-    counter = [0]
-
-    def factory(scenario: Scenario) -> View:
-        with lock:
-            offset = counter[0]
-            counter[0] += 1
-        if takes_port:
-            # A busy port moves on to the next free one inside viser; the view reports the real one.
-            return SessionView(road=scenario.road, host=host, port=port_base + offset)
-        return SessionView(road=scenario.road, host=host)
-
-    return factory
 
 
 def recover_interrupted(*, db: Session, study: StudyProtocol, session_id: int | None = None,
@@ -144,13 +123,13 @@ class RuntimeManager:
         self._interrupt_after_s = interrupt_after_s
         self._autostart = autostart
         self._runtime_factory = runtime_factory or self._thread_runtime
-        self._runtimes: dict[str, SessionRuntime] = {}
+        self._runtimes: dict[str, Runtime] = {}
         self._loading: dict[str, threading.Event] = {}
         self._idle_since: dict[str, float] = {}
         self._lock = threading.Lock()
         self._closed = False
 
-    def get(self, token: str, *, wait: bool = True) -> SessionRuntime | None:
+    def get(self, token: str, *, wait: bool = True) -> Runtime | None:
         """The runtime of ``token`` if it is active; waits for a load of it in progress (a worker starting).
 
         Waiting keeps an answer submitted during the load from being lost to the runtime: either the load
@@ -164,12 +143,12 @@ class RuntimeManager:
                 return rt
             loading.wait(LOAD_WAIT_S)
 
-    def active(self) -> list[SessionRuntime]:
+    def active(self) -> list[Runtime]:
         """Every active runtime."""
         with self._lock:
             return list(self._runtimes.values())
 
-    def load(self, token: str) -> SessionRuntime:
+    def load(self, token: str) -> Runtime:
         """The runtime of ``token``, loaded from the database and started when not active yet.
 
         Raises ``UnknownSessionError`` for a token no session has.
@@ -177,14 +156,13 @@ class RuntimeManager:
         while True:
             with self._lock:
                 rt = self._runtimes.get(token)
-                if rt is not None and getattr(rt, "dead", None) is None:
+                dead: Runtime | None = None
+                if rt is not None and rt.dead is None:
                     return rt
                 if rt is not None:  # its worker process died: recover the session, then load it afresh
                     del self._runtimes[token]
                     self._idle_since.pop(token, None)
                     dead = rt
-                else:
-                    dead = None
                 if self._closed:
                     raise RuntimeError("the server is shutting down")
                 loading = self._loading.get(token)
@@ -214,7 +192,7 @@ class RuntimeManager:
         logger.info("session %d active (phase %s, step %d)", rt.session_id, rt.phase, rt.step_index)
         return rt
 
-    def _recover_dead(self, rt: Any) -> None:
+    def _recover_dead(self, rt: Runtime) -> None:
         """A session whose worker died: its running trial becomes interrupted and the protocol's policy
         says what runs next, as after a crash of the whole server; the other sessions run on."""
         logger.error("session %d: %s; its trial is marked interrupted", rt.session_id, rt.dead)
@@ -224,7 +202,7 @@ class RuntimeManager:
                                 reason="session worker process died")
             db.commit()
 
-    def _read_spec(self, token: str) -> dict[str, Any]:
+    def _read_spec(self, token: str) -> SessionSpec:
         """The ``SessionRuntime`` arguments of the session ``token`` that come from its database row."""
         with self._sessions() as db:
             row = crud.get_session_by_token(db=db, token=token)
@@ -236,14 +214,14 @@ class RuntimeManager:
                 .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
                 .group_by(Trial.step_index)
             ).all())
-        return {
-            "session_id": row.id, "token": row.token, "steps": steps, "protocol": protocol,
-            "gamma": row.gamma, "gamma_source": row.gamma_source, "gamma_scale": row.gamma_scale,
-            "gamma_refined": row.gamma_refined, "attempts": attempts, "start_step": row.current_step,
-            "phase": "trial_end" if row.phase == "trial_end" else None,
-        }
+        return SessionSpec(
+            session_id=row.id, token=row.token, steps=steps, protocol=protocol,
+            gamma=row.gamma, gamma_source=row.gamma_source, gamma_scale=row.gamma_scale,
+            gamma_refined=row.gamma_refined, attempts={int(k): int(v) for k, v in attempts.items()},
+            start_step=row.current_step, phase="trial_end" if row.phase == "trial_end" else None,
+        )
 
-    def _thread_runtime(self, read_spec: Callable[[], dict[str, Any]]) -> SessionRuntime:
+    def _thread_runtime(self, read_spec: Callable[[], SessionSpec]) -> SessionRuntime:
         """A runtime whose loop is a thread of this process, sharing its writer."""
         return SessionRuntime(
             **read_spec(),
@@ -263,10 +241,9 @@ class RuntimeManager:
         worker of ``session_id`` when given)."""
         self.writer.flush()
         for rt in self.active():
-            flush = getattr(rt, "flush", None)  # a worker's runtime; thread runtimes use the shared writer
-            if flush is not None and session_id in (None, rt.session_id):
+            if session_id in (None, rt.session_id):
                 try:
-                    flush()
+                    rt.flush()  # a worker's own writer; a thread runtime's is the shared one, flushed above
                 except RuntimeStoppedError:
                     pass  # stopped meanwhile, and flushed as it stopped
 
@@ -302,8 +279,6 @@ class RuntimeManager:
             runtimes = list(self._runtimes.values())
             self._runtimes.clear()
         for rt in runtimes:  # worker processes stop (and flush) side by side
-            request_stop = getattr(rt, "request_stop", None)
-            if request_stop is not None:
-                request_stop()
+            rt.request_stop()
         for rt in runtimes:
             rt.stop()

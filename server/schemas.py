@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import Annotated, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from tgld.hv_input import DRIVING_KEYS
 
 
 class SessionCreate(BaseModel):
@@ -136,23 +139,61 @@ class AnswersSubmitted(BaseModel):
     next_step_index: int
 
 
+KeyCode = Literal["ArrowUp", "KeyW", "ArrowDown", "KeyS", "ArrowLeft", "KeyA", "ArrowRight", "KeyD"]
+"""The ``KeyboardEvent.code`` values an input message may hold: the driving keys of ``tgld.hv_input``."""
+assert frozenset(get_args(KeyCode)) == DRIVING_KEYS, "the allow-list must be the library's driving keys"
+MAX_SEQ = 2**53
+"""Largest sequence number (a JavaScript number's exact integers)."""
+MAX_EPOCH_MS = 2.0**53
+"""Largest client timestamp (epoch ms; a JavaScript number's exact integers)."""
+MAX_HELD_KEYS = len(get_args(KeyCode))
+"""An input message holds each allowed key at most once."""
+MAX_PING_DATA_CHARS = 64
+"""Longest ping payload echoed back."""
+
+
 class InputMessage(BaseModel):
-    """One input message from the page: the whole held-key set plus analog pedals."""
+    """``input``: the whole held-key set plus analog pedals, sent on every change and as a 10 Hz heartbeat."""
 
     model_config = ConfigDict(extra="ignore")
-    type: str = Field(pattern="^input$")
-    held: list[str] = Field(default_factory=list, max_length=32)
+    type: Literal["input"]
+    held: list[KeyCode] = Field(default_factory=list, max_length=MAX_HELD_KEYS)
     throttle: float | None = Field(default=None, ge=0.0, le=1.0)
     brake: float | None = Field(default=None, ge=0.0, le=1.0)
-    client_ts_ms: float | None = None
-    seq: int | None = None
+    client_ts_ms: float | None = Field(default=None, ge=0.0, le=MAX_EPOCH_MS, allow_inf_nan=False)
+    seq: int | None = Field(default=None, ge=0, le=MAX_SEQ)
 
 
-class NextResult(BaseModel):
-    """The session after a continue action."""
+class ReadyMessage(BaseModel):
+    """``ready``: the page's driving view has loaded."""
 
-    accepted: bool
-    state: ParticipantState
+    model_config = ConfigDict(extra="ignore")
+    type: Literal["ready"]
+
+
+class NextMessage(BaseModel):
+    """``next``: continue from the break screen between two drives."""
+
+    model_config = ConfigDict(extra="ignore")
+    type: Literal["next"]
+
+
+class PingMessage(BaseModel):
+    """``ping``: answered with a ``pong`` carrying ``data``, after every earlier message is handled."""
+
+    model_config = ConfigDict(extra="ignore")
+    type: Literal["ping"]
+    data: str | None = Field(default=None, max_length=MAX_PING_DATA_CHARS)
+
+
+ClientMessage = Annotated[InputMessage | ReadyMessage | NextMessage | PingMessage, Field(discriminator="type")]
+"""Every message a participant page sends over its websocket."""
+CLIENT_MESSAGE: TypeAdapter[InputMessage | ReadyMessage | NextMessage | PingMessage] = TypeAdapter(ClientMessage)
+"""Parses one websocket text frame (``validate_json``) into its message."""
+MESSAGE_TYPES: tuple[str, ...] = tuple(
+    get_args(m.model_fields["type"].annotation)[0] for m in (InputMessage, ReadyMessage, NextMessage, PingMessage)
+)
+"""The ``type`` of each message of ``ClientMessage``."""
 
 
 class Health(BaseModel):
@@ -164,3 +205,5 @@ class Health(BaseModel):
     writer_pending_rows: int
     writer_rows_written: int
     writer_max_flush_ms: float
+    refused_messages: int
+    """Participant websocket messages refused since the start (malformed, unknown type, a key not allowed)."""

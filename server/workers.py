@@ -60,7 +60,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from server.errors import RuntimeStoppedError
-from server.runtime import InputMsg
+from server.runtime.input_path import InputMsg
 from server.settings import Settings
 from tgld.scenario import Scenario
 
@@ -94,10 +94,10 @@ def worker_main(conn: Connection, settings: Settings) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.setswitchinterval(settings.gil_switch_interval_s)
     try:
-        from server.app import make_view_factory, runtime_env
         from server.db import make_engine
         from server.persistence import BatchWriter
-        from server.runtime import install_gc_monitor
+        from server.runtime.gc_monitor import install_gc_monitor
+        from server.startup import make_view_factory, runtime_env
 
         env = runtime_env(settings)
         env.warm_up()
@@ -125,7 +125,7 @@ def worker_main(conn: Connection, settings: Settings) -> None:
         nonlocal rt
         if name == "init":
             from server.clock import RealClock
-            from server.runtime import SessionRuntime
+            from server.runtime.session import SessionRuntime
 
             spec, view_port = args
             views = make_view_factory(settings.host, view_port) if settings.enable_view else None
@@ -441,7 +441,7 @@ class WorkerPool:
     """Starts session workers, keeping ``spares`` of them started ahead of need."""
 
     def __init__(self, settings: Settings, *, spares: int = 1, scenario: Scenario | None = None) -> None:
-        from server.app import load_settings_scenario
+        from server.startup import load_settings_scenario
 
         self.settings = settings
         self.scenario = scenario or load_settings_scenario(settings)

@@ -1,6 +1,6 @@
 """The viser driving view of one participant session.
 
-``SessionView`` owns one ``viser.ViserServer`` on 127.0.0.1 and draws the
+``SessionView`` owns one ``viser.ViserServer`` on the host it is given and draws the
 road, the vehicles (one batched mesh for all of them), the blinking
 indicators, a chase camera behind the HV per client and a HUD. The session
 runtime calls ``update(world, hud)`` from its own loop thread; viser runs

@@ -34,4 +34,5 @@ def healthz(state: StateDep, response: Response) -> Health:
         writer_pending_rows=w.pending_rows,
         writer_rows_written=w.stats.rows_written,
         writer_max_flush_ms=w.stats.max_flush_ms,
+        refused_messages=state.refused_messages.total(),
     )

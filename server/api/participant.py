@@ -16,6 +16,7 @@ import html
 import json
 import logging
 from functools import partial
+from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
@@ -26,8 +27,20 @@ from server import crud, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.manager import PHASE_MESSAGES
-from server.runtime import InputMsg, SessionRuntime
-from server.schemas import AnswersSubmitted, InputMessage, ParticipantState, StepPublic
+from server.runtime.input_path import InputMsg
+from server.runtime.interface import Runtime
+from server.schemas import (
+    CLIENT_MESSAGE,
+    MESSAGE_TYPES,
+    AnswersSubmitted,
+    ClientMessage,
+    InputMessage,
+    NextMessage,
+    ParticipantState,
+    PingMessage,
+    ReadyMessage,
+    StepPublic,
+)
 from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
@@ -57,7 +70,7 @@ MAX_ANSWERS_BYTES = 65536
 """Larger answer bodies are refused unread."""
 
 
-def _state(rt: SessionRuntime) -> dict:
+def _state(rt: Runtime) -> dict[str, Any]:
     snap = rt.snapshot()
     snap["sim_hz"] = rt.scenario.rates.sim_hz
     snap["message"] = PHASE_MESSAGES[snap["phase"]]
@@ -216,18 +229,47 @@ async def participant_next(token: str, manager: ManagerDep) -> dict:
     return {**_state(rt), "accepted": True}
 
 
-def parse_input(text: str) -> InputMsg:
-    """Validate an input message; ``ValidationError`` or ``ValueError`` when malformed."""
-    m = InputMessage.model_validate_json(text)
+class RefusedMessage(ValueError):
+    """A websocket message that is refused: ``reason`` counts it, ``message`` tells the page."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+        self.message = message
+
+
+def parse_message(text: str) -> ClientMessage:
+    """One websocket text frame as its message (``server.schemas.ClientMessage``); ``RefusedMessage`` otherwise.
+
+    Every field is bounded by the schema; key codes outside the allow-list refuse the whole message.
+    """
+    if len(text) > MAX_MESSAGE_CHARS:
+        raise RefusedMessage("too_long", "message too long")
+    try:
+        return CLIENT_MESSAGE.validate_json(text)
+    except ValidationError as err:
+        errors = err.errors(include_url=False, include_input=False)
+        kind = _kind(text)
+        if kind not in MESSAGE_TYPES:  # not JSON, not an object, or no type we know
+            raise RefusedMessage("unknown_type", f"unknown message type {kind!r}") from None
+        bad_key = any(e["loc"][1:2] == ("held",) and e["type"] == "literal_error" for e in errors)
+        reason = "bad_key" if bad_key else f"bad_{kind}"
+        detail = "; ".join(f"{'.'.join(str(x) for x in e['loc'][1:])}: {e['msg']}" for e in errors)
+        raise RefusedMessage(reason, f"bad {kind} message: {detail}") from None
+
+
+def input_msg(m: InputMessage, raw: str) -> InputMsg:
+    """The runtime's record of a parsed input message (stamped at receipt by ``Runtime.submit_input``)."""
     return InputMsg(
-        held=frozenset(m.held), throttle=m.throttle, brake=m.brake, client_ts_ms=m.client_ts_ms, seq=m.seq, raw=text
+        held=frozenset(m.held), throttle=m.throttle, brake=m.brake, client_ts_ms=m.client_ts_ms, seq=m.seq, raw=raw
     )
 
 
 @router.websocket("/ws/p/{token}")
-async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) -> None:
-    """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping``; out ``state`` (on every change
-    and at 5 Hz), ``pong``, ``error``."""
+async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, state: StateDep) -> None:
+    """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping`` (``server.schemas.ClientMessage``);
+    out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted)."""
+    refused = state.refused_messages
     await websocket.accept()
     try:
         rt = await asyncio.to_thread(manager.load, token)
@@ -253,26 +295,24 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep) 
     try:
         while True:
             text = await websocket.receive_text()
-            if len(text) > MAX_MESSAGE_CHARS:
-                await websocket.send_json({"type": "error", "message": "message too long"})
+            try:
+                msg = parse_message(text)
+            except RefusedMessage as err:
+                refused[err.reason] += 1
+                logger.debug("session %d: refused a message (%s)", rt.session_id, err.reason)
+                await websocket.send_json({"type": "error", "message": err.message})
                 continue
-            kind = _kind(text)
-            if kind == "input":
-                try:
-                    rt.submit_input(parse_input(text))
-                except (ValidationError, ValueError) as err:
-                    await websocket.send_json({"type": "error", "message": f"bad input message: {err}"})
-            elif kind == "ready":
+            if isinstance(msg, InputMessage):
+                rt.submit_input(input_msg(msg, text))
+            elif isinstance(msg, ReadyMessage):
                 await asyncio.to_thread(rt.page_ready)
-            elif kind == "next":
+            elif isinstance(msg, NextMessage):
                 accepted = await asyncio.to_thread(rt.request_next)
                 if not accepted:
                     await websocket.send_json({"type": "error", "message": f"nothing to continue ({rt.phase})"})
-            elif kind == "ping":
+            elif isinstance(msg, PingMessage):
                 # Answered after every earlier message is handled: a client can use it as a barrier or for RTT.
-                await websocket.send_json({"type": "pong", "data": json.loads(text).get("data")})
-            else:
-                await websocket.send_json({"type": "error", "message": f"unknown message type {kind!r}"})
+                await websocket.send_json({"type": "pong", "data": msg.data})
     except WebSocketDisconnect:
         pass  # the normal end of a connection; the runtime hears of it below
     except RuntimeStoppedError as err:
@@ -292,7 +332,7 @@ def _close_reason(text: str) -> str:
     return text if len(raw) <= 123 else raw[:120].decode(errors="ignore") + "..."
 
 
-def _kind(text: str) -> str | None:
+def _kind(text: str) -> object:
     try:
         data = json.loads(text)
     except json.JSONDecodeError:
@@ -300,7 +340,7 @@ def _kind(text: str) -> str | None:
     return data.get("type") if isinstance(data, dict) else None
 
 
-async def _push_state(websocket: WebSocket, rt: SessionRuntime) -> None:
+async def _push_state(websocket: WebSocket, rt: Runtime) -> None:
     last_version = -1
     last_push = 0.0
     loop = asyncio.get_running_loop()

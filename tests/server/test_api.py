@@ -171,17 +171,17 @@ def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
         _ready(ws)
         rt = manager.get(s["token"])
         rt.run(until_s=1.0)
-        assert rt.ticks == 60
+        assert rt.trial.world.tick == 60
     assert rt.phase == "paused"
     rt.clock.advance(5.0)  # shorter than TGLD_INTERRUPT_AFTER_S (10 s): a reload, not an interruption
     rt.run(until_s=60.0)
-    assert rt.ticks == 60, "a paused trial does not step"
+    assert rt.trial.world.tick == 60, "a paused trial does not step"
     assert client.get(f"/api/p/{s['token']}/state").json()["phase"] == "paused"
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
         assert ws.receive_json()["phase"] == "driving"
         t = rt.clock.now()
         rt.run(until_s=t + 0.5)
-        assert rt.ticks == 90, "resumed from the same world; the 5 s pause is not caught up"
+        assert rt.trial.world.tick == 90, "resumed from the same world; the 5 s pause is not caught up"
         trial_id = rt.trial.trial_id
     with db_session(client) as db:
         kinds = [e.kind for e in db.scalars(select(EventRow).order_by(EventRow.id))]
@@ -260,7 +260,7 @@ def test_admin_password_is_generated_once_when_unset(db_url: str) -> None:
 def test_continue_over_the_websocket_starts_the_next_trial(settings, monkeypatch) -> None:
     import dataclasses
 
-    from server import app as app_module
+    from server import startup as app_module
 
     real = app_module.load_settings_scenario
     monkeypatch.setattr(app_module, "load_settings_scenario", lambda s: dataclasses.replace(real(s), timeout_s=1.0))

@@ -70,7 +70,7 @@ def _drive(client: TestClient, ws, token: str) -> None:
 @pytest.fixture
 def quick_client(settings, monkeypatch):
     """The app with 1 s drives, so a whole session runs on the fake clock in a few seconds."""
-    from server import app as app_module
+    from server import startup as app_module
 
     real = app_module.load_settings_scenario
     monkeypatch.setattr(app_module, "load_settings_scenario", lambda s: dataclasses.replace(real(s), timeout_s=1.0))

@@ -13,7 +13,10 @@ from questionnaires import Step, load_protocol
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, TickTiming, Trial
 from server.persistence import BatchWriter
-from server.runtime import InputMsg, RuntimeParams, SessionRuntime, TickPacer
+from server.runtime.input_path import InputMsg
+from server.runtime.pacer import TickPacer
+from server.runtime.params import RuntimeParams
+from server.runtime.session import SessionRuntime
 from tgld.scenario import load_scenario
 
 DT_S = 1.0 / 60.0
@@ -45,6 +48,13 @@ def _runtime(engine, clock, *, scenario=None, steps=TWO_DRIVES, **params) -> tup
         gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(**params),
     )
     return rt, writer
+
+
+def _ticks_run(engine, writer: BatchWriter) -> int:
+    """Ticks the runtimes have run so far: one ``tick_timing`` row each."""
+    writer.flush()
+    with Session(engine) as db:
+        return db.scalar(select(func.count()).select_from(TickTiming))
 
 
 def _start(rt: SessionRuntime) -> None:
@@ -94,7 +104,7 @@ def test_loop_keeps_its_rate_and_stores_every_ticks_lateness(engine) -> None:
     _start(rt)
     rt.run(until_s=10.0)
     writer.flush()
-    assert rt.ticks == 600
+    assert _ticks_run(engine, writer) == 600
     with Session(engine) as db:
         rows = db.scalars(select(TickTiming).order_by(TickTiming.tick)).all()
         assert [r.tick for r in rows] == list(range(1, 601))
@@ -111,9 +121,9 @@ def test_dead_man_releases_keys_after_half_a_second_of_silence(engine) -> None:
     _start(rt)
     rt.submit_input(_msg(("ArrowUp",), 1))
     rt.run(until_s=0.5)
-    assert rt._held == frozenset({"ArrowUp"})
+    assert rt.input.held == frozenset({"ArrowUp"})
     rt.run(until_s=0.52)
-    assert rt._held == frozenset(), "released once the last message is older than 0.5 s"
+    assert rt.input.held == frozenset(), "released once the last message is older than 0.5 s"
     writer.flush()
     with Session(engine) as db:
         (ev,) = db.scalars(select(EventRow).where(EventRow.kind == "deadman_release")).all()
@@ -129,7 +139,7 @@ def test_heartbeat_keeps_the_keys_held(engine) -> None:
         seq += 1
         rt.submit_input(_msg(("ArrowUp",), seq))
         rt.run(until_s=(k + 1) / 10)
-    assert rt._held == frozenset({"ArrowUp"})
+    assert rt.input.held == frozenset({"ArrowUp"})
     writer.flush()
     with Session(engine) as db:
         assert db.scalar(select(func.count()).where(EventRow.kind == "deadman_release")) == 0
@@ -162,9 +172,9 @@ def test_trial_flow_timeout_pull_over_end_screen_next_done(engine) -> None:
     assert rt.step_index == 1, "the drive step is complete"
     hv = next(v for v in rt.trial.world.vehicles if v.role == "hv")
     assert hv.speed_mps <= 0.05
-    ticks_at_end = rt.ticks
+    ticks_at_end = _ticks_run(engine, writer)
     rt.run(until_s=40.0)
-    assert rt.ticks == ticks_at_end, "nothing steps on the end screen"
+    assert _ticks_run(engine, writer) == ticks_at_end, "nothing steps on the end screen"
     assert rt.request_next() and rt.phase == "ready", "the next drive waits for the page"
     rt.page_ready()
     assert rt.phase == "driving" and rt.trial.index == 1
@@ -189,8 +199,8 @@ def test_decision_records_are_stored_whole_and_export_in_long_format(engine) -> 
     clock = FakeClock()
     rt, writer = _runtime(engine, clock)
     records = []
-    real_decision = rt._decision
-    rt._decision = lambda d: (records.append(d), real_decision(d))
+    real_decision = rt.rows.decision
+    rt.rows.decision = lambda tr, d: (records.append(d), real_decision(tr, d))
     _start(rt)
     rt.run(until_s=1.0)
     writer.flush()
@@ -255,12 +265,12 @@ def test_keys_held_at_a_disconnect_are_released_on_resume(engine) -> None:
     _start(rt)
     rt.submit_input(_msg(("ArrowUp",), 1))
     rt.run(until_s=0.3)
-    assert rt._pedals.throttle > 0.0
+    assert rt.input.pedals.throttle > 0.0
     rt.disconnect()
-    assert rt.phase == "paused" and rt._held == frozenset() and rt._pedals.throttle == 0.0
+    assert rt.phase == "paused" and rt.input.held == frozenset() and rt.input.pedals.throttle == 0.0
     rt.connect()
     rt.run(until_s=clock.now() + 0.1)
-    assert rt._pedals.throttle == 0.0, "nothing is pressed until the page says so again"
+    assert rt.input.pedals.throttle == 0.0, "nothing is pressed until the page says so again"
 
 
 def test_a_drive_starts_only_when_the_page_is_ready_and_the_view_has_a_client(engine) -> None:
@@ -276,7 +286,7 @@ def test_a_drive_starts_only_when_the_page_is_ready_and_the_view_has_a_client(en
     rt.connect()
     clock.advance(5.0)  # the page loads slowly: no world, no clock, no dead-man meanwhile
     rt.run(until_s=clock.now() + 1.0)
-    assert rt.phase == "ready" and rt.trial is None and rt.ticks == 0
+    assert rt.phase == "ready" and rt.trial is None and _ticks_run(engine, writer) == 0
     rt.page_ready()
     assert rt.phase == "ready", "the view has no browser client yet"
     view.clients = 1

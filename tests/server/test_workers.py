@@ -274,7 +274,7 @@ def test_a_stuck_worker_never_blocks_the_sender(worker_manager) -> None:
     import signal
     import threading
 
-    from server.runtime import InputMsg
+    from server.runtime.input_path import InputMsg
 
     manager, new = worker_manager
     rt = manager.load(new("S1"))

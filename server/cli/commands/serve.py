@@ -81,9 +81,9 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
     from sqlalchemy import delete, select
 
     from server import crud, study
-    from server.app import load_settings_scenario
     from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
     from server.models import AdminCredential, Participant, SessionRow, Study
+    from server.startup import load_settings_scenario
 
     load_settings_scenario(settings)  # fail before binding a port when the scenario is broken
     study.load_study_protocol(settings.protocol_path)  # or the protocol
