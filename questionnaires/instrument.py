@@ -252,8 +252,8 @@ def load_instrument(id_or_path: str | Path, *, directory: Path | None = None) ->
     # file that kept its old id would silently shadow another instrument.
     if instrument.id != path.stem:
         raise InstrumentError(f"invalid instrument {path}: id: {instrument.id!r} does not match the file name")
-    if instrument.is_draft:
-        logger.info("instrument %s is a lab draft: review its wording before a study", instrument.id)
+    if instrument.is_draft:  # the protocol that uses it gives the notice, once (questionnaires.protocol)
+        logger.debug("instrument %s is a lab draft: review its wording before a study", instrument.id)
     return instrument
 
 

@@ -28,6 +28,9 @@ from questionnaires.instrument import CheckboxItem, load_instrument
 
 logger = logging.getLogger(__name__)
 
+_DRAFT_NOTICES_GIVEN: set[tuple[str, tuple[str, ...]]] = set()
+"""(protocol id, draft instruments) already noticed in this process: the notice is given once per start."""
+
 PROTOCOLS_DIR = Path(__file__).resolve().parent.parent / "data" / "protocols"
 """Directory of the shipped protocol files."""
 DEFAULT_PROTOCOL_PATH = PROTOCOLS_DIR / "default.yaml"
@@ -273,7 +276,8 @@ def _check_instruments(protocol: Protocol, path: Path, instruments_dir: Path | N
             if not any(isinstance(i, CheckboxItem) and i.required for i in items):
                 problems.append(f"sequence: consent instrument {page.instrument!r} has no required checkbox")
     drafts = [i for i, ins in loaded.items() if ins.is_draft]
-    if drafts:
+    if drafts and (protocol.id, tuple(drafts)) not in _DRAFT_NOTICES_GIVEN:
+        _DRAFT_NOTICES_GIVEN.add((protocol.id, tuple(drafts)))
         logger.info("protocol %s uses lab-draft instruments %s: review their wording", protocol.id, drafts)
     if problems:
         raise ProtocolError(f"invalid protocol {path}:\n  " + "\n  ".join(problems))

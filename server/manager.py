@@ -14,6 +14,7 @@ from questionnaires import step_after_interruption
 from server import crud
 from server.clock import Clock
 from server.errors import RuntimeStoppedError
+from server.logs import session_logger
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
 from server.runtime.interface import Runtime, SessionSpec
@@ -21,6 +22,7 @@ from server.runtime.params import RuntimeParams, StyleRefiner, TrustFactory
 from server.runtime.phases import PHASES
 from server.runtime.render_pump import ViewFactory
 from server.runtime.session import SessionRuntime
+from server.settings import GammaPolicy
 from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session_protocol
 from tgld.scenario import Scenario
 
@@ -105,7 +107,7 @@ class RuntimeManager:
         study: StudyProtocol,
         trust_factory: TrustFactory | None = None,
         style_refiner: StyleRefiner | None = None,
-        gamma_policy: str = "practice",
+        gamma_policy: GammaPolicy = "practice",
         interrupt_after_s: float = 10.0,
         autostart: bool = True,
         runtime_factory: RuntimeFactory | None = None,
@@ -189,13 +191,13 @@ class RuntimeManager:
             loading.set()
         if self._autostart:
             rt.start()
-        logger.info("session %d active (phase %s, step %d)", rt.session_id, rt.phase, rt.step_index)
+        session_logger(logger, rt.session_id).info("active (phase %s, step %d)", rt.phase, rt.step_index)
         return rt
 
     def _recover_dead(self, rt: Runtime) -> None:
         """A session whose worker died: its running trial becomes interrupted and the protocol's policy
         says what runs next, as after a crash of the whole server; the other sessions run on."""
-        logger.error("session %d: %s; its trial is marked interrupted", rt.session_id, rt.dead)
+        session_logger(logger, rt.session_id).error("%s; its trial is marked interrupted", rt.dead)
         rt.stop()  # reaps the process and frees its view port
         with self._sessions() as db:
             recover_interrupted(db=db, study=self.study, session_id=rt.session_id,
@@ -268,8 +270,8 @@ class RuntimeManager:
                     del self._idle_since[token]
         for rt in retired:
             rt.stop()
-            logger.info("session %d retired after %s idle", rt.session_id,
-                        "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s")
+            session_logger(logger, rt.session_id).info("retired after %s idle",
+                                                       "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s")
         return [rt.session_id for rt in retired]
 
     def stop_all(self) -> None:

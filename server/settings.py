@@ -7,6 +7,7 @@ Nothing here runs at import time; ``Settings()`` is built by the entry point
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -27,6 +28,13 @@ PLACEHOLDER_SECRETS = frozenset(
 
 MIN_ADMIN_PASSWORD_CHARS = 8
 """Shortest admin password accepted."""
+
+GammaPolicy = Literal["practice", "scale"]
+"""Where the drives after practice take gamma from (``Settings.gamma_source``)."""
+TrustModelName = Literal["mc_lstm", "constant"]
+"""The online trust estimators (``Settings.trust_model``)."""
+SessionWorkers = Literal["process", "thread"]
+"""Where the session loops run (``Settings.session_workers``)."""
 
 
 class Settings(BaseSettings):
@@ -53,8 +61,8 @@ class Settings(BaseSettings):
         default=None,
         description="study protocol YAML (pages, conditions, trials per condition); data/protocols/default.yaml when unset",
     )
-    gamma_source: str = Field(
-        default="practice", pattern="^(practice|scale)$",
+    gamma_source: GammaPolicy = Field(
+        default="practice",
         description="gamma for the drives after practice: practice (the style classifier's reading of the practice "
         "drive, the scale's gamma when it cannot read one) or scale (the aggressive-driving scale only)",
     )
@@ -63,16 +71,16 @@ class Settings(BaseSettings):
         description="a drive paused by a disconnect longer than this is interrupted (repeated or continued as the "
         "protocol says) instead of resumed [s]",
     )
-    trust_model: str = Field(
-        default="mc_lstm", pattern="^(mc_lstm|constant)$",
+    trust_model: TrustModelName = Field(
+        default="mc_lstm",
         description="online trust estimator: mc_lstm (shipped LSTM weights) or constant (p_j = 0.5)",
     )
     gil_switch_interval_s: float = Field(
         default=0.0005, gt=0.0, le=0.05,
         description="Python thread switch interval set by `tgld serve`; short so a waking loop gets the GIL soon",
     )
-    session_workers: str = Field(
-        default="process", pattern="^(process|thread)$",
+    session_workers: SessionWorkers = Field(
+        default="process",
         description="where the session loops run: process (each active session in a worker process of its own, so "
         "no tick holds the GIL the websockets need; server.workers) or thread (threads of the web process; tests "
         "with fake clocks)",

@@ -60,6 +60,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from server.errors import RuntimeStoppedError
+from server.logs import LogConfig, configure_logging, current_log_config, session_logger
 from server.runtime.input_path import InputMsg
 from server.settings import Settings
 from tgld.scenario import Scenario
@@ -83,14 +84,13 @@ class WorkerError(RuntimeStoppedError):
 # -- the worker process -------------------------------------------------------------------------
 
 
-def worker_main(conn: Connection, settings: Settings) -> None:
+def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> None:
     """A worker process: build the session surroundings, then serve one session until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the web process stops us in order
     # SIGTERM comes from multiprocessing when the web process exits without stopping us (a crash):
     # leave the loop below through its finally, so the session is stopped and its rows flushed.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s[worker]: %(message)s")
-    logging.getLogger("alembic").setLevel(logging.WARNING)
+    configure_logging(replace(log_config, process="worker"))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.setswitchinterval(settings.gil_switch_interval_s)
     try:
@@ -342,8 +342,8 @@ class ProcessRuntime:
         """Stop the session (a running trial is marked interrupted), flush its rows, end the process."""
         self.request_stop()
         if not self._stopped.wait(STOP_TIMEOUT_S):
-            logger.error("session %d: worker %s did not stop within %g s; killing it",
-                         self.session_id, self._worker.proc.pid, STOP_TIMEOUT_S)
+            session_logger(logger, self.session_id).error("worker %s did not stop within %g s; killing it",
+                                                          self._worker.proc.pid, STOP_TIMEOUT_S)
         self._worker.proc.join(STOP_TIMEOUT_S)
         if self._worker.proc.is_alive():
             self._worker.kill()
@@ -461,8 +461,8 @@ class WorkerPool:
 
     def _spawn(self) -> _Worker:
         ours, theirs = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings), name="tgld-session-worker",
-                                  daemon=True)
+        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings, current_log_config()),
+                                  name="tgld-session-worker", daemon=True)
         proc.start()
         theirs.close()
         return _Worker(proc, ours)
@@ -488,7 +488,7 @@ class WorkerPool:
             raise
         with self._lock:
             self._runtimes.append(rt)
-        logger.info("session %d runs in worker process %d", rt.session_id, rt.pid)
+        session_logger(logger, rt.session_id).info("runs in worker process %d", rt.pid)
         return rt
 
     def _release_port(self, port: int) -> None:

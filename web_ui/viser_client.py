@@ -1,7 +1,7 @@
 """Where viser's bundled browser client lives, so our app can serve it same-origin.
 
 Driving keys must be caught on a page of our own origin before viser's
-camera controls see them (DESIGN.md), so the server mounts this directory at
+camera controls see them (``web_ui/static/participant.js`` swallows them), so the server mounts this directory at
 ``/viser-client/`` and the participant page embeds it in an iframe:
 ``/viser-client/?websocket=ws://HOST:VISER_PORT``. The client reads the
 ``websocket`` search parameter (``client/src/SearchParamsUtils.ts``,

@@ -26,6 +26,7 @@ from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
+from server.logs import session_logger
 from server.manager import PHASE_MESSAGES
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import Runtime
@@ -288,7 +289,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
             rt = await asyncio.to_thread(manager.load, token)
             await asyncio.to_thread(rt.connect)
     except TgldError as err:
-        logger.error("session %d cannot start its trial: %s", rt.session_id, err)
+        session_logger(logger, rt.session_id).error("cannot start its trial: %s", err)
         await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the drive: {err}"))
         return
     pusher = asyncio.create_task(_push_state(websocket, rt))
@@ -299,7 +300,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
                 msg = parse_message(text)
             except RefusedMessage as err:
                 refused[err.reason] += 1
-                logger.debug("session %d: refused a message (%s)", rt.session_id, err.reason)
+                session_logger(logger, rt.session_id).debug("refused a message (%s)", err.reason)
                 await websocket.send_json({"type": "error", "message": err.message})
                 continue
             if isinstance(msg, InputMessage):
@@ -317,7 +318,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         pass  # the normal end of a connection; the runtime hears of it below
     except RuntimeStoppedError as err:
         # The session's worker died: the page reconnects, and the new connection recovers the session.
-        logger.error("session %d: %s", rt.session_id, err)
+        session_logger(logger, rt.session_id).error("%s", err)
         await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
     finally:
         pusher.cancel()

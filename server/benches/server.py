@@ -1,5 +1,484 @@
-"""``tgld bench server``: the live-server bench of ``server.bench_server``."""
+"""``tgld bench server``: N concurrent headless sessions over real websockets, timed.
 
-from server.bench_server import HELP, register, run, run_bench
+For each N the bench starts ``tgld serve`` (no views) as a child process on
+127.0.0.1, a free port and a fresh SQLite file in a temporary folder;
+creates N sessions through the admin API; drives each over its own
+websocket with a synthetic driver (the held-key set changes every 0.2-0.6 s,
+plus the page's 10 Hz heartbeat), for ``seconds``; then stops the server
+with SIGINT (so it flushes), and reads the figures from the database it
+wrote:
 
-__all__ = ["HELP", "register", "run", "run_bench"]
+- tick lateness (start minus deadline) p50, p99 and max, and the deadlines
+  dropped by the catch-up policy;
+- key-to-state latency: from a key change's client timestamp to the start
+  of the first tick that applied it (client and server share this host's
+  clock), p50 and p99, with the tick period for comparison.
+
+The bench only stops the child it started, by its PID; every wait is
+bounded.
+
+Over 400 lines on purpose: the child server's start and stop, the synthetic
+drivers and view clients, and the figures read back from the database are
+one measurement and change together.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+HELP = "N concurrent headless sessions over real websockets: tick lateness and key-to-state latency."
+
+STARTUP_TIMEOUT_S = 60.0
+"""Longest wait for the child server to answer /healthz [s]."""
+SHUTDOWN_TIMEOUT_S = 30.0
+"""Longest wait for the child to flush and exit after SIGINT [s]."""
+HEARTBEAT_S = 0.1
+"""The page's heartbeat period [s]."""
+MAX_SESSIONS = 64
+"""Refuse larger N: this is a 2-core machine."""
+MAX_SECONDS = 600.0
+"""Refuse longer runs."""
+
+
+@dataclass(frozen=True, slots=True)
+class BenchRow:
+    """Figures for one N."""
+
+    n_sessions: int
+    session_workers: str
+    """``process`` (a worker process per session) or ``thread`` (session threads in the web process)."""
+    churn: bool
+    """One more session joined halfway through the timed part (``--churn``)."""
+    views: bool
+    """Each session drew its viser view at the render rate, to a client that takes every message (``--views``)."""
+    view_messages: int
+    """Messages the view clients received."""
+    rate_hz: float
+    seconds: float
+    ticks: int
+    ticks_per_session_per_s: float
+    lateness_p50_ms: float
+    lateness_p99_ms: float
+    lateness_max_ms: float
+    missed_deadlines: int
+    work_p50_ms: float
+    work_p99_ms: float
+    key_changes: int
+    key_to_state_p50_ms: float
+    key_to_state_p99_ms: float
+    key_to_state_max_ms: float
+    transit_p99_ms: float
+    """Client timestamp to server receipt, p99 [ms] (network stack and both processes' scheduling)."""
+    recv_to_tick_p99_ms: float
+    """Server receipt to the start of the applying tick, p99 [ms] (bounded by one tick plus lateness)."""
+    tick_period_ms: float
+    inputs_stored: int
+    inputs_sent: int
+    load_avg_1min: float
+    """The machine's 1-minute load average when the run ended (other work skews the figures)."""
+    rss_mb: float
+    """Resident memory of the server and its worker processes at the end of the timed part [MB]."""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _pick_conditions() -> tuple[str, ...]:
+    """tgld/baseline when the TGLD controller exists, else the rule-based controller."""
+    from tgld.controllers import make_controller
+    from tgld.errors import ParameterError
+
+    try:
+        make_controller("tgld")
+        make_controller("baseline")
+    except ParameterError:
+        return ("gap_acceptance",)
+    return ("tgld", "baseline")
+
+
+BENCH_ANSWERS = {
+    "consent": {"agree": True},
+    "demographics": {"age_years": 30, "gender": "prefer_not_to_say", "years_licensed": 10, "annual_mileage_km": 10000},
+}
+"""Answers the bench gives to the pages before the first drive (likert pages get the scale's midpoint)."""
+
+
+def write_bench_protocol(path: Path, conditions: tuple[str, ...]) -> Path:
+    """The default protocol with the bench's conditions: practice on the first, then many trials each."""
+    import yaml
+
+    from questionnaires import DEFAULT_PROTOCOL_PATH
+
+    data = yaml.safe_load(DEFAULT_PROTOCOL_PATH.read_text())
+    for page in data["sequence"]:
+        if page["kind"] == "practice":
+            page["condition"] = conditions[0]
+    data["blocks"]["conditions"] = list(conditions)
+    data["blocks"]["trials_per_condition"] = 50
+    data["blocks"]["order"]["scheme"] = "ab_ba" if len(conditions) == 2 else "fixed"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def answer_until_drive(base: str, token: str) -> None:
+    """Answer every page of the session up to its first drive, through the participant API."""
+    import httpx
+
+    while True:
+        step = httpx.get(f"{base}/api/p/{token}/step", timeout=10.0).json()
+        if step["kind"] not in ("consent", "questionnaire"):
+            return
+        ins = step["instrument"]
+        answers = dict(BENCH_ANSWERS.get(ins["id"], {}))
+        for item in ins["items"]:
+            if item["type"] == "likert":
+                answers[item["id"]] = ins["scale"]["min"] + (ins["scale"]["points"] - 1) // 2
+        r = httpx.post(f"{base}/api/p/{token}/steps/{step['index']}/answers", json={"answers": answers}, timeout=10.0)
+        r.raise_for_status()
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], barrier: asyncio.Barrier | None,
+                 started: asyncio.Event) -> None:
+    """One session's synthetic driver: connect, wait until every session drives (``barrier``; None for the
+    late session of ``--churn``), then drive for ``seconds``."""
+    import websockets
+
+    rng = np.random.default_rng(seed)
+    held: list[str] = []
+    seq = 0
+    driving = asyncio.Event()
+    view_task: asyncio.Task | None = None
+    async with websockets.connect(url, max_queue=None) as ws:
+
+        async def reader() -> None:
+            nonlocal view_task
+            async for raw in ws:
+                msg = json.loads(raw)
+                if msg.get("type") != "state":
+                    continue
+                if msg.get("viser_port") and view_task is None:  # --views: be the page's viser client
+                    view_task = asyncio.create_task(_drain_view(msg["viser_port"], counters))
+                if msg.get("phase") == "driving":
+                    driving.set()
+                elif msg.get("phase") == "trial_end":
+                    await ws.send(json.dumps({"type": "next"}))
+                elif msg.get("phase") == "ready":
+                    await ws.send(json.dumps({"type": "ready"}))  # a headless page is ready at once
+
+        async def send() -> None:
+            nonlocal seq
+            seq += 1
+            await ws.send(json.dumps({
+                "type": "input", "held": held, "throttle": None, "brake": None,
+                "client_ts_ms": time.time() * 1e3, "seq": seq,
+            }))
+            counters["sent"] += 1
+
+        read_task = asyncio.create_task(reader())
+        try:
+            # A worker process may take seconds to start: the timed part begins when all sessions drive.
+            await asyncio.wait_for(driving.wait(), timeout=STARTUP_TIMEOUT_S)
+            if barrier is not None:
+                await asyncio.wait_for(barrier.wait(), timeout=STARTUP_TIMEOUT_S)
+                counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
+                started.set()
+            t_end = time.monotonic() + seconds
+            next_change = time.monotonic() + rng.uniform(0.2, 0.6)
+            next_beat = time.monotonic()
+            while (now := time.monotonic()) < t_end:
+                if now >= next_change:
+                    # Mostly throttle on/off, sometimes a brake tap; lane keys only rarely.
+                    r = rng.uniform()
+                    held = ["ArrowUp"] if not held and r < 0.8 else (["ArrowDown"] if r < 0.9 and not held else [])
+                    next_change = now + rng.uniform(0.2, 0.6)
+                    await send()
+                    next_beat = now + HEARTBEAT_S
+                elif now >= next_beat:
+                    await send()
+                    next_beat = now + HEARTBEAT_S
+                await asyncio.sleep(max(0.0, min(next_change, next_beat) - time.monotonic()))
+        finally:
+            read_task.cancel()
+            if view_task is not None:
+                view_task.cancel()
+
+
+async def _drain_view(port: int, counters: dict[str, int]) -> None:
+    """A viser client that takes every scene message and draws nothing (the browser's part of the load)."""
+    import msgspec
+    import viser
+    import websockets
+    from viser._messages import ViewerCameraMessage
+
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                                  max_queue=None, max_size=None) as view:
+        # The browser's first camera report is what makes viser count a client (as a page's view would).
+        camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1,
+                                     far=1000.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0),
+                                     up_direction=(0.0, 0.0, 1.0))
+        await view.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        async for _frame in view:
+            counters["view_messages"] = counters.get("view_messages", 0) + 1
+
+
+def _wait_healthy(base: str, proc: subprocess.Popen) -> None:
+    import httpx
+
+    t_end = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the bench server exited early with code {proc.returncode}")
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass  # not listening yet
+        time.sleep(0.1)
+    raise TimeoutError(f"the bench server did not answer /healthz within {STARTUP_TIMEOUT_S} s")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        logger.error("bench server %d did not stop after SIGINT; killing it", proc.pid)
+        proc.kill()
+        proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
+
+
+def _tree_rss_mb(pid: int) -> float:
+    """Resident memory of ``pid`` and its descendants [MB] (0 where /proc does not tell)."""
+    total_kb, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            total_kb += next((int(ln.split()[1]) for ln in status.splitlines() if ln.startswith("VmRSS:")), 0)
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, ValueError):
+            continue  # gone meanwhile
+    return total_kb / 1024
+
+
+async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, int], started: asyncio.Event) -> None:
+    """``--churn``: one more session connects halfway through the timed part (its session loads and its
+    drive starts while the others drive) and drives on; what it sends after the timed part is not counted."""
+    await started.wait()
+    await asyncio.sleep(seconds / 2)
+    await _drive(url, seconds / 2, seed, counters, barrier=None, started=started)
+
+
+def bench_one(
+    n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None,
+    session_workers: str = "process", churn: bool = False, views: bool = False,
+) -> BenchRow:
+    """Run one N and read its figures from the database the server wrote."""
+    import httpx
+    from sqlalchemy import create_engine, select
+
+    from server.models import InputMessage, TickTiming, Trial, as_utc
+
+    port = _free_port()
+    db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
+    password = secrets.token_urlsafe(18)
+    env = {
+        **os.environ,
+        "TGLD_DATABASE_URL": f"sqlite:///{db_path}",
+        "TGLD_HOST": "127.0.0.1",
+        "TGLD_PORT": str(port),
+        "TGLD_ADMIN_PASSWORD": password,
+        "TGLD_ENABLE_VIEW": "true" if views else "false",
+        # No spare workers: a spare started while the others drive would load the CPU being measured.
+        "TGLD_WORKER_SPARES": "0",
+        "TGLD_SESSION_WORKERS": session_workers,
+        "TGLD_SIM_HZ": str(rate_hz),
+        "TGLD_PROTOCOL_PATH": str(write_bench_protocol(workdir / "bench_protocol.yaml",
+                                                       conditions or _pick_conditions())),
+    }
+    # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
+    if rate_hz % 10.0:
+        env["TGLD_DECISION_HZ"] = env["TGLD_TRUST_HZ"] = str(rate_hz)
+    serve_args = ["serve"] if views else ["serve", "--no-view"]
+    cmd = [sys.executable, "-c", f"import sys; from server.cli import main; sys.exit(main({serve_args!r}))"]
+    log_path = workdir / f"bench_{session_workers}_{n_sessions}.log"
+    base = f"http://127.0.0.1:{port}"
+    counters = {"sent": 0}
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            _wait_healthy(base, proc)
+            tokens = []
+            for i in range(n_sessions + (1 if churn else 0)):
+                r = httpx.post(f"{base}/api/admin/sessions", json={"participant_code": f"B{i:03d}", "study": "bench"},
+                               auth=("admin", password), timeout=10.0)
+                r.raise_for_status()
+                tokens.append(r.json()["token"])
+                answer_until_drive(base, tokens[-1])
+
+            async def drive_all() -> None:
+                barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
+                url = f"ws://127.0.0.1:{port}/ws/p/{{}}"
+                drivers = [_drive(url.format(t), seconds, seed=i, counters=counters, barrier=barrier, started=started)
+                           for i, t in enumerate(tokens[:n_sessions])]
+                if churn:
+                    drivers.append(_drive_late(url.format(tokens[-1]), seconds, n_sessions, counters, started))
+                await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0)
+
+            asyncio.run(drive_all())
+            rss_mb = _tree_rss_mb(proc.pid)
+        finally:
+            _stop(proc)
+
+    eng = create_engine(f"sqlite:///{db_path}")
+    try:
+        with eng.connect() as c:
+            timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines,
+                                      TickTiming.tick, Trial.started_at)
+                               .join(Trial, Trial.id == TickTiming.trial_id)).all()
+            inputs = c.execute(select(InputMessage.session_id, InputMessage.seq, InputMessage.held,
+                                      InputMessage.client_ts_ms, InputMessage.recv_unix_ms,
+                                      InputMessage.applied_unix_ms)
+                               .order_by(InputMessage.session_id, InputMessage.seq)).all()
+    finally:
+        eng.dispose()
+    # Only the ticks of the timed part count: before it, other sessions' workers were still starting;
+    # after it, the server shuts down.
+    t0_s = counters.get("t_start_unix_ms", 0) / 1e3
+    timing = [t for t in timing if t0_s <= as_utc(t.started_at).timestamp() + t.tick / rate_hz < t0_s + seconds]
+    lateness = [t.lateness_ms for t in timing]
+    work = [t.work_ms for t in timing]
+    k2s: list[float] = []
+    transit: list[float] = []
+    recv_to_tick: list[float] = []
+    prev: dict[int, list[str]] = {}
+    for row in inputs:
+        changed = prev.get(row.session_id) != row.held
+        prev[row.session_id] = row.held
+        in_window = row.client_ts_ms is not None and t0_s <= row.client_ts_ms / 1e3 < t0_s + seconds
+        if changed and in_window and row.applied_unix_ms is not None:
+            k2s.append(row.applied_unix_ms - row.client_ts_ms)
+            transit.append(row.recv_unix_ms - row.client_ts_ms)
+            recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
+    return BenchRow(
+        n_sessions=n_sessions, session_workers=session_workers, churn=churn, views=views,
+        view_messages=counters.get("view_messages", 0), rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        ticks_per_session_per_s=len(timing) / n_sessions / seconds,
+        lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
+        lateness_max_ms=max(lateness) if lateness else float("nan"),
+        missed_deadlines=sum(t.missed_deadlines for t in timing),
+        work_p50_ms=_pct(work, 50), work_p99_ms=_pct(work, 99),
+        key_changes=len(k2s), key_to_state_p50_ms=_pct(k2s, 50), key_to_state_p99_ms=_pct(k2s, 99),
+        key_to_state_max_ms=max(k2s) if k2s else float("nan"),
+        transit_p99_ms=_pct(transit, 99), recv_to_tick_p99_ms=_pct(recv_to_tick, 99),
+        tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
+        load_avg_1min=os.getloadavg()[0], rss_mb=rss_mb,
+    )
+
+
+def run_bench(
+    n_sessions_list: tuple[int, ...] = (1, 2, 4, 8),
+    seconds: float = 10.0,
+    rate_hz: float = 60.0,
+    conditions: tuple[str, ...] | None = None,
+    session_workers: tuple[str, ...] = ("process", "thread"),
+    churn: bool = False,
+    views: bool = False,
+) -> list[BenchRow]:
+    """Bench every N with each way of running the session loops, side by side; print a table; return the rows."""
+    if not 0.0 < seconds <= MAX_SECONDS:
+        raise ValueError(f"seconds must be in (0, {MAX_SECONDS}], got {seconds}")
+    if any(not 1 <= n <= MAX_SESSIONS for n in n_sessions_list):
+        raise ValueError(f"every N must be in 1..{MAX_SESSIONS}, got {n_sessions_list}")
+    if not session_workers or set(session_workers) - {"process", "thread"}:
+        raise ValueError(f"session workers must be process and/or thread, got {session_workers}")
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
+        for n in n_sessions_list:
+            for workers in session_workers:
+                row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions,
+                                session_workers=workers, churn=churn, views=views)
+                rows.append(row)
+                _print_row(row, header=len(rows) == 1)
+    print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
+    print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
+    print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;")
+    print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
+    print("  +v = --views: every session draws its viser view, to a client that takes every message")
+    by = {(r.n_sessions, r.session_workers): r for r in rows}
+    for n in n_sessions_list:
+        if (n, "process") in by and (n, "thread") in by:
+            t, pr = by[(n, "thread")], by[(n, "process")]
+            print(f"N={n}: key-to-state p99 thread/process = {t.key_to_state_p99_ms / pr.key_to_state_p99_ms:.2f}x, "
+                  f"lateness p99 thread/process = {t.lateness_p99_ms / pr.lateness_p99_ms:.2f}x")
+    print(f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
+          f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
+    return rows
+
+
+def _print_row(r: BenchRow, header: bool) -> None:
+    if header:
+        print(f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
+              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}")
+    label = r.session_workers + ("+1" if r.churn else "") + ("+v" if r.views else "")
+    print(f"{label:>10} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+          f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
+          f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
+          f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
+          f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f}", flush=True)
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Options of ``tgld bench server``."""
+    parser.add_argument("--sessions", default="1,2,4,8", help="comma-separated session counts (default 1,2,4,8)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
+    parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
+    parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
+    parser.add_argument("--workers", default="process,thread",
+                        help="comma-separated ways to run the session loops, benched side by side (default process,thread)")
+    parser.add_argument("--churn", action="store_true",
+                        help="one more session joins halfway through each run (its load and start while N drive)")
+    parser.add_argument("--views", action="store_true",
+                        help="every session draws its viser view at the render rate (a headless client takes it)")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the bench from parsed arguments."""
+    counts = tuple(int(x) for x in args.sessions.split(",") if x.strip())
+    conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
+    workers = tuple(w.strip() for w in args.workers.split(",") if w.strip())
+    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions,
+                     session_workers=workers, churn=args.churn, views=args.views)
+    if args.json is not None:
+        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+    return 0
+
+

@@ -56,6 +56,7 @@ from questionnaires import Protocol as StudyProtocolModel
 from questionnaires import Step, step_after_interruption
 from server.clock import Clock
 from server.errors import RuntimeStoppedError
+from server.logs import session_logger
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg, InputState
 from server.runtime.pacer import TickPacer, TickTiming
@@ -72,6 +73,7 @@ from server.runtime.phases import (
 )
 from server.runtime.render_pump import RenderPump, View, ViewFactory
 from server.runtime.session_rows import SessionRows
+from server.settings import GammaPolicy
 from server.study import DRIVE_KINDS, drive_label, label_for_gamma, phase_for_step, trial_number
 from tgld.episode import EpisodeConfig, advance, start_episode, start_events
 from tgld.errors import TgldError
@@ -114,13 +116,15 @@ class SessionRuntime:
         view_factory: ViewFactory | None = None,
         trust_factory: TrustFactory | None = None,
         style_refiner: StyleRefiner | None = None,
-        gamma_policy: str = "practice",
+        gamma_policy: GammaPolicy = "practice",
         interrupt_after_s: float = 10.0,
         wall_ms: Callable[[], float] = _wall_ms,
         gamma_refined: float | None = None,
         on_publish: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.session_id = session_id
+        self.log = session_logger(logger, session_id, self._trial_id)
+        """Records carry the session's id and the current trial's (``server.logs``)."""
         self.token = token
         self.scenario = scenario
         self.steps = list(steps)
@@ -171,6 +175,10 @@ class SessionRuntime:
         self._publish()
 
     # -- calls from the web side (any thread) ----------------------------------------
+
+    def _trial_id(self) -> str | None:
+        tr = self.trial
+        return tr.trial_id if tr is not None else None
 
     @property
     def dead(self) -> str | None:
@@ -410,7 +418,7 @@ class SessionRuntime:
             self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
         self._resync = True
         self._set_phase("driving")
-        logger.info("session %d: step %d (%s, attempt %d) started", self.session_id, index, step_.key, attempt)
+        self.log.info("step %d (%s, attempt %d) started", index, step_.key, attempt)
 
     def _pause(self) -> None:
         tr = self.trial
@@ -439,7 +447,7 @@ class SessionRuntime:
         A repeat waits on the break screen, so a failing controller cannot
         spin; after ``max_attempts`` the session goes on.
         """
-        logger.exception("session %d: trial failed", self.session_id)
+        self.log.exception("trial failed")
         self._event("error", detail=f"{type(err).__name__}: {err}")
         if self.trial is not None and self.trial.status in ("running", "paused"):
             self._interrupt(f"error: {err}"[:64], break_screen=True)
@@ -454,7 +462,7 @@ class SessionRuntime:
         self._end_trial("interrupted", reason[:64])
         self.trial = None
         nxt = step_after_interruption(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
-        logger.info("session %d: step %d interrupted (%s); next step %d", self.session_id, tr.step.index, reason, nxt)
+        self.log.info("step %d interrupted (%s); next step %d", tr.step.index, reason, nxt)
         if nxt == tr.step.index:
             self._move_to(nxt, "trial_end" if break_screen else "ready")
         else:
@@ -481,7 +489,7 @@ class SessionRuntime:
     def _refine_gamma(self, tr: TrialState) -> dict[str, Any]:
         """gamma from the practice drive's trajectory (``tgld.style``); the columns to store."""
         if self._style_refiner is None or len(tr.features) < MIN_STYLE_FEATURE_ROWS:
-            logger.warning("session %d: no refined gamma (%d feature rows)", self.session_id, len(tr.features))
+            self.log.warning("no refined gamma (%d feature rows)", len(tr.features))
             return {}
         g = float(self._style_refiner(np.stack(tr.features)))
         self.gamma_refined = g
@@ -490,8 +498,7 @@ class SessionRuntime:
         if self.gamma_policy == "practice":
             self.gamma, self.gamma_source = g, "practice"
             out |= {"gamma": g, "gamma_source": "practice", "style_label": label_for_gamma(self.protocol, g)}
-        logger.info("session %d: practice drive reads gamma %.2f (in use: %.2f from %s)",
-                    self.session_id, g, self.gamma, self.gamma_source)
+        self.log.info("practice drive reads gamma %.2f (in use: %.2f from %s)", g, self.gamma, self.gamma_source)
         return out
 
     def _event(self, kind: str, *, vid: str = "", detail: str = "", t_s: float | None = None) -> None:

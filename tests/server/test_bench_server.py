@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from server.bench_server import run_bench
+from server.benches.server import run_bench
 
 
 @pytest.mark.slow

@@ -82,3 +82,33 @@ def test_session_create_refuses_a_protocol_with_an_unknown_condition(env_db: str
     assert main(["session", "--protocol", str(bad), "create", "--participant", "P1"]) == 2
     err = capsys.readouterr().err
     assert "unknown condition" in err and "magic" in err and "tgld" in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["session", "create", "--participant", "P7", "--database-url", "{url}"],
+        ["session", "--database-url", "{url}", "create", "--participant", "P7"],
+        ["-v", "session", "create", "--participant", "P7", "--database-url", "{url}"],
+        ["session", "create", "-v", "--database-url", "{url}", "--participant", "P7"],
+    ],
+)
+def test_every_option_works_in_any_position(argv: list[str], tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.delenv("TGLD_DATABASE_URL", raising=False)
+    url = f"sqlite:///{tmp_path / 'pos.db'}"
+    assert main([a.format(url=url) for a in argv]) == 0
+    token = capsys.readouterr().out.strip().rsplit("/", 1)[1]
+    eng = create_engine(url)
+    with Session(eng) as db:
+        assert db.scalar(select(SessionRow.token)) == token
+    eng.dispose()
+
+
+def test_an_option_given_before_the_subcommand_is_not_reset_after_it() -> None:
+    from server.cli import build_parser
+
+    args = build_parser().parse_args(["session", "--database-url", "sqlite://", "list"])
+    assert args.database_url == "sqlite://"
+    args = build_parser().parse_args(["-v", "bench", "sim"])
+    assert args.verbose is True
+    assert build_parser().parse_args(["session", "list"]).verbose is False

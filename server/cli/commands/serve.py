@@ -35,12 +35,6 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def quiet_alembic(args: argparse.Namespace) -> None:
-    """Alembic logs its plugin set-up at INFO on import; keep that out of the output unless -v."""
-    if not getattr(args, "verbose", False):
-        logging.getLogger("alembic").setLevel(logging.WARNING)
-
-
 def settings_from_args(args: argparse.Namespace) -> Settings:
     """``Settings()`` with the command-line overrides applied."""
     overrides = {}
@@ -61,7 +55,6 @@ def settings_from_args(args: argparse.Namespace) -> Settings:
 @contextmanager
 def migrated_engine(args: argparse.Namespace) -> Iterator[tuple[Settings, Engine]]:
     """The settings from ``args`` and an engine on their database, migrated to head; disposed after."""
-    quiet_alembic(args)
     from server.db import make_engine, upgrade_head
 
     settings = settings_from_args(args)
@@ -116,7 +109,6 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
 
 def run(args: argparse.Namespace) -> int:
     """Prepare the database, print the login and the demo link, serve until Ctrl-C."""
-    quiet_alembic(args)
     import uvicorn
 
     from server.app import create_app
