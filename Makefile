@@ -1,4 +1,5 @@
 # The two Quickstart commands: `make serve` and `make test`. Each sets up what a fresh machine lacks.
+# `mypy` checks the `files` of [tool.mypy] in pyproject.toml (server/, web_ui/, questionnaires/ for now).
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -28,6 +29,8 @@ serve: setup
 
 test: setup browser
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 	$(PY) -m pytest
 
 test-all: setup browser
@@ -35,7 +38,8 @@ test-all: setup browser
 
 lint: setup
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/ruff format --check tgld
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 bench: setup
 	$(VENV)/bin/tgld bench sim

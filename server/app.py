@@ -15,7 +15,6 @@ import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
-from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
@@ -31,25 +30,40 @@ from server.manager import RuntimeManager, recover_interrupted
 from server.persistence import BatchWriter
 from server.replay import REPLAY_PORT_OFFSETS, ReplayRegistry
 from server.runtime.gc_monitor import install_gc_monitor
-from server.runtime.render_pump import ViewFactory
+from server.runtime.render_pump import View, ViewFactory
 from server.settings import Settings
 from server.startup import make_view_factory, runtime_env
 from server.workers import WorkerPool
 from tgld.errors import TgldError
+from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
 
-_DEFAULT = object()
+class _SettingsViews:
+    """``create_app``'s default for ``view_factory``: the views the settings ask for."""
 
 
-def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | object) -> Any:
+_DEFAULT = _SettingsViews()
+
+ReplayViewMaker = Callable[[Scenario, int], View]
+"""Makes a replay's view of a scenario on a given port."""
+
+
+def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | _SettingsViews) -> ReplayViewMaker | None:
     """Makes a replay's view on a given port: a ``SessionView``, or the injected factory's view (tests)."""
-    if view_factory is not _DEFAULT:
-        return None if view_factory is None else (lambda scenario, _port: view_factory(scenario))
+    if not isinstance(view_factory, _SettingsViews):
+        injected = view_factory
+        return None if injected is None else (lambda scenario, _port: injected(scenario))
     if not settings.enable_view or make_view_factory(settings.host, 0) is None:
         return None
-    # The workers' way to put a view on a given port: a factory whose first view takes ``port``.
-    return lambda scenario, port: make_view_factory(settings.host, port)(scenario)
+
+    def on_port(scenario: Scenario, port: int) -> View:
+        # The workers' way to put a view on a given port: a factory whose first view takes ``port``.
+        factory = make_view_factory(settings.host, port)
+        assert factory is not None  # web_ui imported above
+        return factory(scenario)
+
+    return on_port
 
 
 RETIRE_CHECK_S = 10.0
@@ -68,7 +82,7 @@ def create_app(
     settings: Settings,
     *,
     clock_factory: Callable[[], Clock] = RealClock,
-    view_factory: ViewFactory | None | object = _DEFAULT,
+    view_factory: ViewFactory | None | _SettingsViews = _DEFAULT,
     autostart_runtimes: bool = True,
 ) -> FastAPI:
     """The app. Tests pass a fake ``clock_factory`` and ``autostart_runtimes=False`` to step loops themselves.
@@ -107,10 +121,10 @@ def create_app(
             pool.start()
         else:
             env.warm_up()
-        if view_factory is _DEFAULT:
+        if isinstance(view_factory, _SettingsViews):
             views = make_view_factory(settings.host, settings.viser_port_base) if settings.enable_view else None
         else:
-            views = view_factory  # type: ignore[assignment]
+            views = view_factory
         manager = RuntimeManager(
             sessions=sessions, writer=writer, scenario=scenario, params=env.params,
             clock_factory=clock_factory, view_factory=views, study=study, trust_factory=env.trust_factory,

@@ -89,13 +89,13 @@ class _ContextFields(logging.Filter):
         return True
 
 
-class StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+class StderrHandler(logging.StreamHandler[Any]):
     """Writes to whatever ``sys.stderr`` is at the time of each record (a test's capture, a redirected stream)."""
 
     def __init__(self) -> None:
         super().__init__(sys.stderr)
 
-    @property  # type: ignore[override]
+    @property
     def stream(self) -> Any:
         return sys.stderr
 
@@ -109,7 +109,8 @@ class JsonLines(logging.Formatter):
 
     def format(self, record: logging.LogRecord) -> str:
         out: dict[str, Any] = {
-            "ts": dt.datetime.fromtimestamp(record.created, dt.UTC).isoformat(timespec="milliseconds")
+            "ts": dt.datetime.fromtimestamp(record.created, dt.UTC)
+            .isoformat(timespec="milliseconds")
             .replace("+00:00", "Z"),
             "level": record.levelname,
             "logger": record.name,
@@ -131,27 +132,30 @@ def configure_logging(config: LogConfig) -> None:
     quiet = {name: {"level": "NOTSET" if config.level == "DEBUG" else lvl} for name, lvl in QUIET_LOGGERS.items()}
     # A worker's protocol notices repeat the web process's.
     quiet["questionnaires"] = {"level": "NOTSET" if config.process == "web" else "WARNING"}
-    logging.config.dictConfig({
-        "version": 1,
-        "disable_existing_loggers": False,
-        "filters": {"context": {"()": _ContextFields, "process": config.process}},
-        "formatters": {
-            "text": {"format": TEXT_FORMAT},
-            "json": {"()": JsonLines},
-        },
-        "handlers": {
-            "stderr": {"()": StderrHandler, "formatter": config.format, "filters": ["context"]},
-        },
-        "root": {"level": config.level, "handlers": ["stderr"]},
-        "loggers": quiet,
-    })
+    logging.config.dictConfig(
+        {
+            "version": 1,
+            "disable_existing_loggers": False,
+            "filters": {"context": {"()": _ContextFields, "process": config.process}},
+            "formatters": {
+                "text": {"format": TEXT_FORMAT},
+                "json": {"()": JsonLines},
+            },
+            "handlers": {
+                "stderr": {"()": StderrHandler, "formatter": config.format, "filters": ["context"]},
+            },
+            "root": {"level": config.level, "handlers": ["stderr"]},
+            "loggers": quiet,
+        }
+    )
 
 
 class SessionLogger(logging.LoggerAdapter[logging.Logger]):
     """A logger whose records carry a session's id and its current trial's id as fields."""
 
-    def __init__(self, logger: logging.Logger, session_id: int,
-                 trial_id: Callable[[], str | None] | None = None) -> None:
+    def __init__(
+        self, logger: logging.Logger, session_id: int, trial_id: Callable[[], str | None] | None = None
+    ) -> None:
         super().__init__(logger, {})
         self.session_id = session_id
         self._trial_id = trial_id
@@ -164,7 +168,8 @@ class SessionLogger(logging.LoggerAdapter[logging.Logger]):
         return msg, kwargs
 
 
-def session_logger(logger: logging.Logger, session_id: int,
-                   trial_id: Callable[[], str | None] | None = None) -> SessionLogger:
+def session_logger(
+    logger: logging.Logger, session_id: int, trial_id: Callable[[], str | None] | None = None
+) -> SessionLogger:
     """``logger`` for one session (and, through ``trial_id``, its current trial)."""
     return SessionLogger(logger, session_id, trial_id)

@@ -211,15 +211,17 @@ class RuntimeManager:
             ensure_snapshot(db=db, row=row, protocol=self.study.protocol)
             db.commit()
             protocol, steps = session_protocol(row)
-            attempts = dict(db.execute(
-                select(Trial.step_index, func.max(Trial.attempt))
-                .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
-                .group_by(Trial.step_index)
-            ).all())
+            attempts = {
+                index: attempt for index, attempt in db.execute(
+                    select(Trial.step_index, func.max(Trial.attempt))
+                    .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
+                    .group_by(Trial.step_index)
+                ).tuples() if index is not None and attempt is not None
+            }
         return SessionSpec(
             session_id=row.id, token=row.token, steps=steps, protocol=protocol,
             gamma=row.gamma, gamma_source=row.gamma_source, gamma_scale=row.gamma_scale,
-            gamma_refined=row.gamma_refined, attempts={int(k): int(v) for k, v in attempts.items()},
+            gamma_refined=row.gamma_refined, attempts=attempts,
             start_step=row.current_step, phase="trial_end" if row.phase == "trial_end" else None,
         )
 

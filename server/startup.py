@@ -151,8 +151,12 @@ class RuntimeEnv:
 
     def warm_up(self) -> None:
         """Import and run every controller and the trust model once (``server.runtime.warm_up``)."""
-        warm_up(self.scenario, study_conditions(self.study), self.trust_factory,
-                ticks=self.scenario.rates.ticks_per_decision + 1)
+        warm_up(
+            self.scenario,
+            study_conditions(self.study),
+            self.trust_factory,
+            ticks=self.scenario.rates.ticks_per_decision + 1,
+        )
 
 
 def runtime_env(settings: Settings) -> RuntimeEnv:

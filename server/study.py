@@ -216,7 +216,7 @@ def create_session(
             phase="questionnaire", current_step=0,
         )
         _apply_protocol(row, protocol)
-        row.phase = phase_for_step([step_from_dict(s) for s in row.steps], 0)
+        row.phase = phase_for_step([step_from_dict(s) for s in row.steps or []], 0)
         try:
             with db.begin_nested():
                 db.add(row)
@@ -257,7 +257,8 @@ def step_view(steps: list[Step], index: int, protocol: Protocol, study: StudyPro
     }
 
 
-def _instrument(study: StudyProtocol, iid: str) -> Instrument:
+def _instrument(study: StudyProtocol, iid: str | None) -> Instrument:
+    assert iid is not None, "every consent and questionnaire step names its instrument"
     return study.instruments[iid] if iid in study.instruments else load_instrument(iid)
 
 

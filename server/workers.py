@@ -62,6 +62,7 @@ from typing import Any
 from server.errors import RuntimeStoppedError
 from server.logs import LogConfig, configure_logging, current_log_config, session_logger
 from server.runtime.input_path import InputMsg
+from server.runtime.interface import SessionSpec
 from server.settings import Settings
 from tgld.scenario import Scenario
 
@@ -235,7 +236,7 @@ class ProcessRuntime:
     the other methods wait for the worker's reply.
     """
 
-    def __init__(self, worker: _Worker, read_spec: Callable[[], dict[str, Any]], scenario: Scenario,
+    def __init__(self, worker: _Worker, read_spec: Callable[[], SessionSpec], scenario: Scenario,
                  view_port: int, start_timeout_s: float = START_TIMEOUT_S,
                  on_stopped: Callable[[], None] | None = None) -> None:
         self.scenario = scenario
@@ -467,7 +468,7 @@ class WorkerPool:
         theirs.close()
         return _Worker(proc, ours)
 
-    def runtime(self, read_spec: Callable[[], dict[str, Any]]) -> ProcessRuntime:
+    def runtime(self, read_spec: Callable[[], SessionSpec]) -> ProcessRuntime:
         """A worker for the session ``read_spec`` reads (a spare when one is there), and a new spare started."""
         with self._lock:
             if self._closed:

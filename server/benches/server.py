@@ -116,7 +116,7 @@ def _pick_conditions() -> tuple[str, ...]:
     return ("tgld", "baseline")
 
 
-BENCH_ANSWERS = {
+BENCH_ANSWERS: dict[str, dict[str, object]] = {
     "consent": {"agree": True},
     "demographics": {"age_years": 30, "gender": "prefer_not_to_say", "years_licensed": 10, "annual_mileage_km": 10000},
 }
@@ -233,8 +233,9 @@ async def _drain_view(port: int, counters: dict[str, int]) -> None:
     import viser
     import websockets
     from viser._messages import ViewerCameraMessage
+    from websockets.typing import Subprotocol
 
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
                                   max_queue=None, max_size=None) as view:
         # The browser's first camera report is what makes viser count a client (as a page's view would).
         camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1,

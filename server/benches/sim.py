@@ -78,7 +78,10 @@ def bench_highway_env(budget_s: float) -> float | None:
     except ImportError:
         return None
     env = gym.make("merge-v0", render_mode=None)
-    env.unwrapped.configure({"simulation_frequency": 15, "policy_frequency": 1, "offscreen_rendering": True})
+    # highway-env's AbstractEnv.configure; gymnasium types ``unwrapped`` as a plain Env.
+    env.unwrapped.configure(  # type: ignore[attr-defined]
+        {"simulation_frequency": 15, "policy_frequency": 1, "offscreen_rendering": True}
+    )
     sim_s = 0.0
     seed = 0
     t0 = time.perf_counter()

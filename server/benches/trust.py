@@ -54,13 +54,14 @@ def _interaction_worlds(scenario, n_worlds: int):
     """Worlds at trust-update ticks of one synthetic trial, while the SV's blinker is on."""
     from tgld.drivers import DriverState, driver_step, make_driver
     from tgld.episode import EpisodeConfig, advance, start_episode
+    from tgld.sim import World
     from tgld.vehicle import BLINKER_LEFT, ROLE_SV
 
     cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=0.5)
     rng = np.random.default_rng(0)
     ep = start_episode(cfg, rng)
     drv, ds = make_driver(0.5, 0.5), DriverState()
-    worlds = []
+    worlds: list[World] = []
     stride = scenario.rates.ticks_per_trust_update
     while not ep.ended and len(worlds) < n_worlds:
         cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)

@@ -107,8 +107,4 @@ class InputState:
 
     def deadman_due(self, now_s: float, timeout_s: float) -> bool:
         """True when keys are held and no message has come for ``timeout_s``: time to release them."""
-        return (
-            not self.deadman_released
-            and self.last_input_s is not None
-            and now_s - self.last_input_s > timeout_s
-        )
+        return not self.deadman_released and self.last_input_s is not None and now_s - self.last_input_s > timeout_s

@@ -401,6 +401,7 @@ class SessionRuntime:
         assert step_ is not None and step_.kind in DRIVE_KINDS, step_
         index = self.step_index
         condition = step_.condition
+        assert condition is not None, step_  # every drive step names its controller
         attempt = self.attempts.get(index, 0) + 1
         self.attempts[index] = attempt
         seed = secrets.randbits(63)
@@ -410,9 +411,14 @@ class SessionRuntime:
         ep = start_episode(cfg, rng)
         n_before = sum(1 for s in self.steps[:index] if s.kind in DRIVE_KINDS)
         self.trial = TrialState(uuid.uuid4().hex, n_before, step_, attempt, condition, cfg, rng, ep, ep.world)
-        self.rows.trial_started(self.trial, seed=seed, gamma=self.gamma, gamma_source=self.gamma_source,
-                                style_label=label_for_gamma(self.protocol, self.gamma),
-                                sim_hz=self.scenario.rates.sim_hz)
+        self.rows.trial_started(
+            self.trial,
+            seed=seed,
+            gamma=self.gamma,
+            gamma_source=self.gamma_source,
+            style_label=label_for_gamma(self.protocol, self.gamma),
+            sim_hz=self.scenario.rates.sim_hz,
+        )
         self.input = InputState()
         for e in start_events(ep):
             self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
@@ -567,8 +573,11 @@ class SessionRuntime:
             return
         hv = hv_of(self.trial.world)
         hud = {
-            "phase": self.phase, "speed_mps": hv.speed_mps, "t_s": self.trial.world.t_s,
+            "phase": self.phase,
+            "speed_mps": hv.speed_mps,
+            "t_s": self.trial.world.t_s,
             "trial": drive_label(self.steps, self.trial.step.index),
-            "throttle": self.input.pedals.throttle, "brake": self.input.pedals.brake,
+            "throttle": self.input.pedals.throttle,
+            "brake": self.input.pedals.brake,
         }
         self._pump.post(self.trial.world, hud)

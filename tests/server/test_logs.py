@@ -26,7 +26,9 @@ def test_json_lines_carry_the_session_and_trial_ids_as_fields(capsys) -> None:
     logging.getLogger("server.test").info("not a session's")
     lines = [json.loads(line) for line in capsys.readouterr().err.splitlines()]
     assert [(r["message"], r["session_id"], r["trial_id"]) for r in lines] == [
-        ("no trial yet", 7, None), ("driving 3", 7, "abc"), ("not a session's", None, None),
+        ("no trial yet", 7, None),
+        ("driving 3", 7, "abc"),
+        ("not a session's", None, None),
     ]
     assert lines[1]["level"] == "WARNING" and lines[1]["ts"].endswith("Z") and lines[1]["process"] == "web"
 

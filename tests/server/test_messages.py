@@ -71,8 +71,11 @@ def test_any_text_parses_or_is_refused_never_raises_otherwise(text: str) -> None
 def test_refused_messages_are_answered_and_counted_in_healthz(settings) -> None:
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
-        r = c.post("/api/admin/sessions", json={"participant_code": "P001", "study": "pilot"},
-                   auth=("admin", settings.admin_password.get_secret_value()))
+        r = c.post(
+            "/api/admin/sessions",
+            json={"participant_code": "P001", "study": "pilot"},
+            auth=("admin", settings.admin_password.get_secret_value()),
+        )
         token = r.json()["token"]
         assert c.get("/healthz").json()["refused_messages"] == 0
         with c.websocket_connect(f"/ws/p/{token}") as ws:
