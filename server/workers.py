@@ -38,6 +38,9 @@ session does not wait for a start (3 to 5 s of imports on this machine). A
 worker costs about 330 MB of memory with torch loaded (``tgld bench server``
 measures it). One stays with its
 session until the server stops.
+
+Over 400 lines on purpose: both ends of the pipe (the worker's loop and the
+web process's ``ProcessRuntime``) are here, so a message kind changes in one file.
 """
 
 from __future__ import annotations
@@ -59,10 +62,12 @@ from functools import partial
 from multiprocessing.connection import Connection
 from typing import Any
 
+from server.clock import RealClock
 from server.errors import RuntimeStoppedError
 from server.logs import LogConfig, configure_logging, current_log_config, session_logger
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import SessionSpec
+from server.runtime.session import SessionRuntime
 from server.settings import Settings
 from tgld.scenario import Scenario
 
@@ -74,8 +79,12 @@ CALL_TIMEOUT_S = 60.0
 """Longest wait for a call's reply (``connect`` builds the viser view) [s]."""
 STOP_TIMEOUT_S = 30.0
 """Longest wait for a worker to flush and exit [s]."""
-CALLS = frozenset({"start", "connect", "page_ready", "request_next", "advance_to", "disconnect"})
-"""The runtime methods the web process may call in a worker."""
+
+
+def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
+    """The runtime methods the web process may call in a worker, by the name it sends."""
+    return {"start": rt.start, "connect": rt.connect, "page_ready": rt.page_ready, "request_next": rt.request_next,
+            "advance_to": rt.advance_to, "disconnect": rt.disconnect}
 
 
 class WorkerError(RuntimeStoppedError):
@@ -119,15 +128,13 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
             conn.send(msg)
 
     send(("ready", os.getpid()))
-    rt = None
+    rt: SessionRuntime | None = None
+    calls: dict[str, Callable[..., object]] = {}
 
     def handle(name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
         """One call from the web process: build the runtime (``init``), flush the writer, or a runtime method."""
-        nonlocal rt
+        nonlocal rt, calls
         if name == "init":
-            from server.clock import RealClock
-            from server.runtime.session import SessionRuntime
-
             spec, view_port = args
             views = make_view_factory(settings.host, view_port) if settings.enable_view else None
             rt = SessionRuntime(
@@ -136,12 +143,13 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
                 gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
                 on_publish=lambda snap: send(("pub", snap)),
             )
+            calls = runtime_calls(rt)
             return None
         if name == "flush":
             return writer.flush()
-        if rt is None or name not in CALLS:
+        if name not in calls:
             raise ValueError(f"no session runtime method {name!r} here")
-        return getattr(rt, name)(*args, **kwargs)
+        return calls[name](*args, **kwargs)
 
     try:
         while True:

@@ -145,7 +145,9 @@ def answer_until_drive(base: str, token: str) -> None:
     import httpx
 
     while True:
-        step = httpx.get(f"{base}/api/p/{token}/step", timeout=10.0).json()
+        r = httpx.get(f"{base}/api/p/{token}/step", timeout=10.0)
+        r.raise_for_status()  # a refused step is the server's failure, not a page to answer
+        step = r.json()
         if step["kind"] not in ("consent", "questionnaire"):
             return
         ins = step["instrument"]
