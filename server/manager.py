@@ -216,7 +216,7 @@ class RuntimeManager:
                     select(Trial.step_index, func.max(Trial.attempt))
                     .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
                     .group_by(Trial.step_index)
-                ).tuples() if index is not None and attempt is not None
+                ) if index is not None and attempt is not None
             }
         return SessionSpec(
             session_id=row.id, token=row.token, steps=steps, protocol=protocol,
