@@ -38,6 +38,9 @@ session does not wait for a start (3 to 5 s of imports on this machine). A
 worker costs about 330 MB of memory with torch loaded (``tgld bench server``
 measures it). One stays with its
 session until the server stops.
+
+Over 400 lines on purpose: both ends of the pipe (the worker's loop and the
+web process's ``ProcessRuntime``) are here, so a message kind changes in one file.
 """
 
 from __future__ import annotations
@@ -59,8 +62,12 @@ from functools import partial
 from multiprocessing.connection import Connection
 from typing import Any
 
+from server.clock import RealClock
 from server.errors import RuntimeStoppedError
-from server.runtime import InputMsg
+from server.logs import LogConfig, configure_logging, current_log_config, session_logger
+from server.runtime.input_path import InputMsg
+from server.runtime.interface import SessionSpec
+from server.runtime.session import SessionRuntime
 from server.settings import Settings
 from tgld.scenario import Scenario
 
@@ -72,8 +79,12 @@ CALL_TIMEOUT_S = 60.0
 """Longest wait for a call's reply (``connect`` builds the viser view) [s]."""
 STOP_TIMEOUT_S = 30.0
 """Longest wait for a worker to flush and exit [s]."""
-CALLS = frozenset({"start", "connect", "page_ready", "request_next", "advance_to", "disconnect"})
-"""The runtime methods the web process may call in a worker."""
+
+
+def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
+    """The runtime methods the web process may call in a worker, by the name it sends."""
+    return {"start": rt.start, "connect": rt.connect, "page_ready": rt.page_ready, "request_next": rt.request_next,
+            "advance_to": rt.advance_to, "disconnect": rt.disconnect}
 
 
 class WorkerError(RuntimeStoppedError):
@@ -83,21 +94,20 @@ class WorkerError(RuntimeStoppedError):
 # -- the worker process -------------------------------------------------------------------------
 
 
-def worker_main(conn: Connection, settings: Settings) -> None:
+def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> None:
     """A worker process: build the session surroundings, then serve one session until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the web process stops us in order
     # SIGTERM comes from multiprocessing when the web process exits without stopping us (a crash):
     # leave the loop below through its finally, so the session is stopped and its rows flushed.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s[worker]: %(message)s")
-    logging.getLogger("alembic").setLevel(logging.WARNING)
+    configure_logging(replace(log_config, process="worker"))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.setswitchinterval(settings.gil_switch_interval_s)
     try:
-        from server.app import make_view_factory, runtime_env
         from server.db import make_engine
         from server.persistence import BatchWriter
-        from server.runtime import install_gc_monitor
+        from server.runtime.gc_monitor import install_gc_monitor
+        from server.startup import make_view_factory, runtime_env
 
         env = runtime_env(settings)
         env.warm_up()
@@ -118,15 +128,13 @@ def worker_main(conn: Connection, settings: Settings) -> None:
             conn.send(msg)
 
     send(("ready", os.getpid()))
-    rt = None
+    rt: SessionRuntime | None = None
+    calls: dict[str, Callable[..., object]] = {}
 
     def handle(name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
         """One call from the web process: build the runtime (``init``), flush the writer, or a runtime method."""
-        nonlocal rt
+        nonlocal rt, calls
         if name == "init":
-            from server.clock import RealClock
-            from server.runtime import SessionRuntime
-
             spec, view_port = args
             views = make_view_factory(settings.host, view_port) if settings.enable_view else None
             rt = SessionRuntime(
@@ -135,12 +143,13 @@ def worker_main(conn: Connection, settings: Settings) -> None:
                 gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
                 on_publish=lambda snap: send(("pub", snap)),
             )
+            calls = runtime_calls(rt)
             return None
         if name == "flush":
             return writer.flush()
-        if rt is None or name not in CALLS:
+        if name not in calls:
             raise ValueError(f"no session runtime method {name!r} here")
-        return getattr(rt, name)(*args, **kwargs)
+        return calls[name](*args, **kwargs)
 
     try:
         while True:
@@ -235,7 +244,7 @@ class ProcessRuntime:
     the other methods wait for the worker's reply.
     """
 
-    def __init__(self, worker: _Worker, read_spec: Callable[[], dict[str, Any]], scenario: Scenario,
+    def __init__(self, worker: _Worker, read_spec: Callable[[], SessionSpec], scenario: Scenario,
                  view_port: int, start_timeout_s: float = START_TIMEOUT_S,
                  on_stopped: Callable[[], None] | None = None) -> None:
         self.scenario = scenario
@@ -342,8 +351,8 @@ class ProcessRuntime:
         """Stop the session (a running trial is marked interrupted), flush its rows, end the process."""
         self.request_stop()
         if not self._stopped.wait(STOP_TIMEOUT_S):
-            logger.error("session %d: worker %s did not stop within %g s; killing it",
-                         self.session_id, self._worker.proc.pid, STOP_TIMEOUT_S)
+            session_logger(logger, self.session_id).error("worker %s did not stop within %g s; killing it",
+                                                          self._worker.proc.pid, STOP_TIMEOUT_S)
         self._worker.proc.join(STOP_TIMEOUT_S)
         if self._worker.proc.is_alive():
             self._worker.kill()
@@ -441,7 +450,7 @@ class WorkerPool:
     """Starts session workers, keeping ``spares`` of them started ahead of need."""
 
     def __init__(self, settings: Settings, *, spares: int = 1, scenario: Scenario | None = None) -> None:
-        from server.app import load_settings_scenario
+        from server.startup import load_settings_scenario
 
         self.settings = settings
         self.scenario = scenario or load_settings_scenario(settings)
@@ -461,13 +470,13 @@ class WorkerPool:
 
     def _spawn(self) -> _Worker:
         ours, theirs = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings), name="tgld-session-worker",
-                                  daemon=True)
+        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings, current_log_config()),
+                                  name="tgld-session-worker", daemon=True)
         proc.start()
         theirs.close()
         return _Worker(proc, ours)
 
-    def runtime(self, read_spec: Callable[[], dict[str, Any]]) -> ProcessRuntime:
+    def runtime(self, read_spec: Callable[[], SessionSpec]) -> ProcessRuntime:
         """A worker for the session ``read_spec`` reads (a spare when one is there), and a new spare started."""
         with self._lock:
             if self._closed:
@@ -488,7 +497,7 @@ class WorkerPool:
             raise
         with self._lock:
             self._runtimes.append(rt)
-        logger.info("session %d runs in worker process %d", rt.session_id, rt.pid)
+        session_logger(logger, rt.session_id).info("runs in worker process %d", rt.pid)
         return rt
 
     def _release_port(self, port: int) -> None:
