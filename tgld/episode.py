@@ -8,7 +8,8 @@ The caller owns the loop, the clock, the I/O and the HV's input.
 
 Holding commands between decisions: the last longitudinal command of each
 controlled vehicle is held until the next decision (zero-order hold, as a
-10 Hz controller on a 60 Hz plant); one-shot requests (start or abort a
+10 Hz controller on a 60 Hz plant), or ramped along its slope when it has one
+(``Command.accel_rate_mps3``, a planned profile); one-shot requests (start or abort a
 lane change) are applied on the tick of the decision only.
 """
 
@@ -45,6 +46,9 @@ class TrustModel(Protocol):
     def update(self, state: Any, world: World, rng: np.random.Generator) -> tuple[float, Any]:
         """New (p_j, state) after observing ``world``."""
 
+    def raw_trust(self, state: Any) -> float:
+        """The raw eq. (15) value behind the last p_j (before any calibration)."""
+
 
 @dataclass(frozen=True, slots=True)
 class ConstantTrust:
@@ -65,6 +69,10 @@ class ConstantTrust:
     def update(self, state: None, world: World, rng: np.random.Generator) -> tuple[float, None]:
         """The constant, whatever the world."""
         return self.value, None
+
+    def raw_trust(self, state: None) -> float:
+        """The constant (nothing is calibrated)."""
+        return self.value
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +134,9 @@ class EpisodeState(NamedTuple):
     trust_state: Any
     """Trust estimator memory."""
     p_j: float
-    """Current trust estimate [-]."""
+    """Current trust estimate, calibrated when the trust model has a calibration [-]."""
+    p_j_raw: float
+    """The raw eq. (15) value behind ``p_j`` [-] (equal to it without a calibration)."""
     held: tuple[tuple[str, Command], ...] = ()
     """Commands held from the last decision, by vehicle id."""
     blinker_on_t_s: float | None = None
@@ -170,6 +180,7 @@ def start_episode(
         ctrl_state=cfg.controller.init_state(),
         trust_state=cfg.trust_model.init_state(),
         p_j=cfg.trust_model.initial_trust(),
+        p_j_raw=cfg.trust_model.initial_trust(),
     )
 
 
@@ -188,9 +199,10 @@ def advance(
     world = ep.world
     tick = world.tick
 
-    p_j, trust_state = ep.p_j, ep.trust_state
+    p_j, p_j_raw, trust_state = ep.p_j, ep.p_j_raw, ep.trust_state
     if tick % rates.ticks_per_trust_update == 0:
         p_j, trust_state = cfg.trust_model.update(trust_state, world, rng)
+        p_j_raw = cfg.trust_model.raw_trust(trust_state)
 
     held = ep.held
     ctrl_state = ep.ctrl_state
@@ -200,6 +212,7 @@ def advance(
             world=world,
             sv_vid=ep.sv_vid,
             hv_trust=p_j,
+            hv_trust_raw=p_j_raw,
             hv_gamma=cfg.hv_gamma,
             perception_range_m=cfg.scenario.perception_range_m,
             lane_change_duration_s=cfg.scenario.sv_lane_change_duration_s,
@@ -213,6 +226,13 @@ def advance(
         )
     else:
         commands = dict(held)
+    # A command that follows a planned profile ramps along its slope: the target at the end of
+    # the k-th tick after the decision is accel + rate (k + 1) dt, so it reaches the plan's value
+    # at the next decision (a first-order hold of the plan; a constant command is a zero-order hold).
+    ramp_s = (tick % rates.ticks_per_decision + 1) * cfg.dt_s
+    for vid, c in commands.items():
+        if c.accel_rate_mps3 != 0.0 and c.accel_mps2 is not None:
+            commands[vid] = c._replace(accel_mps2=c.accel_mps2 + c.accel_rate_mps3 * ramp_s)
     commands[ep.hv_vid] = hv_command
 
     new_world = step(world, commands, cfg.dt_s)
@@ -234,6 +254,7 @@ def advance(
         ctrl_state=ctrl_state,
         trust_state=trust_state,
         p_j=p_j,
+        p_j_raw=p_j_raw,
         held=held,
         blinker_on_t_s=bl_t,
         lane_change_t_s=lc_t,

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from tgld.payoffs import logit_probs
 
@@ -96,16 +97,51 @@ class StackelbergSolution:
     """Coalition value per SV action, eq. (1) with the HV weighted by p_j; shape (..., A)."""
 
 
-def stackelberg(u_sv, u_fv, beta: float, p_j: float, u_fv_ref=0.0) -> StackelbergSolution:
+def trust_weighted_response(
+    u_fv: npt.NDArray[np.float64], u_sv: npt.NDArray[np.float64], beta: float, p_j: float
+) -> npt.NDArray[np.float64]:
+    """The HV's predicted response, a trust-weighted mixture of a cooperative and a selfish follower.
+
+    ``P(a_FV | a_SV) = p_j softmax_beta(U_FV + U_SV) + (1 - p_j) softmax_beta(U_FV)`` along the
+    last axis. With weight p_j the HV answers as a member of the coalition, maximising the pair's
+    value (paper, agreement 2: "if an HV has a high level of trust in an AV, the cooperative
+    behavior needs to be considered"); otherwise it is the self-interested logit follower of
+    eq. (6). p_j = 0 gives the non-cooperative response, p_j = 1 the cooperative one. Each
+    component sums to 1 over the responses, so the mixture does too.
+    """
+    if not 0.0 <= p_j <= 1.0:
+        raise ValueError(f"p_j must lie in [0, 1], got {p_j!r}")
+    selfish = logit_probs(u_fv, beta, axis=-1)  # eq. (6)
+    if p_j == 0.0:
+        return selfish
+    coop = logit_probs(np.asarray(u_fv, dtype=float) + np.asarray(u_sv, dtype=float), beta, axis=-1)
+    return p_j * coop + (1.0 - p_j) * selfish
+
+
+def stackelberg(
+    u_sv: npt.NDArray[np.float64],
+    u_fv: npt.NDArray[np.float64],
+    beta: float,
+    p_j: float,
+    u_fv_ref: float | npt.NDArray[np.float64] = 0.0,
+    *,
+    p_response: float = 0.0,
+    u_sv_response: npt.NDArray[np.float64] | None = None,
+) -> StackelbergSolution:
     """Solve the SV-led sub-game against an HV follower.
 
     ``u_sv``, ``u_fv``: payoffs of the SV and the HV for each (SV action, HV response), shape
-    (..., A, F); ``beta``: the HV's logit temperature; ``p_j``: its trust. The HV's payoff
-    enters eq. (1) relative to ``u_fv_ref``, its payoff if the SV did not come into its gap, so
-    that sub-games of different gaps stay comparable (the constant does not change the choice
-    within a gap).
+    (..., A, F); ``beta``: the HV's logit temperature; ``p_j``: its trust as weighted in the
+    coalition value, eq. (1). The HV's payoff enters eq. (1) relative to ``u_fv_ref``, its
+    expected payoff if the SV did not come into its gap, so that sub-games of different gaps
+    stay comparable (the constant does not change the choice within a gap).
+
+    ``p_response`` weighs the cooperative component of the HV's predicted response
+    (``trust_weighted_response``), which maximises ``u_fv + u_sv_response`` (``u_sv_response``
+    defaults to ``u_sv``). With ``p_response = 0`` the HV is the purely selfish follower of eq. (6).
     """
-    probs = logit_probs(u_fv, beta, axis=-1)  # eq. (6): the HV's predicted response
+    coop_sv = u_sv if u_sv_response is None else u_sv_response
+    probs = trust_weighted_response(u_fv, coop_sv, beta, p_response)
     e_sv = np.sum(probs * u_sv, axis=-1)
     e_fv = np.sum(probs * u_fv, axis=-1)
     value = e_sv + p_j * (e_fv - u_fv_ref)  # eq. (1), two-member coalition {SV, HV}
@@ -188,4 +224,5 @@ __all__ = [
     "group_rational",
     "individually_rational",
     "stackelberg",
+    "trust_weighted_response",
 ]

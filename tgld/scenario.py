@@ -27,7 +27,7 @@ from tgld.vehicle import Vehicle, VehicleLimits
 DEFAULT_SCENARIO_PATH = Path(__file__).resolve().parent.parent / "data" / "scenarios" / "onramp_merge.toml"
 """The shipped default scenario."""
 
-CONTROLLERS = ("tgld", "baseline", "gap_acceptance")
+CONTROLLERS = ("tgld", "baseline", "static_trust", "tgld_no_reward", "gap_acceptance")
 """Names of the SV controllers a scenario may select."""
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)

@@ -35,6 +35,10 @@ RAMP_END_ID = "RAMP_END"
 _NO_COMMAND = Command()
 
 
+STOP_JERK_SHARE = 0.8
+"""A comfort-limited vehicle comes to rest with a jerk of this share of its comfort jerk [-]
+(2 m/s^3 for the AVs' 2.5): below the comfort limiter, and the last step's jump stays under 5 m/s^3."""
+
 @dataclass(frozen=True, slots=True)
 class SimParams:
     """Parameters of the physics step."""
@@ -171,6 +175,12 @@ def _integrate(
     da_max = jerk_lim * dt_s
     a = min(max(accel_target, a_prev - da_max), a_prev + da_max)
     a = min(max(a, -lim.max_decel_mps2), lim.max_accel_mps2)
+    if lim.comfort_jerk_mps3 is not None and accel_target > -lim.emergency_decel_mps2 and a < 0.0:
+        # Jerk-limited stop (our choice; the paper is silent): a vehicle with a comfort jerk
+        # releases its brake as it comes to rest, |a| <= sqrt(2 j v) with j = STOP_JERK_SHARE of
+        # the comfort jerk, so the deceleration reaches 0 with the speed instead of dropping to 0
+        # in one step (which read 90 m/s^3). The last step's jump is then at most 2 j dt / dt = 2 j.
+        a = max(a, -math.sqrt(2.0 * STOP_JERK_SHARE * lim.comfort_jerk_mps3 * max(v.speed_mps, 0.0)))
     speed = v.speed_mps + a * dt_s
     if speed < 0.0:
         # Stops within the step: the true mean acceleration is what brings it to rest.

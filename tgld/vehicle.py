@@ -160,6 +160,10 @@ class Command(NamedTuple):
     """Set the blinker (-1, 0, +1)."""
     lane_change_duration_s: float | None = None
     """Duration of a lane change started by this command [s]."""
+    accel_rate_mps3: float = 0.0
+    """Rate at which a held ``accel_mps2`` ramps between decisions [m/s^3]: a controller that
+    follows a planned profile commands its acceleration at the decision and its slope, and the
+    episode moves the target along the slope every tick (0: a constant command)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -192,11 +192,16 @@ def test_stackelberg_subgame_weighs_the_hv_by_trust(scenario, rng):
 
     tg_lo, tg_hi = hv_values(make_tgld_controller(True), 0.1), hv_values(make_tgld_controller(True), 0.9)
     bl_lo, bl_hi = hv_values(make_tgld_controller(False), 0.1), hv_values(make_tgld_controller(False), 0.9)
-    assert tg_lo and set(tg_lo) == set(tg_hi)
+    # Trust enters the HV's predicted response (a cooperative mixture component), so more actions
+    # can be feasible with high trust, never fewer in this state.
+    assert tg_lo and set(tg_lo) <= set(tg_hi)
+    assert set(bl_lo) == set(bl_hi)
     # The HV's predicted response varies with what the SV does (it is a Stackelberg follower).
     assert len({round(v["fv_response_mps2"], 6) for v in tg_lo.values()}) > 1
     # p_j weighs the HV's payoff into v(Omega) in TGLD; the baseline ignores it.
     assert any(abs(tg_lo[a]["value"] - tg_hi[a]["value"]) > 1e-9 for a in tg_lo if np.isfinite(tg_lo[a]["value"]))
+    # With high trust the predicted HV response is more cooperative, so the SV expects more in this gap.
+    assert max(v["u_sv"] for v in tg_hi.values()) > max(v["u_sv"] for v in tg_lo.values())
     assert all(bl_lo[a]["value"] == bl_hi[a]["value"] for a in bl_lo)
 
 

@@ -26,7 +26,8 @@ class DecisionContext:
     sv_vid: str
     """Id of the SV."""
     hv_trust: float
-    """Current trust estimate p_j of the HV towards the AVs [-] (paper eq. 15)."""
+    """Current trust estimate p_j of the HV towards the AVs [-] (paper eq. 15, calibrated when a
+    calibration is loaded: ``tgld.trust.calibration``)."""
     hv_gamma: float
     """Driving style factor gamma of the HV [-] (paper eq. 4)."""
     perception_range_m: float
@@ -35,6 +36,13 @@ class DecisionContext:
     """Duration of the SV's lane change [s]."""
     decision_dt_s: float
     """Time until the next decision [s]."""
+    hv_trust_raw: float | None = None
+    """The raw eq. (15) value before calibration [-]; None when it equals ``hv_trust``."""
+
+    @property
+    def raw_trust(self) -> float:
+        """The raw eq. (15) p_j (``hv_trust`` when no separate raw value was given) [-]."""
+        return self.hv_trust if self.hv_trust_raw is None else self.hv_trust_raw
 
 
 class Candidate(NamedTuple):
@@ -48,7 +56,7 @@ class Candidate(NamedTuple):
     """(quantity, value) pairs, SI units in the quantity name."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, kw_only=True)
 class DecisionRecord:
     """What one decision saw, weighed and chose; the server stores the same record."""
 
@@ -148,16 +156,22 @@ class Controller(Protocol):
         """Decide at this instant; return the decision and the new state."""
 
 
+CONTROLLER_NAMES = ("tgld", "baseline", "static_trust", "tgld_no_reward", "gap_acceptance")
+"""Names ``make_controller`` accepts: the TGLD arms (``tgld.controllers.tgld.TGLD_VARIANTS``:
+trust-aware TGLD, the no-trust baseline, p_j frozen at 0.5, p_j without the trust reward) and the
+rule-based gap-acceptance SV."""
+
+
 def make_controller(name: str) -> Controller:
-    """The controller registered under ``name`` ("tgld", "baseline" or "gap_acceptance")."""
+    """The controller registered under ``name`` (one of ``CONTROLLER_NAMES``)."""
     from tgld.errors import ParameterError
 
     if name == "gap_acceptance":
         from tgld.controllers.gap_acceptance import GapAcceptanceController
 
         return GapAcceptanceController()
-    if name in ("tgld", "baseline"):
-        from tgld.controllers.tgld import make_tgld_controller
+    if name in CONTROLLER_NAMES:
+        from tgld.controllers.tgld import make_tgld_arm
 
-        return make_tgld_controller(trust_aware=(name == "tgld"))
-    raise ParameterError(f"controller: unknown name {name!r}; choose tgld, baseline or gap_acceptance")
+        return make_tgld_arm(name)
+    raise ParameterError(f"controller: unknown name {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")

@@ -94,18 +94,18 @@ class GapAcceptanceController:
 
         def record(action: str, gap: str, accel: float, lc: bool, blinker: int, override: str = "", cands=()):
             return DecisionRecord(
-                world.t_s,
-                world.tick,
-                self.name,
-                ctx.hv_trust,
-                ctx.hv_gamma,
-                action,
-                gap,
-                accel,
-                lc,
-                blinker,
-                override,
-                tuple(cands),
+                t_s=world.t_s,
+                tick=world.tick,
+                controller=self.name,
+                p_j=ctx.hv_trust,
+                gamma=ctx.hv_gamma,
+                chosen_action=action,
+                chosen_gap=gap,
+                accel_mps2=accel,
+                lane_change=lc,
+                blinker=blinker,
+                override=override,
+                candidates=tuple(cands),
             )
 
         if sv.lane == MAIN_RIGHT_LANE and sv.plan is None:

@@ -1,41 +1,48 @@
-"""The TGLD controller (paper Sec. II-A to II-C) and its baseline without trust-awareness (Sec. III-D).
+"""The TGLD controller (paper Sec. II-A to II-C), its baselines, and its ablation arms.
 
-One decision (at ``Rates.decision_hz``, 10 Hz by default):
+One decision (at ``Rates.decision_hz``, 10 Hz by default), each step a paragraph of
+docs/controller.md and a method of ``TgldController``:
 
-1. **Candidate gaps**: every gap of the target lane (lane 1) within the perception range
-   (``ctx.perception_range_m``), each a two-vehicle sub-game between the SV and the gap's
+1. **Candidate gaps** (``_scene``): every gap of the target lane (lane 1) within the perception
+   range (``ctx.perception_range_m``), each a two-vehicle sub-game between the SV and the gap's
    follower (``tgld.game``): cooperative against an AV, SV-led Stackelberg against the HV,
    none against the non-interacting leading AV2 or an open end.
-2. **Actions** (a, c): a in ``accel_grid_mps2`` ({-2, -1, 0, +1, +2} m/s^2, after Ji et al.
-   2023 in LITERATURE.md), c in {keep, left}. The follower's responses are accelerations in
-   ``response_grid_mps2`` with c^FV = keep (a follower in lane 1 does not change lanes here).
-3. **Prediction**: every (gap, action, response) is rolled out with constant accelerations
-   over ``horizon_s`` (3 s, sampled at ``horizon_samples`` instants); lead vehicles keep their
-   speed. Payoffs (``tgld.payoffs``) are evaluated on these rollouts (see ``_evaluate``).
-4. **Choice**: the (gap, action) of the highest coalition value, eq. (1). Only the first
-   step is executed; the plan is re-decided at the next decision (receding horizon).
-5. **Safety layer** (``tgld.controllers.safety``): actions predicted to collide are never
-   candidates; a chosen lane change must also pass the critical-gap check and the blinker
-   must have been on for ``signal_lead_s``, else the best keep action of the same gap is
-   executed and the override is recorded; the executed acceleration never exceeds the IDM
-   acceleration against the ramp lane, the ramp end and the layer's stop line before it (so
-   the SV waits where it can still move over, rather than crash); a lane change whose gap
-   closes in its first half is aborted.
+2. **Planned actions** (``_predict``): an action (a, c) has a in ``accel_grid_mps2`` and c in
+   {keep, left}; its longitudinal part is a minimum-jerk profile from the SV's current
+   (x, v, a) to a target speed (``tgld.controllers.longitudinal``). The follower's responses
+   are planned the same way from its own state. Every (gap, action, response) is evaluated at
+   ``horizon_samples`` instants up to ``horizon_s``; lead vehicles keep their speed.
+3. **Payoffs** (``_payoffs``): eqs. (4) and (8), comfort scored on the planned profile's jerk.
+4. **The HV's predicted response** (``_response``): a trust-weighted mixture of a cooperative
+   and a selfish follower (``tgld.game.trust_weighted_response``).
+5. **Feasibility** (``_feasibility``): predicted collisions under plausible responses.
+6. **Trust reward** (``_trust_reward``): eqs. (5)-(7).
+7. **Sub-games and choice** (``_solve``): the coalition value eq. (1) of every (gap, action);
+   the highest is chosen. Only the plan's first decision interval is executed (receding horizon).
+8. **Safety layer** (``tgld.controllers.safety``): critical-gap check, blinker lead time, abort
+   rule, and an IDM bound on the executed acceleration (stop line before the ramp end).
 
-The baseline ("without trust-awareness") is the same game with k_trust = 0 (no trust reward,
-eqs. 5-7) and p_j = 0 in the coalition (eq. 1): the HV is treated as a purely non-cooperative
-follower whose payoff the SV does not weigh, although its response is still predicted from
-its eq. (4) payoff with gamma. docs/controller.md gives every choice the paper leaves open.
+Arms (``TGLD_VARIANTS``), all the same game and safety layer:
+
+- ``tgld``: p_j from the trust estimator in the response and in eq. (1), with the trust reward;
+- ``baseline``: no trust, p_j = 0 in the response and in eq. (1), k_trust = 0;
+- ``static_trust``: p_j frozen at its prior 0.5 (isolates the paper's *dynamic* trust);
+- ``tgld_no_reward``: p_j from the estimator, k_trust = 0 (isolates the trust reward, eqs. 5-7).
+
+docs/controller.md gives every choice the paper leaves open.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord
 from tgld.controllers.gap_acceptance import mainline_gaps
+from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles
 from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
@@ -44,7 +51,7 @@ from tgld.controllers.safety import (
     lane_change_check,
     ramp_end_accel_mps2,
 )
-from tgld.game import check_agreement, cooperative, stackelberg
+from tgld.game import check_agreement, cooperative, stackelberg, trust_weighted_response
 from tgld.payoffs import (
     PayoffWeights,
     SvWeights,
@@ -59,8 +66,12 @@ from tgld.payoffs import (
     u_safe,
 )
 from tgld.road import MAIN_RIGHT_LANE, RAMP_LANE
-from tgld.sim import idm_for
-from tgld.vehicle import BLINKER_LEFT, BLINKER_OFF, ROLE_AV, ROLE_HV, Command
+from tgld.sim import World, idm_for
+from tgld.vehicle import BLINKER_LEFT, BLINKER_OFF, ROLE_AV, ROLE_HV, Command, Vehicle
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
 
 KIND_NONE = 0
 """Sub-game without a responding follower (open end, or the non-interacting AV2)."""
@@ -69,6 +80,9 @@ KIND_HV = 1
 KIND_AV = 2
 """Cooperative sub-game against a partner AV."""
 KIND_NAMES = {KIND_NONE: "none", KIND_HV: "stackelberg", KIND_AV: "cooperative"}
+
+TrustSource = Literal["estimate", "static", "none"]
+"""Where the arm's p_j comes from: the online estimate, the prior held fixed, or nowhere (p_j = 0)."""
 
 _CANDIDATE_QUANTITIES = (
     "value",
@@ -81,35 +95,56 @@ _CANDIDATE_QUANTITIES = (
     "u_trust2",
     "u_fv",
     "fv_response_mps2",
+    "plan_max_jerk_mps3",
 )
 """Quantities of each candidate row: coalition value eq. (1), feasibility, the SV's expected payoff
-eq. (8) and its parts, the trust terms eqs. (6)-(7), the follower's payoff and predicted response."""
+eq. (8) and its parts, the trust terms eqs. (6)-(7), the follower's payoff and predicted response,
+and the largest |jerk| of the SV's planned profile."""
 
 _INFEASIBLE = (("value", float("-inf")), ("feasible", 0.0))
 
 _EPS_SPEED_MPS = 0.1  # speeds are floored here in THW so a stopped vehicle's THW stays finite and signed
 
 
+class Gap(NamedTuple):
+    """A gap of the target lane: its label and the vehicles that bound it."""
+
+    label: str
+    """``"lead|lag"`` with ``-`` for an open end."""
+    lead: Vehicle | None
+    """The vehicle ahead of the gap (None: open ahead)."""
+    lag: Vehicle | None
+    """The vehicle behind the gap, the sub-game's follower (None: open behind)."""
+
+
 @dataclass(frozen=True, slots=True)
 class TgldParams:
-    """Parameters of the TGLD controller."""
+    """Parameters of the TGLD controller and of its arms."""
 
-    trust_aware: bool = True
-    """False for the baseline: k_trust = 0 and p_j = 0 in the coalition."""
+    trust_source: TrustSource = "estimate"
+    """Where p_j comes from: ``"estimate"`` (the episode's trust model), ``"static"``
+    (``static_p_j``), ``"none"`` (p_j = 0: the no-trust baseline)."""
+    static_p_j: float = 0.5
+    """p_j of the ``"static"`` source: the estimator's prior (paper Sec. II-D) [-]."""
+    trust_reward: bool = True
+    """False: k_trust = 0, no trust reward (eqs. 5-7) in U_SV."""
+    name: str = "tgld"
+    """Name of the arm in records and results."""
     weights: PayoffWeights = PayoffWeights()
     """Payoff weights and normalisation (eqs. 4, 5, 8)."""
     safety: SafetyParams = field(default_factory=SafetyParams)
     """The shared safety layer (its defaults: critical gaps, abort rule, stop line before the ramp end)."""
     accel_grid_mps2: tuple[float, ...] = (-2.0, -1.0, 0.0, 1.0, 2.0)
-    """The SV's discrete accelerations a [m/s^2]."""
+    """The SV's discrete actions a [m/s^2]: the acceleration a planned profile settles to
+    (``tgld.controllers.longitudinal``)."""
     response_grid_mps2: tuple[float, ...] = (-2.0, -1.0, 0.0, 1.0, 2.0)
-    """The follower's discrete responses a^FV [m/s^2]."""
+    """The follower's discrete responses a^FV [m/s^2], planned the same way."""
     horizon_s: float = 3.0
     """Prediction horizon of one action [s]."""
     horizon_samples: int = 6
     """Instants at which the rollout is evaluated, evenly spaced up to the horizon [-]."""
-    jerk_time_s: float = 1.0
-    """An acceleration change is assumed to take this long, so jerk = delta a / this [s]."""
+    plan_time_s: float = 3.0
+    """Transition time of a planned profile to its target speed [s] (the horizon)."""
     beta_fv: float = 0.1
     """Logit temperature of the follower's response (eq. 6) [-]."""
     beta_sv: float = 0.1
@@ -127,8 +162,8 @@ class TgldParams:
     abort_cooldown_s: float = 1.0
     """No new lane change this soon after an abort [s]."""
     exec_jerk_mps3: float = 2.5
-    """The executed acceleration moves towards the chosen one at most this fast [m/s^3]
-    (the safety layer's IDM bound applies at once)."""
+    """Safety bound on the executed acceleration's rate of change [m/s^3]: the plan is
+    followed within it (the safety layer's IDM bound applies at once)."""
     partner_min_speed_mps: float = 5.0
     """A cooperative agreement may slow the partner AV to this speed but never further: a
     mainline AV that stops for a waiting SV stalls both (observed as a deadlock) [m/s]."""
@@ -136,6 +171,11 @@ class TgldParams:
     """v_desired of the SV [m/s]."""
     fv_desired_speed_mps: float = 15.0
     """v_desired the SV assumes for followers [m/s] (the mainline speed)."""
+
+    @property
+    def trust_aware(self) -> bool:
+        """True when p_j enters the response and eq. (1) at all (every arm but ``baseline``)."""
+        return self.trust_source != "none"
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,25 +190,136 @@ class TgldState:
     """Last executed acceleration command [m/s^2]."""
 
 
-def _rollout(x0, v0, a, t):
-    """Constant-acceleration positions and speeds, stopping at zero speed (broadcasting)."""
-    a = np.asarray(a, dtype=float)
-    v0 = np.asarray(v0, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_stop = np.where(a < 0.0, v0 / np.where(a < 0.0, -a, 1.0), np.inf)
-    te = np.minimum(t, t_stop)
-    return x0 + v0 * te + 0.5 * a * te * te, np.maximum(v0 + a * te, 0.0)
+@dataclass(frozen=True, slots=True)
+class Scene:
+    """Step 1: the candidate gaps and their vehicles as arrays (G gaps)."""
+
+    gaps: tuple[Gap, ...]
+    """The candidate gaps, front to back."""
+    kinds: IntArray
+    """Sub-game kind per gap (``KIND_*``); shape (G,)."""
+    lead_x0_m: FloatArray
+    """Rear bumper of each gap's lead (inf: open) [m]; shape (G,)."""
+    lead_v_mps: FloatArray
+    """Speed of each gap's lead [m/s]; shape (G,)."""
+    lag_x0_m: FloatArray
+    """Front bumper of each gap's follower (-inf: open) [m]; shape (G,)."""
+    lag_v_mps: FloatArray
+    """Speed of each gap's follower [m/s]; shape (G,)."""
+    lag_a_mps2: FloatArray
+    """Acceleration of each gap's follower [m/s^2]; shape (G,)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Prediction:
+    """Step 2: planned profiles and the bumper gaps and headways they give (K samples)."""
+
+    sv_plan: PlannedProfiles
+    """The SV's planned profile per acceleration; positions and speeds (na, K)."""
+    fv_plan: PlannedProfiles
+    """Each follower's planned response; positions and speeds (G, F, K)."""
+    lead_rear_m: FloatArray
+    """Each lead's rear bumper at the samples [m]; (G, K)."""
+    front_gap_m: FloatArray
+    """Bumper gap SV -> lead [m]; (G, na, K)."""
+    rear_gap_m: FloatArray
+    """Bumper gap follower -> SV [m]; (G, na, F, K)."""
+    thw_pair_s: FloatArray
+    """The smaller of the SV's and the follower's THW [s]; (G, na, F, K)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Payoffs:
+    """Step 3: every payoff of every (gap, action, response) (A = 2 na actions)."""
+
+    us_sv: FloatArray
+    """SV safety utility; (G, A, F)."""
+    ue_sv: FloatArray
+    """SV efficiency utility; (A,)."""
+    uc_sv: FloatArray
+    """SV comfort utility, from its planned profile's jerk; (A,)."""
+    u_sv_base: FloatArray
+    """SV payoff eq. (8) without the trust reward; (G, A, F)."""
+    u_hv: FloatArray
+    """The follower's payoff as an HV, eq. (4); (G, A, F)."""
+    u_hv0: FloatArray
+    """The follower's eq. (4) payoff if the SV stays out of its gap; (G, F)."""
+    u_av: FloatArray
+    """The follower's payoff as an AV, eq. (8) without trust reward; (G, A, F)."""
+    u_av0: FloatArray
+    """The AV follower's payoff if the SV stays out; (G, F)."""
+    collide: BoolArray
+    """A predicted bumper gap below ``min_predicted_gap_m``; (G, A, F)."""
+
+
+class CoopInfo(NamedTuple):
+    """What the decision record keeps of a cooperative sub-game."""
+
+    disagreement_u_sv: float
+    """SV payoff at the disagreement point [-]."""
+    disagreement_u_av: float
+    """Partner payoff at the disagreement point [-]."""
+    unconstrained_refused: bool
+    """The best joint action broke individual rationality and was refused."""
+    u_av_ref: float
+    """The partner's payoff if the SV stayed out of its gap [-]."""
+
+
+@dataclass(frozen=True, slots=True)
+class SubGameEvaluation:
+    """The evaluation of every sub-game of one decision: what ``decide`` chooses from and records."""
+
+    kinds: IntArray
+    """Sub-game kind per gap; (G,)."""
+    value: FloatArray
+    """Coalition value eq. (1), -inf where infeasible; (G, A)."""
+    feasible: BoolArray
+    """Feasible (gap, action); (G, A)."""
+    us_sv: FloatArray
+    """SV safety utility; (G, A, F)."""
+    ue_sv: FloatArray
+    """SV efficiency utility; (A,)."""
+    uc_sv: FloatArray
+    """SV comfort utility; (A,)."""
+    u_trust1: FloatArray
+    """U_trust,1, eq. (6); (G, A)."""
+    u_trust2: FloatArray
+    """U_trust,2, eq. (7) per action; (A,)."""
+    u_sv: FloatArray
+    """SV payoff eq. (8) with the trust reward; (G, A, F)."""
+    e_u_sv: FloatArray
+    """Expected (or agreed) SV payoff; (G, A)."""
+    e_u_fv: FloatArray
+    """Expected (or agreed) follower payoff; (G, A)."""
+    u_av: FloatArray
+    """AV follower payoffs; (G, A, F)."""
+    probs: FloatArray
+    """The HV's predicted response distribution (the trust-weighted mixture); (G, A, F)."""
+    resp_idx: IntArray
+    """The follower's most likely or agreed response; (G, A)."""
+    agreed: BoolArray
+    """A binding agreement exists (cooperative gaps); (G, A)."""
+    coop: dict[int, CoopInfo]
+    """Per cooperative gap index: disagreement point and refusal."""
+    p_j_response: float
+    """Weight of the cooperative component of the HV's response [-]."""
+    p_j_coalition: float
+    """Weight of the HV's payoff in eq. (1) [-]."""
+    plan_max_jerk_mps3: FloatArray
+    """Largest |jerk| of the SV's plan per action [m/s^3]; (A,)."""
+    sv_plan: PlannedProfiles
+    """The SV's planned profiles (per acceleration)."""
 
 
 class TgldController:
-    """The trust-aware game-theoretic lane-changing controller (or its no-trust baseline)."""
+    """The trust-aware game-theoretic lane-changing controller, or one of its arms."""
 
     def __init__(self, params: TgldParams | None = None) -> None:
         p = params or TgldParams()
-        if not p.trust_aware:
+        if not p.trust_reward:
             p = replace(p, weights=replace(p.weights, sv=replace(p.weights.sv, k_trust=0.0)))
         self.params = p
-        self.name = "tgld" if p.trust_aware else "baseline"
+        self.name = p.name
         acc = np.asarray(p.accel_grid_mps2, dtype=float)
         self._acc = acc
         self._n_acc = acc.size
@@ -184,188 +335,300 @@ class TgldController:
         """Fresh memory for a trial."""
         return TgldState()
 
-    # -- the game ---------------------------------------------------------------------------
-
-    def _evaluate(self, ctx: DecisionContext, sv, gaps, change_ok: np.ndarray, hv, hv_leader):
-        """Payoffs, predictions and values of every (gap, action). Returns a dict of arrays."""
+    def trust_weight(self, hv_trust: float) -> float:
+        """The arm's p_j given the episode's estimate: the estimate, the prior, or 0."""
         p = self.params
-        w: PayoffWeights = p.weights
-        norm = w.norm
-        t = self._t
-        road = ctx.world.params.road
-        n_g = len(gaps)
-        na = self._n_acc
-        resp = self._resp
-        gamma = ctx.hv_gamma
-        p_j = float(np.clip(ctx.hv_trust, 0.0, 1.0)) if p.trust_aware else 0.0
+        if p.trust_source == "none":
+            return 0.0
+        if p.trust_source == "static":
+            return float(np.clip(p.static_p_j, 0.0, 1.0))
+        return float(np.clip(hv_trust, 0.0, 1.0))
 
-        # Rollouts. SV: (na, K). Leads: (G, K). Followers: (G, F, K).
-        xs, vs = _rollout(sv.x_m, sv.speed_mps, self._acc[:, None], t)
-        half_s = 0.5 * sv.length_m
-        lead_x0 = np.array([g[1].x_m - 0.5 * g[1].length_m if g[1] is not None else np.inf for g in gaps])
-        lead_v = np.array([g[1].speed_mps if g[1] is not None else 0.0 for g in gaps])
-        lag = [g[2] for g in gaps]
-        lag_x0 = np.array([f.x_m + 0.5 * f.length_m if f is not None else -np.inf for f in lag])
-        lag_v0 = np.array([f.speed_mps if f is not None else 0.0 for f in lag])
-        lag_a0 = np.array([f.accel_mps2 if f is not None else 0.0 for f in lag])
-        kinds = np.array(
-            [
-                KIND_NONE
-                if f is None
-                else KIND_HV
-                if f.role == ROLE_HV
-                else KIND_AV
-                if f.role == ROLE_AV
-                else KIND_NONE
-                for f in lag
-            ]
+    # -- the game, step by step (docs/controller.md, "One decision") ------------------------
+
+    def _scene(self, gaps: list[Gap]) -> Scene:
+        """Step 1: the candidate gaps' vehicles as arrays, and the sub-game of each gap."""
+
+        def kind(f: Vehicle | None) -> int:
+            if f is None:
+                return KIND_NONE
+            return KIND_HV if f.role == ROLE_HV else KIND_AV if f.role == ROLE_AV else KIND_NONE
+
+        return Scene(
+            gaps=tuple(gaps),
+            kinds=np.array([kind(g.lag) for g in gaps], dtype=np.int64),
+            lead_x0_m=np.array([g.lead.x_m - 0.5 * g.lead.length_m if g.lead else np.inf for g in gaps]),
+            lead_v_mps=np.array([g.lead.speed_mps if g.lead else 0.0 for g in gaps]),
+            lag_x0_m=np.array([g.lag.x_m + 0.5 * g.lag.length_m if g.lag else -np.inf for g in gaps]),
+            lag_v_mps=np.array([g.lag.speed_mps if g.lag else 0.0 for g in gaps]),
+            lag_a_mps2=np.array([g.lag.accel_mps2 if g.lag else 0.0 for g in gaps]),
         )
-        lead_rear = lead_x0[:, None] + lead_v[:, None] * t  # (G, K)
-        with np.errstate(invalid="ignore"):
-            xf, vf = _rollout(lag_x0[:, None, None], lag_v0[:, None, None], resp[None, :, None], t)  # (G, F, K)
-            xf = np.where(np.isfinite(lag_x0)[:, None, None], xf, -np.inf)
-        # Bumper gaps SV -> lead (G, na, K) and follower -> SV (G, na, F, K).
+
+    def _predict(self, sv: Vehicle, sc: Scene) -> Prediction:
+        """Step 2: planned profiles of the SV's actions and the followers' responses, and their gaps."""
+        p = self.params
+        t = self._t
+        sv_plan = plan_profiles(sv.x_m, sv.speed_mps, sv.accel_mps2, self._acc, t, p.plan_time_s)  # (na, K)
+        lag_known = np.isfinite(sc.lag_x0_m)
+        fv_plan = plan_profiles(
+            np.where(lag_known, sc.lag_x0_m, 0.0)[:, None],
+            sc.lag_v_mps[:, None],
+            sc.lag_a_mps2[:, None],
+            self._resp[None, :],
+            t,
+            p.plan_time_s,
+        )  # (G, F, K)
+        xf = np.where(lag_known[:, None, None], fv_plan.x_m, -np.inf)
+        fv_plan = replace(fv_plan, x_m=xf)
+        half_s = 0.5 * sv.length_m
+        xs, vs = sv_plan.x_m, sv_plan.speed_mps
+        lead_rear = sc.lead_x0_m[:, None] + sc.lead_v_mps[:, None] * t  # (G, K)
         front_gap = lead_rear[:, None, :] - (xs + half_s)[None]
         rear_gap = (xs - half_s)[None, :, None, :] - xf[:, None, :, :]
         vs_f = np.maximum(vs, _EPS_SPEED_MPS)
-        vf_f = np.maximum(vf, _EPS_SPEED_MPS)
+        vf_f = np.maximum(fv_plan.speed_mps, _EPS_SPEED_MPS)
         thw_front = front_gap / vs_f[None]
         thw_rear = rear_gap / vf_f[:, None]
-        thw_pair = np.minimum(thw_front[:, :, None, :], thw_rear)  # (G, na, F, K)
+        thw_pair = np.minimum(thw_front[:, :, None, :], thw_rear)
+        return Prediction(sv_plan, fv_plan, lead_rear, front_gap, rear_gap, thw_pair)
+
+    def _payoffs(self, ctx: DecisionContext, sv: Vehicle, sc: Scene, pr: Prediction) -> Payoffs:
+        """Step 3: the SV's eq. (8) and the follower's eq. (4) (or an AV's eq. 8) on the planned profiles."""
+        p = self.params
+        w = p.weights
+        norm = w.norm
+        road = ctx.world.params.road
+        half_s = 0.5 * sv.length_m
+        xs, vs = pr.sv_plan.x_m, pr.sv_plan.speed_mps
+        vs_f = np.maximum(vs, _EPS_SPEED_MPS)
+        xf, vf = pr.fv_plan.x_m, pr.fv_plan.speed_mps
+        vf_f = np.maximum(vf, _EPS_SPEED_MPS)
 
         # SV safety. Change: the worst headway over the horizon, in the lane. Keep: the headways
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
         # towards the gap), and the headway to the stop line before the ramp end.
-        us_change = u_safe(np.min(thw_pair, axis=-1), norm)
+        us_change = u_safe(np.min(pr.thw_pair_s, axis=-1), norm)
         stop_x = road.ramp_end_m - p.safety.ramp_stop_margin_m
         thw_end = (stop_x - (xs[:, -1] + half_s)) / vs_f[:, -1]
-        us_keep = np.minimum(u_safe(thw_pair[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
+        us_keep = np.minimum(u_safe(pr.thw_pair_s[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
         us_sv = np.concatenate([us_keep, us_change], axis=1)  # (G, A, F)
         ue_speed = u_efficiency(vs[:, -1], p.sv_desired_speed_mps)
         ue_sv = (1.0 - p.merge_share) * np.tile(ue_speed, 2) + p.merge_share * self._change  # (A,)
-        uc_sv = u_comfort((self._a_of - sv.accel_mps2) / p.jerk_time_s, norm)  # (A,)
-        collide = np.min(np.minimum(front_gap[:, :, None, :], rear_gap), axis=-1) < p.min_predicted_gap_m
+        # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
+        uc_sv = np.tile(u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm), 2)  # (A,)
+        collide = (
+            np.min(np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m), axis=-1) < p.min_predicted_gap_m
+        )
         collide = np.concatenate([np.zeros_like(collide), collide], axis=1)  # keep actions never collide in lane 1
 
         # Follower payoffs. Its leader is the gap's lead, and the SV once the SV is ahead of it:
         # the follower anticipates the signalling SV coming into its gap, for keep and change alike.
-        fv_lead_gap = lead_rear[:, None, :] - xf  # (G, F, K)
+        fv_lead_gap = pr.lead_rear_m[:, None, :] - xf  # (G, F, K)
         sv_ahead = (xs - half_s)[None, :, None, :] > xf[:, None, :, :]
-        fv_gap = np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, rear_gap, np.inf))  # (G, na, F, K)
+        fv_gap = np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf))  # (G, na, F, K)
         fv_us = u_safe(np.min(fv_gap / vf_f[:, None], axis=-1), norm)
         fv_us0 = u_safe(np.min(fv_lead_gap / vf_f, axis=-1), norm)  # (G, F): the SV stays out
         fv_ue = u_efficiency(vf[..., -1], p.fv_desired_speed_mps)  # (G, F)
-        fv_uc = u_comfort((resp[None, :] - lag_a0[:, None]) / p.jerk_time_s, norm)  # (G, F)
+        fv_uc = u_comfort(pr.fv_plan.max_abs_jerk_mps3, norm)  # (G, F): the response's planned jerk
         fv_us = np.concatenate([fv_us, fv_us], axis=1)  # (G, A, F): c does not change the follower's view
         sv_w = w.sv
+        gamma = ctx.hv_gamma
         u_hv = hv_payoff(gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w.hv)  # eq. (4)
         u_hv0 = hv_payoff(gamma, fv_us0, fv_ue, fv_uc, w.hv)
         av_w = SvWeights(sv_w.k_safe, sv_w.k_eff, sv_w.k_com, 0.0)
         u_av = sv_payoff(fv_us, fv_ue[:, None], fv_uc[:, None], 0.0, av_w)  # an AV's eq. (8), no trust reward
         u_av0 = sv_payoff(fv_us0, fv_ue, fv_uc, 0.0, av_w)
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
+        return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
 
-        # The HV's predicted response (eq. 6) where it is the follower; elsewhere the SV stays out
-        # of its way and it answers its own lane leader.
-        probs = logit_probs(u_hv, p.beta_fv, axis=-1)  # (G, A, F), meaningful where kind == HV
-        hv_gap = np.flatnonzero(kinds == KIND_HV)
-        if hv_gap.size:
-            p0_hv = logit_probs(u_hv0[hv_gap[0]], p.beta_fv)
-        elif hv is not None:
-            p0_hv = self._hv_status_quo(hv, hv_leader, gamma, t)
-        else:
-            p0_hv = None
+    def _response(self, pay: Payoffs, p_resp: float) -> FloatArray:
+        """Step 4: the HV's predicted response, the trust-weighted mixture (meaningful where kind == HV).
 
+        The cooperative component maximises the pair's value U_FV + U_SV, with the SV's payoff
+        without its trust reward (the reward itself depends on this response: no recursion).
+        """
+        return trust_weighted_response(pay.u_hv, pay.u_sv_base, self.params.beta_fv, p_resp)
+
+    def _feasibility(self, sc: Scene, pay: Payoffs, probs: FloatArray, change_ok: BoolArray) -> BoolArray:
+        """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
+        p = self.params
         feasible = np.where(self._change[None, :], change_ok[:, None], True)  # (G, A)
-        is_hv = kinds == KIND_HV
+        is_hv = sc.kinds == KIND_HV
         plausible = probs >= p.plausible_prob
-        hv_collide = np.any(collide & plausible, axis=-1)
-        fixed_collide = collide[:, :, self._f0]
-        feasible &= np.where(is_hv[:, None], ~hv_collide, np.where(kinds[:, None] == KIND_NONE, ~fixed_collide, True))
+        hv_collide = np.any(pay.collide & plausible, axis=-1)
+        fixed_collide = pay.collide[:, :, self._f0]
+        feasible &= np.where(
+            is_hv[:, None], ~hv_collide, np.where(sc.kinds[:, None] == KIND_NONE, ~fixed_collide, True)
+        )
+        return np.asarray(feasible, dtype=bool)
 
-        # Trust reward, eqs. (5)-(7) (TGLD only).
-        u1 = np.ones((n_g, 2 * na))
-        u2 = np.zeros(2 * na)
-        if p.trust_aware and sv_w.k_trust != 0.0:
-            u1[:] = trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0
-            u1[is_hv] = trust_1(probs[is_hv], self._favourable)  # eq. (6), summed over favourable responses
-            # The FV's most likely response given each SV action, and an observer's model of the SV
-            # conditioned on it (eq. 7). An AV follower is predicted by its best response.
-            f_hat = np.where(
-                is_hv[:, None],
-                np.argmax(probs, axis=-1),
-                np.where((kinds == KIND_AV)[:, None], np.argmax(u_av, axis=-1), self._f0),
-            )
-            base = np.take_along_axis(u_sv_base, f_hat[..., None], axis=-1)[..., 0]
-            obs = np.max(np.where(feasible, base, -np.inf), axis=0)  # (A,): best over gaps
-            u2 = trust_2(logit_probs(obs, p.beta_sv))
-        ut = trust_reward(u1, u2[None, :], sv_w)  # (G, A)
-        u_sv = u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
+    def _trust_reward(
+        self, sc: Scene, pay: Payoffs, probs: FloatArray, feasible: BoolArray, p0_hv: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray]:
+        """Step 6: U_trust,1 (eq. 6) per (gap, action) and U_trust,2 (eq. 7) per action."""
+        p = self.params
+        n_g = sc.kinds.size
+        u1 = np.ones((n_g, 2 * self._n_acc))
+        u2 = np.zeros(2 * self._n_acc)
+        if p.weights.sv.k_trust == 0.0:
+            return u1, u2
+        is_hv = sc.kinds == KIND_HV
+        u1[:] = trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0
+        u1[is_hv] = trust_1(probs[is_hv], self._favourable)  # eq. (6) under the mixture, favourable responses
+        # The FV's most likely response given each SV action, and an observer's model of the SV
+        # conditioned on it (eq. 7). An AV follower is predicted by its best response.
+        f_hat = np.where(
+            is_hv[:, None],
+            np.argmax(probs, axis=-1),
+            np.where((sc.kinds == KIND_AV)[:, None], np.argmax(pay.u_av, axis=-1), self._f0),
+        )
+        base = np.take_along_axis(pay.u_sv_base, f_hat[..., None], axis=-1)[..., 0]
+        obs = np.max(np.where(feasible, base, -np.inf), axis=0)  # (A,): best over gaps
+        u2 = trust_2(logit_probs(obs, p.beta_sv))
+        return u1, u2
 
-        value = np.full((n_g, 2 * na), -np.inf)
-        e_u_fv = np.zeros((n_g, 2 * na))
-        e_u_sv = np.zeros((n_g, 2 * na))
-        resp_idx = np.full((n_g, 2 * na), self._f0)
-        agreed = np.zeros((n_g, 2 * na), dtype=bool)
-        coop_info: dict[int, tuple] = {}
+    def _solve(
+        self,
+        sc: Scene,
+        pr: Prediction,
+        pay: Payoffs,
+        u_sv: FloatArray,
+        feasible: BoolArray,
+        p_resp: float,
+        p_coal: float,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, BoolArray, FloatArray, dict[int, CoopInfo]]:
+        """Step 7: every sub-game's value (eq. 1) per action, the followers' responses and agreements."""
+        p = self.params
+        n_g = sc.kinds.size
+        n_a = 2 * self._n_acc
+        value = np.full((n_g, n_a), -np.inf)
+        e_u_fv = np.zeros((n_g, n_a))
+        e_u_sv = np.zeros((n_g, n_a))
+        resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
+        agreed = np.zeros((n_g, n_a), dtype=bool)
+        probs = np.zeros_like(u_sv)
+        coop: dict[int, CoopInfo] = {}
         for gi in range(n_g):
-            k = kinds[gi]
+            k = sc.kinds[gi]
             if k == KIND_HV:
-                sol = stackelberg(u_sv[gi], u_hv[gi], p.beta_fv, p_j, u_hv0[gi].max())
+                # The HV's reference is its *expected* payoff, under its own logit response, if
+                # the SV stays out of its gap: the same estimator as E[U_HV], so the coalition
+                # term is a difference of expectations (an expectation minus a maximum is < 0 by
+                # construction).
+                q0 = logit_probs(pay.u_hv0[gi], p.beta_fv)
+                ref = float(np.sum(q0 * pay.u_hv0[gi]))
+                sol = stackelberg(
+                    u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, p_response=p_resp, u_sv_response=pay.u_sv_base[gi]
+                )
                 value[gi] = sol.value
                 e_u_fv[gi] = sol.e_u_fv
                 e_u_sv[gi] = sol.e_u_sv
+                probs[gi] = sol.probs
                 resp_idx[gi] = np.argmax(sol.probs, axis=-1)
             elif k == KIND_AV:
-                ref = float(u_av0[gi].max())
+                ref_av = float(pay.u_av0[gi].max())
                 # The partner may yield down to a floor speed; below it, it may only speed up.
-                resp_ok = (vf[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (resp > 0.0)
-                pairs = feasible[gi][:, None] & ~collide[gi] & resp_ok[None, :]
-                sol = cooperative(u_sv[gi], u_av[gi], pairs, ref)
-                value[gi] = sol.value
-                e_u_fv[gi] = sol.u_av
-                e_u_sv[gi] = sol.u_sv
-                resp_idx[gi] = sol.response
-                agreed[gi] = sol.agreed
-                coop_info[gi] = (sol.disagreement, sol.unconstrained_refused, ref)
+                resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (self._resp > 0.0)
+                pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
+                csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
+                value[gi] = csol.value
+                e_u_fv[gi] = csol.u_av
+                e_u_sv[gi] = csol.u_sv
+                resp_idx[gi] = csol.response
+                agreed[gi] = csol.agreed
+                d_sv, d_av = csol.disagreement
+                coop[gi] = CoopInfo(d_sv, d_av, csol.unconstrained_refused, ref_av)
             else:
                 value[gi] = u_sv[gi, :, self._f0]
                 e_u_sv[gi] = value[gi]
         value = np.where(feasible, value, -np.inf)
-        return {
-            "kinds": kinds,
-            "value": value,
-            "feasible": feasible,
-            "us_sv": us_sv,
-            "ue_sv": ue_sv,
-            "uc_sv": uc_sv,
-            "u1": u1,
-            "u2": u2,
-            "u_sv": u_sv,
-            "e_u_sv": e_u_sv,
-            "e_u_fv": e_u_fv,
-            "u_hv": u_hv,
-            "u_av": u_av,
-            "probs": probs,
-            "resp_idx": resp_idx,
-            "agreed": agreed,
-            "coop": coop_info,
-            "p_j": p_j,
-        }
+        return value, e_u_sv, e_u_fv, resp_idx, agreed, probs, coop
 
-    def _hv_status_quo(self, hv, hv_leader, gamma: float, t) -> np.ndarray:
+    def _evaluate(
+        self,
+        ctx: DecisionContext,
+        sv: Vehicle,
+        gaps: list[Gap],
+        change_ok: BoolArray,
+        hv: Vehicle | None,
+        hv_leader: Vehicle | None,
+    ) -> SubGameEvaluation:
+        """Steps 1-7: payoffs, predictions and values of every (gap, action)."""
+        p = self.params
+        p_j = self.trust_weight(ctx.hv_trust)
+        sc = self._scene(gaps)
+        pr = self._predict(sv, sc)
+        pay = self._payoffs(ctx, sv, sc, pr)
+        probs = self._response(pay, p_j)
+        feasible = self._feasibility(sc, pay, probs, change_ok)
+        hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
+        p0_hv: FloatArray | None
+        if hv_gap.size:
+            p0_hv = logit_probs(pay.u_hv0[hv_gap[0]], p.beta_fv)
+        elif hv is not None:
+            p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
+        else:
+            p0_hv = None
+        u1, u2 = self._trust_reward(sc, pay, probs, feasible, p0_hv)
+        sv_w = p.weights.sv
+        ut = trust_reward(u1, u2[None, :], sv_w)  # eq. (5), (G, A)
+        u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
+        value, e_u_sv, e_u_fv, resp_idx, agreed, sol_probs, coop = self._solve(sc, pr, pay, u_sv, feasible, p_j, p_j)
+        probs = np.where((sc.kinds == KIND_HV)[:, None, None], sol_probs, probs)
+        return SubGameEvaluation(
+            kinds=sc.kinds,
+            value=value,
+            feasible=feasible,
+            us_sv=pay.us_sv,
+            ue_sv=pay.ue_sv,
+            uc_sv=pay.uc_sv,
+            u_trust1=u1,
+            u_trust2=u2,
+            u_sv=u_sv,
+            e_u_sv=e_u_sv,
+            e_u_fv=e_u_fv,
+            u_av=pay.u_av,
+            probs=probs,
+            resp_idx=resp_idx,
+            agreed=agreed,
+            coop=coop,
+            p_j_response=p_j,
+            p_j_coalition=p_j,
+            plan_max_jerk_mps3=np.tile(pr.sv_plan.max_abs_jerk_mps3, 2),
+            sv_plan=pr.sv_plan,
+        )
+
+    def _hv_status_quo(self, hv: Vehicle, hv_leader: Vehicle | None, gamma: float) -> FloatArray:
         """The HV's response distribution (eq. 6) to its own lane leader, the SV staying out."""
         p = self.params
         norm = p.weights.norm
-        xf, vf = _rollout(hv.x_m + 0.5 * hv.length_m, hv.speed_mps, self._resp[:, None], t)
+        t = self._t
+        plan = plan_profiles(hv.x_m + 0.5 * hv.length_m, hv.speed_mps, hv.accel_mps2, self._resp, t, p.plan_time_s)
+        xf, vf = plan.x_m, plan.speed_mps
         if hv_leader is None:
             us = np.ones(self._resp.size)
         else:
             lead = hv_leader.x_m - 0.5 * hv_leader.length_m + hv_leader.speed_mps * t
             us = u_safe(np.min((lead[None, :] - xf) / np.maximum(vf, _EPS_SPEED_MPS), axis=-1), norm)
         ue = u_efficiency(vf[:, -1], p.fv_desired_speed_mps)
-        uc = u_comfort((self._resp - hv.accel_mps2) / p.jerk_time_s, norm)
+        uc = u_comfort(plan.max_abs_jerk_mps3, norm)
         return logit_probs(hv_payoff(gamma, us, ue, uc, p.weights.hv), p.beta_fv)
+
+    # -- execution --------------------------------------------------------------------------
+
+    def _follow(self, sv: Vehicle, a_target: float, dt: float) -> tuple[float, float]:
+        """(accel, rate) of a command that ramps from the SV's acceleration towards ``a_target``.
+
+        The ramp reaches ``a_target`` at the next decision when it can within ``exec_jerk_mps3``.
+        A target that needs harder braking than the ramp gives is commanded at once (the
+        vehicle's own jerk limits then apply): comfort never delays braking.
+        """
+        p = self.params
+        a0 = sv.accel_mps2
+        if a_target < a0 - p.exec_jerk_mps3 * dt - 1e-9:
+            return a_target, 0.0
+        rate = min(max((a_target - a0) / dt, -p.exec_jerk_mps3), p.exec_jerk_mps3)
+        return a0, rate
 
     # -- the decision -----------------------------------------------------------------------
 
@@ -377,34 +640,52 @@ class TgldController:
         road = world.params.road
         t = world.t_s
         dt = ctx.decision_dt_s
-        a_prev = state.accel_cmd_mps2
-        step_up = a_prev + p.exec_jerk_mps3 * dt
 
-        def record(action, gap, accel, lc, blinker, override="", cands=(), extra=()):
+        def record(
+            action: str,
+            gap: str,
+            accel: float,
+            lc: bool,
+            blinker: int,
+            override: str = "",
+            cands: tuple[Candidate, ...] = (),
+            extra: tuple[tuple[str, float], ...] = (),
+        ) -> DecisionRecord:
             return DecisionRecord(
-                t, world.tick, self.name, ctx.hv_trust, ctx.hv_gamma, action, gap, accel, lc, blinker, override,
-                tuple(cands), tuple(extra),
-            )  # fmt: skip
+                t_s=t,
+                tick=world.tick,
+                controller=self.name,
+                p_j=ctx.hv_trust,
+                gamma=ctx.hv_gamma,
+                chosen_action=action,
+                chosen_gap=gap,
+                accel_mps2=accel,
+                lane_change=lc,
+                blinker=blinker,
+                override=override,
+                candidates=cands,
+                extra=(("p_j_raw", ctx.raw_trust), *extra),
+            )
 
         # Merged: follow the lane.
         if sv.lane != RAMP_LANE and sv.plan is None:
-            a = min(lane_accel_mps2(world, sv, p.safety), step_up)
-            dec = Decision({sv.vid: Command(accel_mps2=a, blinker=BLINKER_OFF)}, record("follow", "", a, False, 0))
-            return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a)
+            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt)
+            cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
+            dec = Decision({sv.vid: cmd}, record("follow", "", a + rate * dt, False, 0))
+            return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
 
         # Changing lanes: carry on, or abort and return when the gap closes (safety layer).
         if sv.plan is not None:
-            a = min(lane_accel_mps2(world, sv, p.safety), step_up)
+            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt)
             reason = abort_check(world, sv, p.safety)
             if reason:
-                cmd = Command(accel_mps2=a, abort_lane_change=True, blinker=BLINKER_LEFT)
-                rec = record("abort", "", a, False, BLINKER_LEFT, override=f"abort: {reason}")
-                return Decision({sv.vid: cmd}, rec), TgldState(state.blinker_on_t_s, t, a)
+                cmd = Command(accel_mps2=a, abort_lane_change=True, blinker=BLINKER_LEFT, accel_rate_mps3=rate)
+                rec = record("abort", "", a + rate * dt, False, BLINKER_LEFT, override=f"abort: {reason}")
+                return Decision({sv.vid: cmd}, rec), TgldState(state.blinker_on_t_s, t, a + rate * dt)
             action = "returning" if sv.plan.aborted else "changing"
-            rec = record(action, gap_beside(world, sv).label, a, False, BLINKER_LEFT)
-            return Decision({sv.vid: Command(accel_mps2=a, blinker=BLINKER_LEFT)}, rec), TgldState(
-                state.blinker_on_t_s, state.abort_t_s, a
-            )
+            rec = record(action, gap_beside(world, sv).label, a + rate * dt, False, BLINKER_LEFT)
+            cmd = Command(accel_mps2=a, blinker=BLINKER_LEFT, accel_rate_mps3=rate)
+            return Decision({sv.vid: cmd}, rec), TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
 
         # On the ramp: the lane-change intention forms once the acceleration lane is within reach
         # of the planning horizon; the blinker comes on then and stays on until the merge.
@@ -413,19 +694,14 @@ class TgldController:
             blinker_t = t
         blinker = BLINKER_LEFT if blinker_t is not None else BLINKER_OFF
 
-        gaps = mainline_gaps(world, sv, ctx.perception_range_m)
-        beside = gap_beside(world, sv)
-        beside_label = beside.label
+        gaps = [Gap(*g) for g in mainline_gaps(world, sv, ctx.perception_range_m)]
+        beside_label = gap_beside(world, sv).label
         road_ok = road.can_change_lane(sv.x_m, RAMP_LANE, MAIN_RIGHT_LANE)
-        change_ok = np.array([road_ok and g[0] == beside_label for g in gaps], dtype=bool)
-        hv = hv_leader = None
-        for v in world.vehicles:
-            if v.role == ROLE_HV and v.lane == MAIN_RIGHT_LANE and abs(v.x_m - sv.x_m) <= ctx.perception_range_m:
-                hv = v
-        if hv is not None:
-            hv_leader = next((g[1] for g in gaps if g[2] is hv), None)
+        change_ok = np.array([road_ok and g.label == beside_label for g in gaps], dtype=bool)
+        hv = _hv_in_range(world, sv, ctx.perception_range_m)
+        hv_leader = next((g.lead for g in gaps if g.lag is hv), None) if hv is not None else None
         ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader)
-        value = ev["value"]
+        value = ev.value
         gi, ai = np.unravel_index(int(np.argmax(value)), value.shape)
         gi, ai = int(gi), int(ai)
         override = ""
@@ -442,12 +718,18 @@ class TgldController:
                 lane_change = True
             if not lane_change:
                 ai = int(np.argmax(value[gi, : self._n_acc]))
-        a_game = float(self._a_of[ai])
-        a_smooth = min(max(a_game, a_prev - p.exec_jerk_mps3 * dt), step_up)
+        # Execution: follow the chosen plan over the next decision interval (receding horizon),
+        # within the rate bound, and never above the safety layer's IDM bound.
+        i_acc = ai % self._n_acc
+        a_plan = float(plan_accel_mps2(ev.sv_plan, sv.accel_mps2, dt)[i_acc])
         a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
-        a = min(a_smooth, a_lane)
-        if a < a_smooth - 1e-9 and not override:
-            override = "IDM bound: ramp lane / stop before the ramp end"
+        if a_lane < a_plan - 1e-9:
+            a, rate = self._follow(sv, a_lane, dt)
+            if not override:
+                override = "IDM bound: ramp lane / stop before the ramp end"
+        else:
+            a, rate = self._follow(sv, a_plan, dt)
+        a_next = a + rate * dt
 
         commands = {
             sv.vid: Command(
@@ -455,32 +737,35 @@ class TgldController:
                 lane_change_to=MAIN_RIGHT_LANE if lane_change else None,
                 blinker=blinker,
                 lane_change_duration_s=ctx.lane_change_duration_s if lane_change else None,
+                accel_rate_mps3=rate,
             )
         }
         extra: list[tuple[str, float]] = [
-            ("p_j_coalition", ev["p_j"]),
+            ("p_j_coalition", ev.p_j_coalition),
+            ("p_j_response", ev.p_j_response),
             ("k_trust", p.weights.sv.k_trust),
             ("n_gaps", float(len(gaps))),
-            ("game_kind", float(ev["kinds"][gi])),
+            ("game_kind", float(ev.kinds[gi])),
+            ("plan_accel_mps2", a_plan),
         ]
-        kind = int(ev["kinds"][gi])
-        partner = gaps[gi][2]
+        kind = int(ev.kinds[gi])
+        partner = gaps[gi].lag
         if kind == KIND_HV:
-            extra.extend((f"p_fv_a={r:+.1f}", float(q)) for r, q in zip(self._resp, ev["probs"][gi, ai], strict=True))
-        elif kind == KIND_AV:
-            (d_sv, d_av), refused, ref = ev["coop"][gi]
-            agreed = bool(ev["agreed"][gi, ai])
-            r_idx = int(ev["resp_idx"][gi, ai])
-            u_s, u_p = float(ev["u_sv"][gi, ai, r_idx]), float(ev["u_av"][gi, ai, r_idx])
-            chk = check_agreement((u_s, u_p), (d_sv, d_av), u_s + u_p)
+            extra.extend((f"p_fv_a={r:+.1f}", float(q)) for r, q in zip(self._resp, ev.probs[gi, ai], strict=True))
+        elif kind == KIND_AV and partner is not None:
+            info = ev.coop[gi]
+            agreed = bool(ev.agreed[gi, ai])
+            r_idx = int(ev.resp_idx[gi, ai])
+            u_s, u_p = float(ev.u_sv[gi, ai, r_idx]), float(ev.u_av[gi, ai, r_idx])
+            chk = check_agreement((u_s, u_p), (info.disagreement_u_sv, info.disagreement_u_av), u_s + u_p)
             agreed = agreed and chk.accepted
             extra.extend(
                 [
                     ("agreement", float(agreed)),
                     ("agreed_partner_accel_mps2", float(self._resp[r_idx])),
-                    ("disagreement_u_sv", d_sv),
-                    ("disagreement_u_av", d_av),
-                    ("unconstrained_refused", float(refused)),
+                    ("disagreement_u_sv", info.disagreement_u_sv),
+                    ("disagreement_u_av", info.disagreement_u_av),
+                    ("unconstrained_refused", float(info.unconstrained_refused)),
                 ]
             )
             extra.extend((f"p_fv_a={r:+.1f}", float(i == r_idx)) for i, r in enumerate(self._resp))
@@ -490,27 +775,28 @@ class TgldController:
                 a_partner = min(float(self._resp[r_idx]), idm_for(world.vehicles, partner, world.params.av_idm, road))
                 commands[partner.vid] = Command(accel_mps2=a_partner)
         cands = self._candidates(gaps, ev)
-        rec = record(self._labels[ai], gaps[gi][0], a, lane_change, blinker, override, cands, extra)
-        return Decision(commands, rec), TgldState(blinker_t, state.abort_t_s, a)
+        rec = record(self._labels[ai], gaps[gi].label, a_next, lane_change, blinker, override, cands, tuple(extra))
+        return Decision(commands, rec), TgldState(blinker_t, state.abort_t_s, a_next)
 
-    def _candidates(self, gaps, ev) -> list[Candidate]:
+    def _candidates(self, gaps: list[Gap], ev: SubGameEvaluation) -> tuple[Candidate, ...]:
         """One candidate row per (gap, action) with its payoff components."""
-        n_g, n_a = ev["value"].shape
-        ri = ev["resp_idx"]
+        n_g, n_a = ev.value.shape
+        ri = ev.resp_idx
         g_idx = np.arange(n_g)[:, None]
         a_idx = np.arange(n_a)[None, :]
         table = np.stack(
             [
-                ev["value"],
-                ev["feasible"],
-                ev["e_u_sv"],
-                ev["us_sv"][g_idx, a_idx, ri],
-                np.broadcast_to(ev["ue_sv"], (n_g, n_a)),
-                np.broadcast_to(ev["uc_sv"], (n_g, n_a)),
-                ev["u1"],
-                np.broadcast_to(ev["u2"], (n_g, n_a)),
-                ev["e_u_fv"],
+                ev.value,
+                ev.feasible,
+                ev.e_u_sv,
+                ev.us_sv[g_idx, a_idx, ri],
+                np.broadcast_to(ev.ue_sv, (n_g, n_a)),
+                np.broadcast_to(ev.uc_sv, (n_g, n_a)),
+                ev.u_trust1,
+                np.broadcast_to(ev.u_trust2, (n_g, n_a)),
+                ev.e_u_fv,
                 self._resp[ri],
+                np.broadcast_to(ev.plan_max_jerk_mps3, (n_g, n_a)),
             ],
             axis=-1,
         ).tolist()
@@ -518,17 +804,52 @@ class TgldController:
         labels = self._labels
         # An infeasible candidate keeps only its value (-inf) and feasibility: its payoff parts
         # were never in the running, and leaving them out halves the size of decisions.csv.
-        return [
-            Candidate(labels[a], gaps[g][0], tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)
+        return tuple(
+            Candidate(labels[a], gaps[g].label, tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)
             for g, rows in enumerate(table)
             for a, row in enumerate(rows)
-        ]
+        )
+
+
+def _hv_in_range(world: World, sv: Vehicle, range_m: float) -> Vehicle | None:
+    """The HV when it is in lane 1 within the SV's perception range (the last such vehicle)."""
+    hv: Vehicle | None = None
+    for v in world.vehicles:
+        if v.role == ROLE_HV and v.lane == MAIN_RIGHT_LANE and abs(v.x_m - sv.x_m) <= range_m:
+            hv = v
+    return hv
+
+
+TGLD_VARIANTS: dict[str, tuple[TrustSource, bool]] = {
+    "tgld": ("estimate", True),
+    "baseline": ("none", False),
+    "static_trust": ("static", True),
+    "tgld_no_reward": ("estimate", False),
+}
+"""The arms of the game: name -> (p_j source, trust reward on)."""
+
+
+def make_tgld_arm(name: str, params: TgldParams | None = None) -> TgldController:
+    """The TGLD arm registered under ``name`` (``TGLD_VARIANTS``)."""
+    source, reward = TGLD_VARIANTS[name]
+    base = params or TgldParams()
+    return TgldController(replace(base, trust_source=source, trust_reward=reward, name=name))
 
 
 def make_tgld_controller(trust_aware: bool = True, params: TgldParams | None = None) -> TgldController:
-    """The TGLD controller ("tgld"), or with ``trust_aware=False`` the baseline ("baseline")."""
-    base = params or TgldParams()
-    return TgldController(replace(base, trust_aware=trust_aware))
+    """The TGLD controller ("tgld"), or with ``trust_aware=False`` the no-trust baseline ("baseline")."""
+    return make_tgld_arm("tgld" if trust_aware else "baseline", params)
 
 
-__all__ = ["TgldController", "TgldParams", "TgldState", "make_tgld_controller"]
+__all__ = [
+    "TGLD_VARIANTS",
+    "CoopInfo",
+    "Gap",
+    "SubGameEvaluation",
+    "TgldController",
+    "TgldParams",
+    "TgldState",
+    "TrustSource",
+    "make_tgld_arm",
+    "make_tgld_controller",
+]

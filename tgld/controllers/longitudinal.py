@@ -1,0 +1,105 @@
+"""Planned longitudinal profiles: minimum-jerk transitions from the current (x, v, a) to a target speed.
+
+Each candidate action of the TGLD game is a planned trajectory, as in Frenét-lattice planners
+(Werling et al., ICRA 2010, "velocity keeping"): from the vehicle's current position, speed and
+acceleration it reaches a target speed with zero acceleration after ``duration_s``, and keeps
+that speed afterwards. Of all profiles with these boundary conditions it has the least
+integrated squared jerk. Its end position is left free, which makes the minimum-jerk solution
+the quintic whose fifth-order coefficient is zero (a quartic in x, a cubic in v, a linear jerk).
+
+The target of an action of acceleration ``a`` is ``v0 + (2/3) a T`` (T = ``duration_s``). The
+factor 2/3 is chosen so that a vehicle that keeps choosing ``a`` settles at the acceleration
+``a``: the plan's initial jerk, ``2 (3 dv - 2 a0 T) / T^2``, is zero when ``a0 = 1.5 dv / T = a``.
+So the action labels (``a=+1.0``) keep their meaning, and a plan from rest peaks at ``a``.
+
+A target below standstill is a stop: the plan brings the speed to 0 with zero acceleration
+over ``-1.5 v0 / a`` (at least ``min_stop_s``) and stays at rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedProfiles:
+    """A batch of planned profiles evaluated at the sample instants (broadcast shapes, time last)."""
+
+    x_m: FloatArray
+    """Positions at the sample instants [m]."""
+    speed_mps: FloatArray
+    """Speeds at the sample instants [m/s] (never below 0)."""
+    max_abs_jerk_mps3: FloatArray
+    """Largest |jerk| of each plan over its transition [m/s^3] (shape without the time axis)."""
+    duration_s: FloatArray
+    """Transition time of each plan [s] (shape without the time axis)."""
+    c3: FloatArray
+    """Coefficient of t^2 in v(t) [m/s^3] (shape without the time axis)."""
+    c4: FloatArray
+    """Coefficient of t^3 in v(t) [m/s^4] (shape without the time axis)."""
+
+
+def plan_profiles(
+    x0_m: FloatArray | float,
+    v0_mps: FloatArray | float,
+    a0_mps2: FloatArray | float,
+    accel_mps2: FloatArray | float,
+    t_s: FloatArray,
+    duration_s: float,
+    min_stop_s: float = 1.0,
+) -> PlannedProfiles:
+    """Minimum-jerk profiles from (x0, v0, a0) towards the target speed of action ``accel_mps2``.
+
+    The first four arguments broadcast together (shape S); ``t_s`` holds K sample instants
+    [s]; the results have shape S + (K,) (positions, speeds) or S (jerk, duration).
+    """
+    x0 = np.asarray(x0_m, dtype=float)
+    v0 = np.asarray(v0_mps, dtype=float)
+    a0 = np.asarray(a0_mps2, dtype=float)
+    acc = np.asarray(accel_mps2, dtype=float)
+    x0, v0, a0, acc = np.broadcast_arrays(x0, v0, a0, acc)
+    dv = (2.0 / 3.0) * acc * duration_s
+    stop = v0 + dv < 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_stop = np.where(acc < 0.0, -1.5 * v0 / np.where(acc < 0.0, acc, -1.0), duration_s)
+    big_t = np.where(stop, np.maximum(t_stop, min_stop_s), duration_s)
+    dv = np.where(stop, -v0, dv)
+    # v(t) = v0 + a0 t + c3 t^2 + c4 t^3 with v(T) = v0 + dv and a(T) = 0.
+    c4 = (a0 * big_t - 2.0 * dv) / big_t**3
+    c3 = (3.0 * dv - 2.0 * a0 * big_t) / big_t**2
+    jerk0 = 2.0 * c3
+    jerk_end = 2.0 * c3 + 6.0 * c4 * big_t  # jerk is linear in t: its extremes are at the ends
+    max_jerk = np.maximum(np.abs(jerk0), np.abs(jerk_end))
+
+    t = np.asarray(t_s, dtype=float)
+    bt = big_t[..., None]
+    tc = np.minimum(t, bt)
+    a0e, c3e, c4e, v0e = a0[..., None], c3[..., None], c4[..., None], v0[..., None]
+    v_c = v0e + a0e * tc + c3e * tc**2 + c4e * tc**3
+    x_c = x0[..., None] + v0e * tc + 0.5 * a0e * tc**2 + c3e * tc**3 / 3.0 + c4e * tc**4 / 4.0
+    v_end = (v0 + dv)[..., None]
+    x = x_c + v_end * (t - tc)
+    return PlannedProfiles(x, np.maximum(v_c, 0.0), max_jerk, big_t, c3, c4)
+
+
+def plan_accel_mps2(plan: PlannedProfiles, a0_mps2: FloatArray | float, t_s: float) -> FloatArray:
+    """The planned acceleration at time ``t_s`` after the start [m/s^2] (0 after the transition)."""
+    a0 = np.asarray(a0_mps2, dtype=float)
+    tc = np.minimum(t_s, plan.duration_s)
+    a = a0 + 2.0 * plan.c3 * tc + 3.0 * plan.c4 * tc**2
+    return np.where(t_s < plan.duration_s, a, 0.0)
+
+
+def plan_jerk_mps3(plan: PlannedProfiles, t_s: FloatArray | float) -> FloatArray:
+    """The planned jerk at time ``t_s`` after the start [m/s^3] (0 after the transition)."""
+    t = np.asarray(t_s, dtype=float)
+    j = 2.0 * plan.c3 + 6.0 * plan.c4 * np.minimum(t, plan.duration_s)
+    return np.where(t < plan.duration_s, j, 0.0)
+
+
+__all__ = ["PlannedProfiles", "plan_accel_mps2", "plan_jerk_mps3", "plan_profiles"]
