@@ -15,7 +15,12 @@ over that window:
   an infinite THW;
 - minimum distance between SV and HV: Euclidean distance of their centres;
 - average speed of the HV and of the SV: time average over the window;
-- maximum |longitudinal jerk| of the HV and of the SV.
+- maximum |longitudinal jerk| of the HV and of the SV;
+- for the SV also the RMS jerk, the share of the window spent at the
+  executor's jerk limiter (|jerk| within 1 % of ``jerk_limit_mps3``), which
+  tells a planned, smooth profile from a bang-bang one riding the limiter,
+  and the largest |jerk| while nearly stopped (speed below
+  ``STOP_SPEED_MPS``), which is where an un-limited stop shows.
 """
 
 from __future__ import annotations
@@ -58,6 +63,13 @@ class TrialMetrics:
     """Maximum |jerk| of the HV in the window [m/s^3]."""
     max_jerk_sv_mps3: float
     """Maximum |jerk| of the SV in the window [m/s^3]."""
+    rms_jerk_sv_mps3: float
+    """Root mean square jerk of the SV in the window [m/s^3]."""
+    limiter_share_sv: float
+    """Share of the window's ticks with the SV's |jerk| at the executor's jerk limiter [-]."""
+    max_stop_jerk_sv_mps3: float
+    """Maximum |jerk| of the SV while nearly stopped (speed < ``STOP_SPEED_MPS``) in the window
+    [m/s^3] (0 when it never nearly stops)."""
     collision: bool
     """Whether any collision happened."""
     merge_completed: bool
@@ -78,6 +90,16 @@ class TrialMetrics:
     def as_row(self) -> dict:
         """The metrics as a flat dict (for CSV)."""
         return asdict(self)
+
+
+STOP_SPEED_MPS = 0.5
+"""Below this speed a vehicle counts as (coming to) a stop for ``max_stop_jerk_sv_mps3`` [m/s]."""
+
+DEFAULT_JERK_LIMIT_MPS3 = 2.5
+"""The AVs' comfort jerk limiter of the shipped scenario (ISO 15622) [m/s^3]."""
+
+_LIMITER_TOL = 0.01
+"""|jerk| at least (1 - this) times the limit counts as at the limiter [-]."""
 
 
 def window_mask(t_s: np.ndarray, start_s: float | None, end_s: float | None) -> np.ndarray:
@@ -111,6 +133,7 @@ def trial_metrics(
     merge_start_m: float,
     gap_taken: str,
     collision: bool,
+    jerk_limit_mps3: float = DEFAULT_JERK_LIMIT_MPS3,
 ) -> TrialMetrics:
     """The metrics of one trial from its SV and HV tracks.
 
@@ -122,6 +145,7 @@ def trial_metrics(
     dist = np.hypot(sv_w.x_m - hv_w.x_m, sv_w.y_m - hv_w.y_m)
     merged = merge_t_s is not None
     thw = thw_series_s(sv_w, hv_w)[shared_lane[m]]
+    stopping = sv_w.speed_mps < STOP_SPEED_MPS
     return TrialMetrics(
         min_thw_s=float(np.min(thw)) if thw.size else math.inf,
         min_distance_m=float(np.min(dist)),
@@ -129,6 +153,9 @@ def trial_metrics(
         avg_speed_sv_mps=float(np.mean(sv_w.speed_mps)),
         max_jerk_hv_mps3=float(np.max(np.abs(hv_w.jerk_mps3))),
         max_jerk_sv_mps3=float(np.max(np.abs(sv_w.jerk_mps3))),
+        rms_jerk_sv_mps3=float(np.sqrt(np.mean(np.square(sv_w.jerk_mps3)))),
+        limiter_share_sv=float(np.mean(np.abs(sv_w.jerk_mps3) >= (1.0 - _LIMITER_TOL) * jerk_limit_mps3)),
+        max_stop_jerk_sv_mps3=float(np.max(np.abs(sv_w.jerk_mps3[stopping]))) if stopping.any() else 0.0,
         collision=bool(collision),
         merge_completed=merged,
         merge_time_s=float(merge_t_s) if merged else math.nan,

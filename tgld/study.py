@@ -65,6 +65,8 @@ class TrialResult:
     """Trust estimate at the end of the interaction [-]."""
     ticks: int
     """Ticks simulated."""
+    final_p_j_raw: float = float("nan")
+    """The raw eq. (15) value behind ``final_p_j`` (before calibration) [-]."""
 
 
 def make_participants(n: int, seed: int) -> list[SyntheticParticipant]:
@@ -125,6 +127,7 @@ def run_trial(
     gap_taken = ""
     merge_x = None
     p_j_at_merge = None
+    p_j_raw_at_merge = None
 
     def record(world) -> None:
         ts.append(world.t_s)
@@ -152,6 +155,7 @@ def run_trial(
                 gap_taken = f"{lead.vid if lead else '-'}|{lag.vid if lag else '-'}"
                 merge_x = sv.x_m
                 p_j_at_merge = ep.p_j
+                p_j_raw_at_merge = ep.p_j_raw
     sv0 = ep.world.vehicles[i_sv]
     hv0 = ep.world.vehicles[i_hv]
     t_arr = np.asarray(ts)
@@ -177,6 +181,7 @@ def run_trial(
         ep.end_reason,
         ep.p_j if p_j_at_merge is None else p_j_at_merge,
         ep.world.tick,
+        final_p_j_raw=ep.p_j_raw if p_j_raw_at_merge is None else p_j_raw_at_merge,
     )
 
 

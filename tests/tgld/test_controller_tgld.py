@@ -266,7 +266,15 @@ def test_decisions_respect_the_safety_layer(sv_x, sv_v, hv_dx, hv_v, av3_dx, tru
     ok, _, _ = lane_change_check(w, sv, scenario.sv_lane_change_duration_s, ctrl.params.safety)
     if cmd.lane_change_to is not None:
         assert ok
-    assert cmd.accel_mps2 <= lane_accel_mps2(w, sv, ctrl.params.safety) + 1e-9
-    assert cmd.accel_mps2 <= ramp_end_accel_mps2(w, sv, ctrl.params.safety) + 1e-9
+    # The command follows the IDM bound: at once when the bound asks for urgent braking, else it
+    # ramps towards it at follow_jerk_mps3, reaching it (or that ramp's end) by the next decision.
+    p = ctrl.params
+    bound = min(lane_accel_mps2(w, sv, p.safety), ramp_end_accel_mps2(w, sv, p.safety))
+    dt = 0.1
+    a_next = cmd.accel_mps2 + cmd.accel_rate_mps3 * dt
+    if bound < -p.urgent_decel_mps2:
+        assert a_next <= bound + 1e-9
+    else:
+        assert a_next <= max(bound, sv.accel_mps2 - p.follow_jerk_mps3 * dt) + 1e-9
     assert dec.record.blinker == BLINKER_LEFT
     assert set(dec.commands) <= {"SV", "AV3"}

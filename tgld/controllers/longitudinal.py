@@ -14,6 +14,12 @@ So the action labels (``a=+1.0``) keep their meaning, and a plan from rest peaks
 
 A target below standstill is a stop: the plan brings the speed to 0 with zero acceleration
 over ``-1.5 v0 / a`` (at least ``min_stop_s``) and stays at rest.
+
+Jerk bound (``max_jerk_mps3``): a plan that would need more jerk than this within ``duration_s``
+takes longer instead. Its jerk is linear in time, so its extremes are at the ends: ``4 (a - a0) / T``
+at the start and ``(2 a0 - 4 a) / T`` at the end, and ``T >= max(4 |a - a0|, |2 a0 - 4 a|) / J``
+keeps both within J (for a stop, a quadratic bound of the same two terms). The executed
+acceleration, which follows the plan, then never needs the executor's limiter.
 """
 
 from __future__ import annotations
@@ -52,22 +58,34 @@ def plan_profiles(
     t_s: FloatArray,
     duration_s: float,
     min_stop_s: float = 1.0,
+    max_jerk_mps3: float | None = None,
 ) -> PlannedProfiles:
     """Minimum-jerk profiles from (x0, v0, a0) towards the target speed of action ``accel_mps2``.
 
     The first four arguments broadcast together (shape S); ``t_s`` holds K sample instants
-    [s]; the results have shape S + (K,) (positions, speeds) or S (jerk, duration).
+    [s]; the results have shape S + (K,) (positions, speeds) or S (jerk, duration). With
+    ``max_jerk_mps3`` a plan is stretched beyond ``duration_s`` until its |jerk| stays within it.
     """
     x0 = np.asarray(x0_m, dtype=float)
     v0 = np.asarray(v0_mps, dtype=float)
     a0 = np.asarray(a0_mps2, dtype=float)
     acc = np.asarray(accel_mps2, dtype=float)
     x0, v0, a0, acc = np.broadcast_arrays(x0, v0, a0, acc)
-    dv = (2.0 / 3.0) * acc * duration_s
+    t_go = np.full(acc.shape, float(duration_s))
+    if max_jerk_mps3 is not None:
+        t_go = np.maximum(t_go, np.maximum(4.0 * np.abs(acc - a0), np.abs(2.0 * a0 - 4.0 * acc)) / max_jerk_mps3)
+    dv = (2.0 / 3.0) * acc * t_go
     stop = v0 + dv < 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
         t_stop = np.where(acc < 0.0, -1.5 * v0 / np.where(acc < 0.0, acc, -1.0), duration_s)
-    big_t = np.where(stop, np.maximum(t_stop, min_stop_s), duration_s)
+    t_stop = np.maximum(t_stop, min_stop_s)
+    if max_jerk_mps3 is not None:
+        # |6 dv - 4 a0 T| and |2 a0 T - 6 dv| <= J T^2 with dv = -v0: T >= (|b| + sqrt(b^2 + 4 J |c|)) / 2J.
+        j = max_jerk_mps3
+        c = 6.0 * np.abs(v0)
+        for b in (4.0 * np.abs(a0), 2.0 * np.abs(a0)):
+            t_stop = np.maximum(t_stop, (b + np.sqrt(b * b + 4.0 * j * c)) / (2.0 * j))
+    big_t = np.where(stop, t_stop, t_go)
     dv = np.where(stop, -v0, dv)
     # v(t) = v0 + a0 t + c3 t^2 + c4 t^3 with v(T) = v0 + dv and a(T) = 0.
     c4 = (a0 * big_t - 2.0 * dv) / big_t**3

@@ -144,7 +144,16 @@ class TgldParams:
     horizon_samples: int = 6
     """Instants at which the rollout is evaluated, evenly spaced up to the horizon [-]."""
     plan_time_s: float = 3.0
-    """Transition time of a planned profile to its target speed [s] (the horizon)."""
+    """Shortest transition time of a planned profile to its target speed [s] (the horizon)."""
+    plan_jerk_mps3: float = 2.0
+    """A planned profile takes longer rather than exceed this |jerk| [m/s^3]: below the
+    executor's 2.5 m/s^3 limiter, so following the plan does not ride the limiter."""
+    follow_jerk_mps3: float = 2.0
+    """The command approaches the safety layer's IDM bound (or the lane-following IDM) at most
+    this fast when the bound asks for no more than ``urgent_decel_mps2`` [m/s^3]."""
+    urgent_decel_mps2: float = 2.0
+    """An IDM bound below this deceleration (a negative acceleration beyond -this) is applied at
+    once, whatever the jerk: comfort never delays urgent braking [m/s^2]."""
     beta_fv: float = 0.1
     """Logit temperature of the follower's response (eq. 6) [-]."""
     beta_sv: float = 0.1
@@ -368,7 +377,9 @@ class TgldController:
         """Step 2: planned profiles of the SV's actions and the followers' responses, and their gaps."""
         p = self.params
         t = self._t
-        sv_plan = plan_profiles(sv.x_m, sv.speed_mps, sv.accel_mps2, self._acc, t, p.plan_time_s)  # (na, K)
+        sv_plan = plan_profiles(
+            sv.x_m, sv.speed_mps, sv.accel_mps2, self._acc, t, p.plan_time_s, max_jerk_mps3=p.plan_jerk_mps3
+        )  # (na, K)
         lag_known = np.isfinite(sc.lag_x0_m)
         fv_plan = plan_profiles(
             np.where(lag_known, sc.lag_x0_m, 0.0)[:, None],
@@ -377,6 +388,7 @@ class TgldController:
             self._resp[None, :],
             t,
             p.plan_time_s,
+            max_jerk_mps3=p.plan_jerk_mps3,
         )  # (G, F, K)
         xf = np.where(lag_known[:, None, None], fv_plan.x_m, -np.inf)
         fv_plan = replace(fv_plan, x_m=xf)
@@ -603,7 +615,9 @@ class TgldController:
         p = self.params
         norm = p.weights.norm
         t = self._t
-        plan = plan_profiles(hv.x_m + 0.5 * hv.length_m, hv.speed_mps, hv.accel_mps2, self._resp, t, p.plan_time_s)
+        plan = plan_profiles(
+            hv.x_m + 0.5 * hv.length_m, hv.speed_mps, hv.accel_mps2, self._resp, t, p.plan_time_s, max_jerk_mps3=p.plan_jerk_mps3
+        )
         xf, vf = plan.x_m, plan.speed_mps
         if hv_leader is None:
             us = np.ones(self._resp.size)
@@ -616,18 +630,19 @@ class TgldController:
 
     # -- execution --------------------------------------------------------------------------
 
-    def _follow(self, sv: Vehicle, a_target: float, dt: float) -> tuple[float, float]:
+    def _follow(self, sv: Vehicle, a_target: float, dt: float, rate_mps3: float) -> tuple[float, float]:
         """(accel, rate) of a command that ramps from the SV's acceleration towards ``a_target``.
 
-        The ramp reaches ``a_target`` at the next decision when it can within ``exec_jerk_mps3``.
-        A target that needs harder braking than the ramp gives is commanded at once (the
-        vehicle's own jerk limits then apply): comfort never delays braking.
+        The ramp reaches ``a_target`` at the next decision when it can within ``rate_mps3``.
+        A target below ``-urgent_decel_mps2`` that needs harder braking than the ramp gives is
+        commanded at once (the vehicle's own jerk limits then apply): comfort never delays
+        urgent braking.
         """
         p = self.params
         a0 = sv.accel_mps2
-        if a_target < a0 - p.exec_jerk_mps3 * dt - 1e-9:
+        if a_target < -p.urgent_decel_mps2 and a_target < a0 - rate_mps3 * dt - 1e-9:
             return a_target, 0.0
-        rate = min(max((a_target - a0) / dt, -p.exec_jerk_mps3), p.exec_jerk_mps3)
+        rate = min(max((a_target - a0) / dt, -rate_mps3), rate_mps3)
         return a0, rate
 
     # -- the decision -----------------------------------------------------------------------
@@ -669,14 +684,14 @@ class TgldController:
 
         # Merged: follow the lane.
         if sv.lane != RAMP_LANE and sv.plan is None:
-            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt)
+            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt, p.follow_jerk_mps3)
             cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
             dec = Decision({sv.vid: cmd}, record("follow", "", a + rate * dt, False, 0))
             return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
 
         # Changing lanes: carry on, or abort and return when the gap closes (safety layer).
         if sv.plan is not None:
-            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt)
+            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt, p.follow_jerk_mps3)
             reason = abort_check(world, sv, p.safety)
             if reason:
                 cmd = Command(accel_mps2=a, abort_lane_change=True, blinker=BLINKER_LEFT, accel_rate_mps3=rate)
@@ -724,11 +739,14 @@ class TgldController:
         a_plan = float(plan_accel_mps2(ev.sv_plan, sv.accel_mps2, dt)[i_acc])
         a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
         if a_lane < a_plan - 1e-9:
-            a, rate = self._follow(sv, a_lane, dt)
+            a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
             if not override:
                 override = "IDM bound: ramp lane / stop before the ramp end"
         else:
-            a, rate = self._follow(sv, a_plan, dt)
+            a, rate = self._follow(sv, a_plan, dt, p.exec_jerk_mps3)
+            if a + rate * dt > a_lane + 1e-9 and a_lane < -p.urgent_decel_mps2:
+                # The plan's ramp would end above an urgent bound: the bound applies at once.
+                a, rate = a_lane, 0.0
         a_next = a + rate * dt
 
         commands = {

@@ -1,15 +1,22 @@
 """Online trust estimation (paper Sec. II-D, eqs. 9-15).
 
 ``load_default_estimator(gamma)`` gives the estimator with the shipped
-LSTM weights as a ``tgld.episode.TrustModel``; ``make_trust_model(name,
-gamma)`` picks it or the constant 0.5 by name. torch is imported only when
-the predictor is loaded (``tgld.trust.predictor``).
+LSTM weights as a ``tgld.episode.TrustModel``, with the shipped trust
+calibration (``data/models/trust_calibration.json``, ``tgld.trust.calibration``)
+applied to its raw eq. (15) value when that file exists; ``make_trust_model(name,
+gamma)`` picks it or a constant (0.5 by default) by name. torch is imported only
+when the predictor is loaded (``tgld.trust.predictor``).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+if TYPE_CHECKING:
+    from tgld.episode import TrustModel
+
+from tgld.trust.calibration import TrustCalibration, load_calibration
 from tgld.trust.estimator import INITIAL_TRUST, OnlineTrustEstimator, TrustConfig, TrustState
 from tgld.trust.intention import IntentionThresholds
 from tgld.trust.noise import NoisePrior
@@ -18,6 +25,22 @@ TRUST_MODELS = ("mc_lstm", "constant")
 """Names ``make_trust_model`` accepts."""
 
 _PREDICTORS: dict[str, object] = {}
+
+DEFAULT_CALIBRATION = Path(__file__).resolve().parents[2] / "data" / "models" / "trust_calibration.json"
+"""The shipped calibration of raw p_j onto the trust scale (fitted by ``tgld bench trust --fit-calibration``)."""
+
+_CALIBRATIONS: dict[str, TrustCalibration] = {}
+
+
+def default_calibration(path: Path | None = None) -> TrustCalibration | None:
+    """The calibration at ``path`` (the shipped one by default), loaded once; None when the file is absent."""
+    p = Path(path) if path is not None else DEFAULT_CALIBRATION
+    if not p.is_file():
+        return None
+    key = str(p.resolve())
+    if key not in _CALIBRATIONS:
+        _CALIBRATIONS[key] = load_calibration(p)
+    return _CALIBRATIONS[key]
 
 
 def load_predictor(weights: Path | None = None):
@@ -32,28 +55,48 @@ def load_predictor(weights: Path | None = None):
 
 
 def load_default_estimator(
-    gamma: float = 0.5, weights: Path | None = None, config: TrustConfig | None = None
+    gamma: float = 0.5,
+    weights: Path | None = None,
+    config: TrustConfig | None = None,
+    calibration: TrustCalibration | None | bool = True,
 ) -> OnlineTrustEstimator:
-    """The online estimator with the shipped weights for an HV of style ``gamma``; ModelWeightsError if they are bad."""
-    return OnlineTrustEstimator(load_predictor(weights), config, gamma)
+    """The online estimator with the shipped weights for an HV of style ``gamma``; ModelWeightsError if they are bad.
+
+    ``calibration``: True for the shipped calibration (if present), False for none (p_j is the
+    raw eq. 15 value), or a ``TrustCalibration``.
+    """
+    cal = default_calibration() if calibration is True else None if calibration is False else calibration
+    return OnlineTrustEstimator(load_predictor(weights), config, gamma, cal)
 
 
-def make_trust_model(name: str = "mc_lstm", gamma: float = 0.5, weights: Path | None = None):
-    """A ``TrustModel`` by name: ``"mc_lstm"`` (this estimator) or ``"constant"`` (p_j = 0.5)."""
+def make_trust_model(
+    name: str = "mc_lstm",
+    gamma: float = 0.5,
+    weights: Path | None = None,
+    *,
+    value: float = INITIAL_TRUST,
+    calibration: TrustCalibration | None | bool = True,
+) -> TrustModel:
+    """A ``TrustModel`` by name: ``"mc_lstm"`` (this estimator) or ``"constant"`` (p_j = ``value``)."""
     from tgld.errors import ParameterError
 
     if name == "mc_lstm":
-        return load_default_estimator(gamma, weights)
+        return load_default_estimator(gamma, weights, calibration=calibration)
     if name == "constant":
         from tgld.episode import ConstantTrust
 
-        return ConstantTrust()
+        if not 0.0 <= value <= 1.0:
+            raise ParameterError(f"trust value: must be in [0, 1], got {value!r}")
+        return ConstantTrust(float(value))
     raise ParameterError(f"trust model: unknown name {name!r}; choose one of {', '.join(TRUST_MODELS)}")
 
 
 __all__ = [
     "INITIAL_TRUST",
+    "DEFAULT_CALIBRATION",
     "TRUST_MODELS",
+    "TrustCalibration",
+    "default_calibration",
     "IntentionThresholds",
     "NoisePrior",
     "OnlineTrustEstimator",

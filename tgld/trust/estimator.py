@@ -40,6 +40,7 @@ import numpy as np
 from tgld.drivers import style_idm as _style_idm
 from tgld.errors import ParameterError
 from tgld.sim import World
+from tgld.trust.calibration import TrustCalibration
 from tgld.trust.features import N_FEATURES, NO_LEADER_GAP_M, world_features
 from tgld.trust.intention import IntentionThresholds, label_probabilities, reference_rollout, sample_rollouts
 from tgld.trust.noise import NoisePrior, ig_mean, ig_update
@@ -197,8 +198,16 @@ class OnlineTrustEstimator:
 
     name = "mc_lstm"
 
-    def __init__(self, predictor: ActionPredictor, config: TrustConfig | None = None, gamma: float = 0.5):
+    def __init__(
+        self,
+        predictor: ActionPredictor,
+        config: TrustConfig | None = None,
+        gamma: float = 0.5,
+        calibration: TrustCalibration | None = None,
+    ) -> None:
         self.predictor = predictor
+        self.calibration = calibration
+        """Monotone map of the raw eq. (15) value onto the trust scale (None: p_j is the raw value)."""
         self.config = config or TrustConfig()
         if self.config.horizon_steps > predictor.horizon:
             raise ParameterError(
@@ -210,7 +219,7 @@ class OnlineTrustEstimator:
 
     def with_gamma(self, gamma: float) -> OnlineTrustEstimator:
         """The same estimator for an HV of style ``gamma`` (the predictor is shared, not copied)."""
-        return OnlineTrustEstimator(self.predictor, self.config, gamma)
+        return OnlineTrustEstimator(self.predictor, self.config, gamma, self.calibration)
 
     def init_state(self) -> TrustState:
         """State at the start of a trial: the prior of W, no history, p_j = 0.5."""
@@ -218,8 +227,15 @@ class OnlineTrustEstimator:
         return TrustState(alpha=prior.alpha, beta=prior.beta)
 
     def initial_trust(self) -> float:
-        """0.5, the paper's initial value."""
-        return INITIAL_TRUST
+        """0.5, the paper's initial value (calibrated when a calibration is loaded)."""
+        return self._calibrated(INITIAL_TRUST)
+
+    def raw_trust(self, state: TrustState) -> float:
+        """The raw eq. (15) value of ``state``, before calibration [-]."""
+        return state.p_j
+
+    def _calibrated(self, raw: float) -> float:
+        return raw if self.calibration is None else float(self.calibration.apply(raw))
 
     def update(self, state: TrustState, world: World, rng: np.random.Generator) -> tuple[float, TrustState]:
         """Observe ``world``; return the new (p_j, state)."""
@@ -233,4 +249,5 @@ class OnlineTrustEstimator:
         history = push_history(state.history, feats, self.predictor.history)
         a_star = self.predictor.predict(history)
         new = step_with_prediction(self.config, self.gamma, state, feats, history, a_star, self.predictor.step_s, rng)
-        return new.p_j, new
+        # The state keeps the raw eq. (15) value; the controller gets it on the trust scale.
+        return self._calibrated(new.p_j), new

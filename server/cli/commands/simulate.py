@@ -48,6 +48,7 @@ TRIAL_COLUMNS = (
     "seed",
     "end_reason",
     "final_p_j",
+    "final_p_j_raw",
     "ticks",
     *TrialMetrics.__dataclass_fields__.keys(),
 )
@@ -79,7 +80,14 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--trust",
         choices=TRUST_MODELS,
         default="mc_lstm",
-        help="online trust estimator: mc_lstm (the paper's, shipped weights) or constant (p_j = 0.5)",
+        help="online trust estimator: mc_lstm (the paper's, shipped weights and calibration) or constant "
+        "(p_j held at --trust-value)",
+    )
+    parser.add_argument(
+        "--trust-value",
+        type=float,
+        default=0.5,
+        help="p_j of --trust constant, in [0, 1] (default 0.5), for sensitivity studies",
     )
     parser.add_argument(
         "--decision-detail",
@@ -105,9 +113,9 @@ def _fmt(v) -> str:
 
 
 def _run_cell(cell) -> StudyTrial:
-    scenario, p, c, k, seq, trust, sample_every, trust_name = cell
+    scenario, p, c, k, seq, trust, sample_every, trust_name, trust_value = cell
     # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
-    tm = make_trust_model(trust_name, p.gamma)
+    tm = make_trust_model(trust_name, p.gamma, value=trust_value)
     return run_study_trial(scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every)
 
 
@@ -124,6 +132,7 @@ def simulate(
     progress: bool = True,
     trust: str = "mc_lstm",
     decision_detail: str = "chosen",
+    trust_value: float = 0.5,
 ) -> dict:
     """Run the study and write its files; returns the summary."""
     if participants < 1 or trials_per_condition < 1:
@@ -132,9 +141,9 @@ def simulate(
         raise ValueError("--sample-every must be >= 1")
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
-    make_trust_model(trust, 0.5)  # fail fast on a bad name or bad weights, before any trial runs
+    make_trust_model(trust, 0.5, value=trust_value)  # fail fast on a bad name, value or weights
     cells = [
-        (scenario, p, c, k, seq, tau, sample_every, trust)
+        (scenario, p, c, k, seq, tau, sample_every, trust, trust_value)
         for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
     ]
     bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
@@ -179,6 +188,7 @@ def simulate(
                     "seed": seed,
                     "end_reason": res.end_reason,
                     "final_p_j": res.final_p_j,
+                    "final_p_j_raw": res.final_p_j_raw,
                     "ticks": res.ticks,
                     **res.metrics.as_row(),
                 }
@@ -197,6 +207,8 @@ def simulate(
             w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
     summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
     summary["trust_model"] = trust
+    if trust == "constant":
+        summary["trust_value"] = trust_value
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
 
@@ -260,6 +272,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             trust=args.trust,
             decision_detail=args.decision_detail,
+            trust_value=args.trust_value,
         )
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
