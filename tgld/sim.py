@@ -180,7 +180,10 @@ def _integrate(
         # releases its brake as it comes to rest, |a| <= sqrt(2 j v) with j = STOP_JERK_SHARE of
         # the comfort jerk, so the deceleration reaches 0 with the speed instead of dropping to 0
         # in one step (which read 90 m/s^3). The last step's jump is then at most 2 j dt / dt = 2 j.
-        a = max(a, -math.sqrt(2.0 * STOP_JERK_SHARE * lim.comfort_jerk_mps3 * max(v.speed_mps, 0.0)))
+        # The release itself stays within the comfort jerk (a state braking harder than the
+        # rule allows, after an emergency request, releases at that jerk).
+        release = -math.sqrt(2.0 * STOP_JERK_SHARE * lim.comfort_jerk_mps3 * max(v.speed_mps, 0.0))
+        a = max(a, min(release, a_prev + lim.comfort_jerk_mps3 * dt_s))
     speed = v.speed_mps + a * dt_s
     if speed < 0.0:
         # Stops within the step: the true mean acceleration is what brings it to rest.

@@ -6,7 +6,13 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
   one torch thread, over real worlds of a trial during the interaction,
   with the split into features + LSTM and Monte Carlo;
 - Spearman rho between end-of-interaction p_j and the drivers' latent tau,
-  with the style known to the estimator and, as an ablation, without;
+  and the mean |p_j - tau| (p_j's scale), on the raw eq. (15) value and on
+  the calibrated one, with the style known to the estimator and, as an
+  ablation, without;
+- with ``--fit-calibration OUT``: first fits the isotonic calibration of raw
+  p_j onto tau on the calibration trials (10000-10199, ``--fit-trials``),
+  with the chosen ``--controller`` in the loop fed the raw p_j, writes it to
+  OUT with its metadata, and evaluates with it;
 - one-step and whole-horizon RMSE of the predictor against the
   constant-acceleration baseline;
 - the style classifier's confusion matrix.
@@ -15,8 +21,10 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -47,6 +55,23 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--calibrate", action="store_true", help="also re-run the threshold grid on the calibration range"
+    )
+    parser.add_argument(
+        "--calibration",
+        default="shipped",
+        help="trust calibration applied in the loop: shipped (data/models/trust_calibration.json if present), "
+        "none (raw eq. 15), or a JSON path (default shipped)",
+    )
+    parser.add_argument(
+        "--fit-calibration",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="fit the isotonic calibration of raw p_j onto latent trust on the calibration trials first, "
+        "with --controller in the loop fed the raw p_j; write it to OUT and evaluate with it",
+    )
+    parser.add_argument(
+        "--fit-trials", type=int, default=200, help="calibration trials of the fit, from 10000 (default 200)"
     )
 
 
@@ -120,7 +145,46 @@ def run(args: argparse.Namespace) -> int:
         noise=base.noise,
         prior_weight=base.prior_weight,
     )
-    est = load_default_estimator(0.5, config=cfg)
+    from tgld.trust import default_calibration
+    from tgld.trust.calibration import fit_trust_calibration, load_calibration, save_calibration
+    from tgld.trust.evaluate import CALIBRATION_TRIALS
+
+    if args.calibration == "shipped":
+        cal = default_calibration()
+    elif args.calibration == "none":
+        cal = None
+    else:
+        cal = load_calibration(Path(args.calibration))
+    est = load_default_estimator(0.5, config=cfg, calibration=cal if cal is not None else False)
+    if args.fit_calibration is not None:
+        from tqdm import tqdm
+
+        fit_idx = range(CALIBRATION_TRIALS.start, CALIBRATION_TRIALS.start + args.fit_trials)
+        if fit_idx.stop > CALIBRATION_TRIALS.stop:
+            print(f"tgld bench trust: error: --fit-trials must be <= {len(CALIBRATION_TRIALS)}")
+            return 2
+        raw_est = load_default_estimator(0.5, config=cfg, calibration=False)
+        fit_ev = evaluate_online(
+            sc, raw_est, fit_idx, controller=args.controller, progress=lambda it: tqdm(it, desc="calibration trials")
+        )
+        cal = fit_trust_calibration(
+            fit_ev.raw,
+            fit_ev.tau,
+            source=(
+                f"tgld bench trust --fit-calibration: synthetic calibration trials {fit_idx.start}-{fit_idx.stop - 1}, "
+                f"controller {args.controller} fed the raw p_j, latent trust tau of the synthetic drivers"
+            ),
+            fitted_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            target_name="latent trust tau (synthetic drivers)",
+        )
+        save_calibration(cal, args.fit_calibration)
+        print(
+            f"calibration fitted on trials {fit_idx.start}-{fit_idx.stop - 1} ({args.controller} in the loop, raw p_j): "
+            f"n = {cal.meta.n}, {len(cal.knots_raw)} knots, MAE {cal.meta.mae:.3f} (identity RMSE "
+            f"{cal.meta.rmse_identity:.3f}, fitted RMSE {cal.meta.rmse:.3f}); raw rho {fit_ev.spearman_rho_raw:+.3f}, "
+            f"raw mean |p_j - tau| {fit_ev.mean_abs_error_raw:.3f}; wrote {args.fit_calibration}"
+        )
+        est = load_default_estimator(0.5, config=cfg, calibration=cal)
     print(
         f"trust update latency (Z = {cfg.z_samples}, H = {cfg.horizon_steps * est.predictor.step_s:.1f} s, 1 thread):"
     )
@@ -164,8 +228,15 @@ def run(args: argparse.Namespace) -> int:
             sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials")
         )
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
+        cal_name = "none (raw)" if est.calibration is None else f"{len(est.calibration.knots_raw)} knots"
+        print(f"trust scale with {args.controller} in the loop, calibration {cal_name}, trials {idx.start}-{idx.stop - 1}:")
         print(
-            f"Spearman rho(p_j at merge, latent tau) on trials {idx.start}-{idx.stop - 1}: {ev.spearman_rho:+.3f}  ({by})  target >= 0.6"
+            f"  Spearman rho(p_j at merge, latent tau): calibrated {ev.spearman_rho:+.3f}  ({by}), "
+            f"raw {ev.spearman_rho_raw:+.3f}  target >= 0.6"
+        )
+        print(
+            f"  mean |p_j - tau| at the trial's end: calibrated {ev.mean_abs_error:.3f}, raw {ev.mean_abs_error_raw:.3f}"
+            "  target <= 0.15"
         )
         print(f"  p_j range {ev.p_j.min():.3f}-{ev.p_j.max():.3f}, mean {ev.p_j.mean():.3f}")
         if not args.no_ablation:

@@ -14,7 +14,9 @@ from tgld.game import (
     group_rational,
     individually_rational,
     stackelberg,
+    trust_weighted_response,
 )
+from tgld.payoffs import logit_probs
 
 unit = st.floats(min_value=0.0, max_value=1.0)
 pay = st.floats(min_value=-10.0, max_value=10.0)
@@ -125,3 +127,43 @@ def test_every_cooperative_agreement_is_individually_rational(rows):
     d_sv, d_av = sol.disagreement
     for a in np.flatnonzero(sol.agreed):
         assert sol.u_sv[a] >= d_sv - 1e-9 and sol.u_av[a] >= d_av - 1e-9
+
+
+# -- the trust-weighted mixture of the HV's response ------------------------------------------
+
+payoff_tables = st.lists(st.lists(pay, min_size=2, max_size=5), min_size=1, max_size=4).filter(
+    lambda rows: len({len(r) for r in rows}) == 1
+)
+
+
+@given(payoff_tables, payoff_tables, unit, st.floats(min_value=0.01, max_value=2.0))
+def test_mixture_is_a_distribution_between_its_components(u_fv, u_sv, p_j, beta):
+    u_fv = np.array(u_fv)
+    u_sv = np.resize(np.array(u_sv), u_fv.shape)
+    probs = trust_weighted_response(u_fv, u_sv, beta, p_j)
+    assert probs.shape == u_fv.shape
+    assert np.all(probs >= 0.0)
+    assert np.sum(probs, axis=-1) == pytest.approx(np.ones(u_fv.shape[0]))
+    selfish = trust_weighted_response(u_fv, u_sv, beta, 0.0)
+    coop = trust_weighted_response(u_fv, u_sv, beta, 1.0)
+    assert selfish == pytest.approx(logit_probs(u_fv, beta))  # p_j = 0: the non-cooperative eq. (6)
+    assert coop == pytest.approx(logit_probs(u_fv + u_sv, beta))  # p_j = 1: the coalition's best
+    assert probs == pytest.approx(p_j * coop + (1.0 - p_j) * selfish)
+
+
+def test_mixture_refuses_trust_outside_unit_interval():
+    with pytest.raises(ValueError):
+        trust_weighted_response(np.zeros(3), np.zeros(3), 0.1, 1.5)
+
+
+def test_trust_makes_a_yielding_response_likelier_and_raises_the_sv_expectation():
+    # One SV action, two HV responses: "keep" (better for the HV) and "yield" (better for the SV).
+    u_fv = np.array([[1.0, 0.8]])
+    u_sv = np.array([[0.0, 1.0]])
+    lo = stackelberg(u_sv, u_fv, 0.1, 0.1, p_response=0.1)
+    hi = stackelberg(u_sv, u_fv, 0.1, 0.9, p_response=0.9)
+    assert hi.probs[0, 1] > lo.probs[0, 1]
+    assert hi.e_u_sv[0] > lo.e_u_sv[0]
+    # Without trust in the response, p_j only weighs the HV's payoff (the old eq. 1 term).
+    base = stackelberg(u_sv, u_fv, 0.1, 0.0)
+    assert base.probs == pytest.approx(logit_probs(u_fv, 0.1))

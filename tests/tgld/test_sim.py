@@ -96,3 +96,21 @@ def test_idm_traffic_of_the_default_start_does_not_collide(scenario):
         mainline = [v for v in w.vehicles if v.lane >= 1]
         assert not any(b != RAMP_END_ID for _, _, b in w.collisions), seed
         assert all(math.isfinite(v.x_m) for v in mainline)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.5, 20.0), st.floats(-3.4, 0.0), st.floats(-3.4, -0.1))
+def test_a_comfort_limited_stop_is_jerk_limited(v0, a0, cmd):
+    # An AV braking to rest (no emergency request) never jerks above 5 m/s^3, the last step
+    # included, from any state the stop rule can reach (|a| <= sqrt(2 j v), j = 0.8 x 2.5 m/s^3).
+    lim = VehicleLimits(max_accel_mps2=3.0, max_decel_mps2=8.0, max_jerk_mps3=10.0, comfort_jerk_mps3=2.5)
+    car = _car("A", 100.0, v=v0)._replace(accel_mps2=max(a0, -math.sqrt(2.0 * 2.0 * v0)))
+    w = World(0.0, 0, (car,), SimParams(av_limits=lim))
+    max_jerk = 0.0
+    for _ in range(int(60 * (v0 / 0.1 + 5))):
+        w = step(w, {"A": Command(accel_mps2=cmd)}, 1 / 60)
+        max_jerk = max(max_jerk, abs(w.vehicles[0].jerk_mps3))
+        if w.vehicles[0].speed_mps == 0.0 and w.vehicles[0].accel_mps2 == 0.0:
+            break
+    assert w.vehicles[0].speed_mps == 0.0
+    assert max_jerk <= 5.0

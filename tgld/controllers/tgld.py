@@ -523,12 +523,13 @@ class TgldController:
         for gi in range(n_g):
             k = sc.kinds[gi]
             if k == KIND_HV:
-                # The HV's reference is its *expected* payoff, under its own logit response, if
-                # the SV stays out of its gap: the same estimator as E[U_HV], so the coalition
-                # term is a difference of expectations (an expectation minus a maximum is < 0 by
-                # construction).
-                q0 = logit_probs(pay.u_hv0[gi], p.beta_fv)
-                ref = float(np.sum(q0 * pay.u_hv0[gi]))
+                # Eq. (1) with the HV measured from its disagreement point: its expected payoff
+                # if it answered the same SV action as the selfish follower of eq. (6) (what it
+                # gets "if it does not participate in the coalition", as for eq. 2). The HV's
+                # term is then the cost of its cooperation, and with the SV's gain from that
+                # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
+                selfish = logit_probs(pay.u_hv[gi], p.beta_fv)
+                ref = np.sum(selfish * pay.u_hv[gi], axis=-1)  # (A,)
                 sol = stackelberg(
                     u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, p_response=p_resp, u_sv_response=pay.u_sv_base[gi]
                 )

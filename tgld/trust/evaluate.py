@@ -62,12 +62,34 @@ class TrustEvaluation:
     gamma: np.ndarray
     """Style of each trial [-]."""
     p_j: np.ndarray
-    """p_j at merge completion (or at the end) [-]."""
+    """p_j at merge completion (or at the end) [-], calibrated when the estimator has a calibration."""
+    p_j_raw: np.ndarray | None = None
+    """The raw eq. (15) value behind ``p_j`` [-] (None: the same as ``p_j``)."""
+
+    @property
+    def raw(self) -> np.ndarray:
+        """The raw eq. (15) values (``p_j`` when no separate raw values were kept) [-]."""
+        return self.p_j if self.p_j_raw is None else self.p_j_raw
 
     @property
     def spearman_rho(self) -> float:
         """Spearman rank correlation of p_j with tau."""
         return float(spearmanr(self.p_j, self.tau)[0])
+
+    @property
+    def spearman_rho_raw(self) -> float:
+        """Spearman rank correlation of the raw p_j with tau."""
+        return float(spearmanr(self.raw, self.tau)[0])
+
+    @property
+    def mean_abs_error(self) -> float:
+        """Mean |p_j - tau| at the trial's end: p_j's scale, not only its rank [-]."""
+        return float(np.mean(np.abs(self.p_j - self.tau)))
+
+    @property
+    def mean_abs_error_raw(self) -> float:
+        """Mean |raw p_j - tau| at the trial's end [-]."""
+        return float(np.mean(np.abs(self.raw - self.tau)))
 
     def rho_by_gamma(self) -> dict[float, float]:
         """Spearman rho within each style."""
@@ -153,7 +175,7 @@ def evaluate_online(
         from tgld.style import load_style_classifier
 
         clf = load_style_classifier()
-    taus, gams, ps = [], [], []
+    taus, gams, ps, raws = [], [], [], []
     seq_iter = progress(indices) if progress else indices
     for i in seq_iter:
         seq, gamma, tau = synthetic_driver_draw(i, gammas)
@@ -168,7 +190,8 @@ def evaluate_online(
         taus.append(tau)
         gams.append(gamma)
         ps.append(res.final_p_j)
-    return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps))
+        raws.append(res.final_p_j_raw)
+    return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps), np.array(raws))
 
 
 def practice_trial_gamma(scenario: Scenario, clf, gamma: float, tau: float, index: int, controller: str) -> float:
