@@ -217,8 +217,8 @@ def _episode(args):
     return controller, i, res.metrics.collision, res.end_reason
 
 
-def _check_episodes(n: int, processes: int) -> None:
-    jobs = [(c, i) for c in ("tgld", "baseline") for i in range(n)]
+def _check_episodes(n: int, processes: int, controllers: tuple[str, ...] = ("tgld", "baseline")) -> None:
+    jobs = [(c, i) for c in controllers for i in range(n)]
     if processes > 1:
         with Pool(processes) as pool:
             out = pool.map(_episode, jobs, chunksize=8)
@@ -238,6 +238,11 @@ def test_quick_episodes_no_collision_no_deadlock():
 @pytest.mark.slow
 def test_500_episodes_per_controller_no_collision_no_deadlock():
     _check_episodes(500, processes=2)
+
+
+@pytest.mark.slow
+def test_ablation_arms_no_collision_no_deadlock():
+    _check_episodes(100, processes=2, controllers=("static_trust", "tgld_no_reward"))
 
 
 @settings(max_examples=60, deadline=None)
@@ -278,3 +283,62 @@ def test_decisions_respect_the_safety_layer(sv_x, sv_v, hv_dx, hv_v, av3_dx, tru
         assert a_next <= max(bound, sv.accel_mps2 - p.follow_jerk_mps3 * dt) + 1e-9
     assert dec.record.blinker == BLINKER_LEFT
     assert set(dec.commands) <= {"SV", "AV3"}
+
+
+# -- the arms: baseline, static_trust, tgld_no_reward -------------------------------------------
+
+
+def test_every_arm_is_registered_and_accepted_by_the_scenario_and_protocol_checks():
+    from tgld.controllers import CONTROLLER_NAMES
+    from tgld.controllers.tgld import TGLD_VARIANTS
+    from tgld.scenario import CONTROLLERS
+
+    assert set(TGLD_VARIANTS) <= set(CONTROLLER_NAMES) == set(CONTROLLERS)
+    for name in TGLD_VARIANTS:
+        assert make_controller(name).name == name
+
+
+def test_arms_use_trust_as_registered(scenario, rng):
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=160.0)
+    w = _moved(w, "HV1", x_m=150.0)
+    w = _moved(w, "AV2", x_m=190.0)
+    w = _moved(w, "AV3", x_m=60.0)
+
+    def extra(name, trust):
+        rec = make_controller(name).decide(ctx_for(w, scenario, trust), TgldState(blinker_on_t_s=-5.0), rng)[0].record
+        return dict(rec.extra), {(c.action, c.gap): dict(c.values) for c in rec.candidates}
+
+    for trust in (0.1, 0.9):
+        e_tg, _ = extra("tgld", trust)
+        assert e_tg["p_j_coalition"] == e_tg["p_j_response"] == trust and e_tg["k_trust"] == 1.0
+        e_bl, _ = extra("baseline", trust)
+        assert e_bl["p_j_coalition"] == e_bl["p_j_response"] == 0.0 and e_bl["k_trust"] == 0.0
+        e_st, _ = extra("static_trust", trust)
+        assert e_st["p_j_coalition"] == e_st["p_j_response"] == 0.5 and e_st["k_trust"] == 1.0
+        e_nr, _ = extra("tgld_no_reward", trust)
+        assert e_nr["p_j_coalition"] == trust and e_nr["k_trust"] == 0.0
+    # static_trust decides the same whatever the estimate; tgld does not.
+    assert extra("static_trust", 0.1)[1] == extra("static_trust", 0.9)[1]
+    assert extra("tgld", 0.1)[1] != extra("tgld", 0.9)[1]
+    # The no-reward arm never carries a trust reward.
+    assert all(v.get("u_trust2", 0.0) == 0.0 for v in extra("tgld_no_reward", 0.7)[1].values())
+
+
+def test_trust_raises_the_value_of_the_hv_gap(scenario, rng):
+    # The HV's cooperation is the coalition's surplus (eq. 1 from the HV's disagreement point):
+    # with more trust the best action in the HV's gap is worth more, never less.
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=160.0)
+    w = _moved(w, "HV1", x_m=150.0)
+    w = _moved(w, "AV2", x_m=195.0)
+    w = _moved(w, "AV3", x_m=110.0)
+    ctrl = make_controller("tgld_no_reward")
+
+    def best(trust):
+        rec = ctrl.decide(ctx_for(w, scenario, trust), TgldState(blinker_on_t_s=-5.0), rng)[0].record
+        return max(dict(c.values)["value"] for c in rec.candidates if c.gap == "AV2|HV1")
+
+    values = [best(p) for p in (0.0, 0.25, 0.5, 0.75, 1.0)]
+    assert all(b >= a - 1e-9 for a, b in zip(values, values[1:], strict=False))
+    assert values[-1] > values[0]
