@@ -70,36 +70,46 @@ def plan_profiles(
     v0 = np.asarray(v0_mps, dtype=float)
     a0 = np.asarray(a0_mps2, dtype=float)
     acc = np.asarray(accel_mps2, dtype=float)
-    x0, v0, a0, acc = np.broadcast_arrays(x0, v0, a0, acc)
-    t_go = np.full(acc.shape, float(duration_s))
+    shape = np.broadcast_shapes(x0.shape, v0.shape, a0.shape, acc.shape)
+    if acc.shape != shape:
+        acc = np.broadcast_to(acc, shape)
+    if v0.shape != shape:
+        v0 = np.broadcast_to(v0, shape)
+    if a0.shape != shape:
+        a0 = np.broadcast_to(a0, shape)
+    t_go = np.full(shape, float(duration_s))
     if max_jerk_mps3 is not None:
         t_go = np.maximum(t_go, np.maximum(4.0 * np.abs(acc - a0), np.abs(2.0 * a0 - 4.0 * acc)) / max_jerk_mps3)
     dv = (2.0 / 3.0) * acc * t_go
     stop = v0 + dv < 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_stop = np.where(acc < 0.0, -1.5 * v0 / np.where(acc < 0.0, acc, -1.0), duration_s)
-    t_stop = np.maximum(t_stop, min_stop_s)
-    if max_jerk_mps3 is not None:
-        # |6 dv - 4 a0 T| and |2 a0 T - 6 dv| <= J T^2 with dv = -v0: T >= (|b| + sqrt(b^2 + 4 J |c|)) / 2J.
-        j = max_jerk_mps3
-        c = 6.0 * np.abs(v0)
-        for b in (4.0 * np.abs(a0), 2.0 * np.abs(a0)):
-            t_stop = np.maximum(t_stop, (b + np.sqrt(b * b + 4.0 * j * c)) / (2.0 * j))
-    big_t = np.where(stop, t_stop, t_go)
-    dv = np.where(stop, -v0, dv)
+    if stop.any():
+        # Only braking actions (acc < 0) can stop; elsewhere the value is unused.
+        t_stop = np.maximum(-1.5 * v0 / np.minimum(acc, -1e-12), min_stop_s)
+        if max_jerk_mps3 is not None:
+            # |6 dv - 4 a0 T| and |2 a0 T - 6 dv| <= J T^2 with dv = -v0: T >= (|b| + sqrt(b^2 + 4 J |c|)) / 2J.
+            j = max_jerk_mps3
+            c4j = 4.0 * j * 6.0 * np.abs(v0)
+            b = 4.0 * np.abs(a0)  # the larger of the two |b| (4 |a0| and 2 |a0|) gives the longer bound
+            t_stop = np.maximum(t_stop, (b + np.sqrt(b * b + c4j)) / (2.0 * j))
+        big_t = np.where(stop, t_stop, t_go)
+        dv = np.where(stop, -v0, dv)
+    else:
+        big_t = t_go
     # v(t) = v0 + a0 t + c3 t^2 + c4 t^3 with v(T) = v0 + dv and a(T) = 0.
     c4 = (a0 * big_t - 2.0 * dv) / big_t**3
     c3 = (3.0 * dv - 2.0 * a0 * big_t) / big_t**2
     jerk0 = 2.0 * c3
-    jerk_end = 2.0 * c3 + 6.0 * c4 * big_t  # jerk is linear in t: its extremes are at the ends
+    jerk_end = jerk0 + 6.0 * c4 * big_t  # jerk is linear in t: its extremes are at the ends
     max_jerk = np.maximum(np.abs(jerk0), np.abs(jerk_end))
 
     t = np.asarray(t_s, dtype=float)
     bt = big_t[..., None]
     tc = np.minimum(t, bt)
     a0e, c3e, c4e, v0e = a0[..., None], c3[..., None], c4[..., None], v0[..., None]
-    v_c = v0e + a0e * tc + c3e * tc**2 + c4e * tc**3
-    x_c = x0[..., None] + v0e * tc + 0.5 * a0e * tc**2 + c3e * tc**3 / 3.0 + c4e * tc**4 / 4.0
+    tc2 = tc * tc
+    tc3 = tc2 * tc
+    v_c = v0e + a0e * tc + c3e * tc2 + c4e * tc3
+    x_c = x0[..., None] + v0e * tc + 0.5 * a0e * tc2 + c3e * tc3 / 3.0 + c4e * (tc3 * tc) / 4.0
     v_end = (v0 + dv)[..., None]
     x = x_c + v_end * (t - tc)
     return PlannedProfiles(x, np.maximum(v_c, 0.0), max_jerk, big_t, c3, c4)
