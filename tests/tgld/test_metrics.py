@@ -89,3 +89,24 @@ def test_stopped_follower_has_infinite_thw():
     t, sv, hv = _tracks()
     hv0 = Track(hv.x_m, hv.y_m, np.zeros(5), hv.jerk_mps3, 4.0)
     assert np.all(np.isinf(thw_series_s(sv, hv0)))
+
+
+def test_jerk_metrics_by_hand():
+    t, sv, hv = _tracks()
+    kw = dict(
+        shared_lane=np.ones(5, dtype=bool),
+        blinker_on_t_s=1.0,
+        merge_t_s=3.0,
+        merge_x_m=54.0,
+        merge_start_m=20.0,
+        gap_taken="AV2|HV1",
+        collision=False,
+    )
+    # Window samples 1..4: SV jerks 0.5, -1.5, 0.2, 0.0.
+    m = trial_metrics(t, sv, hv, jerk_limit_mps3=1.5, **kw)
+    assert m.rms_jerk_sv_mps3 == pytest.approx(math.sqrt((0.25 + 2.25 + 0.04 + 0.0) / 4))
+    assert m.limiter_share_sv == pytest.approx(0.25)  # one of four samples at the 1.5 m/s^3 limiter
+    assert m.max_stop_jerk_sv_mps3 == 0.0  # never below 0.5 m/s
+    slow = Track(sv.x_m, sv.y_m, np.array([15.0, 15.0, 0.4, 0.2, 14.0]), sv.jerk_mps3, sv.length_m)
+    assert trial_metrics(t, slow, hv, **kw).max_stop_jerk_sv_mps3 == pytest.approx(1.5)
+    assert trial_metrics(t, sv, hv, **kw).limiter_share_sv == 0.0  # the default 2.5 m/s^3 limiter
