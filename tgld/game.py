@@ -127,6 +127,7 @@ def stackelberg(
     *,
     p_response: float = 0.0,
     u_sv_response: npt.NDArray[np.float64] | None = None,
+    probs: npt.NDArray[np.float64] | None = None,
 ) -> StackelbergSolution:
     """Solve the SV-led sub-game against an HV follower.
 
@@ -139,9 +140,11 @@ def stackelberg(
     ``p_response`` weighs the cooperative component of the HV's predicted response
     (``trust_weighted_response``), which maximises ``u_fv + u_sv_response`` (``u_sv_response``
     defaults to ``u_sv``). With ``p_response = 0`` the HV is the purely selfish follower of eq. (6).
+    ``probs``: that response when the caller has already computed it (it is then not recomputed).
     """
-    coop_sv = u_sv if u_sv_response is None else u_sv_response
-    probs = trust_weighted_response(u_fv, coop_sv, beta, p_response)
+    if probs is None:
+        coop_sv = u_sv if u_sv_response is None else u_sv_response
+        probs = trust_weighted_response(u_fv, coop_sv, beta, p_response)
     e_sv = np.sum(probs * u_sv, axis=-1)
     e_fv = np.sum(probs * u_fv, axis=-1)
     value = e_sv + p_j * (e_fv - u_fv_ref)  # eq. (1), two-member coalition {SV, HV}

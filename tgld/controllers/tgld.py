@@ -51,7 +51,7 @@ from tgld.controllers.safety import (
     lane_change_check,
     ramp_end_accel_mps2,
 )
-from tgld.game import check_agreement, cooperative, stackelberg, trust_weighted_response
+from tgld.game import check_agreement, cooperative, stackelberg
 from tgld.payoffs import (
     PayoffWeights,
     SvWeights,
@@ -453,13 +453,19 @@ class TgldController:
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
         return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
 
-    def _response(self, pay: Payoffs, p_resp: float) -> FloatArray:
-        """Step 4: the HV's predicted response, the trust-weighted mixture (meaningful where kind == HV).
+    def _response(self, pay: Payoffs, p_resp: float) -> tuple[FloatArray, FloatArray]:
+        """Step 4: the HV's predicted response, the trust-weighted mixture, and its selfish component.
 
-        The cooperative component maximises the pair's value U_FV + U_SV, with the SV's payoff
-        without its trust reward (the reward itself depends on this response: no recursion).
+        Meaningful where kind == HV. The cooperative component maximises the pair's value
+        U_FV + U_SV, with the SV's payoff without its trust reward (the reward itself depends on
+        this response: no recursion). The selfish component is eq. (6) alone.
         """
-        return trust_weighted_response(pay.u_hv, pay.u_sv_base, self.params.beta_fv, p_resp)
+        beta = self.params.beta_fv
+        selfish = logit_probs(pay.u_hv, beta, axis=-1)
+        if p_resp == 0.0:
+            return selfish, selfish
+        coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
+        return p_resp * coop + (1.0 - p_resp) * selfish, selfish
 
     def _feasibility(self, sc: Scene, pay: Payoffs, probs: FloatArray, change_ok: BoolArray) -> BoolArray:
         """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
@@ -506,9 +512,10 @@ class TgldController:
         pay: Payoffs,
         u_sv: FloatArray,
         feasible: BoolArray,
-        p_resp: float,
+        probs: FloatArray,
+        selfish: FloatArray,
         p_coal: float,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, BoolArray, FloatArray, dict[int, CoopInfo]]:
+    ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, BoolArray, dict[int, CoopInfo]]:
         """Step 7: every sub-game's value (eq. 1) per action, the followers' responses and agreements."""
         p = self.params
         n_g = sc.kinds.size
@@ -518,7 +525,6 @@ class TgldController:
         e_u_sv = np.zeros((n_g, n_a))
         resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
         agreed = np.zeros((n_g, n_a), dtype=bool)
-        probs = np.zeros_like(u_sv)
         coop: dict[int, CoopInfo] = {}
         for gi in range(n_g):
             k = sc.kinds[gi]
@@ -528,15 +534,11 @@ class TgldController:
                 # gets "if it does not participate in the coalition", as for eq. 2). The HV's
                 # term is then the cost of its cooperation, and with the SV's gain from that
                 # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
-                selfish = logit_probs(pay.u_hv[gi], p.beta_fv)
-                ref = np.sum(selfish * pay.u_hv[gi], axis=-1)  # (A,)
-                sol = stackelberg(
-                    u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, p_response=p_resp, u_sv_response=pay.u_sv_base[gi]
-                )
+                ref = np.sum(selfish[gi] * pay.u_hv[gi], axis=-1)  # (A,)
+                sol = stackelberg(u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, probs=probs[gi])
                 value[gi] = sol.value
                 e_u_fv[gi] = sol.e_u_fv
                 e_u_sv[gi] = sol.e_u_sv
-                probs[gi] = sol.probs
                 resp_idx[gi] = np.argmax(sol.probs, axis=-1)
             elif k == KIND_AV:
                 ref_av = float(pay.u_av0[gi].max())
@@ -555,7 +557,7 @@ class TgldController:
                 value[gi] = u_sv[gi, :, self._f0]
                 e_u_sv[gi] = value[gi]
         value = np.where(feasible, value, -np.inf)
-        return value, e_u_sv, e_u_fv, resp_idx, agreed, probs, coop
+        return value, e_u_sv, e_u_fv, resp_idx, agreed, coop
 
     def _evaluate(
         self,
@@ -572,7 +574,7 @@ class TgldController:
         sc = self._scene(gaps)
         pr = self._predict(sv, sc)
         pay = self._payoffs(ctx, sv, sc, pr)
-        probs = self._response(pay, p_j)
+        probs, selfish = self._response(pay, p_j)
         feasible = self._feasibility(sc, pay, probs, change_ok)
         hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
         p0_hv: FloatArray | None
@@ -586,8 +588,7 @@ class TgldController:
         sv_w = p.weights.sv
         ut = trust_reward(u1, u2[None, :], sv_w)  # eq. (5), (G, A)
         u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
-        value, e_u_sv, e_u_fv, resp_idx, agreed, sol_probs, coop = self._solve(sc, pr, pay, u_sv, feasible, p_j, p_j)
-        probs = np.where((sc.kinds == KIND_HV)[:, None, None], sol_probs, probs)
+        value, e_u_sv, e_u_fv, resp_idx, agreed, coop = self._solve(sc, pr, pay, u_sv, feasible, probs, selfish, p_j)
         return SubGameEvaluation(
             kinds=sc.kinds,
             value=value,
