@@ -40,6 +40,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         default="gap_acceptance",
         help="SV controller of the evaluation trials (default gap_acceptance, as in calibration; tgld closes the loop)",
     )
+    parser.add_argument("--population", default=None, help="synthetic drivers of the rho trials (default: the default population)")
     parser.add_argument("--rho-trials", type=int, default=200, help="evaluation trials for rho (default 200, 0 skips)")
     parser.add_argument(
         "--rmse-trials", type=int, default=100, help="held-out trials for the RMSE (default 100, 0 skips)"
@@ -163,16 +164,25 @@ def run(args: argparse.Namespace) -> int:
         if fit_idx.stop > CALIBRATION_TRIALS.stop:
             print(f"tgld bench trust: error: --fit-trials must be <= {len(CALIBRATION_TRIALS)}")
             return 2
+        from tgld.population import load_population
+
+        fit_pop = load_population(args.population)
         raw_est = load_default_estimator(0.5, config=cfg, calibration=False)
         fit_ev = evaluate_online(
-            sc, raw_est, fit_idx, controller=args.controller, progress=lambda it: tqdm(it, desc="calibration trials")
+            sc,
+            raw_est,
+            fit_idx,
+            controller=args.controller,
+            progress=lambda it: tqdm(it, desc="calibration trials"),
+            population=fit_pop,
         )
         cal = fit_trust_calibration(
             fit_ev.raw,
             fit_ev.tau,
             source=(
                 f"tgld bench trust --fit-calibration: synthetic calibration trials {fit_idx.start}-{fit_idx.stop - 1}, "
-                f"controller {args.controller} fed the raw p_j, latent trust tau of the synthetic drivers"
+                f"controller {args.controller} fed the raw p_j, population {fit_pop.name}, "
+                "latent trust tau of the synthetic drivers"
             ),
             fitted_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             target_name="latent trust tau (synthetic drivers)",
@@ -224,12 +234,18 @@ def run(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rho_trials)
+        from tgld.population import load_population
+
+        pop = load_population(args.population)
         ev = evaluate_online(
-            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials")
+            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials"), population=pop
         )
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
         cal_name = "none (raw)" if est.calibration is None else f"{len(est.calibration.knots_raw)} knots"
-        print(f"trust scale with {args.controller} in the loop, calibration {cal_name}, trials {idx.start}-{idx.stop - 1}:")
+        print(
+            f"trust scale with {args.controller} in the loop, population {pop.name}, calibration {cal_name}, "
+            f"trials {idx.start}-{idx.stop - 1}:"
+        )
         print(
             f"  Spearman rho(p_j at merge, latent tau): calibrated {ev.spearman_rho:+.3f}  ({by}), "
             f"raw {ev.spearman_rho_raw:+.3f}  target >= 0.6"
