@@ -24,7 +24,8 @@ def scenario():
 
 @pytest.fixture(scope="module")
 def estimator() -> OnlineTrustEstimator:
-    return load_default_estimator(0.5)
+    # The raw eq. (15) estimator: these tests are about its own behaviour, not the calibration.
+    return load_default_estimator(0.5, calibration=False)
 
 
 def _trace(scenario, est, gamma: float, tau: float, seed: int) -> tuple[list[float], bool]:
@@ -45,6 +46,25 @@ def _trace(scenario, est, gamma: float, tau: float, seed: int) -> tuple[list[flo
 def test_starts_at_one_half(estimator) -> None:
     assert estimator.initial_trust() == 0.5
     assert estimator.init_state().p_j == 0.5
+
+
+def test_the_shipped_calibration_maps_the_raw_value(scenario) -> None:
+    from tgld.trust import default_calibration
+
+    cal = default_calibration()
+    assert cal is not None  # data/models/trust_calibration.json is shipped
+    est = load_default_estimator(0.5)
+    assert est.calibration is cal
+    assert est.initial_trust() == pytest.approx(cal.apply(0.5))
+    cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=0.5, trust_model=est)
+    rng = np.random.default_rng(3)
+    ep = start_episode(cfg, rng)
+    drv, ds = make_driver(0.5, 0.7), DriverState()
+    for _ in range(600):
+        cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)
+        ep, _ = advance(ep, cfg, cmd, rng)
+        assert ep.p_j == pytest.approx(cal.apply(ep.p_j_raw))
+        assert ep.p_j_raw == est.raw_trust(ep.trust_state)
 
 
 @settings(max_examples=6, deadline=None)
