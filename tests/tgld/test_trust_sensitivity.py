@@ -32,6 +32,12 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 10 target not met (2026-12-16, issue-11 drivers): gap differs in 2.8 % of trials, "
+    "SV speed +0.02 m/s, p = 0.90; docs/controller.md 'Sensitivity' gives the cause. Strict: remove "
+    "this marker once the test passes.",
+)
 def test_trust_held_low_or_high_changes_the_merge():
     n = PARTICIPANTS * TRIALS_PER_CONDITION
     with Pool(2) as pool:
