@@ -58,6 +58,7 @@ TRIAL_COLUMNS = (
     "seed",
     "end_reason",
     "final_p_j",
+    "final_p_j_raw",
     "ticks",
     *TrialMetrics.__dataclass_fields__.keys(),
 )
@@ -89,7 +90,14 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--trust",
         choices=TRUST_MODELS,
         default="mc_lstm",
-        help="online trust estimator: mc_lstm (the paper's, shipped weights) or constant (p_j = 0.5)",
+        help="online trust estimator: mc_lstm (the paper's, shipped weights and calibration) or constant "
+        "(p_j held at --trust-value)",
+    )
+    parser.add_argument(
+        "--trust-value",
+        type=float,
+        default=0.5,
+        help="p_j of --trust constant, in [0, 1] (default 0.5), for sensitivity studies",
     )
     parser.add_argument(
         "--decision-detail",
@@ -127,9 +135,9 @@ def _fmt(v) -> str:
 
 
 def _run_cell(cell) -> StudyTrial:
-    scenario, p, c, k, seq, trust, sample_every, trust_name, population = cell
+    scenario, p, c, k, seq, trust, sample_every, trust_name, population, trust_value = cell
     # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
-    tm = make_trust_model(trust_name, p.gamma)
+    tm = make_trust_model(trust_name, p.gamma, value=trust_value)
     return run_study_trial(
         scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every, population=population
     )
@@ -184,6 +192,7 @@ def simulate(
     progress: bool = True,
     trust: str = "mc_lstm",
     decision_detail: str = "chosen",
+    trust_value: float = 0.5,
     population: Population | None = None,
     protocol: Protocol | None = None,
 ) -> dict:
@@ -194,11 +203,11 @@ def simulate(
         raise ValueError("--sample-every must be >= 1")
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
-    make_trust_model(trust, 0.5)  # fail fast on a bad name or bad weights, before any trial runs
+    make_trust_model(trust, 0.5, value=trust_value)  # fail fast on a bad name, value or weights
     pop = population if population is not None else load_population()
     proto = protocol if protocol is not None else load_protocol(SYNTHETIC_PROTOCOL_PATH)
     cells = [
-        (scenario, p, c, k, seq, tau, sample_every, trust, pop)
+        (scenario, p, c, k, seq, tau, sample_every, trust, pop, trust_value)
         for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
     ]
     bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
@@ -242,6 +251,7 @@ def simulate(
                     "seed": seed,
                     "end_reason": res.end_reason,
                     "final_p_j": res.final_p_j,
+                    "final_p_j_raw": res.final_p_j_raw,
                     "ticks": res.ticks,
                     **res.metrics.as_row(),
                 }
@@ -260,6 +270,8 @@ def simulate(
             w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
     summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
     summary["trust_model"] = trust
+    if trust == "constant":
+        summary["trust_value"] = trust_value
     summary["population"] = pop.name
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
@@ -332,6 +344,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             trust=args.trust,
             decision_detail=args.decision_detail,
+            trust_value=args.trust_value,
             population=population,
             protocol=protocol,
         )
