@@ -44,7 +44,8 @@ def test_analyze_a_simulate_folder_writes_every_table_and_figure(sim, capsys) ->
     assert main(["analyze", str(sim), "--bootstrap", "100"]) == 0
     out = capsys.readouterr().out
     assert "tgld vs gap_acceptance" in out and "tgld vs baseline" in out
-    assert "no trust_score column" in out, "a synthetic study without questionnaire scores says so"
+    # The synthetic participants answer the trust checklist (tgld.responses), so reported trust exists.
+    assert "trust_score" in out and "no trust_score column" not in out
     a = sim / "analysis"
     for name in TABLES:
         assert (a / f"{name}.csv").stat().st_size > 0, name

@@ -254,7 +254,9 @@ def test_analyse_makes_every_table_and_says_what_it_could_not_compute():
          for i in range(5) for k in range(2) for c in ("tgld", "baseline")]
     a = analyse(prepare_trials(t, source="x"), np.random.default_rng(0), bootstrap=BootstrapParams(50))
     assert set(a.tables()) == {"outcomes", "groups", "wilcoxon", "trust_vs_reported", "trust_trajectories",
-                               "pj_over_time"}
+                               "pj_over_time", "paper_fidelity"}
+    # The paper's values beside ours (tgld.fidelity), one row per paper value, for the TGLD trials.
+    assert a.fidelity and all({"group", "metric", "paper", "median", "within_tolerance"} <= set(r) for r in a.fidelity)
     assert a.pairing is Pairing.TRIAL and a.n_trials == 20
     assert any("no trust_score" in n for n in a.notes) and any("no decisions" in n for n in a.notes)
     latent = [r for r in a.trust_latent if r["controller"] == "all"]
