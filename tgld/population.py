@@ -22,6 +22,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from tgld.errors import ParameterError
+from tgld.validation import format_validation_error
 
 POPULATIONS_DIR = Path(__file__).resolve().parent.parent / "data" / "populations"
 """Where the shipped populations live."""
@@ -141,34 +142,12 @@ class Population:
     """Extra desired speed per unit (gamma - 0.5) [m/s]."""
 
 
-def _format_loc(loc: tuple[object, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "<population>"
-
-
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = []
-    for e in err.errors():
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "finite_number":
-            msg = f"must be a finite number, got {e.get('input')!r}"
-        lines.append(f"{_format_loc(tuple(e['loc']))}: {msg}")
-    return f"invalid population {source}:\n  " + "\n  ".join(lines)
-
-
 def parse_population(data: dict[str, Any], source: str = "<dict>") -> Population:
     """Validate a population given as a parsed mapping and build the frozen record."""
     try:
         m = _PopulationModel.model_validate(data)
     except ValidationError as err:
-        raise PopulationError(_format_validation_error(err, source)) from None
+        raise PopulationError(format_validation_error(err, "population", source)) from None
     c = m.commitment
     if c.decisiveness_base + c.decisiveness_trust > 1.0 + 1e-12:
         raise PopulationError(

@@ -22,6 +22,7 @@ from tgld.errors import ScenarioError
 from tgld.idm import IdmParams
 from tgld.road import RAMP_LANE, Road
 from tgld.sim import SimParams, World
+from tgld.validation import format_validation_error
 from tgld.vehicle import Vehicle, VehicleLimits
 
 DEFAULT_SCENARIO_PATH = Path(__file__).resolve().parent.parent / "data" / "scenarios" / "onramp_merge.toml"
@@ -235,29 +236,6 @@ class Scenario:
         raise KeyError(role)
 
 
-def _format_loc(loc: tuple[object, ...]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "<scenario>"
-
-
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    lines = []
-    for e in err.errors():
-        loc = _format_loc(tuple(e["loc"]))
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "finite_number":
-            msg = f"must be a finite number, got {e.get('input')!r}"
-        lines.append(f"{loc}: {msg}")
-    return f"invalid scenario {source}:\n  " + "\n  ".join(lines)
-
-
 def _check_vehicles(m: _ScenarioModel) -> list[str]:
     problems: list[str] = []
     road = m.road
@@ -303,7 +281,7 @@ def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
     try:
         m = _ScenarioModel.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format_validation_error(err, source)) from None
+        raise ScenarioError(format_validation_error(err, "scenario", source)) from None
     problems = _check_vehicles(m)
     if problems:
         raise ScenarioError(f"invalid scenario {source}:\n  " + "\n  ".join(problems))
