@@ -25,6 +25,7 @@ from tqdm import tqdm
 from questionnaires.instrument import Instrument, load_instrument
 from questionnaires.protocol import Protocol, load_protocol, style_from_scale, trust_group
 from questionnaires.scoring import score
+from server.analysis_source import csv_cell
 from tgld.analysis import METRICS
 from tgld.controllers import DECISION_COLUMNS
 from tgld.episode import SAMPLE_COLUMNS
@@ -120,18 +121,6 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return str(int(v))
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    return str(v)
 
 
 def _run_cell(cell) -> StudyTrial:
@@ -232,12 +221,12 @@ def simulate(
             for trial_id, st in enumerate(it):
                 res = st.result
                 for r in res.samples:
-                    ws.writerow((trial_id, *(_fmt(r[c]) for c in SAMPLE_COLUMNS)))
+                    ws.writerow((trial_id, *(csv_cell(r[c]) for c in SAMPLE_COLUMNS)))
                 for r in res.decisions:
                     if decision_detail == "all" or _is_chosen_row(r):
-                        wd.writerow((trial_id, *(_fmt(r[c]) for c in DECISION_COLUMNS)))
+                        wd.writerow((trial_id, *(csv_cell(r[c]) for c in DECISION_COLUMNS)))
                 for e in res.events:
-                    we.writerow((trial_id, _fmt(e.t_s), e.kind, e.vid, e.detail))
+                    we.writerow((trial_id, csv_cell(e.t_s), e.kind, e.vid, e.detail))
                 seq = cells[trial_id][4]
                 row = {
                     "trial_id": trial_id,
@@ -267,7 +256,7 @@ def simulate(
         w = csv.writer(f)
         w.writerow(TRIAL_COLUMNS)
         for row in trial_rows:
-            w.writerow(tuple(_fmt(row[c]) for c in TRIAL_COLUMNS))
+            w.writerow(tuple(csv_cell(row[c]) for c in TRIAL_COLUMNS))
     summary = summarise(trial_rows, scenario=scenario, controllers=controllers, seed=seed)
     summary["trust_model"] = trust
     if trust == "constant":
