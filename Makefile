@@ -1,5 +1,5 @@
 # The two Quickstart commands: `make serve` and `make test`. Each sets up what a fresh machine lacks.
-# `mypy` checks the `files` of [tool.mypy] in pyproject.toml (server/, web_ui/, questionnaires/ for now).
+# `mypy` checks the `files` of [tool.mypy] in pyproject.toml: the whole tree, tgld/ strict.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python

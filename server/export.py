@@ -35,7 +35,7 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeAlias
 
 from sqlalchemy import Connection, Engine, Select, bindparam, select
 
@@ -57,6 +57,9 @@ from server.trial_metrics import METRIC_FIELDS, decode_value
 from tgld.metrics import TrialMetrics
 
 logger = logging.getLogger(__name__)
+
+AnySelect: TypeAlias = Select[*tuple[Any, ...]]
+"""A select of any row shape (SQLAlchemy 2.1 types a select's columns as a TypeVarTuple)."""
 
 DICTIONARY_NAME = "dictionary"
 """Name of the data dictionary table."""
@@ -110,7 +113,7 @@ class Table:
     name: str
     description: str
     columns: tuple[Column, ...]
-    query: Callable[[], Select[Any]]
+    query: Callable[[], AnySelect]
     rows: RowFn | None = None
     """Turns one result row into output rows (default: the row itself)."""
     keyed: bool = False
@@ -154,7 +157,7 @@ _TRIAL_KEY = (
 )
 
 
-def _join_session(q: Select[Any], session_col: Any) -> Select[Any]:
+def _join_session(q: AnySelect, session_col: Any) -> AnySelect:
     if session_col is SessionRow.id:  # the sessions themselves
         q = q.select_from(SessionRow)
     else:
@@ -166,18 +169,18 @@ TRIAL_PARAM = "export_trial_id"
 """Bound parameter of the per-trial queries."""
 
 
-def _per_trial(model: Any, *cols: Any, order: tuple[Any, ...] = ()) -> Select[Any]:
+def _per_trial(model: Any, *cols: Any, order: tuple[Any, ...] = ()) -> AnySelect:
     """The rows of one trial (``TRIAL_PARAM``), in an order its ``trial_id`` index gives without a sort."""
     return (select(model.trial_id, *cols).where(model.trial_id == bindparam(TRIAL_PARAM))
             .order_by(*(order or (model.id,))))
 
 
-def _trial_join(*cols: Any) -> Select[Any]:
+def _trial_join(*cols: Any) -> AnySelect:
     q = select(Study.name, Participant.code, SessionRow.id, Trial.id, Trial.index, Trial.condition, *cols)
     return _join_session(q, Trial.session_id)
 
 
-def _sessions_q() -> Select[Any]:
+def _sessions_q() -> AnySelect:
     q = select(Study.name, Participant.code, SessionRow.id, SessionRow.participant_index, Study.is_demo,
                SessionRow.protocol_id, SessionRow.protocol_version, SessionRow.phase, SessionRow.current_step,
                SessionRow.gamma, SessionRow.gamma_scale, SessionRow.gamma_refined, SessionRow.gamma_source,
@@ -192,7 +195,7 @@ def _sessions_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
            lk.condition_code.get(sid, ""), "|".join(order or ()), created, updated)
 
 
-def _trials_q() -> Select[Any]:
+def _trials_q() -> AnySelect:
     q = _trial_join(
         SessionRow.participant_index, Study.is_demo, Trial.kind, Trial.block, Trial.trial_in_block, Trial.attempt,
         Trial.controller, Trial.gamma, Trial.gamma_source, Trial.style_label, Trial.trust_model, Trial.seed,
@@ -223,13 +226,13 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     )
 
 
-def _samples_q() -> Select[Any]:
+def _samples_q() -> AnySelect:
     return _per_trial(Sample, Sample.tick, Sample.t_s, Sample.vid, Sample.role, Sample.x_m, Sample.y_m,
                       Sample.speed_mps, Sample.accel_mps2, Sample.jerk_mps3, Sample.heading_rad, Sample.lane,
                       Sample.target_lane, Sample.blinker, order=(Sample.tick, Sample.id))
 
 
-def _decisions_q() -> Select[Any]:
+def _decisions_q() -> AnySelect:
     return _per_trial(
         Decision, Decision.id, Decision.tick, Decision.t_s, Decision.controller, Decision.p_j, Decision.gamma,
         Decision.chosen_action, Decision.chosen_gap, Decision.accel_mps2, Decision.lane_change, Decision.blinker,
@@ -242,7 +245,7 @@ def _decisions_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     yield (*head, *split_action(chosen), gap, accel, int(lane_change), blinker, override)
 
 
-def _decision_values_q() -> Select[Any]:
+def _decision_values_q() -> AnySelect:
     return _per_trial(Decision, Decision.id, Decision.tick, Decision.rows)
 
 
@@ -255,12 +258,12 @@ def _decision_values_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
         yield (*head, *cand, candidate_gap, *split_quantity(quantity), value)
 
 
-def _events_q() -> Select[Any]:
+def _events_q() -> AnySelect:
     return _per_trial(EventRow, EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid, EventRow.detail,
                       EventRow.unix_ms)
 
 
-def _inputs_q() -> Select[Any]:
+def _inputs_q() -> AnySelect:
     q = select(Study.name, Participant.code, SessionRow.id, InputMessage.trial_id, InputMessage.seq,
                InputMessage.client_ts_ms, InputMessage.recv_unix_ms, InputMessage.applied_tick,
                InputMessage.applied_unix_ms, InputMessage.held, InputMessage.throttle, InputMessage.brake)
@@ -274,12 +277,12 @@ def _inputs_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     yield (*head, " ".join(held), throttle, brake, latency)
 
 
-def _timing_q() -> Select[Any]:
+def _timing_q() -> AnySelect:
     return _per_trial(TickTiming, TickTiming.tick, TickTiming.lateness_ms, TickTiming.work_ms,
                       TickTiming.missed_deadlines)
 
 
-def _responses_q() -> Select[Any]:
+def _responses_q() -> AnySelect:
     q = select(Study.name, Participant.code, SessionRow.id, Response.trial_id, Response.step_index,
                Response.instrument, Response.submitted_at, Response.answers, Response.scores)
     return _join_session(q, Response.session_id).order_by(Response.id)
@@ -485,7 +488,7 @@ def dictionary_rows() -> Iterator[tuple[str, str, str, str, str]]:
 # -- reading ---------------------------------------------------------------------------------
 
 
-def _apply_filter(q: Select[Any], f: ExportFilter) -> Select[Any]:
+def _apply_filter(q: AnySelect, f: ExportFilter) -> AnySelect:
     if f.study is not None:
         q = q.where(Study.name == f.study)
     if not f.include_demo:
@@ -607,7 +610,7 @@ def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *,
                 yield clean(cols)
 
 
-def _trial_parts(conn: Connection, q: Select[Any], trial_id: str, *, raw: bool) -> Iterator[Any]:
+def _trial_parts(conn: Connection, q: AnySelect, trial_id: str, *, raw: bool) -> Iterator[Any]:
     """The rows of ``q`` for one trial in lists of ``CHUNK_ROWS``.
 
     ``raw``: straight from a DBAPI cursor (server-side on PostgreSQL), for
@@ -707,7 +710,7 @@ def iter_csv(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Ite
         yield chunk.decode("utf-8")
 
 
-def write_parquet(engine: Engine, name: str, sink: IO[bytes], f: ExportFilter = ExportFilter()) -> int:
+def write_parquet(engine: Engine, name: str, sink: IO[bytes] | io.RawIOBase, f: ExportFilter = ExportFilter()) -> int:
     """Table ``name`` as Parquet into ``sink`` (row groups of about ``PARQUET_BATCH_ROWS``); returns the rows."""
     import pyarrow as pa
     import pyarrow.parquet as pq

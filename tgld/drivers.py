@@ -281,6 +281,8 @@ def driver_step(
             a = min(a, (1.0 - p.decisiveness) * a + p.decisiveness * a_yield)
         elif response == RESPONSE_PASS:
             # Press on: close up to the real leader with a shorter headway and a higher speed.
+            if p.pass_idm is None:
+                raise ValueError("DriverParams.pass_idm is unset (make_driver sets it)")
             a_pass = idm_for(world.vehicles, hv, p.pass_idm, road)
             a = (1.0 - p.decisiveness) * a + p.decisiveness * a_pass
     # Foot and pedal: a first-order lag whose rate is bounded by the comfort jerk, so a step change

@@ -35,7 +35,9 @@ END_COLLISION = "collision"
 class TrustModel(Protocol):
     """Online estimate of the HV's trust p_j (paper Sec. II-D)."""
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The estimator's name (read-only, so frozen dataclasses implement it)."""
 
     def init_state(self) -> Any:
         """State at the start of a trial."""

@@ -55,7 +55,8 @@ def idm_accel_mps2(
 
     ``gap_m=None`` means a free road.
     """
-    free = 1.0 - (speed_mps / p.desired_speed_mps) ** p.delta
+    # float ** float is typed Any in typeshed (a negative base gives a complex); the ratio is >= 0 here.
+    free: float = 1.0 - (speed_mps / p.desired_speed_mps) ** p.delta
     if gap_m is None:
         return p.accel_mps2 * free
     dv = speed_mps - leader_speed_mps

@@ -87,7 +87,7 @@ class TrialMetrics:
     window_end_s: float
     """End of the interaction window [s]."""
 
-    def as_row(self) -> dict:
+    def as_row(self) -> dict[str, float | bool | str]:
         """The metrics as a flat dict (for CSV)."""
         return asdict(self)
 
@@ -158,8 +158,10 @@ def trial_metrics(
         max_stop_jerk_sv_mps3=float(np.max(np.abs(sv_w.jerk_mps3[stopping]))) if stopping.any() else 0.0,
         collision=bool(collision),
         merge_completed=merged,
-        merge_time_s=float(merge_t_s) if merged else math.nan,
-        intention_to_merge_s=float(merge_t_s - blinker_on_t_s) if merged and blinker_on_t_s is not None else math.nan,
+        merge_time_s=float(merge_t_s) if merge_t_s is not None else math.nan,
+        intention_to_merge_s=(
+            float(merge_t_s - blinker_on_t_s) if merge_t_s is not None and blinker_on_t_s is not None else math.nan
+        ),
         merge_position_m=float(merge_x_m - merge_start_m) if merged and merge_x_m is not None else math.nan,
         gap_taken=gap_taken if merged else "",
         window_start_s=float(t_s[m][0]),

@@ -11,6 +11,7 @@ never sees pydantic.
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -298,7 +299,7 @@ def _check_vehicles(m: _ScenarioModel) -> list[str]:
     return problems
 
 
-def parse_scenario(data: dict, source: str = "<dict>") -> Scenario:
+def parse_scenario(data: Mapping[str, object], source: str = "<dict>") -> Scenario:
     """Validate a scenario given as a parsed mapping and build the frozen record."""
     try:
         m = _ScenarioModel.model_validate(data)

@@ -13,7 +13,9 @@ controllers is paired, as in the paper's Wilcoxon ablation.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +25,7 @@ from tgld.metrics import Track, TrialMetrics, trial_metrics
 from tgld.population import Population
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario
-from tgld.sim import follower_in_lane, leader_in_lane, share_lane
+from tgld.sim import World, follower_in_lane, leader_in_lane, share_lane
 
 TRUST_HIGH_THRESHOLD = 0.5
 """Latent trust at or above which a synthetic trial counts as high trust."""
@@ -54,9 +56,9 @@ class TrialResult:
 
     metrics: TrialMetrics
     """The paper's metrics."""
-    samples: list[dict]
+    samples: list[dict[str, Any]]
     """Sample rows (every ``sample_every``-th tick)."""
-    decisions: list[dict]
+    decisions: list[dict[str, Any]]
     """Decision rows (long format)."""
     events: tuple[Event, ...]
     """Trial events."""
@@ -120,8 +122,8 @@ def run_trial(
     events: list[Event] = list(start_events(ep))
     dstate = DriverState()
     dt = cfg.dt_s
-    samples: list[dict] = []
-    decisions: list[dict] = []
+    samples: list[dict[str, Any]] = []
+    decisions: list[dict[str, Any]] = []
     ts, sv_rows, hv_rows, shared = [], [], [], []
     i_sv = ep.world.index(ep.sv_vid)
     i_hv = ep.world.index(ep.hv_vid)
@@ -130,7 +132,7 @@ def run_trial(
     p_j_at_merge = None
     p_j_raw_at_merge = None
 
-    def record(world) -> None:
+    def record(world: World) -> None:
         ts.append(world.t_s)
         s, h = world.vehicles[i_sv], world.vehicles[i_hv]
         sv_rows.append((s.x_m, s.y_m, s.speed_mps, s.jerk_mps3))
@@ -212,7 +214,9 @@ class StudyTrial:
         return f"{self.participant.style}-{self.trust_group}"
 
 
-def study_design(n_participants: int, trials_per_condition: int, controllers: tuple[str, ...], seed: int):
+def study_design(
+    n_participants: int, trials_per_condition: int, controllers: tuple[str, ...], seed: int
+) -> Iterator[tuple[SyntheticParticipant, str, int, np.random.SeedSequence, float]]:
     """The (participant, controller, trial, seed sequence, trust) cells of the study, in run order."""
     participants = make_participants(n_participants, seed)
     for p in participants:

@@ -23,14 +23,21 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import minimize
 
 from tgld.drivers import GAMMA_AGGRESSIVE, GAMMA_DEFENSIVE, GAMMA_NORMAL
 from tgld.errors import ModelWeightsError, ParameterError
+
+if TYPE_CHECKING:
+    from tgld.scenario import Scenario
+    from tgld.trust.data import TrialTrack
 
 STYLE_CLASSES = (GAMMA_DEFENSIVE, GAMMA_NORMAL, GAMMA_AGGRESSIVE)
 """The paper's three styles, defensive, normal, aggressive [-]."""
@@ -130,28 +137,30 @@ class StyleClassifier:
 
     classes: tuple[float, ...]
     """gamma of each class [-]."""
-    mean: np.ndarray
+    mean: npt.NDArray[np.float64]
     """Feature means of the training set."""
-    std: np.ndarray
+    std: npt.NDArray[np.float64]
     """Feature stds of the training set (floored)."""
-    coef: np.ndarray
+    coef: npt.NDArray[np.float64]
     """Weights, shape (n_classes, n_features)."""
-    intercept: np.ndarray
+    intercept: npt.NDArray[np.float64]
     """Biases, shape (n_classes,)."""
 
-    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+    def predict_proba(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Class probabilities, shape (n, n_classes), for features of shape (n, n_features) or (n_features,)."""
         z = (np.atleast_2d(x) - self.mean) / self.std
         logits = z @ self.coef.T + self.intercept
         logits -= logits.max(axis=1, keepdims=True)  # softmax without overflow
         p = np.exp(logits)
-        return p / p.sum(axis=1, keepdims=True)
+        proba: npt.NDArray[np.float64] = p / p.sum(axis=1, keepdims=True)
+        return proba
 
-    def predict_gamma(self, x: np.ndarray) -> np.ndarray:
+    def predict_gamma(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Most probable gamma of each row."""
-        return np.asarray(self.classes)[np.argmax(self.predict_proba(x), axis=1)]
+        gamma: npt.NDArray[np.float64] = np.asarray(self.classes)[np.argmax(self.predict_proba(x), axis=1)]
+        return gamma
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, object]:
         """JSON-ready dict (weights and normalisation)."""
         return {
             "features": list(STYLE_FEATURE_NAMES),
@@ -211,7 +220,20 @@ def format_confusion(cm: np.ndarray) -> str:
     return "\n".join(lines)
 
 
-def synthetic_style_data(scenario, indices: range, controller: str = "gap_acceptance", progress=None):
+class ProgressWrap(Protocol):
+    """Wraps the trial iterator to show progress (e.g. ``lambda it, total: tqdm(it, total=total)``)."""
+
+    def __call__(self, it: Iterator[TrialTrack], total: int) -> Iterable[TrialTrack]:
+        """The same trials, in order."""
+        ...
+
+
+def synthetic_style_data(
+    scenario: Scenario,
+    indices: range,
+    controller: str = "gap_acceptance",
+    progress: ProgressWrap | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(features (n, F), true gamma (n,)) of synthetic trials with gamma in ``STYLE_CLASSES`` and tau ~ U[0, 1]."""
     from tgld.trust.data import synthetic_tracks
 
@@ -223,7 +245,7 @@ def synthetic_style_data(scenario, indices: range, controller: str = "gap_accept
     return np.array(xs), np.array(gs)
 
 
-def save_style_classifier(clf: StyleClassifier, extra: dict, path: Path = DEFAULT_STYLE_MODEL) -> Path:
+def save_style_classifier(clf: StyleClassifier, extra: Mapping[str, object], path: Path = DEFAULT_STYLE_MODEL) -> Path:
     """Write the classifier and its metadata as one JSON file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

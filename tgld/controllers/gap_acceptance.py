@@ -13,6 +13,7 @@ Rules, in order, at each decision:
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,7 +93,15 @@ class GapAcceptanceController:
         sv = world.vehicle(ctx.sv_vid)
         road = world.params.road
 
-        def record(action: str, gap: str, accel: float, lc: bool, blinker: int, override: str = "", cands=()):
+        def record(
+            action: str,
+            gap: str,
+            accel: float,
+            lc: bool,
+            blinker: int,
+            override: str = "",
+            cands: Iterable[Candidate] = (),
+        ) -> DecisionRecord:
             return DecisionRecord(
                 t_s=world.t_s,
                 tick=world.tick,
