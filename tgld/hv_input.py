@@ -1,7 +1,7 @@
 """From a participant's keys or pedals to an HV command.
 
-Keyboard pedals ramp instead of jumping (DESIGN.md: "ramped rather than
-bang-bang"): a held key moves its pedal towards 1 at ``press_rate_per_s``,
+Keyboard pedals ramp instead of jumping (docs/protocol_server.md, "Driving
+controls"): a held key moves its pedal towards 1 at ``press_rate_per_s``,
 a released one falls back at ``release_rate_per_s``. Analog pedals
 (gamepad triggers, wheel pedals) are used as they are. Lane changes are
 edge-triggered: a newly pressed left or right key asks for one change.

@@ -29,19 +29,20 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True, slots=True)
 class Track:
     """One vehicle's trajectory sampled every tick."""
 
-    x_m: np.ndarray
+    x_m: npt.NDArray[np.float64]
     """Longitudinal centre positions [m]."""
-    y_m: np.ndarray
+    y_m: npt.NDArray[np.float64]
     """Lateral centre positions [m]."""
-    speed_mps: np.ndarray
+    speed_mps: npt.NDArray[np.float64]
     """Speeds [m/s]."""
-    jerk_mps3: np.ndarray
+    jerk_mps3: npt.NDArray[np.float64]
     """Longitudinal jerks [m/s^3]."""
     length_m: float
     """Body length [m]."""
@@ -102,7 +103,7 @@ _LIMITER_TOL = 0.01
 """|jerk| at least (1 - this) times the limit counts as at the limiter [-]."""
 
 
-def window_mask(t_s: np.ndarray, start_s: float | None, end_s: float | None) -> np.ndarray:
+def window_mask(t_s: npt.NDArray[np.float64], start_s: float | None, end_s: float | None) -> npt.NDArray[np.bool_]:
     """Ticks inside the interaction window."""
     lo = -math.inf if start_s is None else start_s
     hi = math.inf if end_s is None else end_s
@@ -110,7 +111,7 @@ def window_mask(t_s: np.ndarray, start_s: float | None, end_s: float | None) -> 
     return m if m.any() else np.ones_like(t_s, dtype=bool)
 
 
-def thw_series_s(sv: Track, hv: Track) -> np.ndarray:
+def thw_series_s(sv: Track, hv: Track) -> npt.NDArray[np.float64]:
     """Time headway between SV and HV at every sample [s]."""
     hv_behind = hv.x_m < sv.x_m
     half = 0.5 * (sv.length_m + hv.length_m)
@@ -122,11 +123,11 @@ def thw_series_s(sv: Track, hv: Track) -> np.ndarray:
 
 
 def trial_metrics(
-    t_s: np.ndarray,
+    t_s: npt.NDArray[np.float64],
     sv: Track,
     hv: Track,
     *,
-    shared_lane: np.ndarray,
+    shared_lane: npt.NDArray[np.bool_],
     blinker_on_t_s: float | None,
     merge_t_s: float | None,
     merge_x_m: float | None,

@@ -6,12 +6,15 @@ Two sources:
     maps a score normalised to [0, 1] (0 least aggressive) to gamma by
     fixed thirds of the range: below 1/3 defensive, below 2/3 normal, else
     aggressive. No published aggressive-driving scale has a standard
-    cut-off (LITERATURE.md), so we use the simplest documented rule; a
-    study that wants sample tertiles passes its own ``cuts``.
+    cut-off (the paper classifies with a scale, Sec. III-A, and gives none;
+    docs/trust.md, "Scale score to γ"), so we use the simplest documented
+    rule; a study that wants sample tertiles passes its own ``cuts``.
 
 (b) a driving segment (for example the practice trial): acceleration and
-    jerk statistics, time headway and speed deviation, the features the
-    style literature uses (LITERATURE.md), fed to a multinomial logistic
+    jerk statistics, time headway and speed deviation: trajectory features
+    (paper Sec. II-B classifies style from trajectory data) that include the
+    THW, jerk and speed of the eq. (4) payoffs (docs/trust.md, "Style
+    classifier"), fed to a multinomial logistic
     regression on standardised features, written here with numpy and
     scipy. It is trained on synthetic drivers of the three styles with
     latent trust drawn uniformly (so it has to see through trust), and
@@ -26,7 +29,7 @@ import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -91,8 +94,12 @@ def gamma_from_scale_score(score: float, cuts: tuple[float, float] = SCORE_CUTS)
 
 
 def segment_features(
-    speed_mps: np.ndarray, accel_mps2: np.ndarray, gap_m: np.ndarray, lead_speed_mps: np.ndarray, dt_s: float
-) -> np.ndarray:
+    speed_mps: npt.NDArray[np.floating[Any]],
+    accel_mps2: npt.NDArray[np.floating[Any]],
+    gap_m: npt.NDArray[np.floating[Any]],
+    lead_speed_mps: npt.NDArray[np.floating[Any]],
+    dt_s: float,
+) -> npt.NDArray[np.float64]:
     """The ``STYLE_FEATURE_NAMES`` of one segment sampled every ``dt_s``; gap NaN (or >= FOLLOW_GAP_M) = no leader."""
     v = np.asarray(speed_mps, np.float64)
     a = np.asarray(accel_mps2, np.float64)
@@ -122,7 +129,7 @@ def segment_features(
     )
 
 
-def track_style_features(features: np.ndarray, dt_s: float = 0.1) -> np.ndarray:
+def track_style_features(features: npt.NDArray[np.floating[Any]], dt_s: float = 0.1) -> npt.NDArray[np.float64]:
     """Segment features of a trust-feature track (``tgld.trust.features.FEATURE_NAMES`` columns)."""
     from tgld.trust.features import NO_LEADER_GAP_M
 
@@ -172,7 +179,9 @@ class StyleClassifier:
         }
 
 
-def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENALTY) -> StyleClassifier:
+def fit_style_classifier(
+    x: npt.NDArray[np.floating[Any]], gammas: npt.NDArray[np.float64], l2: float = L2_PENALTY
+) -> StyleClassifier:
     """Fit the multinomial logistic regression by L-BFGS on the mean cross-entropy plus ``l2`` |W|^2."""
     x = np.asarray(x, np.float64)
     classes = STYLE_CLASSES
@@ -184,7 +193,7 @@ def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENAL
     k = len(classes)
     onehot = np.eye(k)[y]
 
-    def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
+    def loss(theta: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
         w = theta[: k * d].reshape(k, d)
         b = theta[k * d :]
         logits = z @ w.T + b
@@ -200,7 +209,7 @@ def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENAL
     return StyleClassifier(classes, mean, std, res.x[: k * d].reshape(k, d), res.x[k * d :])
 
 
-def confusion_matrix(true_gamma: np.ndarray, pred_gamma: np.ndarray) -> np.ndarray:
+def confusion_matrix(true_gamma: npt.NDArray[np.float64], pred_gamma: npt.NDArray[np.float64]) -> npt.NDArray[np.int_]:
     """Counts, rows true class, columns predicted class, in ``STYLE_CLASSES`` order."""
     idx = {c: i for i, c in enumerate(STYLE_CLASSES)}
     cm = np.zeros((len(STYLE_CLASSES), len(STYLE_CLASSES)), int)
@@ -209,7 +218,7 @@ def confusion_matrix(true_gamma: np.ndarray, pred_gamma: np.ndarray) -> np.ndarr
     return cm
 
 
-def format_confusion(cm: np.ndarray) -> str:
+def format_confusion(cm: npt.NDArray[np.int_]) -> str:
     """The confusion matrix as a text table."""
     names = ("defensive 0.3", "normal 0.5", "aggressive 0.7")
     lines = ["true \\ predicted " + " ".join(f"{n:>15}" for n in names)]

@@ -32,8 +32,10 @@ class LateralPlan(NamedTuple):
     """A quintic lateral path y(t) for a lane change or its abort.
 
     y(s) = c0 + c1 s + ... + c5 s^5, with s = t - t0_s the time since the
-    start [s]. Quintic because it is the minimum-jerk path between two
-    rest states (LITERATURE.md, "Quintic lane change").
+    start [s]. The paper does not give the lateral path; a quintic is the
+    minimum-jerk path between two rest states (zero lateral speed and
+    acceleration at both ends), the same minimum-jerk choice as the
+    longitudinal plans of docs/controller.md.
     """
 
     t0_s: float
