@@ -29,19 +29,20 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True, slots=True)
 class Track:
     """One vehicle's trajectory sampled every tick."""
 
-    x_m: np.ndarray
+    x_m: npt.NDArray[np.float64]
     """Longitudinal centre positions [m]."""
-    y_m: np.ndarray
+    y_m: npt.NDArray[np.float64]
     """Lateral centre positions [m]."""
-    speed_mps: np.ndarray
+    speed_mps: npt.NDArray[np.float64]
     """Speeds [m/s]."""
-    jerk_mps3: np.ndarray
+    jerk_mps3: npt.NDArray[np.float64]
     """Longitudinal jerks [m/s^3]."""
     length_m: float
     """Body length [m]."""
@@ -87,7 +88,7 @@ class TrialMetrics:
     window_end_s: float
     """End of the interaction window [s]."""
 
-    def as_row(self) -> dict:
+    def as_row(self) -> dict[str, float | bool | str]:
         """The metrics as a flat dict (for CSV)."""
         return asdict(self)
 
@@ -102,7 +103,7 @@ _LIMITER_TOL = 0.01
 """|jerk| at least (1 - this) times the limit counts as at the limiter [-]."""
 
 
-def window_mask(t_s: np.ndarray, start_s: float | None, end_s: float | None) -> np.ndarray:
+def window_mask(t_s: npt.NDArray[np.float64], start_s: float | None, end_s: float | None) -> npt.NDArray[np.bool_]:
     """Ticks inside the interaction window."""
     lo = -math.inf if start_s is None else start_s
     hi = math.inf if end_s is None else end_s
@@ -110,7 +111,7 @@ def window_mask(t_s: np.ndarray, start_s: float | None, end_s: float | None) -> 
     return m if m.any() else np.ones_like(t_s, dtype=bool)
 
 
-def thw_series_s(sv: Track, hv: Track) -> np.ndarray:
+def thw_series_s(sv: Track, hv: Track) -> npt.NDArray[np.float64]:
     """Time headway between SV and HV at every sample [s]."""
     hv_behind = hv.x_m < sv.x_m
     half = 0.5 * (sv.length_m + hv.length_m)
@@ -122,11 +123,11 @@ def thw_series_s(sv: Track, hv: Track) -> np.ndarray:
 
 
 def trial_metrics(
-    t_s: np.ndarray,
+    t_s: npt.NDArray[np.float64],
     sv: Track,
     hv: Track,
     *,
-    shared_lane: np.ndarray,
+    shared_lane: npt.NDArray[np.bool_],
     blinker_on_t_s: float | None,
     merge_t_s: float | None,
     merge_x_m: float | None,
@@ -158,8 +159,10 @@ def trial_metrics(
         max_stop_jerk_sv_mps3=float(np.max(np.abs(sv_w.jerk_mps3[stopping]))) if stopping.any() else 0.0,
         collision=bool(collision),
         merge_completed=merged,
-        merge_time_s=float(merge_t_s) if merged else math.nan,
-        intention_to_merge_s=float(merge_t_s - blinker_on_t_s) if merged and blinker_on_t_s is not None else math.nan,
+        merge_time_s=float(merge_t_s) if merge_t_s is not None else math.nan,
+        intention_to_merge_s=(
+            float(merge_t_s - blinker_on_t_s) if merge_t_s is not None and blinker_on_t_s is not None else math.nan
+        ),
         merge_position_m=float(merge_x_m - merge_start_m) if merged and merge_x_m is not None else math.nan,
         gap_taken=gap_taken if merged else "",
         window_start_s=float(t_s[m][0]),

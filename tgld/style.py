@@ -6,12 +6,15 @@ Two sources:
     maps a score normalised to [0, 1] (0 least aggressive) to gamma by
     fixed thirds of the range: below 1/3 defensive, below 2/3 normal, else
     aggressive. No published aggressive-driving scale has a standard
-    cut-off (LITERATURE.md), so we use the simplest documented rule; a
-    study that wants sample tertiles passes its own ``cuts``.
+    cut-off (the paper classifies with a scale, Sec. III-A, and gives none;
+    docs/trust.md, "Scale score to γ"), so we use the simplest documented
+    rule; a study that wants sample tertiles passes its own ``cuts``.
 
 (b) a driving segment (for example the practice trial): acceleration and
-    jerk statistics, time headway and speed deviation, the features the
-    style literature uses (LITERATURE.md), fed to a multinomial logistic
+    jerk statistics, time headway and speed deviation: trajectory features
+    (paper Sec. II-B classifies style from trajectory data) that include the
+    THW, jerk and speed of the eq. (4) payoffs (docs/trust.md, "Style
+    classifier"), fed to a multinomial logistic
     regression on standardised features, written here with numpy and
     scipy. It is trained on synthetic drivers of the three styles with
     latent trust drawn uniformly (so it has to see through trust), and
@@ -23,14 +26,21 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 from scipy.optimize import minimize
 
 from tgld.drivers import GAMMA_AGGRESSIVE, GAMMA_DEFENSIVE, GAMMA_NORMAL
 from tgld.errors import ModelWeightsError, ParameterError
+
+if TYPE_CHECKING:
+    from tgld.scenario import Scenario
+    from tgld.trust.data import TrialTrack
 
 STYLE_CLASSES = (GAMMA_DEFENSIVE, GAMMA_NORMAL, GAMMA_AGGRESSIVE)
 """The paper's three styles, defensive, normal, aggressive [-]."""
@@ -84,8 +94,12 @@ def gamma_from_scale_score(score: float, cuts: tuple[float, float] = SCORE_CUTS)
 
 
 def segment_features(
-    speed_mps: np.ndarray, accel_mps2: np.ndarray, gap_m: np.ndarray, lead_speed_mps: np.ndarray, dt_s: float
-) -> np.ndarray:
+    speed_mps: npt.NDArray[np.floating[Any]],
+    accel_mps2: npt.NDArray[np.floating[Any]],
+    gap_m: npt.NDArray[np.floating[Any]],
+    lead_speed_mps: npt.NDArray[np.floating[Any]],
+    dt_s: float,
+) -> npt.NDArray[np.float64]:
     """The ``STYLE_FEATURE_NAMES`` of one segment sampled every ``dt_s``; gap NaN (or >= FOLLOW_GAP_M) = no leader."""
     v = np.asarray(speed_mps, np.float64)
     a = np.asarray(accel_mps2, np.float64)
@@ -115,7 +129,7 @@ def segment_features(
     )
 
 
-def track_style_features(features: np.ndarray, dt_s: float = 0.1) -> np.ndarray:
+def track_style_features(features: npt.NDArray[np.floating[Any]], dt_s: float = 0.1) -> npt.NDArray[np.float64]:
     """Segment features of a trust-feature track (``tgld.trust.features.FEATURE_NAMES`` columns)."""
     from tgld.trust.features import NO_LEADER_GAP_M
 
@@ -130,28 +144,30 @@ class StyleClassifier:
 
     classes: tuple[float, ...]
     """gamma of each class [-]."""
-    mean: np.ndarray
+    mean: npt.NDArray[np.float64]
     """Feature means of the training set."""
-    std: np.ndarray
+    std: npt.NDArray[np.float64]
     """Feature stds of the training set (floored)."""
-    coef: np.ndarray
+    coef: npt.NDArray[np.float64]
     """Weights, shape (n_classes, n_features)."""
-    intercept: np.ndarray
+    intercept: npt.NDArray[np.float64]
     """Biases, shape (n_classes,)."""
 
-    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+    def predict_proba(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Class probabilities, shape (n, n_classes), for features of shape (n, n_features) or (n_features,)."""
         z = (np.atleast_2d(x) - self.mean) / self.std
         logits = z @ self.coef.T + self.intercept
         logits -= logits.max(axis=1, keepdims=True)  # softmax without overflow
         p = np.exp(logits)
-        return p / p.sum(axis=1, keepdims=True)
+        proba: npt.NDArray[np.float64] = p / p.sum(axis=1, keepdims=True)
+        return proba
 
-    def predict_gamma(self, x: np.ndarray) -> np.ndarray:
+    def predict_gamma(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Most probable gamma of each row."""
-        return np.asarray(self.classes)[np.argmax(self.predict_proba(x), axis=1)]
+        gamma: npt.NDArray[np.float64] = np.asarray(self.classes)[np.argmax(self.predict_proba(x), axis=1)]
+        return gamma
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, object]:
         """JSON-ready dict (weights and normalisation)."""
         return {
             "features": list(STYLE_FEATURE_NAMES),
@@ -163,7 +179,9 @@ class StyleClassifier:
         }
 
 
-def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENALTY) -> StyleClassifier:
+def fit_style_classifier(
+    x: npt.NDArray[np.floating[Any]], gammas: npt.NDArray[np.float64], l2: float = L2_PENALTY
+) -> StyleClassifier:
     """Fit the multinomial logistic regression by L-BFGS on the mean cross-entropy plus ``l2`` |W|^2."""
     x = np.asarray(x, np.float64)
     classes = STYLE_CLASSES
@@ -175,7 +193,7 @@ def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENAL
     k = len(classes)
     onehot = np.eye(k)[y]
 
-    def loss(theta: np.ndarray) -> tuple[float, np.ndarray]:
+    def loss(theta: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
         w = theta[: k * d].reshape(k, d)
         b = theta[k * d :]
         logits = z @ w.T + b
@@ -191,7 +209,7 @@ def fit_style_classifier(x: np.ndarray, gammas: np.ndarray, l2: float = L2_PENAL
     return StyleClassifier(classes, mean, std, res.x[: k * d].reshape(k, d), res.x[k * d :])
 
 
-def confusion_matrix(true_gamma: np.ndarray, pred_gamma: np.ndarray) -> np.ndarray:
+def confusion_matrix(true_gamma: npt.NDArray[np.float64], pred_gamma: npt.NDArray[np.float64]) -> npt.NDArray[np.int_]:
     """Counts, rows true class, columns predicted class, in ``STYLE_CLASSES`` order."""
     idx = {c: i for i, c in enumerate(STYLE_CLASSES)}
     cm = np.zeros((len(STYLE_CLASSES), len(STYLE_CLASSES)), int)
@@ -200,7 +218,7 @@ def confusion_matrix(true_gamma: np.ndarray, pred_gamma: np.ndarray) -> np.ndarr
     return cm
 
 
-def format_confusion(cm: np.ndarray) -> str:
+def format_confusion(cm: npt.NDArray[np.int_]) -> str:
     """The confusion matrix as a text table."""
     names = ("defensive 0.3", "normal 0.5", "aggressive 0.7")
     lines = ["true \\ predicted " + " ".join(f"{n:>15}" for n in names)]
@@ -211,7 +229,20 @@ def format_confusion(cm: np.ndarray) -> str:
     return "\n".join(lines)
 
 
-def synthetic_style_data(scenario, indices: range, controller: str = "gap_acceptance", progress=None):
+class ProgressWrap(Protocol):
+    """Wraps the trial iterator to show progress (e.g. ``lambda it, total: tqdm(it, total=total)``)."""
+
+    def __call__(self, it: Iterator[TrialTrack], total: int) -> Iterable[TrialTrack]:
+        """The same trials, in order."""
+        ...
+
+
+def synthetic_style_data(
+    scenario: Scenario,
+    indices: range,
+    controller: str = "gap_acceptance",
+    progress: ProgressWrap | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """(features (n, F), true gamma (n,)) of synthetic trials with gamma in ``STYLE_CLASSES`` and tau ~ U[0, 1]."""
     from tgld.trust.data import synthetic_tracks
 
@@ -223,7 +254,7 @@ def synthetic_style_data(scenario, indices: range, controller: str = "gap_accept
     return np.array(xs), np.array(gs)
 
 
-def save_style_classifier(clf: StyleClassifier, extra: dict, path: Path = DEFAULT_STYLE_MODEL) -> Path:
+def save_style_classifier(clf: StyleClassifier, extra: Mapping[str, object], path: Path = DEFAULT_STYLE_MODEL) -> Path:
     """Write the classifier and its metadata as one JSON file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
