@@ -255,7 +255,7 @@ def _decision_values_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
         if not quantity:  # the placeholder row of a record without quantities: the decision has its own row
             continue
         cand = split_action(candidate_action) if candidate_action else ("", None, None)
-        yield (*head, *cand, candidate_gap, *split_quantity(quantity), value)
+        yield (*head, *cand, candidate_gap, *split_quantity(quantity), decode_value(value))
 
 
 def _events_q() -> AnySelect:

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import math
-
+from server.trial_metrics import encode_value
 from tgld.controllers import DecisionRecord
 
 DECISION_ROW_FIELDS = ("candidate_action", "candidate_gap", "quantity", "value")
@@ -13,12 +12,10 @@ DECISION_ROW_FIELDS = ("candidate_action", "candidate_gap", "quantity", "value")
 def compact_decision_rows(record: DecisionRecord) -> list[list[object]]:
     """The record's ``to_rows()`` as [candidate_action, candidate_gap, quantity, value] lists.
 
-    Non-finite values become None (PostgreSQL's JSON refuses NaN).
+    Non-finite values are kept as the strings ``"inf"``, ``"-inf"`` and ``"nan"``
+    (``trial_metrics.encode_value``): PostgreSQL's JSON refuses NaN, and an infinite gap
+    (no vehicle ahead) is a value, not a missing one. The export decodes them.
     """
-    out: list[list[object]] = []
-    for r in record.to_rows():
-        v = r["value"]
-        if isinstance(v, float) and not math.isfinite(v):
-            v = None
-        out.append([r["candidate_action"], r["candidate_gap"], r["quantity"], v])
-    return out
+    return [
+        [r["candidate_action"], r["candidate_gap"], r["quantity"], encode_value(r["value"])] for r in record.to_rows()
+    ]
