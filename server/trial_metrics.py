@@ -104,7 +104,7 @@ def compute(conn: Connection, trial_id: str, scenario: Scenario, *, end_tick: in
 def _raw_p_j(rows: list[list[Any]] | None) -> float | None:
     for candidate_action, _gap, quantity, value in rows or ():
         if candidate_action == "" and quantity == P_J_RAW_QUANTITY and value is not None:
-            return float(value)
+            return float(decode_value(value))
     return None
 
 
