@@ -34,9 +34,12 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met (2026-12-16, issue-11 drivers): gap differs in 2.8 % of trials, "
-    "SV speed +0.02 m/s, p = 0.90; docs/controller.md 'Sensitivity' gives the cause. Strict: remove "
-    "this marker once the test passes.",
+    reason="issue 10 target not met (2026-12-16, issue-11 drivers, seed 0): gap differs in 2.8 % of 72 "
+    "trials, SV speed 12.28 vs 12.20 m/s (mean diff +0.02), one-sided p = 0.90, 0 collisions. Cause "
+    "(measured): the shared safety layer's trust-independent critical-gap check decides the gap; at the "
+    "one decision per trial where it admits the HV's gap, the game merges at p_j 0.1 and 0.9 alike; "
+    "feasibility is the same at both. docs/controller.md 'What decides the gap'. Strict: remove this "
+    "marker once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
     n = PARTICIPANTS * TRIALS_PER_CONDITION
