@@ -29,22 +29,22 @@ RATIONALITY_TOL = 1e-9
 """Numerical tolerance of the rationality checks [-]."""
 
 
-def coalition_value(u_av, u_hv=(), p_hv=()) -> float:
+def coalition_value(u_av: npt.ArrayLike, u_hv: npt.ArrayLike = (), p_hv: npt.ArrayLike = ()) -> float:
     """Eq. (1): v(Omega) = sum over AVs of u_i + sum over HVs of p_j u_j [-].
 
     ``u_av``: payoffs of the AVs in the coalition; ``u_hv`` and ``p_hv``: payoffs and trusts
     (each in [0, 1]) of the HVs.
     """
-    u_hv = np.asarray(u_hv, dtype=float)
-    p_hv = np.asarray(p_hv, dtype=float)
-    if u_hv.shape != p_hv.shape:
+    u_h = np.asarray(u_hv, dtype=float)
+    p_h = np.asarray(p_hv, dtype=float)
+    if u_h.shape != p_h.shape:
         raise ValueError("u_hv and p_hv must have the same shape")
-    if np.any((p_hv < 0.0) | (p_hv > 1.0)):
+    if np.any((p_h < 0.0) | (p_h > 1.0)):
         raise ValueError("every trust p_j must lie in [0, 1]")
-    return float(np.sum(np.asarray(u_av, dtype=float)) + np.sum(p_hv * u_hv))
+    return float(np.sum(np.asarray(u_av, dtype=float)) + np.sum(p_h * u_h))
 
 
-def individually_rational(allocation, standalone, tol: float = RATIONALITY_TOL) -> bool:
+def individually_rational(allocation: npt.ArrayLike, standalone: npt.ArrayLike, tol: float = RATIONALITY_TOL) -> bool:
     """Eq. (2): every member gets at least what it would get outside the coalition.
 
     ``standalone[i]`` is v(Omega \\ {V_i}) read as the paper defines it, "the payoff if V_i
@@ -55,7 +55,7 @@ def individually_rational(allocation, standalone, tol: float = RATIONALITY_TOL) 
     return bool(np.all(a >= s - tol))
 
 
-def group_rational(allocation, value: float, tol: float = RATIONALITY_TOL) -> bool:
+def group_rational(allocation: npt.ArrayLike, value: float, tol: float = RATIONALITY_TOL) -> bool:
     """Eq. (3): the allocation shares out exactly the coalition's value, sum u_i = v(Omega)."""
     return bool(abs(float(np.sum(np.asarray(allocation, dtype=float))) - value) <= tol * max(1.0, abs(value)))
 
@@ -70,7 +70,7 @@ class AgreementCheck:
     """Why it was refused; empty when accepted."""
 
 
-def check_agreement(allocation, standalone, value: float, tol: float = RATIONALITY_TOL) -> AgreementCheck:
+def check_agreement(allocation: npt.ArrayLike, standalone: npt.ArrayLike, value: float, tol: float = RATIONALITY_TOL) -> AgreementCheck:
     """Accept an agreement only if it satisfies eq. (2) and eq. (3) (paper Sec. II-A)."""
     if not group_rational(allocation, value, tol):
         return AgreementCheck(False, f"group rationality: sum u_i = {float(np.sum(allocation)):.6g} != v = {value:.6g}")
@@ -171,7 +171,9 @@ class CooperativeSolution:
     """True when the joint action of highest value broke individual rationality and was refused."""
 
 
-def cooperative(u_sv, u_av, feasible=None, u_av_ref: float = 0.0) -> CooperativeSolution:
+def cooperative(
+    u_sv: npt.ArrayLike, u_av: npt.ArrayLike, feasible: npt.ArrayLike | None = None, u_av_ref: float = 0.0
+) -> CooperativeSolution:
     """Solve the cooperative sub-game of the SV and a partner AV.
 
     ``u_sv``, ``u_av``: payoffs for each (SV action, partner action), shape (A, F);
@@ -186,9 +188,9 @@ def cooperative(u_sv, u_av, feasible=None, u_av_ref: float = 0.0) -> Cooperative
     rational partner action of highest coalition value; without one, the partner plays its
     best response. An SV action with no feasible partner action gets value -inf.
     """
-    u_sv = np.asarray(u_sv, dtype=float)
-    u_av = np.asarray(u_av, dtype=float)
-    n_a, n_f = u_sv.shape
+    u_s = np.asarray(u_sv, dtype=float)
+    u_a = np.asarray(u_av, dtype=float)
+    n_a, n_f = u_s.shape
     if feasible is None:
         feas = np.ones((n_a, n_f), dtype=bool)
     else:
@@ -196,19 +198,19 @@ def cooperative(u_sv, u_av, feasible=None, u_av_ref: float = 0.0) -> Cooperative
         if feas.ndim == 1:
             feas = np.broadcast_to(feas[:, None], (n_a, n_f))
     idx = np.arange(n_a)
-    br = np.argmax(np.where(feas, u_av, -np.inf), axis=1)
+    br = np.argmax(np.where(feas, u_a, -np.inf), axis=1)
     ok_a = feas[idx, br]
-    sv_at_br = np.where(ok_a, u_sv[idx, br], -np.inf)
+    sv_at_br = np.where(ok_a, u_s[idx, br], -np.inf)
     a_d = int(np.argmax(sv_at_br))
-    d_sv, d_av = float(u_sv[a_d, br[a_d]]), float(u_av[a_d, br[a_d]])
-    joint = u_sv + u_av  # eq. (1) for the coalition {SV, AV}
-    ir = (u_sv >= d_sv - RATIONALITY_TOL) & (u_av >= d_av - RATIONALITY_TOL) & feas  # eq. (2)
+    d_sv, d_av = float(u_s[a_d, br[a_d]]), float(u_a[a_d, br[a_d]])
+    joint = u_s + u_a  # eq. (1) for the coalition {SV, AV}
+    ir = (u_s >= d_sv - RATIONALITY_TOL) & (u_a >= d_av - RATIONALITY_TOL) & feas  # eq. (2)
     masked = np.where(ir, joint, -np.inf)
     f_coop = np.argmax(masked, axis=1)
     agreed = np.isfinite(masked[idx, f_coop])
     response = np.where(agreed, f_coop, br)
-    u_sv_r = u_sv[idx, response]
-    u_av_r = u_av[idx, response]
+    u_sv_r = u_s[idx, response]
+    u_av_r = u_a[idx, response]
     value = np.where(agreed | ok_a, u_sv_r + (u_av_r - u_av_ref), -np.inf)
     # Was the best joint action refused for breaking eq. (2)?
     joint_f = np.where(feas, joint, -np.inf)

@@ -24,8 +24,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from tgld.errors import ParameterError
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,19 +89,19 @@ class PayoffWeights:
     """Normalisation of THW, jerk and speed."""
 
 
-def u_safe(thw_s, norm: Normalisation):
+def u_safe(thw_s: npt.ArrayLike, norm: Normalisation) -> FloatArray:
     """Safety utility from a time headway [s]: clip(THW / T_b, -1, 1) [-]."""
-    return np.minimum(np.maximum(np.asarray(thw_s, dtype=float) / norm.thw_ref_s, -1.0), 1.0)
+    return np.asarray(np.minimum(np.maximum(np.asarray(thw_s, dtype=float) / norm.thw_ref_s, -1.0), 1.0))
 
 
-def u_comfort(jerk_mps3, norm: Normalisation):
+def u_comfort(jerk_mps3: npt.ArrayLike, norm: Normalisation) -> FloatArray:
     """Comfort utility from a jerk [m/s^3]: 1 - min(1, |jerk| / j_ref) [-]."""
-    return 1.0 - np.minimum(1.0, np.abs(np.asarray(jerk_mps3, dtype=float)) / norm.jerk_ref_mps3)
+    return np.asarray(1.0 - np.minimum(1.0, np.abs(np.asarray(jerk_mps3, dtype=float)) / norm.jerk_ref_mps3))
 
 
-def u_efficiency(speed_mps, desired_speed_mps: float):
+def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float) -> FloatArray:
     """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-]."""
-    return 1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps)
+    return np.asarray(1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps))
 
 
 def style_weights(gamma: float, w: HvWeights) -> tuple[float, float, float]:
@@ -112,13 +115,13 @@ def style_weights(gamma: float, w: HvWeights) -> tuple[float, float, float]:
     return (1.0 - gamma) * w.lambda_safe, gamma * w.lambda_eff, (1.0 - abs(1.0 - 2.0 * gamma)) * w.lambda_com
 
 
-def hv_payoff(gamma: float, us, ue, uc, w: HvWeights):
+def hv_payoff(gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, w: HvWeights) -> FloatArray:
     """Eq. (4): U_FV = (1-g) l_safe U_safe + g l_eff U_eff + (1-|1-2g|) l_com U_com [-]."""
     ws, we, wc = style_weights(gamma, w)
-    return ws * us + we * ue + wc * uc
+    return np.asarray(ws * np.asarray(us, dtype=float) + we * np.asarray(ue, dtype=float) + wc * np.asarray(uc, dtype=float))
 
 
-def logit_probs(u, beta: float, axis: int = -1) -> np.ndarray:
+def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     """Eq. (6): logit (quantal) response, P = exp(U/beta) / sum exp(U/beta) along ``axis``.
 
     ``beta`` > 0 is the temperature (beta -> 0: best response; large beta: uniform). The maximum
@@ -137,21 +140,21 @@ def logit_probs(u, beta: float, axis: int = -1) -> np.ndarray:
     return np.where(s > 0.0, e / np.where(s > 0.0, s, 1.0), 1.0 / n)
 
 
-def trust_1(probs, favourable, axis: int = -1):
+def trust_1(probs: npt.ArrayLike, favourable: npt.ArrayLike, axis: int = -1) -> FloatArray:
     """Eq. (6) summed over the favourable responses: P(FV responds favourably | S, SV action) [-].
 
     ``favourable`` is a boolean mask over the response axis.
     """
-    return np.sum(np.where(favourable, probs, 0.0), axis=axis)
+    return np.asarray(np.sum(np.where(favourable, probs, 0.0), axis=axis), dtype=float)
 
 
-def predictability_gap(probs, axis: int = -1):
+def predictability_gap(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
     """Eq. (7): P(most likely SV action) - P(second most likely SV action) [-]."""
     p = np.sort(np.asarray(probs, dtype=float), axis=axis)
-    return np.take(p, -1, axis=axis) - np.take(p, -2, axis=axis)
+    return np.asarray(np.take(p, -1, axis=axis) - np.take(p, -2, axis=axis))
 
 
-def trust_2(probs, axis: int = -1):
+def trust_2(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
     """Eq. (7) per action: P(a) - max over a' != a of P(a') [-], in [-1, 1].
 
     For the most likely action this is exactly eq. (7) (first minus second); any other action
@@ -169,14 +172,15 @@ def trust_2(probs, axis: int = -1):
     return p - best_other
 
 
-def trust_reward(u1, u2, w: SvWeights):
+def trust_reward(u1: npt.ArrayLike, u2: npt.ArrayLike, w: SvWeights) -> FloatArray:
     """Eq. (5): U_trust = xi_1 U_trust,1 + xi_2 U_trust,2 [-]."""
-    return w.xi_1 * u1 + w.xi_2 * u2
+    return np.asarray(w.xi_1 * np.asarray(u1, dtype=float) + w.xi_2 * np.asarray(u2, dtype=float))
 
 
-def sv_payoff(us, ue, uc, ut, w: SvWeights):
+def sv_payoff(us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, ut: npt.ArrayLike, w: SvWeights) -> FloatArray:
     """Eq. (8): U_SV = k_safe U_safe + k_eff U_eff + k_com U_com + k_trust U_trust [-]."""
-    return w.k_safe * us + w.k_eff * ue + w.k_com * uc + w.k_trust * ut
+    f = np.asarray
+    return f(w.k_safe * f(us, dtype=float) + w.k_eff * f(ue, dtype=float) + w.k_com * f(uc, dtype=float) + w.k_trust * f(ut, dtype=float))
 
 
 __all__ = [

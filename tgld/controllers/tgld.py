@@ -720,8 +720,8 @@ class TgldController:
         hv_leader = next((g.lead for g in gaps if g.lag is hv), None) if hv is not None else None
         ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader)
         value = ev.value
-        gi, ai = np.unravel_index(int(np.argmax(value)), value.shape)
-        gi, ai = int(gi), int(ai)
+        flat_gi, flat_ai = np.unravel_index(int(np.argmax(value)), value.shape)
+        gi, ai = int(flat_gi), int(flat_ai)
         override = ""
         lane_change = False
         if self._change[ai]:
