@@ -78,10 +78,12 @@ def test_p_j_stays_in_unit_interval_over_a_trial(scenario, estimator, gamma, tau
 
 
 def test_a_seed_gives_the_same_estimate(scenario, estimator) -> None:
+    # A trusting normal driver: its response crosses the thresholds, so p_j is off the floor that a driver
+    # who never reads as decisive sits on (20 * 0.5 / (20 + 130) whatever the seed).
     def final(seed: int) -> float:
         seq = np.random.SeedSequence([7, seed])
         return run_trial(
-            scenario, "gap_acceptance", make_driver(0.7, 0.4), seq, trust_model=estimator.with_gamma(0.7)
+            scenario, "gap_acceptance", make_driver(0.5, 0.9), seq, trust_model=estimator.with_gamma(0.5)
         ).final_p_j
 
     assert final(1) == final(1)
@@ -138,11 +140,13 @@ def test_thresholds_are_in_units_of_the_drivers_noise() -> None:
     feats[named["lead_gap_m"]] = 100.0  # no leader
     feats[named["sv_dx_m"]] = -10.0
     feats[named["sv_blinker_left"]] = 1.0
-    a_star = np.full(20, 0.5, np.float32)  # +1 m/s and +1 m over 2 s: half the nominal (4 m, 2 m/s)
+    a_star = np.full(20, 0.5, np.float32)  # +1 m/s and +1 m over 2 s: half the nominal (4 m, 2 m/s) below
     hist = np.repeat(feats[None, :], 20, axis=0)
 
     def p_hat(w: float, scaled: bool) -> float:
-        cfg = TrustConfig(noise_scaled_thresholds=scaled)
+        from tgld.trust.intention import IntentionThresholds
+
+        cfg = TrustConfig(thresholds=IntentionThresholds(4.0, 2.0, 4.0, 2.0), noise_scaled_thresholds=scaled)
         st = TrustState(alpha=3.0, beta=2.0 * w)  # E[W] = w; no previous prediction, so W is not updated
         out = step_with_prediction(cfg, 0.5, st, feats, hist, a_star, 0.1, np.random.default_rng(0))
         return out.p_forward + out.p_backward
@@ -151,3 +155,28 @@ def test_thresholds_are_in_units_of_the_drivers_noise() -> None:
     assert p_hat(0.04 * w0, True) == 1.0  # thresholds x 0.2: a committed forward departure
     assert p_hat(4.0 * w0, True) == 0.0  # thresholds x 2: within this driver's noise
     assert p_hat(0.04 * w0, False) == p_hat(4.0 * w0, False) == 0.0  # fixed thresholds ignore W
+
+
+def test_the_response_window_ends_the_interaction(estimator) -> None:
+    # Feature rows with the SV 20 m ahead and its blinker on: p_j moves for response_window_s, then holds.
+    from tgld.trust.features import N_FEATURES
+
+    cfg = estimator.config
+    assert cfg.response_window_s is not None
+    window_updates = round(cfg.response_window_s / estimator.predictor.step_s)
+    rng = np.random.default_rng(0)
+    state = estimator.init_state()
+    feats = np.zeros(N_FEATURES, np.float32)
+    feats[0], feats[2], feats[4], feats[7] = 14.0, 100.0, 20.0, 1.0
+    for _ in range(window_updates + 15):
+        _, state = estimator.update_features(state, feats, rng)
+    assert state.n_interaction == window_updates
+    assert state.updates_since_signal == window_updates + 14
+
+
+def test_a_bad_response_window_is_a_clear_error() -> None:
+    from tgld.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="response_window_s"):
+        TrustConfig(response_window_s=0.0)
+    assert TrustConfig(response_window_s=None).response_window_s is None

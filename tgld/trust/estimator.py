@@ -21,7 +21,9 @@ One update (at the trust rate, 10 Hz):
    the interaction.
 
 The interaction is the time the SV's left blinker is on and the SV is
-within ``interaction_range_m`` of the HV: what the driver responds to.
+within ``interaction_range_m`` of the HV: what the driver responds to,
+for at most ``response_window_s`` (13 s) from the blinker's first update:
+the HV's response to the signalled intention (docs/trust.md).
 
 State in, state out: ``update`` never mutates; randomness is the
 injected generator. ``step_with_prediction`` is the pure core, which the
@@ -84,6 +86,11 @@ class TrustConfig:
     """n0: weight of the initial 0.5 in the running mean, in updates (2 s of evidence at 10 Hz)."""
     interaction_range_m: float = 150.0
     """The SV counts as interacting within this longitudinal distance of the HV [m] (the SV's perception range)."""
+    response_window_s: float | None = 13.0
+    """The interaction lasts at most this long from the blinker's first update [s]: the HV's response to the
+    signalled intention, as the paper's Fig. 3 plots it (0-13 s from the intention). None: while the blinker is on.
+    Our choice (docs/trust.md): since the intention forms on entering the acceleration lane, the blinker can stay
+    on for 20-30 s while the SV waits, and later updates read settled following, not a response."""
     noise_scaled_thresholds: bool = True
     """Scale the thresholds by sqrt(W / W0) (W0 the prior mean of W), so a deviation must stand out of this
     driver's own noise to count as an intention (our choice, docs/trust.md); False gives fixed thresholds."""
@@ -95,6 +102,10 @@ class TrustConfig:
             raise ParameterError(f"horizon_steps: must be >= 1, got {self.horizon_steps!r}")
         if not self.prior_weight >= 0.0:
             raise ParameterError(f"prior_weight: must be >= 0, got {self.prior_weight!r}")
+        if self.response_window_s is not None and not (
+            math.isfinite(self.response_window_s) and self.response_window_s > 0.0
+        ):
+            raise ParameterError(f"response_window_s: must be a positive finite number or None, got {self.response_window_s!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,6 +132,8 @@ class TrustState:
     """P(backward) of the last interaction update [-], eq. (14)."""
     residual_mps2: float = float("nan")
     """Last one-step residual a_t - a*_t [m/s^2]."""
+    updates_since_signal: int = -1
+    """Updates since the first update with the SV's left blinker on (0 at that update; -1 before it)."""
 
     @property
     def w_var(self) -> float:
@@ -156,6 +169,11 @@ def step_with_prediction(
     """Steps 2, 4 and 5 of an update, given the new window and its prediction a_star; returns the new state."""
     residual = float(feats[_I_ACCEL]) - state.next_accel_pred_mps2
     alpha, beta = ig_update(state.alpha, state.beta, residual, cfg.noise.forgetting)
+    since = state.updates_since_signal
+    if since >= 0:
+        since += 1
+    elif feats[_I_BLINK] > 0.5:
+        since = 0
     new = replace(
         state,
         history=history,
@@ -163,8 +181,13 @@ def step_with_prediction(
         beta=beta,
         next_accel_pred_mps2=float(a_star[0]),
         residual_mps2=residual,
+        updates_since_signal=since,
     )
     if not interacting(feats, cfg.interaction_range_m):
+        return new
+    # The response window (our choice, docs/trust.md): eq. (15) reads the HV's response to the SV's signalled
+    # intention, so only the first response_window_s from the signal count; p_j holds after it.
+    if cfg.response_window_s is not None and since * step_s >= cfg.response_window_s - 1e-9:
         return new
     k = cfg.horizon_steps
     speed = float(feats[_I_SPEED])

@@ -44,14 +44,15 @@ EVALUATION_TRIALS = range(20_000, 20_200)
 """Synthetic trials on which rho is reported."""
 EVAL_GAMMAS = (0.3, 0.5, 0.7)
 """Styles of the calibration and evaluation drivers (the paper's three)."""
-THRESHOLD_GRID_X_M = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+THRESHOLD_GRID_X_M = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 """Candidate delta_x = eps_x [m], nominal (at W = W0; the estimator scales them by sqrt(W / W0)).
 Extended to 5 and 6 m with the noise scaling: a typical driver's sqrt(W / W0) is about 0.6, so
 6 m nominal is about 3.6 m applied."""
-THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0)
+THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
 """Candidate delta_v = eps_v [m/s], nominal. Extended to 2.5 and 3 m/s (and delta_x = 3 m) when the
 best point of the first grid lay on its edge (2 m/s) after the drivers changed; 4 m/s added with
-the noise scaling, as for delta_x."""
+the noise scaling, as for delta_x; 5, 6 and 8 m/s (and 8, 10 m) after the issue-11 drivers, when the
+best point lay on the edge again (docs/trust.md)."""
 
 
 @dataclass(frozen=True, slots=True)
