@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from tgld.episode import TrustModel
+    from tgld.trust.predictor import Predictor
 
 from tgld.trust.calibration import TrustCalibration, load_calibration
 from tgld.trust.estimator import INITIAL_TRUST, OnlineTrustEstimator, TrustConfig, TrustState
@@ -24,7 +25,7 @@ from tgld.trust.noise import NoisePrior
 TRUST_MODELS = ("mc_lstm", "constant")
 """Names ``make_trust_model`` accepts."""
 
-_PREDICTORS: dict[str, object] = {}
+_PREDICTORS: dict[str, Predictor] = {}
 
 DEFAULT_CALIBRATION = Path(__file__).resolve().parents[2] / "data" / "models" / "trust_calibration.json"
 """The shipped calibration of raw p_j onto the trust scale (fitted by ``tgld bench trust --fit-calibration``)."""
@@ -43,7 +44,7 @@ def default_calibration(path: Path | None = None) -> TrustCalibration | None:
     return _CALIBRATIONS[key]
 
 
-def load_predictor(weights: Path | None = None):
+def load_predictor(weights: Path | None = None) -> Predictor:
     """The LSTM predictor from ``weights`` (the shipped ones by default), loaded once per path."""
     from tgld.trust import predictor as pr
 

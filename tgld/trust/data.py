@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import csv
 import hashlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,9 @@ from tgld.drivers import make_driver
 from tgld.scenario import Scenario
 from tgld.study import run_trial
 from tgld.trust.features import rows_to_tracks
+
+if TYPE_CHECKING:
+    from tgld.episode import TrustModel
 
 DATA_TAG = 40_404
 """First entropy word of every synthetic data seed (keeps these trials apart from ``tgld simulate``'s)."""
@@ -68,7 +72,7 @@ def synthetic_tracks(
     *,
     controller: str = "gap_acceptance",
     gammas: tuple[float, ...] | None = None,
-    trust_model_factory=None,
+    trust_model_factory: Callable[[], TrustModel] | None = None,
 ) -> Iterator[TrialTrack]:
     """One ``TrialTrack`` per synthetic trial index, lazily (wrap in tqdm for progress)."""
     stride = scenario.rates.ticks_per_trust_update
@@ -129,7 +133,7 @@ class SyntheticSpec:
         """The trial indices."""
         return range(self.start, self.stop)
 
-    def to_json(self) -> dict:
+    def to_json(self) -> dict[str, int | str]:
         """JSON-ready dict."""
         return {"start": self.start, "stop": self.stop, "controller": self.controller, "data_tag": DATA_TAG}
 

@@ -41,6 +41,7 @@ import numpy as np
 
 from tgld.drivers import style_idm as _style_idm
 from tgld.errors import ParameterError
+from tgld.idm import IdmParams
 from tgld.sim import World
 from tgld.trust.calibration import TrustCalibration
 from tgld.trust.features import N_FEATURES, NO_LEADER_GAP_M, world_features
@@ -54,7 +55,7 @@ _I_SPEED, _I_ACCEL, _I_GAP, _I_LEAD_REL, _I_SV_DX, _I_SV_DY, _I_SV_REL, _I_BLINK
 
 
 @lru_cache(maxsize=64)
-def style_idm(gamma: float):
+def style_idm(gamma: float) -> IdmParams:
     """IDM parameters of the nominal reference for style ``gamma`` (cached: called at every update)."""
     return _style_idm(gamma)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import spearmanr
@@ -37,6 +38,10 @@ from tgld.trust.estimator import (
     step_with_prediction,
 )
 from tgld.trust.intention import IntentionThresholds
+
+if TYPE_CHECKING:
+    from tgld.style import StyleClassifier
+    from tgld.trust.predictor import Predictor
 
 CALIBRATION_TRIALS = range(10_000, 10_200)
 """Synthetic trials on which the intention thresholds are chosen."""
@@ -129,11 +134,11 @@ def replay(
 
 
 def calibrate(
-    predictor,
+    predictor: Predictor,
     tracks: list[TrialTrack],
     base: TrustConfig | None = None,
     seed: int = 0,
-    progress: Callable[[Iterable], Iterable] | None = None,
+    progress: Callable[[list[tuple[float, float]]], Iterable[tuple[float, float]]] | None = None,
 ) -> tuple[TrustConfig, list[tuple[float, float, float]]]:
     """Choose the symmetric thresholds (delta = eps) maximising rho on ``tracks``; (best config, [(x, v, rho)])."""
     base = base or TrustConfig()
@@ -161,7 +166,7 @@ def evaluate_online(
     controller: str = "gap_acceptance",
     gammas: tuple[float, ...] = EVAL_GAMMAS,
     style: str = "true",
-    progress: Callable[[Iterable], Iterable] | None = None,
+    progress: Callable[[range], Iterable[int]] | None = None,
     population: Population | None = None,
 ) -> TrustEvaluation:
     """Run synthetic trials with the estimator in the loop (drivers from ``population``, default if None).
@@ -187,6 +192,7 @@ def evaluate_online(
         elif style == "none":
             g_est = INITIAL_TRUST
         else:
+            assert clf is not None  # loaded above for style == "classified"
             g_est = practice_trial_gamma(scenario, clf, gamma, tau, i, controller)
         est = estimator.with_gamma(g_est)
         drv = make_driver(gamma, tau, population)
@@ -198,7 +204,7 @@ def evaluate_online(
     return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps), np.array(raws))
 
 
-def practice_trial_gamma(scenario: Scenario, clf, gamma: float, tau: float, index: int, controller: str) -> float:
+def practice_trial_gamma(scenario: Scenario, clf: StyleClassifier, gamma: float, tau: float, index: int, controller: str) -> float:
     """gamma the style classifier reads from a practice trial of driver (gamma, tau) with its own seed."""
     from tgld.style import track_style_features
     from tgld.trust.data import DATA_TAG
@@ -222,13 +228,13 @@ class PredictorErrors:
     n_windows: int
 
 
-def predictor_errors(predictor, tracks: list[TrialTrack]) -> PredictorErrors:
+def predictor_errors(predictor: Predictor, tracks: list[TrialTrack]) -> PredictorErrors:
     """One-step and whole-horizon RMSE against the constant-acceleration baseline."""
     x, y = stack_windows(tracks, predictor.history, predictor.horizon)
     pred = predictor.predict_batch(x).astype(np.float64)
     base = np.repeat(x[:, -1, 1][:, None], predictor.horizon, axis=1).astype(np.float64)
 
-    def rmse(a, b):
+    def rmse(a: np.ndarray, b: np.ndarray) -> float:
         return float(np.sqrt(np.mean((a - b) ** 2)))
 
     return PredictorErrors(
@@ -242,7 +248,7 @@ def trust_validity_report(
     n_trials: int = 200,
     *,
     style: str = "true",
-    progress: Callable[[Iterable], Iterable] | None = None,
+    progress: Callable[[range], Iterable[int]] | None = None,
 ) -> dict[str, float | int | str]:
     """The figures ``tgld analyze`` can print: rho(p_j at merge, tau) on the evaluation range, overall and by style."""
     idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + n_trials)

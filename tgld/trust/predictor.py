@@ -72,7 +72,8 @@ class AccelLstm(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (batch, history, features), normalised; returns (batch, horizon) changes of acceleration [m/s^2]."""
         _, (h, _) = self.lstm(x)
-        return self.head(h[-1])
+        out: torch.Tensor = self.head(h[-1])
+        return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +130,7 @@ class Predictor:
         x = (w - self._mean) * self._inv_std
         with torch.inference_mode():
             out = self.model(torch.from_numpy(x[None]))
-        return out.numpy()[0] + w[-1, ACCEL_COL]
+        return np.asarray(out.numpy()[0] + w[-1, ACCEL_COL], np.float32)
 
     def predict_batch(self, windows: np.ndarray, batch: int = 4096) -> np.ndarray:
         """Expected accelerations, shape (n, horizon), for windows of shape (n, history, features)."""
@@ -252,7 +253,7 @@ def train(
 
 def rmse_by_step(pred: np.ndarray, y: np.ndarray) -> np.ndarray:
     """RMSE of each horizon step [m/s^2], shape (horizon,)."""
-    return np.sqrt(np.mean((np.asarray(pred, np.float64) - y) ** 2, axis=0))
+    return np.asarray(np.sqrt(np.mean((np.asarray(pred, np.float64) - y) ** 2, axis=0)), np.float64)
 
 
 def constant_accel_baseline(x: np.ndarray, horizon: int, accel_col: int = 1) -> np.ndarray:
