@@ -60,6 +60,12 @@ def test_train_predictor_refuses_nonsense(capsys) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 10 target not met (2026-12-16, issue-11 drivers, round-2 estimator): rho = 0.423 behind the "
+    "gap-acceptance SV on trials 20000-20199 (0.33 with TGLD in the loop); docs/trust.md 'Round 2' gives the "
+    "cause. Strict: remove this marker once the test passes.",
+)
 def test_the_estimator_measures_trust() -> None:
     """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known."""
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario

@@ -34,7 +34,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-trials", type=int, default=150, help="synthetic validation trials (default 150)")
     parser.add_argument("--first-trial", type=int, default=0, help="index of the first synthetic trial (default 0)")
     parser.add_argument("--val-fraction", type=float, default=0.2, help="validation share of CSV trials (default 0.2)")
-    parser.add_argument("--epochs", type=int, default=12, help="training epochs (default 12)")
+    parser.add_argument(
+        "--epochs", type=int, default=20, help="training epochs (default 20, as for the shipped weights)"
+    )
     parser.add_argument("--batch-size", type=int, default=256, help="minibatch size (default 256)")
     parser.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate (default 3e-3)")
     parser.add_argument("--seed", type=int, default=0, help="seed of torch, the split and the shuffling (default 0)")
