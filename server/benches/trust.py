@@ -20,6 +20,11 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from tgld.trust.predictor import Predictor
+
 import argparse
 import datetime as dt
 import os
@@ -30,6 +35,15 @@ import numpy as np
 
 HELP = "Trust estimator: p50/p99 of one update, Spearman rho of p_j vs latent trust, predictor RMSE, style confusion."
 
+
+
+def _learned(predictor: object) -> Predictor:
+    """The estimator's predictor as the learned LSTM the offline evaluation needs (the shipped one is)."""
+    from tgld.trust.predictor import Predictor
+
+    if not isinstance(predictor, Predictor):
+        raise TypeError(f"the offline evaluation needs the learned predictor, not {type(predictor).__name__}")
+    return predictor
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Options of the benchmark."""
@@ -220,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
                 desc="calibration trials",
             )
         )
-        best, grid = calibrate(est.predictor, tracks, base)
+        best, grid = calibrate(_learned(est.predictor), tracks, base)
         print(
             f"threshold grid on calibration trials {CALIBRATION_TRIALS.start}-{CALIBRATION_TRIALS.stop - 1} (delta = eps):"
         )
@@ -276,7 +290,7 @@ def run(args: argparse.Namespace) -> int:
 
         idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rmse_trials)
         tracks = list(synthetic_tracks(sc, idx, gammas=EVAL_GAMMAS))
-        e = predictor_errors(est.predictor, tracks)
+        e = predictor_errors(_learned(est.predictor), tracks)
         print(f"predictor RMSE on {e.n_windows} held-out windows ({len(tracks)} trials):")
         print(
             f"  one step (0.1 s): LSTM {e.one_step_rmse_mps2:.4f} m/s^2, constant acceleration {e.one_step_baseline_rmse_mps2:.4f} m/s^2"

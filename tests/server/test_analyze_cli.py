@@ -121,8 +121,9 @@ def test_analyze_bad_input_is_one_readable_line(sim, tmp_path, capsys) -> None:
 
 def test_calibrate_trust_writes_the_fit_with_its_metadata(sim, tmp_path, capsys) -> None:
     out = tmp_path / "cal.json"
+    # The default target is the questionnaire score, which synthetic participants now give too.
     assert main(["calibrate-trust", str(sim), "--out", str(out)]) == 2
-    assert "trust_latent" in capsys.readouterr().err, "the error points at the synthetic target"
+    assert "at least 20 needed" in capsys.readouterr().err
     assert main(["calibrate-trust", str(sim), "--target", "trust_latent", "--raw-column", "final_p_j",
                  "--out", str(out)]) == 2
     assert "at least 20 needed" in capsys.readouterr().err
