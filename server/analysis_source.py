@@ -92,8 +92,9 @@ def _load_zip(path: Path) -> TrialSource:
             decisions = None
             if DECISIONS_FILE in names:
                 with zf.open(DECISIONS_FILE) as raw:
-                    decisions, _ = _read(csv.DictReader(io.TextIOWrapper(raw, encoding="utf-8", newline="")),
-                                         decisions=True)
+                    decisions, _ = _read(
+                        csv.DictReader(io.TextIOWrapper(raw, encoding="utf-8", newline="")), decisions=True
+                    )
     except zipfile.BadZipFile as err:
         raise AnalysisInputError(f"{path}: not a zip file ({err})") from None
     return TrialSource(f"{path}:{TABLE_FILE}", rows or [], decisions)
@@ -146,8 +147,12 @@ class AnalysisRun:
 def run_analysis(source: TrialSource, *, seed: int = 0, bootstrap: BootstrapParams | None = None) -> AnalysisRun:
     """Check and analyse ``source``; the bootstrap is seeded with ``seed`` (same seed, same numbers)."""
     prepared = prepare_trials(source.rows, source=source.label)
-    analysis = analyse(prepared, np.random.default_rng(seed), decisions=source.decisions,
-                       bootstrap=bootstrap if bootstrap is not None else BootstrapParams())
+    analysis = analyse(
+        prepared,
+        np.random.default_rng(seed),
+        decisions=source.decisions,
+        bootstrap=bootstrap if bootstrap is not None else BootstrapParams(),
+    )
     return AnalysisRun(source, prepared, analysis)
 
 

@@ -39,6 +39,7 @@ from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
 
+
 class _SettingsViews:
     """``create_app``'s default for ``view_factory``: the views the settings ask for."""
 
@@ -126,10 +127,18 @@ def create_app(
         else:
             views = view_factory
         manager = RuntimeManager(
-            sessions=sessions, writer=writer, scenario=scenario, params=env.params,
-            clock_factory=clock_factory, view_factory=views, study=study, trust_factory=env.trust_factory,
-            style_refiner=env.style_refiner, gamma_policy=settings.gamma_source,
-            interrupt_after_s=settings.interrupt_after_s, autostart=autostart_runtimes,
+            sessions=sessions,
+            writer=writer,
+            scenario=scenario,
+            params=env.params,
+            clock_factory=clock_factory,
+            view_factory=views,
+            study=study,
+            trust_factory=env.trust_factory,
+            style_refiner=env.style_refiner,
+            gamma_policy=settings.gamma_source,
+            interrupt_after_s=settings.interrupt_after_s,
+            autostart=autostart_runtimes,
             runtime_factory=pool.runtime if pool is not None else None,
         )
         # Everything imported and built so far lives as long as the process: move it out of the
@@ -137,13 +146,19 @@ def create_app(
         gc.collect()
         gc.freeze()
         remove_gc_monitor = install_gc_monitor()
-        replays = ReplayRegistry(engine, scenario, _replay_view_maker(settings, view_factory), clock_factory,
-                                 ports=tuple(settings.viser_port_base + o for o in REPLAY_PORT_OFFSETS))
+        replays = ReplayRegistry(
+            engine,
+            scenario,
+            _replay_view_maker(settings, view_factory),
+            clock_factory,
+            ports=tuple(settings.viser_port_base + o for o in REPLAY_PORT_OFFSETS),
+        )
         app.state.tgld = AppState(settings, engine, sessions, writer, manager, scenario, study, replays)
         logger.info("TGLD Lab up: %s, scenario %s at %g Hz", settings.base_url, scenario.name, scenario.rates.sim_hz)
         reaper_stop = threading.Event()
-        reaper = threading.Thread(target=_retire_idle_sessions, args=(manager, settings, reaper_stop),
-                                  name="tgld-reaper", daemon=True)
+        reaper = threading.Thread(
+            target=_retire_idle_sessions, args=(manager, settings, reaper_stop), name="tgld-reaper", daemon=True
+        )
         if autostart_runtimes:  # with manual stepping the test retires sessions itself
             reaper.start()
         try:

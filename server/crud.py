@@ -23,9 +23,7 @@ def check_name(kind: str, value: str) -> str:
     from server.schemas import NAME_PATTERN
 
     if not re.fullmatch(NAME_PATTERN, value):
-        raise ValueError(
-            f"{kind} {value!r}: use letters, digits, '_', '.' and '-', starting with a letter or a digit"
-        )
+        raise ValueError(f"{kind} {value!r}: use letters, digits, '_', '.' and '-', starting with a letter or a digit")
     return value
 
 

@@ -64,13 +64,9 @@ SessionDep = Annotated[Session, Depends(get_db)]
 _basic = HTTPBasic(auto_error=False, realm="TGLD Lab admin")
 
 
-def require_admin(
-    db: SessionDep, credentials: Annotated[HTTPBasicCredentials | None, Depends(_basic)]
-) -> str:
+def require_admin(db: SessionDep, credentials: Annotated[HTTPBasicCredentials | None, Depends(_basic)]) -> str:
     """The admin's user name; 401 without valid HTTP Basic credentials."""
-    if credentials is None or not crud.check_admin(
-        db=db, username=credentials.username, password=credentials.password
-    ):
+    if credentials is None or not crud.check_admin(db=db, username=credentials.username, password=credentials.password):
         raise HTTPException(
             status_code=status.HTTP_401_UNAUTHORIZED,
             detail="admin credentials required",

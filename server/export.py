@@ -127,8 +127,13 @@ def _field_docs(cls: type) -> dict[str, str]:
     body = tree.body[0].body  # type: ignore[attr-defined]
     out: dict[str, str] = {}
     for a, b in zip(body, body[1:], strict=False):
-        if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr) \
-                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str):
+        if (
+            isinstance(a, ast.AnnAssign)
+            and isinstance(a.target, ast.Name)
+            and isinstance(b, ast.Expr)
+            and isinstance(b.value, ast.Constant)
+            and isinstance(b.value.value, str)
+        ):
             out[a.target.id] = " ".join(b.value.value.split())
     return out
 
@@ -138,8 +143,11 @@ def _metric_columns() -> tuple[Column, ...]:
     kinds = {f: TrialMetrics.__dataclass_fields__[f].type for f in METRIC_FIELDS}
     types = {"float": "float", "bool": "bool", "str": "string", "int": "int"}
     return tuple(
-        Column(f, f"{docs.get(f, f)} (tgld.metrics, computed from the stored samples and events)",
-               types.get(str(kinds[f]), "float"))
+        Column(
+            f,
+            f"{docs.get(f, f)} (tgld.metrics, computed from the stored samples and events)",
+            types.get(str(kinds[f]), "float"),
+        )
         for f in METRIC_FIELDS
     )
 
@@ -171,8 +179,9 @@ TRIAL_PARAM = "export_trial_id"
 
 def _per_trial(model: Any, *cols: Any, order: tuple[Any, ...] = ()) -> AnySelect:
     """The rows of one trial (``TRIAL_PARAM``), in an order its ``trial_id`` index gives without a sort."""
-    return (select(model.trial_id, *cols).where(model.trial_id == bindparam(TRIAL_PARAM))
-            .order_by(*(order or (model.id,))))
+    return (
+        select(model.trial_id, *cols).where(model.trial_id == bindparam(TRIAL_PARAM)).order_by(*(order or (model.id,)))
+    )
 
 
 def _trial_join(*cols: Any) -> AnySelect:
@@ -181,27 +190,71 @@ def _trial_join(*cols: Any) -> AnySelect:
 
 
 def _sessions_q() -> AnySelect:
-    q = select(Study.name, Participant.code, SessionRow.id, SessionRow.participant_index, Study.is_demo,
-               SessionRow.protocol_id, SessionRow.protocol_version, SessionRow.phase, SessionRow.current_step,
-               SessionRow.gamma, SessionRow.gamma_scale, SessionRow.gamma_refined, SessionRow.gamma_source,
-               SessionRow.style_label, SessionRow.condition_order, SessionRow.created_at, SessionRow.updated_at)
+    q = select(
+        Study.name,
+        Participant.code,
+        SessionRow.id,
+        SessionRow.participant_index,
+        Study.is_demo,
+        SessionRow.protocol_id,
+        SessionRow.protocol_version,
+        SessionRow.phase,
+        SessionRow.current_step,
+        SessionRow.gamma,
+        SessionRow.gamma_scale,
+        SessionRow.gamma_refined,
+        SessionRow.gamma_source,
+        SessionRow.style_label,
+        SessionRow.condition_order,
+        SessionRow.created_at,
+        SessionRow.updated_at,
+    )
     return _join_session(q, SessionRow.id).order_by(SessionRow.id)
 
 
 def _sessions_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     *head, label, order, created, updated = r
     sid = head[2]
-    yield (*head, STYLE_CODES.get(label or "", ""), label, lk.style_score.get(sid),
-           lk.condition_code.get(sid, ""), "|".join(order or ()), created, updated)
+    yield (
+        *head,
+        STYLE_CODES.get(label or "", ""),
+        label,
+        lk.style_score.get(sid),
+        lk.condition_code.get(sid, ""),
+        "|".join(order or ()),
+        created,
+        updated,
+    )
 
 
 def _trials_q() -> AnySelect:
     q = _trial_join(
-        SessionRow.participant_index, Study.is_demo, Trial.kind, Trial.block, Trial.trial_in_block, Trial.attempt,
-        Trial.controller, Trial.gamma, Trial.gamma_source, Trial.style_label, Trial.trust_model, Trial.seed,
-        Trial.status, Trial.end_reason, Trial.started_at, Trial.ended_at, Trial.sim_hz, Trial.ticks,
-        Trial.missed_deadlines, Trial.step_index, Trial.step_key, Trial.trust_score_normalised, Trial.trust_group,
-        TrialMetricsRow.metrics, TrialMetricsRow.final_p_j, TrialMetricsRow.final_p_j_raw,
+        SessionRow.participant_index,
+        Study.is_demo,
+        Trial.kind,
+        Trial.block,
+        Trial.trial_in_block,
+        Trial.attempt,
+        Trial.controller,
+        Trial.gamma,
+        Trial.gamma_source,
+        Trial.style_label,
+        Trial.trust_model,
+        Trial.seed,
+        Trial.status,
+        Trial.end_reason,
+        Trial.started_at,
+        Trial.ended_at,
+        Trial.sim_hz,
+        Trial.ticks,
+        Trial.missed_deadlines,
+        Trial.step_index,
+        Trial.step_key,
+        Trial.trust_score_normalised,
+        Trial.trust_group,
+        TrialMetricsRow.metrics,
+        TrialMetricsRow.final_p_j,
+        TrialMetricsRow.final_p_j_raw,
     ).outerjoin(TrialMetricsRow, TrialMetricsRow.trial_id == Trial.id)
     return q.order_by(SessionRow.id, Trial.index, Trial.started_at)
 
@@ -216,26 +269,81 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     values = {k: decode_value(metrics[k]) if metrics and k in metrics else None for k in METRIC_FIELDS}
     trial = m["trial_in_block"] - 1 if m["kind"] == "trial" and m["trial_in_block"] is not None else None
     yield (
-        trial_id, code, trial, m["controller"], m["seed"], style, m["gamma"], lk.style_score.get(sid),
-        m["trust_score_normalised"], tg, group, *values.values(), m["end_reason"], m["final_p_j"],
-        m["final_p_j_raw"], metrics is not None,
-        study, sid, m["participant_index"], m["is_demo"], condition, lk.condition_code.get(sid, ""),
-        m["kind"], m["block"], m["trial_in_block"], m["attempt"], m["status"], m["step_index"], m["step_key"],
-        trial_index, m["gamma_source"], m["style_label"], m["trust_model"], m["started_at"], m["ended_at"],
-        m["sim_hz"], m["ticks"], m["missed_deadlines"],
+        trial_id,
+        code,
+        trial,
+        m["controller"],
+        m["seed"],
+        style,
+        m["gamma"],
+        lk.style_score.get(sid),
+        m["trust_score_normalised"],
+        tg,
+        group,
+        *values.values(),
+        m["end_reason"],
+        m["final_p_j"],
+        m["final_p_j_raw"],
+        metrics is not None,
+        study,
+        sid,
+        m["participant_index"],
+        m["is_demo"],
+        condition,
+        lk.condition_code.get(sid, ""),
+        m["kind"],
+        m["block"],
+        m["trial_in_block"],
+        m["attempt"],
+        m["status"],
+        m["step_index"],
+        m["step_key"],
+        trial_index,
+        m["gamma_source"],
+        m["style_label"],
+        m["trust_model"],
+        m["started_at"],
+        m["ended_at"],
+        m["sim_hz"],
+        m["ticks"],
+        m["missed_deadlines"],
     )
 
 
 def _samples_q() -> AnySelect:
-    return _per_trial(Sample, Sample.tick, Sample.t_s, Sample.vid, Sample.role, Sample.x_m, Sample.y_m,
-                      Sample.speed_mps, Sample.accel_mps2, Sample.jerk_mps3, Sample.heading_rad, Sample.lane,
-                      Sample.target_lane, Sample.blinker, order=(Sample.tick, Sample.id))
+    return _per_trial(
+        Sample,
+        Sample.tick,
+        Sample.t_s,
+        Sample.vid,
+        Sample.role,
+        Sample.x_m,
+        Sample.y_m,
+        Sample.speed_mps,
+        Sample.accel_mps2,
+        Sample.jerk_mps3,
+        Sample.heading_rad,
+        Sample.lane,
+        Sample.target_lane,
+        Sample.blinker,
+        order=(Sample.tick, Sample.id),
+    )
 
 
 def _decisions_q() -> AnySelect:
     return _per_trial(
-        Decision, Decision.id, Decision.tick, Decision.t_s, Decision.controller, Decision.p_j, Decision.gamma,
-        Decision.chosen_action, Decision.chosen_gap, Decision.accel_mps2, Decision.lane_change, Decision.blinker,
+        Decision,
+        Decision.id,
+        Decision.tick,
+        Decision.t_s,
+        Decision.controller,
+        Decision.p_j,
+        Decision.gamma,
+        Decision.chosen_action,
+        Decision.chosen_gap,
+        Decision.accel_mps2,
+        Decision.lane_change,
+        Decision.blinker,
         Decision.override,
     )
 
@@ -259,14 +367,26 @@ def _decision_values_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _events_q() -> AnySelect:
-    return _per_trial(EventRow, EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid, EventRow.detail,
-                      EventRow.unix_ms)
+    return _per_trial(
+        EventRow, EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid, EventRow.detail, EventRow.unix_ms
+    )
 
 
 def _inputs_q() -> AnySelect:
-    q = select(Study.name, Participant.code, SessionRow.id, InputMessage.trial_id, InputMessage.seq,
-               InputMessage.client_ts_ms, InputMessage.recv_unix_ms, InputMessage.applied_tick,
-               InputMessage.applied_unix_ms, InputMessage.held, InputMessage.throttle, InputMessage.brake)
+    q = select(
+        Study.name,
+        Participant.code,
+        SessionRow.id,
+        InputMessage.trial_id,
+        InputMessage.seq,
+        InputMessage.client_ts_ms,
+        InputMessage.recv_unix_ms,
+        InputMessage.applied_tick,
+        InputMessage.applied_unix_ms,
+        InputMessage.held,
+        InputMessage.throttle,
+        InputMessage.brake,
+    )
     return _join_session(q, InputMessage.session_id).order_by(InputMessage.id)
 
 
@@ -278,13 +398,23 @@ def _inputs_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
 
 
 def _timing_q() -> AnySelect:
-    return _per_trial(TickTiming, TickTiming.tick, TickTiming.lateness_ms, TickTiming.work_ms,
-                      TickTiming.missed_deadlines)
+    return _per_trial(
+        TickTiming, TickTiming.tick, TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines
+    )
 
 
 def _responses_q() -> AnySelect:
-    q = select(Study.name, Participant.code, SessionRow.id, Response.trial_id, Response.step_index,
-               Response.instrument, Response.submitted_at, Response.answers, Response.scores)
+    q = select(
+        Study.name,
+        Participant.code,
+        SessionRow.id,
+        Response.trial_id,
+        Response.step_index,
+        Response.instrument,
+        Response.submitted_at,
+        Response.answers,
+        Response.scores,
+    )
     return _join_session(q, Response.session_id).order_by(Response.id)
 
 
@@ -307,11 +437,18 @@ def _flat_scores(scores: Mapping[str, Any]) -> Iterator[tuple[str, Any]]:
         yield f"subscale_normalised:{sub}", value
 
 
-_STYLE_SCORE = Column("style_score", "normalised score [0, 1] of the session's aggressive-driving scale "
-                                     "(the protocol's style instrument); empty before it is answered", "float")
-_CONDITION_ORDER = Column("condition_order", "block order as a code: the letters A, B, ... name the protocol's "
-                                             "block conditions in the protocol's order (AB: the first condition "
-                                             "first); counterbalanced on participant_index")
+_STYLE_SCORE = Column(
+    "style_score",
+    "normalised score [0, 1] of the session's aggressive-driving scale "
+    "(the protocol's style instrument); empty before it is answered",
+    "float",
+)
+_CONDITION_ORDER = Column(
+    "condition_order",
+    "block order as a code: the letters A, B, ... name the protocol's "
+    "block conditions in the protocol's order (AB: the first condition "
+    "first); counterbalanced on participant_index",
+)
 
 TRIAL_COLUMNS: tuple[Column, ...] = (
     Column("trial_id", "trial id (UUID hex)"),
@@ -322,16 +459,26 @@ TRIAL_COLUMNS: tuple[Column, ...] = (
     Column("style", "D, N or A: the style of the gamma the drive used (defensive, normal, aggressive)"),
     Column("gamma", "HV style factor given to the controller and the trust model [-] (paper eq. 4)", "float"),
     _STYLE_SCORE,
-    Column("trust_score", "normalised Jian trust score [0, 1] of the questionnaire rating this trial; "
-                          "empty when none", "float"),
+    Column(
+        "trust_score",
+        "normalised Jian trust score [0, 1] of the questionnaire rating this trial; empty when none",
+        "float",
+    ),
     Column("trust_group", "H or L: trust_score >= the protocol's trust.threshold_normalised; empty when unrated"),
     Column("group", "{style}-{trust_group}, e.g. D-H; empty when either is empty"),
     *_metric_columns(),
     Column("end_reason", "library end reason (merged, timeout, collision) or why it was interrupted"),
-    Column("final_p_j", "p_j of the last SV decision at or before the merge (else before the end) [-] "
-                        "(the calibrated p_j the controller used, paper eq. 1)", "float"),
-    Column("final_p_j_raw", "raw p_j (paper eq. 15, before calibration) of that decision [-]; empty when the "
-                            "controller does not record it", "float"),
+    Column(
+        "final_p_j",
+        "p_j of the last SV decision at or before the merge (else before the end) [-] "
+        "(the calibrated p_j the controller used, paper eq. 1)",
+        "float",
+    ),
+    Column(
+        "final_p_j_raw",
+        "raw p_j (paper eq. 15, before calibration) of that decision [-]; empty when the controller does not record it",
+        "float",
+    ),
     Column("metrics_computed", "1 when the tgld.metrics columns were computed for this trial", "bool"),
     Column("study", "study name"),
     Column("session_id", "session id", "int"),
@@ -364,115 +511,195 @@ _DECISION_KEY = (
     Column("tick", "simulation tick of the decision", "int"),
 )
 
-TABLES: dict[str, Table] = {t.name: t for t in (
-    Table("sessions", "one row per session", (
-        *_KEY,
-        Column("participant_index", "0-based position of the session in its study (creation order); "
-                                    "the AB/BA order alternates on it", "int"),
-        Column("demo", "1 for a demo or test study", "bool"),
-        Column("protocol_id", "id of the protocol snapshot the session follows"),
-        Column("protocol_version", "version of that protocol", "int"),
-        Column("phase", "where the session is: questionnaire, ready, driving, paused, pull_over, trial_end, done"),
-        Column("current_step", "index of the current protocol step", "int"),
-        Column("gamma", "HV driving-style factor in use for the next drives [-] (paper eq. 4)", "float"),
-        Column("gamma_scale", "gamma from the aggressive-driving scale [-]", "float"),
-        Column("gamma_refined", "gamma the style classifier read from the practice drive [-]", "float"),
-        Column("gamma_source", "where gamma comes from: default, scale or practice"),
-        Column("style", "D, N or A: the style of gamma"),
-        Column("style_label", "style label of gamma: defensive, normal or aggressive"),
-        _STYLE_SCORE,
-        _CONDITION_ORDER,
-        Column("conditions", "the blocks' conditions in order, separated by |"),
-        Column("created_at", "creation time, ISO 8601 UTC", "timestamp"),
-        Column("updated_at", "last change, ISO 8601 UTC", "timestamp"),
-    ), _sessions_q, _sessions_rows),
-    Table("trials", "one row per drive (practice and trials; an interrupted drive and its repeat are two rows)",
-          TRIAL_COLUMNS, _trials_q, _trials_rows),
-    Table("samples", "one row per vehicle per tick", (
-        *_TRIAL_KEY,
-        Column("tick", "simulation tick", "int"),
-        Column("t_s", "simulation time [s]", "float"),
-        Column("vid", "vehicle id"),
-        Column("role", "sv, hv, av or lv"),
-        Column("x_m", "longitudinal position of the centre [m]", "float"),
-        Column("y_m", "lateral position of the centre, positive to the left [m]", "float"),
-        Column("speed_mps", "speed [m/s]", "float"),
-        Column("accel_mps2", "longitudinal acceleration [m/s^2]", "float"),
-        Column("jerk_mps3", "longitudinal jerk [m/s^3]", "float"),
-        Column("heading_rad", "heading relative to the road [rad]", "float"),
-        Column("lane", "lane (0 ramp, 1 right, 2 left)", "int"),
-        Column("target_lane", "lane being driven to", "int"),
-        Column("blinker", "-1 right, 0 off, +1 left", "int"),
-    ), _samples_q, keyed=True),
-    Table("decisions", "one row per SV decision", (
-        *_DECISION_KEY,
-        Column("t_s", "simulation time of the decision [s]", "float"),
-        Column("controller", "SV controller"),
-        Column("p_j", "trust estimate used [-] (paper eq. 1)", "float"),
-        Column("gamma", "HV style factor used [-]", "float"),
-        Column("chosen_action", "kind of the action executed: game (an option of the game: see the next two "
-                                "columns), or follow, approach, wait, merge, changing, abort"),
-        Column("chosen_option_accel_mps2", "acceleration of the chosen game option [m/s^2]", "float"),
-        Column("chosen_option_lane", "lane choice of the chosen game option: keep or left"),
-        Column("chosen_gap", "gap aimed for (leader|follower)"),
-        Column("accel_mps2", "SV acceleration commanded [m/s^2]", "float"),
-        Column("lane_change", "1 when this decision starts the lane change", "int"),
-        Column("blinker", "SV blinker after the decision", "int"),
-        Column("override", "why the safety layer overrode the game (empty when it did not)"),
-    ), _decisions_q, _decisions_rows, keyed=True),
-    Table("decision_values", "one row per quantity of a decision (long format; join decisions on decision_id)", (
-        *_DECISION_KEY,
-        Column("candidate_action", "kind of the evaluated option (game, ...); empty for decision-level quantities"),
-        Column("candidate_option_accel_mps2", "acceleration of the evaluated game option [m/s^2]", "float"),
-        Column("candidate_option_lane", "lane choice of the evaluated game option: keep or left"),
-        Column("candidate_gap", "gap of the evaluated option"),
-        Column("quantity", "name of the quantity (p_fv: the predicted probability of the FV response in "
-                           "response_accel_mps2)"),
-        Column("response_accel_mps2", "the FV response a response-distribution quantity is about [m/s^2]; "
-                                      "empty for other quantities", "float"),
-        Column("value", "value of the quantity", "float"),
-    ), _decision_values_q, _decision_values_rows, keyed=True),
-    Table("events", "one row per trial event", (
-        *_TRIAL_KEY,
-        Column("tick", "simulation tick", "int"),
-        Column("t_s", "simulation time [s]", "float"),
-        Column("kind", "start, blinker_on, lane_change_start, lane_change_abort, merge_done, collision, end, "
-                       "pull_over, stopped, pause, resume, deadman_release, interrupt"),
-        Column("vid", "vehicle concerned (empty when none)"),
-        Column("detail", "free text"),
-        Column("unix_ms", "wall-clock time when recorded [ms since 1970-01-01 UTC]", "float"),
-    ), _events_q, keyed=True),
-    Table("inputs", "one row per input message from the participant's browser", (
-        *_KEY,
-        Column("trial_id", "trial running when it arrived (empty between trials)"),
-        Column("seq", "the page's sequence number", "int"),
-        Column("client_ts_ms", "the page's timestamp [ms since 1970-01-01 UTC, browser clock]", "float"),
-        Column("recv_unix_ms", "server receive time [ms since 1970-01-01 UTC]", "float"),
-        Column("applied_tick", "first simulation tick that applied it (empty when no trial was stepping)", "int"),
-        Column("applied_unix_ms", "wall-clock start of that tick [ms since 1970-01-01 UTC]", "float"),
-        Column("held", "key codes held, space separated"),
-        Column("throttle", "analog throttle [0..1], empty for keyboard", "float"),
-        Column("brake", "analog brake [0..1], empty for keyboard", "float"),
-        Column("key_to_state_ms", "applied_unix_ms - client_ts_ms [ms] (clock offset included)", "float"),
-    ), _inputs_q, _inputs_rows),
-    Table("tick_timing", "one row per tick: how late it ran", (
-        *_TRIAL_KEY,
-        Column("tick", "simulation tick", "int"),
-        Column("lateness_ms", "start minus deadline [ms]", "float"),
-        Column("work_ms", "time spent in the tick [ms]", "float"),
-        Column("missed_deadlines", "deadlines dropped just before this tick", "int"),
-    ), _timing_q, keyed=True),
-    Table("responses", "one row per questionnaire answer or score", (
-        *_KEY,
-        Column("trial_id", "trial the questionnaire follows (empty when none)"),
-        Column("step_index", "protocol step", "int"),
-        Column("instrument", "instrument id"),
-        Column("submitted_at", "submission time, ISO 8601 UTC", "timestamp"),
-        Column("kind", "answer or score"),
-        Column("name", "item id, or score name: total, normalised, n_items, subscale:ID, subscale_normalised:ID"),
-        Column("value", "answer or score value (text: answers may be text)"),
-    ), _responses_q, _responses_rows),
-)}
+TABLES: dict[str, Table] = {
+    t.name: t
+    for t in (
+        Table(
+            "sessions",
+            "one row per session",
+            (
+                *_KEY,
+                Column(
+                    "participant_index",
+                    "0-based position of the session in its study (creation order); the AB/BA order alternates on it",
+                    "int",
+                ),
+                Column("demo", "1 for a demo or test study", "bool"),
+                Column("protocol_id", "id of the protocol snapshot the session follows"),
+                Column("protocol_version", "version of that protocol", "int"),
+                Column(
+                    "phase", "where the session is: questionnaire, ready, driving, paused, pull_over, trial_end, done"
+                ),
+                Column("current_step", "index of the current protocol step", "int"),
+                Column("gamma", "HV driving-style factor in use for the next drives [-] (paper eq. 4)", "float"),
+                Column("gamma_scale", "gamma from the aggressive-driving scale [-]", "float"),
+                Column("gamma_refined", "gamma the style classifier read from the practice drive [-]", "float"),
+                Column("gamma_source", "where gamma comes from: default, scale or practice"),
+                Column("style", "D, N or A: the style of gamma"),
+                Column("style_label", "style label of gamma: defensive, normal or aggressive"),
+                _STYLE_SCORE,
+                _CONDITION_ORDER,
+                Column("conditions", "the blocks' conditions in order, separated by |"),
+                Column("created_at", "creation time, ISO 8601 UTC", "timestamp"),
+                Column("updated_at", "last change, ISO 8601 UTC", "timestamp"),
+            ),
+            _sessions_q,
+            _sessions_rows,
+        ),
+        Table(
+            "trials",
+            "one row per drive (practice and trials; an interrupted drive and its repeat are two rows)",
+            TRIAL_COLUMNS,
+            _trials_q,
+            _trials_rows,
+        ),
+        Table(
+            "samples",
+            "one row per vehicle per tick",
+            (
+                *_TRIAL_KEY,
+                Column("tick", "simulation tick", "int"),
+                Column("t_s", "simulation time [s]", "float"),
+                Column("vid", "vehicle id"),
+                Column("role", "sv, hv, av or lv"),
+                Column("x_m", "longitudinal position of the centre [m]", "float"),
+                Column("y_m", "lateral position of the centre, positive to the left [m]", "float"),
+                Column("speed_mps", "speed [m/s]", "float"),
+                Column("accel_mps2", "longitudinal acceleration [m/s^2]", "float"),
+                Column("jerk_mps3", "longitudinal jerk [m/s^3]", "float"),
+                Column("heading_rad", "heading relative to the road [rad]", "float"),
+                Column("lane", "lane (0 ramp, 1 right, 2 left)", "int"),
+                Column("target_lane", "lane being driven to", "int"),
+                Column("blinker", "-1 right, 0 off, +1 left", "int"),
+            ),
+            _samples_q,
+            keyed=True,
+        ),
+        Table(
+            "decisions",
+            "one row per SV decision",
+            (
+                *_DECISION_KEY,
+                Column("t_s", "simulation time of the decision [s]", "float"),
+                Column("controller", "SV controller"),
+                Column("p_j", "trust estimate used [-] (paper eq. 1)", "float"),
+                Column("gamma", "HV style factor used [-]", "float"),
+                Column(
+                    "chosen_action",
+                    "kind of the action executed: game (an option of the game: see the next two "
+                    "columns), or follow, approach, wait, merge, changing, abort",
+                ),
+                Column("chosen_option_accel_mps2", "acceleration of the chosen game option [m/s^2]", "float"),
+                Column("chosen_option_lane", "lane choice of the chosen game option: keep or left"),
+                Column("chosen_gap", "gap aimed for (leader|follower)"),
+                Column("accel_mps2", "SV acceleration commanded [m/s^2]", "float"),
+                Column("lane_change", "1 when this decision starts the lane change", "int"),
+                Column("blinker", "SV blinker after the decision", "int"),
+                Column("override", "why the safety layer overrode the game (empty when it did not)"),
+            ),
+            _decisions_q,
+            _decisions_rows,
+            keyed=True,
+        ),
+        Table(
+            "decision_values",
+            "one row per quantity of a decision (long format; join decisions on decision_id)",
+            (
+                *_DECISION_KEY,
+                Column(
+                    "candidate_action", "kind of the evaluated option (game, ...); empty for decision-level quantities"
+                ),
+                Column("candidate_option_accel_mps2", "acceleration of the evaluated game option [m/s^2]", "float"),
+                Column("candidate_option_lane", "lane choice of the evaluated game option: keep or left"),
+                Column("candidate_gap", "gap of the evaluated option"),
+                Column(
+                    "quantity",
+                    "name of the quantity (p_fv: the predicted probability of the FV response in response_accel_mps2)",
+                ),
+                Column(
+                    "response_accel_mps2",
+                    "the FV response a response-distribution quantity is about [m/s^2]; empty for other quantities",
+                    "float",
+                ),
+                Column("value", "value of the quantity", "float"),
+            ),
+            _decision_values_q,
+            _decision_values_rows,
+            keyed=True,
+        ),
+        Table(
+            "events",
+            "one row per trial event",
+            (
+                *_TRIAL_KEY,
+                Column("tick", "simulation tick", "int"),
+                Column("t_s", "simulation time [s]", "float"),
+                Column(
+                    "kind",
+                    "start, blinker_on, lane_change_start, lane_change_abort, merge_done, collision, end, "
+                    "pull_over, stopped, pause, resume, deadman_release, interrupt",
+                ),
+                Column("vid", "vehicle concerned (empty when none)"),
+                Column("detail", "free text"),
+                Column("unix_ms", "wall-clock time when recorded [ms since 1970-01-01 UTC]", "float"),
+            ),
+            _events_q,
+            keyed=True,
+        ),
+        Table(
+            "inputs",
+            "one row per input message from the participant's browser",
+            (
+                *_KEY,
+                Column("trial_id", "trial running when it arrived (empty between trials)"),
+                Column("seq", "the page's sequence number", "int"),
+                Column("client_ts_ms", "the page's timestamp [ms since 1970-01-01 UTC, browser clock]", "float"),
+                Column("recv_unix_ms", "server receive time [ms since 1970-01-01 UTC]", "float"),
+                Column(
+                    "applied_tick", "first simulation tick that applied it (empty when no trial was stepping)", "int"
+                ),
+                Column("applied_unix_ms", "wall-clock start of that tick [ms since 1970-01-01 UTC]", "float"),
+                Column("held", "key codes held, space separated"),
+                Column("throttle", "analog throttle [0..1], empty for keyboard", "float"),
+                Column("brake", "analog brake [0..1], empty for keyboard", "float"),
+                Column("key_to_state_ms", "applied_unix_ms - client_ts_ms [ms] (clock offset included)", "float"),
+            ),
+            _inputs_q,
+            _inputs_rows,
+        ),
+        Table(
+            "tick_timing",
+            "one row per tick: how late it ran",
+            (
+                *_TRIAL_KEY,
+                Column("tick", "simulation tick", "int"),
+                Column("lateness_ms", "start minus deadline [ms]", "float"),
+                Column("work_ms", "time spent in the tick [ms]", "float"),
+                Column("missed_deadlines", "deadlines dropped just before this tick", "int"),
+            ),
+            _timing_q,
+            keyed=True,
+        ),
+        Table(
+            "responses",
+            "one row per questionnaire answer or score",
+            (
+                *_KEY,
+                Column("trial_id", "trial the questionnaire follows (empty when none)"),
+                Column("step_index", "protocol step", "int"),
+                Column("instrument", "instrument id"),
+                Column("submitted_at", "submission time, ISO 8601 UTC", "timestamp"),
+                Column("kind", "answer or score"),
+                Column(
+                    "name", "item id, or score name: total, normalised, n_items, subscale:ID, subscale_normalised:ID"
+                ),
+                Column("value", "answer or score value (text: answers may be text)"),
+            ),
+            _responses_q,
+            _responses_rows,
+        ),
+    )
+}
 
 DICTIONARY_COLUMNS = ("table", "table_description", "column", "type", "column_description")
 """Columns of the data dictionary (the same for the export and for ``tgld simulate``)."""
@@ -501,8 +728,9 @@ def _lookups(conn: Connection, f: ExportFilter) -> _Lookups:
     from server.study import _parse_snapshot
 
     lk = _Lookups()
-    q = _apply_filter(_join_session(select(SessionRow.id, SessionRow.protocol_snapshot, SessionRow.condition_order),
-                                    SessionRow.id), f)
+    q = _apply_filter(
+        _join_session(select(SessionRow.id, SessionRow.protocol_snapshot, SessionRow.condition_order), SessionRow.id), f
+    )
     style_instrument: dict[int, str] = {}
     for sid, snapshot, order in conn.execute(q):
         if snapshot is None:
@@ -511,8 +739,9 @@ def _lookups(conn: Connection, f: ExportFilter) -> _Lookups:
         style_instrument[sid] = protocol.style.instrument
         letters = {c: chr(ord("A") + i) for i, c in enumerate(dict.fromkeys(protocol.blocks.conditions))}
         lk.condition_code[sid] = "".join(letters.get(c, "?") for c in order or ())
-    rq = _apply_filter(_join_session(select(Response.session_id, Response.instrument, Response.scores),
-                                     Response.session_id), f).where(Response.trial_id.is_(None))
+    rq = _apply_filter(
+        _join_session(select(Response.session_id, Response.instrument, Response.scores), Response.session_id), f
+    ).where(Response.trial_id.is_(None))
     for sid, instrument, scores in conn.execute(rq):
         if instrument == style_instrument.get(sid) and scores and "normalised" in scores:
             lk.style_score[sid] = float(scores["normalised"])
@@ -574,8 +803,9 @@ def header(name: str) -> tuple[str, ...]:
     return DICTIONARY_COLUMNS if name == DICTIONARY_NAME else tuple(c.name for c in TABLES[name].columns)
 
 
-def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
-                 ) -> Iterator[list[Any]]:
+def iter_batches(
+    engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
+) -> Iterator[list[Any]]:
     """Table ``name`` in batches of about ``CHUNK_ROWS`` rows, each as a list of columns, cleaned for ``fmt``
     (csv or parquet)."""
     if name == DICTIONARY_NAME:
@@ -585,8 +815,12 @@ def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *,
     t = TABLES[name]
     n_key = len(_TRIAL_KEY) if t.keyed else 0
     # Keyed tables get their key columns cleaned once, in the lookup.
-    clean = _column_cleaner(tuple(Column(c.name, c.description, "int") for c in t.columns[:n_key]) + t.columns[n_key:]
-                            if t.keyed and t.rows is None else t.columns, fmt)
+    clean = _column_cleaner(
+        tuple(Column(c.name, c.description, "int") for c in t.columns[:n_key]) + t.columns[n_key:]
+        if t.keyed and t.rows is None
+        else t.columns,
+        fmt,
+    )
     with engine.connect() as conn:
         lk = _lookups(conn, f) if t.rows is not None else _Lookups()
         keys: dict[str, tuple[Any, ...]] = {}
@@ -596,8 +830,11 @@ def iter_batches(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *,
             keys = _trial_keys(conn, f, guarded=t.rows is None)
             parts: Iterator[Any] = (p for tid in keys for p in _trial_parts(conn, t.query(), tid, raw=t.rows is None))
         else:
-            parts = conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(
-                _apply_filter(t.query(), f)).partitions()
+            parts = (
+                conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS)
+                .execute(_apply_filter(t.query(), f))
+                .partitions()
+            )
         for part in parts:
             if t.rows is None:
                 cols = [list(c) for c in zip(*part, strict=True)]
@@ -620,8 +857,11 @@ def _trial_parts(conn: Connection, q: AnySelect, trial_id: str, *, raw: bool) ->
     parameters are bound by the driver, as for any other query.
     """
     if not raw:
-        yield from conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS).execute(
-            q, {TRIAL_PARAM: trial_id}).partitions()
+        yield from (
+            conn.execution_options(stream_results=True, yield_per=CHUNK_ROWS)
+            .execute(q, {TRIAL_PARAM: trial_id})
+            .partitions()
+        )
         return
     compiled = q.compile(dialect=conn.dialect)
     params = compiled.construct_params({TRIAL_PARAM: trial_id})
@@ -643,14 +883,17 @@ def _trial_keys(conn: Connection, f: ExportFilter, *, guarded: bool) -> dict[str
     for r in conn.execute(_apply_filter(_trial_join(), f).order_by(SessionRow.id, Trial.index, Trial.started_at)):
         vals = tuple(r)
         if guarded:
-            vals = tuple(v if c.type != "string" or v is None else guard_text(str(v))
-                         for c, v in zip(_TRIAL_KEY, vals, strict=True))
+            vals = tuple(
+                v if c.type != "string" or v is None else guard_text(str(v))
+                for c, v in zip(_TRIAL_KEY, vals, strict=True)
+            )
         out[r[3]] = vals
     return out
 
 
-def iter_rows(engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
-              ) -> Iterator[tuple[Any, ...]]:
+def iter_rows(
+    engine: Engine, name: str, f: ExportFilter = ExportFilter(), *, fmt: str = "csv"
+) -> Iterator[tuple[Any, ...]]:
     """Header, then every row of table ``name`` (or of the dictionary), cleaned for ``fmt``."""
     yield header(name)
     for cols in iter_batches(engine, name, f, fmt=fmt):
@@ -661,8 +904,13 @@ def _arrow_schema(name: str, fmt: str = "parquet") -> Any:
     """The Arrow schema of table ``name``; for CSV, bools are 1/0 integers and times ISO strings."""
     import pyarrow as pa
 
-    types = {"string": pa.string(), "int": pa.int64(), "float": pa.float64(), "bool": pa.bool_(),
-             "timestamp": pa.timestamp("us", tz="UTC")}
+    types = {
+        "string": pa.string(),
+        "int": pa.int64(),
+        "float": pa.float64(),
+        "bool": pa.bool_(),
+        "timestamp": pa.timestamp("us", tz="UTC"),
+    }
     if fmt == "csv":
         types |= {"bool": pa.int64(), "timestamp": pa.string()}
     cols = (Column(c, c) for c in DICTIONARY_COLUMNS) if name == DICTIONARY_NAME else TABLES[name].columns
@@ -672,8 +920,9 @@ def _arrow_schema(name: str, fmt: str = "parquet") -> Any:
 def _record_batch(cols: list[Any], schema: Any) -> Any:
     import pyarrow as pa
 
-    return pa.RecordBatch.from_arrays([pa.array(c, type=fld.type) for c, fld in zip(cols, schema, strict=True)],
-                                      schema=schema)
+    return pa.RecordBatch.from_arrays(
+        [pa.array(c, type=fld.type) for c, fld in zip(cols, schema, strict=True)], schema=schema
+    )
 
 
 def iter_csv_bytes(engine: Engine, name: str, f: ExportFilter = ExportFilter()) -> Iterator[bytes]:
@@ -742,8 +991,9 @@ def table_names() -> tuple[str, ...]:
     return (*TABLES, DICTIONARY_NAME)
 
 
-def write_all(engine: Engine, out_dir: Path, f: ExportFilter = ExportFilter(), *, parquet: bool = True
-              ) -> dict[str, int]:
+def write_all(
+    engine: Engine, out_dir: Path, f: ExportFilter = ExportFilter(), *, parquet: bool = True
+) -> dict[str, int]:
     """Write every table as CSV (and Parquet) into ``out_dir``; returns data rows per table."""
     out_dir.mkdir(parents=True, exist_ok=True)
     counts: dict[str, int] = {}
@@ -862,38 +1112,61 @@ SIMULATE_TABLES = {
 SIMULATE_ONLY = frozenset({"participant_index", "trust_latent", "ticks"})
 """``trials`` columns of ``tgld simulate`` that the live export need not have (contracts: simulate only)."""
 
-_SIM_COLUMNS: dict[tuple[str, str], Column] = {(t, c.name): c for t, cs in {
-    "trials": (
-        Column("trial_id", "trial number in the run, from 0 (design order)"),
-        Column("participant_index", "0-based index of the synthetic participant", "int"),
-        Column("trust_latent", "latent trust of the synthetic participant in this trial (ground truth; a live "
-                               "study has only the questionnaire) [-]", "float"),
-        Column("trust_group", "H or L: high or low trust of this trial against the threshold (tgld.study)"),
-        Column("seed", "study seed (--seed); each trial's generators are seeded from (seed, participant_index, "
-                       "trial) only, so the controllers are paired"),
-        Column("ticks", "simulation ticks of the trial", "int"),
-        Column("final_p_j", "trust estimate at the merge (else at the end) [-] (paper eq. 1)", "float"),
-    ),
-    "samples": (Column("trial_id", "trial number (trials.trial_id)"),),
-    "events": (Column("trial_id", "trial number (trials.trial_id)"),),
-    "decisions": (
-        Column("trial_id", "trial number (trials.trial_id)"),
-        Column("chosen_action", "action executed: a game option a=<acceleration m/s^2>,c=<keep|left>, or follow, "
-                                "approach, wait, merge, changing, abort (server.tidy.split_action splits it)"),
-        Column("candidate_action", "evaluated option, labelled like chosen_action (empty for decision-level "
-                                   "quantities)"),
-        Column("quantity", "name of the quantity; p_fv_a=<r> is the predicted probability of the FV response r "
-                           "[m/s^2] (server.tidy.split_quantity splits it)"),
-    ),
-}.items() for c in cs}
+_SIM_COLUMNS: dict[tuple[str, str], Column] = {
+    (t, c.name): c
+    for t, cs in {
+        "trials": (
+            Column("trial_id", "trial number in the run, from 0 (design order)"),
+            Column("participant_index", "0-based index of the synthetic participant", "int"),
+            Column(
+                "trust_latent",
+                "latent trust of the synthetic participant in this trial (ground truth; a live "
+                "study has only the questionnaire) [-]",
+                "float",
+            ),
+            Column("trust_group", "H or L: high or low trust of this trial against the threshold (tgld.study)"),
+            Column(
+                "seed",
+                "study seed (--seed); each trial's generators are seeded from (seed, participant_index, "
+                "trial) only, so the controllers are paired",
+            ),
+            Column("ticks", "simulation ticks of the trial", "int"),
+            Column("final_p_j", "trust estimate at the merge (else at the end) [-] (paper eq. 1)", "float"),
+        ),
+        "samples": (Column("trial_id", "trial number (trials.trial_id)"),),
+        "events": (Column("trial_id", "trial number (trials.trial_id)"),),
+        "decisions": (
+            Column("trial_id", "trial number (trials.trial_id)"),
+            Column(
+                "chosen_action",
+                "action executed: a game option a=<acceleration m/s^2>,c=<keep|left>, or follow, "
+                "approach, wait, merge, changing, abort (server.tidy.split_action splits it)",
+            ),
+            Column(
+                "candidate_action",
+                "evaluated option, labelled like chosen_action (empty for decision-level quantities)",
+            ),
+            Column(
+                "quantity",
+                "name of the quantity; p_fv_a=<r> is the predicted probability of the FV response r "
+                "[m/s^2] (server.tidy.split_quantity splits it)",
+            ),
+        ),
+    }.items()
+    for c in cs
+}
 
 
 def simulate_column(table: str, column: str) -> Column | None:
     """The dictionary entry of a ``tgld simulate`` column: its own, else the export's of the same name."""
     if (table, column) in _SIM_COLUMNS:
         return _SIM_COLUMNS[(table, column)]
-    sources = {"trials": ("trials",), "samples": ("samples",), "events": ("events",),
-               "decisions": ("decisions", "decision_values")}.get(table, ())
+    sources = {
+        "trials": ("trials",),
+        "samples": ("samples",),
+        "events": ("events",),
+        "decisions": ("decisions", "decision_values"),
+    }.get(table, ())
     for src in sources:
         for c in TABLES[src].columns:
             if c.name == column:

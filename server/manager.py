@@ -49,8 +49,9 @@ PHASE_MESSAGES = {
 assert set(PHASE_MESSAGES) == set(PHASES)
 
 
-def recover_interrupted(*, db: Session, study: StudyProtocol, session_id: int | None = None,
-                        reason: str = "server stopped without shutdown") -> int:
+def recover_interrupted(
+    *, db: Session, study: StudyProtocol, session_id: int | None = None, reason: str = "server stopped without shutdown"
+) -> int:
     """After a crash: trials left running or paused become interrupted, and their sessions move on as
     the protocol's interruption policy says; a drive that had ended (pull-over) counts as complete.
 
@@ -67,8 +68,16 @@ def recover_interrupted(*, db: Session, study: StudyProtocol, session_id: int | 
         tr.status = "interrupted"
         tr.end_reason = reason[:64]
         tr.ended_at = utcnow()
-        db.add(EventRow(trial_id=tr.id, tick=tr.ticks, t_s=0.0, kind="interrupt",
-                        detail=reason, unix_ms=utcnow().timestamp() * 1e3))
+        db.add(
+            EventRow(
+                trial_id=tr.id,
+                tick=tr.ticks,
+                t_s=0.0,
+                kind="interrupt",
+                detail=reason,
+                unix_ms=utcnow().timestamp() * 1e3,
+            )
+        )
     db.flush()
     rows = db.scalars(sessions).all()
     for row in rows:
@@ -78,8 +87,12 @@ def recover_interrupted(*, db: Session, study: StudyProtocol, session_id: int | 
             row.phase = "done"
             continue
         step = steps[row.current_step]
-        last = db.scalar(select(Trial).where(Trial.session_id == row.id, Trial.step_index == step.index)
-                         .order_by(Trial.attempt.desc()).limit(1))
+        last = db.scalar(
+            select(Trial)
+            .where(Trial.session_id == row.id, Trial.step_index == step.index)
+            .order_by(Trial.attempt.desc())
+            .limit(1)
+        )
         if row.phase == "pull_over" and last is not None and last.status != "interrupted":
             nxt = row.current_step + 1  # the drive had ended; only the stop was cut off
         elif last is not None:
@@ -200,8 +213,7 @@ class RuntimeManager:
         session_logger(logger, rt.session_id).error("%s; its trial is marked interrupted", rt.dead)
         rt.stop()  # reaps the process and frees its view port
         with self._sessions() as db:
-            recover_interrupted(db=db, study=self.study, session_id=rt.session_id,
-                                reason="session worker process died")
+            recover_interrupted(db=db, study=self.study, session_id=rt.session_id, reason="session worker process died")
             db.commit()
 
     def _read_spec(self, token: str) -> SessionSpec:
@@ -212,17 +224,26 @@ class RuntimeManager:
             db.commit()
             protocol, steps = session_protocol(row)
             attempts = {
-                index: attempt for index, attempt in db.execute(
+                index: attempt
+                for index, attempt in db.execute(
                     select(Trial.step_index, func.max(Trial.attempt))
                     .where(Trial.session_id == row.id, Trial.step_index.is_not(None))
                     .group_by(Trial.step_index)
-                ) if index is not None and attempt is not None
+                )
+                if index is not None and attempt is not None
             }
         return SessionSpec(
-            session_id=row.id, token=row.token, steps=steps, protocol=protocol,
-            gamma=row.gamma, gamma_source=row.gamma_source, gamma_scale=row.gamma_scale,
-            gamma_refined=row.gamma_refined, attempts=attempts,
-            start_step=row.current_step, phase="trial_end" if row.phase == "trial_end" else None,
+            session_id=row.id,
+            token=row.token,
+            steps=steps,
+            protocol=protocol,
+            gamma=row.gamma,
+            gamma_source=row.gamma_source,
+            gamma_scale=row.gamma_scale,
+            gamma_refined=row.gamma_refined,
+            attempts=attempts,
+            start_step=row.current_step,
+            phase="trial_end" if row.phase == "trial_end" else None,
         )
 
     def _thread_runtime(self, read_spec: Callable[[], SessionSpec]) -> SessionRuntime:
@@ -272,8 +293,9 @@ class RuntimeManager:
                     del self._idle_since[token]
         for rt in retired:
             rt.stop()
-            session_logger(logger, rt.session_id).info("retired after %s idle",
-                                                       "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s")
+            session_logger(logger, rt.session_id).info(
+                "retired after %s idle", "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s"
+            )
         return [rt.session_id for rt in retired]
 
     def stop_all(self) -> None:

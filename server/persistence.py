@@ -212,9 +212,7 @@ class BatchWriter:
 
     def _write(self, batch: _Pending) -> None:
         tables = Base.metadata.tables
-        order = [t for t in PARENT_TABLES if t in batch.inserts] + [
-            t for t in batch.inserts if t not in PARENT_TABLES
-        ]
+        order = [t for t in PARENT_TABLES if t in batch.inserts] + [t for t in batch.inserts if t not in PARENT_TABLES]
         with self._engine.begin() as conn:
             for name in order:
                 conn.execute(insert(tables[name]), _resolve(batch.inserts[name]))

@@ -58,23 +58,38 @@ def trial_frames(engine: Engine, trial_id: str, scenario: Scenario) -> tuple[Tri
         if trial is None:
             raise NoSuchTrialError(f"no trial {trial_id!r}")
         db.expunge(trial)
-        rows = db.execute(select(Sample.__table__).where(Sample.trial_id == trial_id)
-                          .order_by(Sample.tick, Sample.vid)).all()
+        rows = db.execute(
+            select(Sample.__table__).where(Sample.trial_id == trial_id).order_by(Sample.tick, Sample.vid)
+        ).all()
     if not rows:
         raise NoSuchTrialError(f"trial {trial_id!r} has no samples")
+
     def vehicle(r: Any) -> Vehicle:
         length_m, width_m = sizes.get(r.vid, DEFAULT_SIZE_M)
         return Vehicle(
-            vid=r.vid, role=r.role, x_m=r.x_m, y_m=r.y_m, speed_mps=r.speed_mps, accel_mps2=r.accel_mps2,
-            jerk_mps3=r.jerk_mps3, heading_rad=r.heading_rad, lane=r.lane, target_lane=r.target_lane,
-            blinker=r.blinker, length_m=length_m, width_m=width_m,
+            vid=r.vid,
+            role=r.role,
+            x_m=r.x_m,
+            y_m=r.y_m,
+            speed_mps=r.speed_mps,
+            accel_mps2=r.accel_mps2,
+            jerk_mps3=r.jerk_mps3,
+            heading_rad=r.heading_rad,
+            lane=r.lane,
+            target_lane=r.target_lane,
+            blinker=r.blinker,
+            length_m=length_m,
+            width_m=width_m,
         )
 
     frames = []
     for tick, group in itertools.groupby(rows, key=lambda r: r.tick):
         tick_rows = list(group)
-        frames.append(World(t_s=tick_rows[0].t_s, tick=tick, vehicles=tuple(vehicle(r) for r in tick_rows),
-                            params=template.params))
+        frames.append(
+            World(
+                t_s=tick_rows[0].t_s, tick=tick, vehicles=tuple(vehicle(r) for r in tick_rows), params=template.params
+            )
+        )
     return trial, frames
 
 
@@ -105,8 +120,15 @@ class Replay:
         w = self.frames[index]
         hv = next((v for v in w.vehicles if v.role == ROLE_HV), None)
         t_rel_s = w.t_s - self.frames[0].t_s
-        self.view.update(w, {"speed_mps": hv.speed_mps if hv is not None else 0.0, "t_s": w.t_s, "trial": self.label,
-                             "instructions": f"{t_rel_s:.1f} s of {self.duration_s:.1f} s, looping"})
+        self.view.update(
+            w,
+            {
+                "speed_mps": hv.speed_mps if hv is not None else 0.0,
+                "t_s": w.t_s,
+                "trial": self.label,
+                "instructions": f"{t_rel_s:.1f} s of {self.duration_s:.1f} s, looping",
+            },
+        )
 
     def run(self) -> None:
         """The loop: each frame at its trial time, a pause at the end, again; until closed or too old."""
@@ -135,8 +157,14 @@ class Replay:
 class ReplayRegistry:
     """The open replays, one per port of ``ports``; the oldest closes when another starts."""
 
-    def __init__(self, engine: Engine, scenario: Scenario, make_view: Callable[[Scenario, int], Any] | None,
-                 clock_factory: Callable[[], Clock], ports: tuple[int, ...]) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        scenario: Scenario,
+        make_view: Callable[[Scenario, int], Any] | None,
+        clock_factory: Callable[[], Clock],
+        ports: tuple[int, ...],
+    ) -> None:
         self._engine = engine
         self._scenario = scenario
         self._make_view = make_view
@@ -163,8 +191,9 @@ class ReplayRegistry:
         replay.draw(0)
         if autostart:
             replay.start()
-        logger.info("replay of trial %s on port %d (%d frames, %.1f s)", trial_id, replay.port, len(frames),
-                    replay.duration_s)
+        logger.info(
+            "replay of trial %s on port %d (%d frames, %.1f s)", trial_id, replay.port, len(frames), replay.duration_s
+        )
         return replay
 
     def close_all(self) -> None:

@@ -20,8 +20,17 @@ DEFAULT_DATABASE_PATH = REPO_ROOT / "data" / "tgld.db"
 
 PLACEHOLDER_SECRETS = frozenset(
     {
-        "changeme", "change-me", "change_me", "password", "admin", "secret",
-        "default", "test", "tgld", "123456", "12345678",
+        "changeme",
+        "change-me",
+        "change_me",
+        "password",
+        "admin",
+        "secret",
+        "default",
+        "test",
+        "tgld",
+        "123456",
+        "12345678",
     }
 )
 """Passwords refused outright: they appear in templates and word lists."""
@@ -67,7 +76,9 @@ class Settings(BaseSettings):
         "drive, the scale's gamma when it cannot read one) or scale (the aggressive-driving scale only)",
     )
     interrupt_after_s: float = Field(
-        default=10.0, ge=0.0, le=3600.0,
+        default=10.0,
+        ge=0.0,
+        le=3600.0,
         description="a drive paused by a disconnect longer than this is interrupted (repeated or continued as the "
         "protocol says) instead of resumed [s]",
     )
@@ -76,7 +87,9 @@ class Settings(BaseSettings):
         description="online trust estimator: mc_lstm (shipped LSTM weights) or constant (p_j = 0.5)",
     )
     gil_switch_interval_s: float = Field(
-        default=0.0005, gt=0.0, le=0.05,
+        default=0.0005,
+        gt=0.0,
+        le=0.05,
         description="Python thread switch interval set by `tgld serve`; short so a waking loop gets the GIL soon",
     )
     session_workers: SessionWorkers = Field(
@@ -86,11 +99,15 @@ class Settings(BaseSettings):
         "with fake clocks)",
     )
     worker_spares: int = Field(
-        default=1, ge=0, le=16,
+        default=1,
+        ge=0,
+        le=16,
         description="worker processes kept started and warmed up for the next session (process workers only)",
     )
     session_idle_retire_s: float = Field(
-        default=300.0, ge=1.0, le=86400.0,
+        default=300.0,
+        ge=1.0,
+        le=86400.0,
         description="stop a session's loop (and its worker process) after this long without a page and without "
         "a drive; a finished study's at once [s]",
     )

@@ -133,8 +133,9 @@ def ensure_snapshot(*, db: Session, row: SessionRow, protocol: Protocol) -> None
     if row.protocol_snapshot is not None and row.steps is not None:
         return
     _apply_protocol(row, protocol)
-    logger.warning("session %d had no protocol snapshot; it now follows protocol %s v%d",
-                   row.id, protocol.id, protocol.version)
+    logger.warning(
+        "session %d had no protocol snapshot; it now follows protocol %s v%d", row.id, protocol.id, protocol.version
+    )
     db.flush()
 
 
@@ -211,9 +212,14 @@ def create_session(
     for _attempt in range(MAX_INDEX_RETRIES):
         index = db.scalar(select(func.count()).select_from(SessionRow).where(SessionRow.study_id == study.id))
         row = SessionRow(
-            token=new_session_token(), participant_id=participant.id, study_id=study.id,
-            participant_index=int(index or 0), gamma=default_gamma, gamma_source="default",
-            phase="questionnaire", current_step=0,
+            token=new_session_token(),
+            participant_id=participant.id,
+            study_id=study.id,
+            participant_index=int(index or 0),
+            gamma=default_gamma,
+            gamma_source="default",
+            phase="questionnaire",
+            current_step=0,
         )
         _apply_protocol(row, protocol)
         row.phase = phase_for_step([step_from_dict(s) for s in row.steps or []], 0)
@@ -224,8 +230,14 @@ def create_session(
         except IntegrityError:
             logger.info("participant index %s of study %s taken concurrently; retrying", index, study_name)
             continue
-        logger.info("session %d created for participant %s in study %s (index %d, order %s)",
-                    row.id, participant_code, study_name, row.participant_index, row.condition_order)
+        logger.info(
+            "session %d created for participant %s in study %s (index %d, order %s)",
+            row.id,
+            participant_code,
+            study_name,
+            row.participant_index,
+            row.condition_order,
+        )
         return row
     raise SessionStateError(f"could not assign a participant index in study {study_name!r}; try again")
 
@@ -240,8 +252,15 @@ def step_view(steps: list[Step], index: int, protocol: Protocol, study: StudyPro
     """The page definition of step ``index``."""
     n = len(steps)
     if index >= n:
-        return {"index": index, "n_steps": n, "kind": "end", "key": "end", "instrument": None,
-                "message": protocol.end_message, "drive_label": None}
+        return {
+            "index": index,
+            "n_steps": n,
+            "kind": "end",
+            "key": "end",
+            "instrument": None,
+            "message": protocol.end_message,
+            "drive_label": None,
+        }
     step = steps[index]
     instrument = None
     if step.kind in FORM_KINDS:
@@ -291,9 +310,7 @@ class Submitted:
     style_label: str | None
 
 
-def submit_answers(
-    *, db: Session, row: SessionRow, step_index: int, answers: Any, study: StudyProtocol
-) -> Submitted:
+def submit_answers(*, db: Session, row: SessionRow, step_index: int, answers: Any, study: StudyProtocol) -> Submitted:
     """Validate, score and store the answers of step ``step_index``, and move the session past it.
 
     All or nothing: ``AnswerValidationError`` (per-item messages) stores
@@ -329,12 +346,19 @@ def submit_answers(
     trial = None
     if step.rates_step is not None:
         trial = db.scalar(
-            select(Trial).where(Trial.session_id == row.id, Trial.step_index == step.rates_step)
-            .order_by(Trial.attempt.desc(), Trial.started_at.desc()).limit(1)
+            select(Trial)
+            .where(Trial.session_id == row.id, Trial.step_index == step.rates_step)
+            .order_by(Trial.attempt.desc(), Trial.started_at.desc())
+            .limit(1)
         )
     resp = Response(
-        session_id=row.id, trial_id=trial.id if trial is not None else None, step_index=step_index,
-        instrument=ins.id, instrument_version=ins.version, step_key=step.key, answers=clean,
+        session_id=row.id,
+        trial_id=trial.id if trial is not None else None,
+        step_index=step_index,
+        instrument=ins.id,
+        instrument_version=ins.version,
+        step_key=step.key,
+        answers=clean,
         scores=scores.as_dict() if scores is not None else {},
     )
     try:

@@ -57,7 +57,8 @@ def decode_value(v: Any) -> Any:
 
 def _end_tick(conn: Connection, trial_id: str) -> int | None:
     rows = conn.execute(
-        select(EventRow.kind, EventRow.tick).where(EventRow.trial_id == trial_id, EventRow.kind.in_(END_EVENT_KINDS))
+        select(EventRow.kind, EventRow.tick)
+        .where(EventRow.trial_id == trial_id, EventRow.kind.in_(END_EVENT_KINDS))
         .order_by(EventRow.id)
     ).all()
     for kind in END_EVENT_KINDS:
@@ -85,19 +86,26 @@ def compute(conn: Connection, trial_id: str, scenario: Scenario, *, end_tick: in
         StoredEvent(int(t), float(ts), k, v or "")
         for t, ts, k, v in conn.execute(
             select(EventRow.tick, EventRow.t_s, EventRow.kind, EventRow.vid)
-            .where(EventRow.trial_id == trial_id).order_by(EventRow.id)
+            .where(EventRow.trial_id == trial_id)
+            .order_by(EventRow.id)
         )
     ]
     decisions = [
         StoredDecision(int(t), float(p), _raw_p_j(rows))
         for t, p, rows in conn.execute(
-            select(Decision.tick, Decision.p_j, Decision.rows).where(Decision.trial_id == trial_id)
+            select(Decision.tick, Decision.p_j, Decision.rows)
+            .where(Decision.trial_id == trial_id)
             .order_by(Decision.id)
         )
     ]
     return metrics_from_samples(
-        cols, events, decisions, lengths_m={v.vid: v.length_m for v in scenario.vehicles},
-        lane_center_y_m=scenario.road.lane_center_y_m, merge_start_m=scenario.road.merge_start_m, end_tick=end_tick,
+        cols,
+        events,
+        decisions,
+        lengths_m={v.vid: v.length_m for v in scenario.vehicles},
+        lane_center_y_m=scenario.road.lane_center_y_m,
+        merge_start_m=scenario.road.merge_start_m,
+        end_tick=end_tick,
     )
 
 
@@ -113,12 +121,16 @@ def store(engine: Engine, *, trial_id: str, scenario: Scenario, end_tick: int | 
     with engine.begin() as conn:
         sm = compute(conn, trial_id, scenario, end_tick=end_tick)
         conn.execute(delete(TrialMetricsRow).where(TrialMetricsRow.trial_id == trial_id))
-        conn.execute(insert(TrialMetricsRow).values(
-            trial_id=trial_id, metrics={k: encode_value(v) for k, v in sm.metrics.as_row().items()},
-            final_p_j=None if math.isnan(sm.final_p_j) else sm.final_p_j,
-            final_p_j_raw=None if math.isnan(sm.final_p_j_raw) else sm.final_p_j_raw,
-            end_tick=sm.end_tick, computed_at=utcnow(),
-        ))
+        conn.execute(
+            insert(TrialMetricsRow).values(
+                trial_id=trial_id,
+                metrics={k: encode_value(v) for k, v in sm.metrics.as_row().items()},
+                final_p_j=None if math.isnan(sm.final_p_j) else sm.final_p_j,
+                final_p_j_raw=None if math.isnan(sm.final_p_j_raw) else sm.final_p_j_raw,
+                end_tick=sm.end_tick,
+                computed_at=utcnow(),
+            )
+        )
     return sm
 
 
@@ -150,8 +162,10 @@ def recompute(
     """(Re)compute the metrics of every ended trial (of ``study``; those without metrics when ``only_missing``)."""
     q = select(Trial.id).where(Trial.status.notin_(("running", "paused")))
     if study is not None:
-        q = q.join(SessionRow, SessionRow.id == Trial.session_id).join(Study, Study.id == SessionRow.study_id).where(
-            Study.name == study
+        q = (
+            q.join(SessionRow, SessionRow.id == Trial.session_id)
+            .join(Study, Study.id == SessionRow.study_id)
+            .where(Study.name == study)
         )
     if only_missing:
         q = q.where(Trial.id.notin_(select(TrialMetricsRow.trial_id)))

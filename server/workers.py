@@ -83,8 +83,14 @@ STOP_TIMEOUT_S = 30.0
 
 def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
     """The runtime methods the web process may call in a worker, by the name it sends."""
-    return {"start": rt.start, "connect": rt.connect, "page_ready": rt.page_ready, "request_next": rt.request_next,
-            "advance_to": rt.advance_to, "disconnect": rt.disconnect}
+    return {
+        "start": rt.start,
+        "connect": rt.connect,
+        "page_ready": rt.page_ready,
+        "request_next": rt.request_next,
+        "advance_to": rt.advance_to,
+        "disconnect": rt.disconnect,
+    }
 
 
 class WorkerError(RuntimeStoppedError):
@@ -138,9 +144,16 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
             spec, view_port = args
             views = make_view_factory(settings.host, view_port) if settings.enable_view else None
             rt = SessionRuntime(
-                **spec, scenario=env.scenario, writer=writer, clock=RealClock(), params=env.params,
-                view_factory=views, trust_factory=env.trust_factory, style_refiner=env.style_refiner,
-                gamma_policy=settings.gamma_source, interrupt_after_s=settings.interrupt_after_s,
+                **spec,
+                scenario=env.scenario,
+                writer=writer,
+                clock=RealClock(),
+                params=env.params,
+                view_factory=views,
+                trust_factory=env.trust_factory,
+                style_refiner=env.style_refiner,
+                gamma_policy=settings.gamma_source,
+                interrupt_after_s=settings.interrupt_after_s,
                 on_publish=lambda snap: send(("pub", snap)),
             )
             calls = runtime_calls(rt)
@@ -244,9 +257,15 @@ class ProcessRuntime:
     the other methods wait for the worker's reply.
     """
 
-    def __init__(self, worker: _Worker, read_spec: Callable[[], SessionSpec], scenario: Scenario,
-                 view_port: int, start_timeout_s: float = START_TIMEOUT_S,
-                 on_stopped: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        worker: _Worker,
+        read_spec: Callable[[], SessionSpec],
+        scenario: Scenario,
+        view_port: int,
+        start_timeout_s: float = START_TIMEOUT_S,
+        on_stopped: Callable[[], None] | None = None,
+    ) -> None:
         self.scenario = scenario
         self.view_port = view_port
         """The port the worker's viser view tries first (viser moves on to the next free one)."""
@@ -273,8 +292,7 @@ class ProcessRuntime:
         self.pid = worker.proc.pid
         self._reader = threading.Thread(target=self._read, name=f"tgld-worker-{self.session_id}", daemon=True)
         self._reader.start()
-        self._sender = threading.Thread(target=self._send_loop, name=f"tgld-worker-send-{self.session_id}",
-                                        daemon=True)
+        self._sender = threading.Thread(target=self._send_loop, name=f"tgld-worker-send-{self.session_id}", daemon=True)
         self._sender.start()
         try:
             self._call("init", spec, view_port)
@@ -351,8 +369,9 @@ class ProcessRuntime:
         """Stop the session (a running trial is marked interrupted), flush its rows, end the process."""
         self.request_stop()
         if not self._stopped.wait(STOP_TIMEOUT_S):
-            session_logger(logger, self.session_id).error("worker %s did not stop within %g s; killing it",
-                                                          self._worker.proc.pid, STOP_TIMEOUT_S)
+            session_logger(logger, self.session_id).error(
+                "worker %s did not stop within %g s; killing it", self._worker.proc.pid, STOP_TIMEOUT_S
+            )
         self._worker.proc.join(STOP_TIMEOUT_S)
         if self._worker.proc.is_alive():
             self._worker.kill()
@@ -470,8 +489,12 @@ class WorkerPool:
 
     def _spawn(self) -> _Worker:
         ours, theirs = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=worker_main, args=(theirs, self.settings, current_log_config()),
-                                  name="tgld-session-worker", daemon=True)
+        proc = self._ctx.Process(
+            target=worker_main,
+            args=(theirs, self.settings, current_log_config()),
+            name="tgld-session-worker",
+            daemon=True,
+        )
         proc.start()
         theirs.close()
         return _Worker(proc, ours)
@@ -489,8 +512,9 @@ class WorkerPool:
             port = next(p for p in itertools.count(self.settings.viser_port_base) if p not in self._ports_in_use)
             self._ports_in_use.add(port)
         try:
-            rt = ProcessRuntime(worker, read_spec, self.scenario, view_port=port,
-                                on_stopped=partial(self._release_port, port))
+            rt = ProcessRuntime(
+                worker, read_spec, self.scenario, view_port=port, on_stopped=partial(self._release_port, port)
+            )
         except BaseException:
             worker.kill()
             self._release_port(port)

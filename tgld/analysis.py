@@ -262,7 +262,11 @@ def outcome_summary(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]
     out = []
     for c in sorted({t["controller"] for t in trials}):
         mine = [t for t in trials if t["controller"] == c]
-        mt = [t["merge_time_s"] for t in mine if t.get("merge_completed") and math.isfinite(t.get("merge_time_s", math.nan))]
+        mt = [
+            t["merge_time_s"]
+            for t in mine
+            if t.get("merge_completed") and math.isfinite(t.get("merge_time_s", math.nan))
+        ]
         out.append(
             {
                 "controller": c,
@@ -442,9 +446,19 @@ def online_vs_reported(
     """
     if not trials or target not in trials[0] or "final_p_j" not in trials[0]:
         missing = target if not trials or target not in trials[0] else "final_p_j"
-        return [{"controller": "all", "target": target, "n": 0, "rho": math.nan, "p_value": math.nan,
-                 "ci_low": math.nan, "ci_high": math.nan, "confidence": params.confidence,
-                 "note": f"no {missing} column in the trials"}]
+        return [
+            {
+                "controller": "all",
+                "target": target,
+                "n": 0,
+                "rho": math.nan,
+                "p_value": math.nan,
+                "ci_low": math.nan,
+                "ci_high": math.nan,
+                "confidence": params.confidence,
+                "note": f"no {missing} column in the trials",
+            }
+        ]
     out = []
     for c in (*sorted({t["controller"] for t in trials}), "all"):
         sel = [t for t in trials if c == "all" or t["controller"] == c]
@@ -455,8 +469,19 @@ def online_vs_reported(
         note = "" if ok.sum() >= 3 else "fewer than 3 trials with both values"
         if not note and not math.isfinite(rho):
             note = "one side is constant"
-        out.append({"controller": c, "target": target, "n": int(ok.sum()), "rho": rho, "p_value": p,
-                    "ci_low": lo, "ci_high": hi, "confidence": params.confidence, "note": note})
+        out.append(
+            {
+                "controller": c,
+                "target": target,
+                "n": int(ok.sum()),
+                "rho": rho,
+                "p_value": p,
+                "ci_low": lo,
+                "ci_high": hi,
+                "confidence": params.confidence,
+                "note": note,
+            }
+        )
     return out
 
 
@@ -474,17 +499,19 @@ def trust_trajectories(trials: Sequence[Mapping[str, Any]]) -> list[dict[str, An
     out = []
     for p in sorted(by):
         for seq, (_, t) in enumerate(sorted(by[p], key=lambda kt: kt[0])):
-            out.append({
-                "participant": p,
-                "seq": seq,
-                "trial_id": t["trial_id"],
-                "controller": t["controller"],
-                "trial": t["trial"],
-                "group": t["group"],
-                "final_p_j": t.get("final_p_j", math.nan),
-                "trust_score": t.get("trust_score", math.nan),
-                "trust_latent": t.get("trust_latent", math.nan),
-            })
+            out.append(
+                {
+                    "participant": p,
+                    "seq": seq,
+                    "trial_id": t["trial_id"],
+                    "controller": t["controller"],
+                    "trial": t["trial"],
+                    "group": t["group"],
+                    "final_p_j": t.get("final_p_j", math.nan),
+                    "trust_score": t.get("trust_score", math.nan),
+                    "trust_latent": t.get("trust_latent", math.nan),
+                }
+            )
     return out
 
 
@@ -508,8 +535,15 @@ def pj_over_time(
         if key in seen:
             continue
         seen.add(key)
-        out.append({"participant": r["participant"], "seq": r["seq"], "trial_id": tid,
-                    "t_s": _to_float(d["t_s"]), "p_j": _to_float(d["p_j"])})
+        out.append(
+            {
+                "participant": r["participant"],
+                "seq": r["seq"],
+                "trial_id": tid,
+                "t_s": _to_float(d["t_s"]),
+                "p_j": _to_float(d["p_j"]),
+            }
+        )
     out.sort(key=lambda x: (x["participant"], x["seq"], x["t_s"]))
     return out
 
@@ -619,8 +653,11 @@ def analyse(
             f"online vs reported trust: {trust[0]['note']} (a synthetic study without the questionnaire "
             "model has no trust_score)"
         )
-    latent = online_vs_reported(trials, rng, target="trust_latent", params=bootstrap) if (
-        "trust_latent" in prepared.columns) else []
+    latent = (
+        online_vs_reported(trials, rng, target="trust_latent", params=bootstrap)
+        if ("trust_latent" in prepared.columns)
+        else []
+    )
     traj = trust_trajectories(trials)
     series = pj_over_time(decisions, traj) if decisions is not None else []
     if decisions is None:

@@ -228,7 +228,11 @@ def fidelity_rows(
         else:
             ours = float(xs.mean())
             within = abs(ours - v.value) <= tol * abs(v.value)
-        out.append(FidelityRow(v.group, v.metric, v.statistic, _fmt_paper(v), v.source, int(xs.size), med, q1, q3, ours, within))
+        out.append(
+            FidelityRow(
+                v.group, v.metric, v.statistic, _fmt_paper(v), v.source, int(xs.size), med, q1, q3, ours, within
+            )
+        )
     return out
 
 

@@ -125,8 +125,15 @@ def _bubbles(trials: Sequence[Mapping[str, Any]], a: Analysis, spec: FigureSpec)
         size = 400.0 / (1.0 + j[ok])
         ax.scatter(x[ok], y[ok], s=size, alpha=0.45, color=colour(c, a.controllers), label=f"{c} (n={ok.sum()})")
     if not any(t["controller"] in a.controllers and math.isfinite(t["min_thw_s"]) for t in trials):
-        ax.text(0.5, 0.5, "no trial with a finite minimum THW\n(SV and HV never shared a lane)",
-                ha="center", va="center", transform=ax.transAxes, fontsize=9)
+        ax.text(
+            0.5,
+            0.5,
+            "no trial with a finite minimum THW\n(SV and HV never shared a lane)",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+            fontsize=9,
+        )
     ax.set_xlabel(_LABELS["min_thw_s"])
     ax.set_ylabel(_LABELS["avg_speed_sv_mps"])
     ax.set_title(f"{spec.title}; bubble area ∝ 1 / (1 + SV max |jerk|)", fontsize=9)
@@ -249,8 +256,12 @@ def make_figure(name: str, trials: Sequence[Mapping[str, Any]], analysis: Analys
     if spec.metrics:
         fig = _boxes(trials, analysis, spec)
     else:
-        draw = {"fig7_ablation": _bubbles, "trust_scatter": _scatter, "trust_trajectories": _trajectories,
-                "pj_over_time": _pj_time}[name]
+        draw = {
+            "fig7_ablation": _bubbles,
+            "trust_scatter": _scatter,
+            "trust_trajectories": _trajectories,
+            "pj_over_time": _pj_time,
+        }[name]
         fig = draw(trials, analysis, spec)
     fig.tight_layout()
     return fig
@@ -270,12 +281,31 @@ def figure_rows(name: str, trials: Sequence[Mapping[str, Any]], analysis: Analys
     """The data a figure draws, one row per point (its CSV)."""
     spec = FIGURES[name]
     if spec.metrics:
-        return [{"trial_id": t["trial_id"], "participant": t["participant"], "controller": t["controller"],
-                 "group": t["group"], "metric": m, "value": t[m]} for m in spec.metrics for t in trials]
+        return [
+            {
+                "trial_id": t["trial_id"],
+                "participant": t["participant"],
+                "controller": t["controller"],
+                "group": t["group"],
+                "metric": m,
+                "value": t[m],
+            }
+            for m in spec.metrics
+            for t in trials
+        ]
     if name == "fig7_ablation":
-        return [{"trial_id": t["trial_id"], "participant": t["participant"], "controller": t["controller"],
-                 "group": t["group"], "min_thw_s": t["min_thw_s"], "avg_speed_sv_mps": t["avg_speed_sv_mps"],
-                 "max_jerk_sv_mps3": t["max_jerk_sv_mps3"]} for t in trials]
+        return [
+            {
+                "trial_id": t["trial_id"],
+                "participant": t["participant"],
+                "controller": t["controller"],
+                "group": t["group"],
+                "min_thw_s": t["min_thw_s"],
+                "avg_speed_sv_mps": t["avg_speed_sv_mps"],
+                "max_jerk_sv_mps3": t["max_jerk_sv_mps3"],
+            }
+            for t in trials
+        ]
     if name == "pj_over_time":
         return analysis.pj_series
     return analysis.trajectories

@@ -70,7 +70,9 @@ class AgreementCheck:
     """Why it was refused; empty when accepted."""
 
 
-def check_agreement(allocation: npt.ArrayLike, standalone: npt.ArrayLike, value: float, tol: float = RATIONALITY_TOL) -> AgreementCheck:
+def check_agreement(
+    allocation: npt.ArrayLike, standalone: npt.ArrayLike, value: float, tol: float = RATIONALITY_TOL
+) -> AgreementCheck:
     """Accept an agreement only if it satisfies eq. (2) and eq. (3) (paper Sec. II-A)."""
     if not group_rational(allocation, value, tol):
         return AgreementCheck(False, f"group rationality: sum u_i = {float(np.sum(allocation)):.6g} != v = {value:.6g}")

@@ -101,7 +101,9 @@ def u_comfort(jerk_mps3: npt.ArrayLike, norm: Normalisation) -> FloatArray:
 
 def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float) -> FloatArray:
     """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-]."""
-    return np.asarray(1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps))
+    return np.asarray(
+        1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps)
+    )
 
 
 def style_weights(gamma: float, w: HvWeights) -> tuple[float, float, float]:
@@ -118,7 +120,9 @@ def style_weights(gamma: float, w: HvWeights) -> tuple[float, float, float]:
 def hv_payoff(gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, w: HvWeights) -> FloatArray:
     """Eq. (4): U_FV = (1-g) l_safe U_safe + g l_eff U_eff + (1-|1-2g|) l_com U_com [-]."""
     ws, we, wc = style_weights(gamma, w)
-    return np.asarray(ws * np.asarray(us, dtype=float) + we * np.asarray(ue, dtype=float) + wc * np.asarray(uc, dtype=float))
+    return np.asarray(
+        ws * np.asarray(us, dtype=float) + we * np.asarray(ue, dtype=float) + wc * np.asarray(uc, dtype=float)
+    )
 
 
 def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
@@ -180,7 +184,12 @@ def trust_reward(u1: npt.ArrayLike, u2: npt.ArrayLike, w: SvWeights) -> FloatArr
 def sv_payoff(us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, ut: npt.ArrayLike, w: SvWeights) -> FloatArray:
     """Eq. (8): U_SV = k_safe U_safe + k_eff U_eff + k_com U_com + k_trust U_trust [-]."""
     f = np.asarray
-    return f(w.k_safe * f(us, dtype=float) + w.k_eff * f(ue, dtype=float) + w.k_com * f(uc, dtype=float) + w.k_trust * f(ut, dtype=float))
+    return f(
+        w.k_safe * f(us, dtype=float)
+        + w.k_eff * f(ue, dtype=float)
+        + w.k_com * f(uc, dtype=float)
+        + w.k_trust * f(ut, dtype=float)
+    )
 
 
 __all__ = [

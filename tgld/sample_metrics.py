@@ -155,10 +155,19 @@ def metrics_from_samples(
     for v in dict.fromkeys(str(x) for x in vid):
         rows = vid == v
         t_v = tick[rows]
-        occ[v] = dict(zip(t_v.tolist(), _occupancy(
-            t_v, cols["lane"][rows].astype(np.int64), cols["target_lane"][rows].astype(np.int64),
-            cols["y_m"][rows].astype(np.float64), lane_center_y_m,
-        ), strict=True))
+        occ[v] = dict(
+            zip(
+                t_v.tolist(),
+                _occupancy(
+                    t_v,
+                    cols["lane"][rows].astype(np.int64),
+                    cols["target_lane"][rows].astype(np.int64),
+                    cols["y_m"][rows].astype(np.float64),
+                    lane_center_y_m,
+                ),
+                strict=True,
+            )
+        )
         x_at[v] = dict(zip(t_v.tolist(), cols["x_m"][rows].astype(np.float64).tolist(), strict=True))
         order.append(v)
     sv_ticks = tick[sv_rows].tolist()
@@ -186,9 +195,16 @@ def metrics_from_samples(
         gap_taken = f"{lead_vid}|{lag_vid}"
 
     m = trial_metrics(
-        t_s, sv, hv, shared_lane=shared, blinker_on_t_s=blinker_on,
-        merge_t_s=merge.t_s if merge is not None else None, merge_x_m=merge_x,
-        merge_start_m=merge_start_m, gap_taken=gap_taken, collision=collision,
+        t_s,
+        sv,
+        hv,
+        shared_lane=shared,
+        blinker_on_t_s=blinker_on,
+        merge_t_s=merge.t_s if merge is not None else None,
+        merge_x_m=merge_x,
+        merge_start_m=merge_start_m,
+        gap_taken=gap_taken,
+        collision=collision,
     )
     # p_j at the merge, as tgld.study.run_trial reports it; the last decision before the end otherwise.
     until = merge.tick if merge is not None else last_tick

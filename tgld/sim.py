@@ -39,6 +39,7 @@ STOP_JERK_SHARE = 0.8
 """A comfort-limited vehicle comes to rest with a jerk of this share of its comfort jerk [-]
 (2 m/s^3 for the AVs' 2.5): below the comfort limiter, and the last step's jump stays under 5 m/s^3."""
 
+
 @dataclass(frozen=True, slots=True)
 class SimParams:
     """Parameters of the physics step."""

@@ -392,7 +392,9 @@ class SessionView:
         # cost a lot under software rendering and add little to a flat road.
         scene.configure_default_lights(enabled=False, cast_shadow=False)
         scene.add_light_ambient("/lights/ambient", intensity=0.9)
-        scene.add_light_hemisphere("/lights/sky", sky_color=(235, 242, 255), ground_color=(150, 150, 140), intensity=0.8)
+        scene.add_light_hemisphere(
+            "/lights/sky", sky_color=(235, 242, 255), ground_color=(150, 150, 140), intensity=0.8
+        )
         scene.add_light_directional("/lights/sun", intensity=1.6, position=(-60.0, 25.0, 100.0))
         # No environment map: viser's default one washes the role colours out,
         # and it loads asynchronously, so the first frames would look different.
@@ -401,8 +403,13 @@ class SessionView:
         scene.configure_fog(250.0, 900.0, color=SKY_HORIZON_RGB)
         for name, mesh in road_meshes(road).items():
             scene.add_mesh_simple(
-                name, mesh.vertices, mesh.faces, color=mesh.color_rgb, flat_shading=True,
-                cast_shadow=False, receive_shadow=False,
+                name,
+                mesh.vertices,
+                mesh.faces,
+                color=mesh.color_rgb,
+                flat_shading=True,
+                cast_shadow=False,
+                receive_shadow=False,
             )
         self.gui_hud = self._server.gui.add_html(hud_html((), {}))
         self._server.on_client_connect(self._on_client_connect)

@@ -52,8 +52,10 @@ def report(folder: Path) -> str:
     by = {(r["controller"], r["participant"], r["trial"]): r for r in rows}
     arms = sorted({r["controller"] for r in rows} - {"tgld"})
     lines = [f"### {folder.name}", ""]
-    out_lines = ["| arm | trials | merged | collisions | timeouts | median SV speed [m/s] | SV max jerk < limiter | gap ahead of HV1 |",
-                 "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    out_lines = [
+        "| arm | trials | merged | collisions | timeouts | median SV speed [m/s] | SV max jerk < limiter | gap ahead of HV1 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for arm in ["tgld", *arms]:
         rs = [r for r in rows if r["controller"] == arm]
         sv = np.array([float(r["avg_speed_sv_mps"]) for r in rs])
@@ -65,8 +67,10 @@ def report(folder: Path) -> str:
             f"{np.median(sv):.2f} | {np.mean(jerk < 2.5 - 1e-6):.0%} | {ahead} |"
         )
     lines += out_lines + [""]
-    lines += ["| TGLD vs | metric | alternative | n | median TGLD | median arm | median diff | p | Holm p |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [
+        "| TGLD vs | metric | alternative | n | median TGLD | median arm | median diff | p | Holm p |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for arm in arms:
         res: dict[str, tuple[int, float, float, float, float]] = {}
         for metric, alt in REGISTERED.items():

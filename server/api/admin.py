@@ -28,8 +28,11 @@ def create_session(body: SessionCreate, db: SessionDep, state: StateDep, _admin:
     """A new session; the participant opens ``link``."""
     s = state.settings
     row = study.create_session(
-        db=db, participant_code=body.participant_code, study_name=body.study,
-        protocol=state.study.protocol, default_gamma=s.default_gamma,
+        db=db,
+        participant_code=body.participant_code,
+        study_name=body.study,
+        protocol=state.study.protocol,
+        default_gamma=s.default_gamma,
     )
     link = f"/p/{row.token}"
     return SessionCreated(session_id=row.id, token=row.token, link=link, url=f"{s.base_url}{link}")
@@ -41,17 +44,29 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
     out = []
     for row, code, study_name in crud.list_sessions(db=db):
         rt = manager.get(row.token, wait=False)
-        out.append(SessionPublic(
-            session_id=row.id, participant_code=code, study=study_name, link=f"/p/{row.token}",
-            phase=rt.phase if rt is not None else row.phase,
-            current_step=rt.step_index if rt is not None else row.current_step,
-            condition_order=list(row.condition_order), gamma=row.gamma,
-            participant_index=row.participant_index, protocol_id=row.protocol_id,
-            protocol_version=row.protocol_version, gamma_scale=row.gamma_scale, gamma_refined=row.gamma_refined,
-            gamma_source=row.gamma_source, style_label=row.style_label,
-            created_at=row.created_at, updated_at=row.updated_at, active=rt is not None,
-            viser_port=rt.snapshot().get("viser_port") if rt is not None else None,
-        ))
+        out.append(
+            SessionPublic(
+                session_id=row.id,
+                participant_code=code,
+                study=study_name,
+                link=f"/p/{row.token}",
+                phase=rt.phase if rt is not None else row.phase,
+                current_step=rt.step_index if rt is not None else row.current_step,
+                condition_order=list(row.condition_order),
+                gamma=row.gamma,
+                participant_index=row.participant_index,
+                protocol_id=row.protocol_id,
+                protocol_version=row.protocol_version,
+                gamma_scale=row.gamma_scale,
+                gamma_refined=row.gamma_refined,
+                gamma_source=row.gamma_source,
+                style_label=row.style_label,
+                created_at=row.created_at,
+                updated_at=row.updated_at,
+                active=rt is not None,
+                viser_port=rt.snapshot().get("viser_port") if rt is not None else None,
+            )
+        )
     return out
 
 
@@ -60,12 +75,26 @@ def list_trials(session_id: int, db: SessionDep, manager: ManagerDep) -> list[Tr
     """The trials of a session in the order they ran (every attempt), as stored now."""
     manager.flush_all(session_id)  # the admin page polls this: only this session's worker, not all of them
     rows = db.scalars(select(Trial).where(Trial.session_id == session_id).order_by(Trial.started_at)).all()
-    return [TrialPublic(
-        trial_id=t.id, index=t.index, kind=t.kind, step_key=t.step_key, attempt=t.attempt, condition=t.condition,
-        gamma=t.gamma, status=t.status, end_reason=t.end_reason, started_at=t.started_at, ended_at=t.ended_at,
-        ticks=t.ticks, missed_deadlines=t.missed_deadlines, trust_score_normalised=t.trust_score_normalised,
-        trust_group=t.trust_group,
-    ) for t in rows]
+    return [
+        TrialPublic(
+            trial_id=t.id,
+            index=t.index,
+            kind=t.kind,
+            step_key=t.step_key,
+            attempt=t.attempt,
+            condition=t.condition,
+            gamma=t.gamma,
+            status=t.status,
+            end_reason=t.end_reason,
+            started_at=t.started_at,
+            ended_at=t.ended_at,
+            ticks=t.ticks,
+            missed_deadlines=t.missed_deadlines,
+            trust_score_normalised=t.trust_score_normalised,
+            trust_group=t.trust_group,
+        )
+        for t in rows
+    ]
 
 
 @router.post("/trials/{trial_id}/replay", response_model=ReplayStarted, status_code=status.HTTP_201_CREATED)
@@ -80,8 +109,9 @@ def start_replay(trial_id: str, state: StateDep, manager: ManagerDep) -> ReplayS
         raise HTTPException(status_code=404, detail=str(err)) from None
     except RuntimeError as err:
         raise HTTPException(status_code=409, detail=str(err)) from None
-    return ReplayStarted(trial_id=trial_id, viser_port=r.port, frames=len(r.frames), duration_s=r.duration_s,
-                         label=r.label)
+    return ReplayStarted(
+        trial_id=trial_id, viser_port=r.port, frames=len(r.frames), duration_s=r.duration_s, label=r.label
+    )
 
 
 @router.get("/export", response_model=ExportTables)

@@ -130,16 +130,21 @@ def study_analysis(study: str, state: StateDep, manager: ManagerDep) -> Analysis
         return AnalysisOut(study=study, ok=False, message=run.message)
     a = run.analysis
     return AnalysisOut(
-        study=study, ok=True, message="", pairing=a.pairing.description,
+        study=study,
+        ok=True,
+        message="",
+        pairing=a.pairing.description,
         tables=json_safe({k: v for k, v in a.tables().items() if k not in PAGE_LEFT_OUT}),
-        table_names=list(a.tables()), figures=list(FIGURES), notes=a.notes,
-        n_trials=a.n_trials, n_left_out=a.n_left_out,
+        table_names=list(a.tables()),
+        figures=list(FIGURES),
+        notes=a.notes,
+        n_trials=a.n_trials,
+        n_left_out=a.n_left_out,
     )
 
 
 def _csv(text: str, filename: str) -> Response:
-    return Response(text, media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+    return Response(text, media_type="text/csv", headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 def _safe_name(study: str) -> str:

@@ -84,13 +84,22 @@ def _row_state(row, state) -> dict:
     phase = row.phase if row.phase in PHASE_MESSAGES else study.phase_for_step(steps, row.current_step)
     cur = steps[row.current_step] if row.current_step < len(steps) else None
     return {
-        "phase": phase, "step_index": row.current_step, "n_steps": len(steps),
+        "phase": phase,
+        "step_index": row.current_step,
+        "n_steps": len(steps),
         "step_kind": cur.kind if cur is not None else "end",
         "drive_label": study.drive_label(steps, row.current_step),
         "n_trials": sum(1 for s in steps if s.kind == "trial"),
-        "trial_index": study.trial_number(steps, row.current_step), "trial_id": None, "attempt": None,
-        "t_s": None, "speed_mps": None, "viser_port": None, "connections": 0, "version": 0,
-        "sim_hz": state.scenario.rates.sim_hz, "message": PHASE_MESSAGES.get(phase, ""),
+        "trial_index": study.trial_number(steps, row.current_step),
+        "trial_id": None,
+        "attempt": None,
+        "t_s": None,
+        "speed_mps": None,
+        "viser_port": None,
+        "connections": 0,
+        "version": 0,
+        "sim_hz": state.scenario.rates.sim_hz,
+        "message": PHASE_MESSAGES.get(phase, ""),
     }
 
 
@@ -110,8 +119,9 @@ def participant_page(token: str, db: SessionDep, state: StateDep) -> FileRespons
     try:
         crud.get_session_by_token(db=db, token=token)
     except UnknownSessionError as err:
-        return HTMLResponse(REFUSAL_PAGE.format(reason=html.escape(str(err))), status_code=404,
-                            headers={"Cache-Control": "no-store"})
+        return HTMLResponse(
+            REFUSAL_PAGE.format(reason=html.escape(str(err))), status_code=404, headers={"Cache-Control": "no-store"}
+        )
     from web_ui.viser_client import participant_html_path
 
     path = participant_html_path()
@@ -155,11 +165,14 @@ def participant_step(token: str, db: SessionDep, state: StateDep) -> dict:
 @router.post(
     "/api/p/{token}/steps/{index}/answers",
     response_model=AnswersSubmitted,
-    responses={422: {"description": "per-item messages: `{detail, errors: {item_id: message}}`"},
-               409: {"description": "not the current page, or already answered differently"}},
+    responses={
+        422: {"description": "per-item messages: `{detail, errors: {item_id: message}}`"},
+        409: {"description": "not the current page, or already answered differently"},
+    },
 )
-async def participant_answers(token: str, index: int, request: Request, state: StateDep,
-                              manager: ManagerDep) -> JSONResponse:
+async def participant_answers(
+    token: str, index: int, request: Request, state: StateDep, manager: ManagerDep
+) -> JSONResponse:
     """Validate, score and store the answers of page ``index`` (``{"answers": {item_id: value}}``).
 
     A missing, out-of-range or malformed answer gets a 422 whose ``errors``

@@ -52,25 +52,55 @@ def populate(url: str, rows: int) -> None:
     eng = make_engine(url)
     upgrade_head(eng)
     with session_scope(make_sessionmaker(eng)) as db:
-        sid = study.create_session(db=db, participant_code="B001", study_name="bench", protocol=load_protocol(),
-                                   default_gamma=0.5).id
+        sid = study.create_session(
+            db=db, participant_code="B001", study_name="bench", protocol=load_protocol(), default_gamma=0.5
+        ).id
     now = dt.datetime.now(dt.UTC)
     with eng.begin() as conn:
-        conn.execute(insert(Trial), [{
-            "id": "b" * 32, "session_id": sid, "index": 0, "condition": "tgld", "controller": "tgld", "gamma": 0.5,
-            "trust_model": "constant", "seed": 2**62 + 12345, "status": "completed", "end_reason": "merged",
-            "started_at": now, "ended_at": now, "sim_hz": 60.0, "ticks": rows // len(VEHICLES), "kind": "trial",
-        }])
+        conn.execute(
+            insert(Trial),
+            [
+                {
+                    "id": "b" * 32,
+                    "session_id": sid,
+                    "index": 0,
+                    "condition": "tgld",
+                    "controller": "tgld",
+                    "gamma": 0.5,
+                    "trust_model": "constant",
+                    "seed": 2**62 + 12345,
+                    "status": "completed",
+                    "end_reason": "merged",
+                    "started_at": now,
+                    "ended_at": now,
+                    "sim_hz": 60.0,
+                    "ticks": rows // len(VEHICLES),
+                    "kind": "trial",
+                }
+            ],
+        )
         for start in range(0, rows, INSERT_CHUNK):
             chunk = []
             for i in range(start, min(rows, start + INSERT_CHUNK)):
                 tick, v = divmod(i, len(VEHICLES))
-                chunk.append({
-                    "trial_id": "b" * 32, "tick": tick, "t_s": tick / 60.0, "vid": VEHICLES[v], "role": VEHICLES[v][:2],
-                    "x_m": 0.5 * tick + 10.0 * v, "y_m": -1.75 + 3.5 * (v % 2), "speed_mps": 25.0 + 0.001 * tick,
-                    "accel_mps2": 0.1, "jerk_mps3": -0.01, "heading_rad": 0.0, "lane": 1, "target_lane": 1,
-                    "blinker": 0,
-                })
+                chunk.append(
+                    {
+                        "trial_id": "b" * 32,
+                        "tick": tick,
+                        "t_s": tick / 60.0,
+                        "vid": VEHICLES[v],
+                        "role": VEHICLES[v][:2],
+                        "x_m": 0.5 * tick + 10.0 * v,
+                        "y_m": -1.75 + 3.5 * (v % 2),
+                        "speed_mps": 25.0 + 0.001 * tick,
+                        "accel_mps2": 0.1,
+                        "jerk_mps3": -0.01,
+                        "heading_rad": 0.0,
+                        "lane": 1,
+                        "target_lane": 1,
+                        "blinker": 0,
+                    }
+                )
             conn.execute(insert(Sample), chunk)
     eng.dispose()
 
@@ -121,8 +151,13 @@ def child(url: str, out: Path, fmt: str) -> dict[str, float]:
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     eng.dispose()
-    return {"wall_s": wall, "cpu_s": cpu, "rss_before_mb": before, "rss_peak_mb": _rss_mb(),
-            "bytes": path.stat().st_size}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "rss_before_mb": before,
+        "rss_peak_mb": _rss_mb(),
+        "bytes": path.stat().st_size,
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -139,12 +174,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"populated {args.rows:,} sample rows in {time.perf_counter() - t0:.1f} s (not timed below)")
         print(f"targets for 1,000,000 rows: < {TARGET_S:.0f} s and < {TARGET_MB:.0f} MB peak RSS")
         print("wall s: elapsed; cpu s: this process's CPU time (the machine may be shared: wall > cpu when it is)")
-        print(f"{'format':<10}{'wall s':>9}{'cpu s':>8}{'rows/s':>12}{'peak RSS MB':>13}{'of it before':>14}"
-              f"{'size MB':>10}  vs target (time: wall, scaled to 1e6 rows)")
+        print(
+            f"{'format':<10}{'wall s':>9}{'cpu s':>8}{'rows/s':>12}{'peak RSS MB':>13}{'of it before':>14}"
+            f"{'size MB':>10}  vs target (time: wall, scaled to 1e6 rows)"
+        )
         for fmt in formats:
             proc = subprocess.run(
                 [sys.executable, "-m", "server.benches.export", "--child", url, tmp, fmt],
-                capture_output=True, text=True, check=False,
+                capture_output=True,
+                text=True,
+                check=False,
             )
             if proc.returncode != 0:
                 print(f"{fmt}: the child failed:\n{proc.stderr}", file=sys.stderr)
@@ -154,8 +193,10 @@ def run(args: argparse.Namespace) -> int:
             ok_t = r["wall_s"] * scale < TARGET_S
             ok_m = r["rss_peak_mb"] < TARGET_MB
             verdict = f"time {'ok' if ok_t else 'OVER'}, memory {'ok' if ok_m else 'OVER'}"
-            print(f"{fmt:<10}{r['wall_s']:>9.2f}{r['cpu_s']:>8.2f}{args.rows / r['wall_s']:>12,.0f}{r['rss_peak_mb']:>13.0f}"
-                  f"{r['rss_before_mb']:>14.0f}{r['bytes'] / 2**20:>10.1f}  {verdict}")
+            print(
+                f"{fmt:<10}{r['wall_s']:>9.2f}{r['cpu_s']:>8.2f}{args.rows / r['wall_s']:>12,.0f}{r['rss_peak_mb']:>13.0f}"
+                f"{r['rss_before_mb']:>14.0f}{r['bytes'] / 2**20:>10.1f}  {verdict}"
+            )
     return 0
 
 

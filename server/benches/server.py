@@ -163,8 +163,14 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], barrier: asyncio.Barrier | None,
-                 started: asyncio.Event) -> None:
+async def _drive(
+    url: str,
+    seconds: float,
+    seed: int,
+    counters: dict[str, int],
+    barrier: asyncio.Barrier | None,
+    started: asyncio.Event,
+) -> None:
     """One session's synthetic driver: connect, wait until every session drives (``barrier``; None for the
     late session of ``--churn``), then drive for ``seconds``."""
     import websockets
@@ -194,10 +200,18 @@ async def _drive(url: str, seconds: float, seed: int, counters: dict[str, int], 
         async def send() -> None:
             nonlocal seq
             seq += 1
-            await ws.send(json.dumps({
-                "type": "input", "held": held, "throttle": None, "brake": None,
-                "client_ts_ms": time.time() * 1e3, "seq": seq,
-            }))
+            await ws.send(
+                json.dumps(
+                    {
+                        "type": "input",
+                        "held": held,
+                        "throttle": None,
+                        "brake": None,
+                        "client_ts_ms": time.time() * 1e3,
+                        "seq": seq,
+                    }
+                )
+            )
             counters["sent"] += 1
 
         read_task = asyncio.create_task(reader())
@@ -237,12 +251,24 @@ async def _drain_view(port: int, counters: dict[str, int]) -> None:
     from viser._messages import ViewerCameraMessage
     from websockets.typing import Subprotocol
 
-    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
-                                  max_queue=None, max_size=None) as view:
+    async with websockets.connect(
+        f"ws://127.0.0.1:{port}",
+        subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+        max_queue=None,
+        max_size=None,
+    ) as view:
         # The browser's first camera report is what makes viser count a client (as a page's view would).
-        camera = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1,
-                                     far=1000.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0),
-                                     up_direction=(0.0, 0.0, 1.0))
+        camera = ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(0.0, 0.0, 10.0),
+            fov=1.0,
+            near=0.1,
+            far=1000.0,
+            image_height=720,
+            image_width=1280,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
         await view.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
         async for _frame in view:
             counters["view_messages"] = counters.get("view_messages", 0) + 1
@@ -300,8 +326,15 @@ async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, i
 
 
 def bench_one(
-    n_sessions: int, *, seconds: float, rate_hz: float, workdir: Path, conditions: tuple[str, ...] | None = None,
-    session_workers: str = "process", churn: bool = False, views: bool = False,
+    n_sessions: int,
+    *,
+    seconds: float,
+    rate_hz: float,
+    workdir: Path,
+    conditions: tuple[str, ...] | None = None,
+    session_workers: str = "process",
+    churn: bool = False,
+    views: bool = False,
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
@@ -323,8 +356,9 @@ def bench_one(
         "TGLD_WORKER_SPARES": "0",
         "TGLD_SESSION_WORKERS": session_workers,
         "TGLD_SIM_HZ": str(rate_hz),
-        "TGLD_PROTOCOL_PATH": str(write_bench_protocol(workdir / "bench_protocol.yaml",
-                                                       conditions or _pick_conditions())),
+        "TGLD_PROTOCOL_PATH": str(
+            write_bench_protocol(workdir / "bench_protocol.yaml", conditions or _pick_conditions())
+        ),
     }
     # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
     if rate_hz % 10.0:
@@ -340,8 +374,12 @@ def bench_one(
             _wait_healthy(base, proc)
             tokens = []
             for i in range(n_sessions + (1 if churn else 0)):
-                r = httpx.post(f"{base}/api/admin/sessions", json={"participant_code": f"B{i:03d}", "study": "bench"},
-                               auth=("admin", password), timeout=10.0)
+                r = httpx.post(
+                    f"{base}/api/admin/sessions",
+                    json={"participant_code": f"B{i:03d}", "study": "bench"},
+                    auth=("admin", password),
+                    timeout=10.0,
+                )
                 r.raise_for_status()
                 tokens.append(r.json()["token"])
                 answer_until_drive(base, tokens[-1])
@@ -349,8 +387,10 @@ def bench_one(
             async def drive_all() -> None:
                 barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
                 url = f"ws://127.0.0.1:{port}/ws/p/{{}}"
-                drivers = [_drive(url.format(t), seconds, seed=i, counters=counters, barrier=barrier, started=started)
-                           for i, t in enumerate(tokens[:n_sessions])]
+                drivers = [
+                    _drive(url.format(t), seconds, seed=i, counters=counters, barrier=barrier, started=started)
+                    for i, t in enumerate(tokens[:n_sessions])
+                ]
                 if churn:
                     drivers.append(_drive_late(url.format(tokens[-1]), seconds, n_sessions, counters, started))
                 await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0)
@@ -363,13 +403,25 @@ def bench_one(
     eng = create_engine(f"sqlite:///{db_path}")
     try:
         with eng.connect() as c:
-            timing = c.execute(select(TickTiming.lateness_ms, TickTiming.work_ms, TickTiming.missed_deadlines,
-                                      TickTiming.tick, Trial.started_at)
-                               .join(Trial, Trial.id == TickTiming.trial_id)).all()
-            inputs = c.execute(select(InputMessage.session_id, InputMessage.seq, InputMessage.held,
-                                      InputMessage.client_ts_ms, InputMessage.recv_unix_ms,
-                                      InputMessage.applied_unix_ms)
-                               .order_by(InputMessage.session_id, InputMessage.seq)).all()
+            timing = c.execute(
+                select(
+                    TickTiming.lateness_ms,
+                    TickTiming.work_ms,
+                    TickTiming.missed_deadlines,
+                    TickTiming.tick,
+                    Trial.started_at,
+                ).join(Trial, Trial.id == TickTiming.trial_id)
+            ).all()
+            inputs = c.execute(
+                select(
+                    InputMessage.session_id,
+                    InputMessage.seq,
+                    InputMessage.held,
+                    InputMessage.client_ts_ms,
+                    InputMessage.recv_unix_ms,
+                    InputMessage.applied_unix_ms,
+                ).order_by(InputMessage.session_id, InputMessage.seq)
+            ).all()
     finally:
         eng.dispose()
     # Only the ticks of the timed part count: before it, other sessions' workers were still starting;
@@ -391,18 +443,32 @@ def bench_one(
             transit.append(row.recv_unix_ms - row.client_ts_ms)
             recv_to_tick.append(row.applied_unix_ms - row.recv_unix_ms)
     return BenchRow(
-        n_sessions=n_sessions, session_workers=session_workers, churn=churn, views=views,
-        view_messages=counters.get("view_messages", 0), rate_hz=rate_hz, seconds=seconds, ticks=len(timing),
+        n_sessions=n_sessions,
+        session_workers=session_workers,
+        churn=churn,
+        views=views,
+        view_messages=counters.get("view_messages", 0),
+        rate_hz=rate_hz,
+        seconds=seconds,
+        ticks=len(timing),
         ticks_per_session_per_s=len(timing) / n_sessions / seconds,
-        lateness_p50_ms=_pct(lateness, 50), lateness_p99_ms=_pct(lateness, 99),
+        lateness_p50_ms=_pct(lateness, 50),
+        lateness_p99_ms=_pct(lateness, 99),
         lateness_max_ms=max(lateness) if lateness else float("nan"),
         missed_deadlines=sum(t.missed_deadlines for t in timing),
-        work_p50_ms=_pct(work, 50), work_p99_ms=_pct(work, 99),
-        key_changes=len(k2s), key_to_state_p50_ms=_pct(k2s, 50), key_to_state_p99_ms=_pct(k2s, 99),
+        work_p50_ms=_pct(work, 50),
+        work_p99_ms=_pct(work, 99),
+        key_changes=len(k2s),
+        key_to_state_p50_ms=_pct(k2s, 50),
+        key_to_state_p99_ms=_pct(k2s, 99),
         key_to_state_max_ms=max(k2s) if k2s else float("nan"),
-        transit_p99_ms=_pct(transit, 99), recv_to_tick_p99_ms=_pct(recv_to_tick, 99),
-        tick_period_ms=1e3 / rate_hz, inputs_stored=len(inputs), inputs_sent=counters["sent"],
-        load_avg_1min=os.getloadavg()[0], rss_mb=rss_mb,
+        transit_p99_ms=_pct(transit, 99),
+        recv_to_tick_p99_ms=_pct(recv_to_tick, 99),
+        tick_period_ms=1e3 / rate_hz,
+        inputs_stored=len(inputs),
+        inputs_sent=counters["sent"],
+        load_avg_1min=os.getloadavg()[0],
+        rss_mb=rss_mb,
     )
 
 
@@ -426,36 +492,55 @@ def run_bench(
     with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
         for n in n_sessions_list:
             for workers in session_workers:
-                row = bench_one(n, seconds=seconds, rate_hz=rate_hz, workdir=Path(tmp), conditions=conditions,
-                                session_workers=workers, churn=churn, views=views)
+                row = bench_one(
+                    n,
+                    seconds=seconds,
+                    rate_hz=rate_hz,
+                    workdir=Path(tmp),
+                    conditions=conditions,
+                    session_workers=workers,
+                    churn=churn,
+                    views=views,
+                )
                 rows.append(row)
                 _print_row(row, header=len(rows) == 1)
     print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
     print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
-    print("  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;")
+    print(
+        "  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;"
+    )
     print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
     print("  +v = --views: every session draws its viser view, to a client that takes every message")
     by = {(r.n_sessions, r.session_workers): r for r in rows}
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
             t, pr = by[(n, "thread")], by[(n, "process")]
-            print(f"N={n}: key-to-state p99 thread/process = {t.key_to_state_p99_ms / pr.key_to_state_p99_ms:.2f}x, "
-                  f"lateness p99 thread/process = {t.lateness_p99_ms / pr.lateness_p99_ms:.2f}x")
-    print(f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
-          f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions")
+            print(
+                f"N={n}: key-to-state p99 thread/process = {t.key_to_state_p99_ms / pr.key_to_state_p99_ms:.2f}x, "
+                f"lateness p99 thread/process = {t.lateness_p99_ms / pr.lateness_p99_ms:.2f}x"
+            )
+    print(
+        f"conditions: {', '.join(conditions or _pick_conditions())}; key-to-state target p99 <= "
+        f"{1e3 / rate_hz:.1f} ms (one tick) + 10 ms; lateness target p99 <= 5 ms at 8 sessions"
+    )
     return rows
 
 
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
-        print(f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
-              f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}")
+        print(
+            f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
+            f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}"
+        )
     label = r.session_workers + ("+1" if r.churn else "") + ("+v" if r.views else "")
-    print(f"{label:>10} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
-          f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
-          f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
-          f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
-          f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f}", flush=True)
+    print(
+        f"{label:>10} {r.n_sessions:>3} {r.ticks_per_session_per_s:>8.1f} {r.lateness_p50_ms:>9.2f} {r.lateness_p99_ms:>7.2f} "
+        f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
+        f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
+        f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
+        f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f}",
+        flush=True,
+    )
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -464,12 +549,21 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
     parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
     parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
-    parser.add_argument("--workers", default="process,thread",
-                        help="comma-separated ways to run the session loops, benched side by side (default process,thread)")
-    parser.add_argument("--churn", action="store_true",
-                        help="one more session joins halfway through each run (its load and start while N drive)")
-    parser.add_argument("--views", action="store_true",
-                        help="every session draws its viser view at the render rate (a headless client takes it)")
+    parser.add_argument(
+        "--workers",
+        default="process,thread",
+        help="comma-separated ways to run the session loops, benched side by side (default process,thread)",
+    )
+    parser.add_argument(
+        "--churn",
+        action="store_true",
+        help="one more session joins halfway through each run (its load and start while N drive)",
+    )
+    parser.add_argument(
+        "--views",
+        action="store_true",
+        help="every session draws its viser view at the render rate (a headless client takes it)",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
@@ -478,10 +572,15 @@ def run(args: argparse.Namespace) -> int:
     counts = tuple(int(x) for x in args.sessions.split(",") if x.strip())
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     workers = tuple(w.strip() for w in args.workers.split(",") if w.strip())
-    rows = run_bench(counts, seconds=args.seconds, rate_hz=args.rate_hz, conditions=conditions,
-                     session_workers=workers, churn=args.churn, views=args.views)
+    rows = run_bench(
+        counts,
+        seconds=args.seconds,
+        rate_hz=args.rate_hz,
+        conditions=conditions,
+        session_workers=workers,
+        churn=args.churn,
+        views=args.views,
+    )
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
     return 0
-
-

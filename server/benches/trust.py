@@ -36,7 +36,6 @@ import numpy as np
 HELP = "Trust estimator: p50/p99 of one update, Spearman rho of p_j vs latent trust, predictor RMSE, style confusion."
 
 
-
 def _learned(predictor: object) -> Predictor:
     """The estimator's predictor as the learned LSTM the offline evaluation needs (the shipped one is)."""
     from tgld.trust.predictor import Predictor
@@ -44,6 +43,7 @@ def _learned(predictor: object) -> Predictor:
     if not isinstance(predictor, Predictor):
         raise TypeError(f"the offline evaluation needs the learned predictor, not {type(predictor).__name__}")
     return predictor
+
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Options of the benchmark."""
@@ -54,7 +54,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         default="gap_acceptance",
         help="SV controller of the evaluation trials (default gap_acceptance, as in calibration; tgld closes the loop)",
     )
-    parser.add_argument("--population", default=None, help="synthetic drivers of the rho trials (default: the default population)")
+    parser.add_argument(
+        "--population", default=None, help="synthetic drivers of the rho trials (default: the default population)"
+    )
     parser.add_argument("--rho-trials", type=int, default=200, help="evaluation trials for rho (default 200, 0 skips)")
     parser.add_argument(
         "--rmse-trials", type=int, default=100, help="held-out trials for the RMSE (default 100, 0 skips)"
@@ -253,7 +255,12 @@ def run(args: argparse.Namespace) -> int:
 
         pop = load_population(args.population)
         ev = evaluate_online(
-            sc, est, idx, controller=args.controller, progress=lambda it: tqdm(it, desc="evaluation trials"), population=pop
+            sc,
+            est,
+            idx,
+            controller=args.controller,
+            progress=lambda it: tqdm(it, desc="evaluation trials"),
+            population=pop,
         )
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
         cal_name = "none (raw)" if est.calibration is None else f"{len(est.calibration.knots_raw)} knots"

@@ -41,16 +41,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _options_in_any_position(parser: argparse.ArgumentParser,
-                             inherited: tuple[argparse.Action, ...] = ()) -> None:
+def _options_in_any_position(parser: argparse.ArgumentParser, inherited: tuple[argparse.Action, ...] = ()) -> None:
     """Let every option of a command also follow its subcommands (``tgld session create --database-url X``
     as well as ``tgld session --database-url X create``; ``tgld -v`` anywhere).
 
     Each sub-parser gets a copy of its parents' options whose default is ``SUPPRESS``: when the option is
     not given after the subcommand, the value parsed before it (or the parent's default) stays.
     """
-    own = tuple(a for a in parser._actions
-                if a.option_strings and not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)))
+    own = tuple(
+        a
+        for a in parser._actions
+        if a.option_strings and not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction))
+    )
     for sub in (a for a in parser._actions if isinstance(a, argparse._SubParsersAction)):
         for child in dict.fromkeys(sub.choices.values()):  # aliases map to the same parser
             passed = []

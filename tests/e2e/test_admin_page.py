@@ -16,14 +16,16 @@ def test_the_admin_page_needs_the_login(live_server, page) -> None:
     response = page.request.get(live_server.base_url + "/admin")
     assert response.status == 401
     assert response.headers["www-authenticate"].startswith("Basic")
-    wrong = page.request.get(live_server.base_url + "/admin",
-                             headers={"Authorization": "Basic " + "YWRtaW46d3Jvbmc="})  # admin:wrong
+    wrong = page.request.get(
+        live_server.base_url + "/admin", headers={"Authorization": "Basic " + "YWRtaW46d3Jvbmc="}
+    )  # admin:wrong
     assert wrong.status == 401
 
 
 def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, artifacts_dir) -> None:
-    context = browser.new_context(viewport={"width": 1280, "height": 720},
-                                  http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD})
+    context = browser.new_context(
+        viewport={"width": 1280, "height": 720}, http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD}
+    )
     page = context.new_page()
     page.on("pageerror", lambda e: print(f"[browser pageerror] {e}"))
     try:
@@ -73,13 +75,15 @@ def test_a_researcher_replays_a_drive(journey_server, browser, answer_first_page
     token = created["link"].rsplit("/", 1)[1]
     answer_first_pages(server, token)
     participant_ctx = browser.new_context(viewport={"width": 1280, "height": 720})
-    admin_ctx = browser.new_context(viewport={"width": 1280, "height": 720},
-                                    http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD})
+    admin_ctx = browser.new_context(
+        viewport={"width": 1280, "height": 720}, http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD}
+    )
     try:
         participant = participant_ctx.new_page()
         participant.goto(server.base_url + created["link"])
         participant.wait_for_function(
-            "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving'; }", timeout=60_000)
+            "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving'; }", timeout=60_000
+        )
         participant.wait_for_timeout(3000)  # three seconds of driving to replay
 
         admin = admin_ctx.new_page()

@@ -38,7 +38,9 @@ def _page_state(page) -> dict:
     return page.evaluate("() => window.tgldParticipant && window.tgldParticipant.state") or {}
 
 
-def test_participant_drives_and_the_sv_merges(live_server, page, artifacts_dir, screen_stats, answer_first_pages) -> None:
+def test_participant_drives_and_the_sv_merges(
+    live_server, page, artifacts_dir, screen_stats, answer_first_pages
+) -> None:
     created = live_server.create_session("E2E01")
     answer_first_pages(live_server, created["token"])  # the journey test fills these pages in the browser
     page.goto(live_server.base_url + created["link"])
@@ -67,9 +69,7 @@ def test_participant_drives_and_the_sv_merges(live_server, page, artifacts_dir, 
     # Drive on like a person: the HV keeps its speed without input, so brake back to the
     # traffic's speed rather than run into the leader, and let the SV merge.
     page.keyboard.down("ArrowDown")
-    page.wait_for_function(
-        f"() => (window.tgldParticipant.state.speed_mps ?? 99) < {CRUISE_SPEED_MPS}", timeout=10_000
-    )
+    page.wait_for_function(f"() => (window.tgldParticipant.state.speed_mps ?? 99) < {CRUISE_SPEED_MPS}", timeout=10_000)
     page.keyboard.up("ArrowDown")
     stats = screen_stats(png)
     assert stats["std"] > 20.0, stats  # not blank

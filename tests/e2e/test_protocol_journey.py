@@ -27,7 +27,8 @@ def _wait_page(page, instrument_id: str) -> int:
     page.wait_for_function(
         "(id) => { const d = window.tgldParticipant; return d && d.step && d.step.instrument"
         " && d.step.instrument.id === id && !document.getElementById('page').hidden; }",
-        arg=instrument_id, timeout=PAGE_TIMEOUT_MS,
+        arg=instrument_id,
+        timeout=PAGE_TIMEOUT_MS,
     )
     return page.evaluate("() => window.tgldParticipant.step.index")
 
@@ -45,7 +46,9 @@ def _drive(page, kind: str) -> None:
     """Wait for the drive of ``kind`` to start, drive a little, and wait for it to end."""
     page.wait_for_function(
         "(kind) => { const s = window.tgldParticipant.state; return s && s.phase === 'driving'"
-        " && s.step_kind === kind; }", arg=kind, timeout=DRIVE_TIMEOUT_MS,
+        " && s.step_kind === kind; }",
+        arg=kind,
+        timeout=DRIVE_TIMEOUT_MS,
     )
     assert page.locator("#page").is_hidden()
     page.keyboard.down("ArrowUp")
@@ -53,7 +56,8 @@ def _drive(page, kind: str) -> None:
     page.keyboard.up("ArrowUp")
     page.wait_for_function(
         "() => { const s = window.tgldParticipant.state; return s && s.phase !== 'driving' && s.phase !== 'pull_over'"
-        " && s.phase !== 'ready'; }", timeout=DRIVE_TIMEOUT_MS,
+        " && s.phase !== 'ready'; }",
+        timeout=DRIVE_TIMEOUT_MS,
     )
 
 
@@ -123,32 +127,55 @@ def test_a_participant_walks_the_whole_protocol(journey_server, page, artifacts_
     engine = create_engine(server.database_url)
     try:
         with engine.connect() as conn:
-            sess = conn.execute(text(
-                "SELECT s.id, participant_index, condition_order, gamma, gamma_scale, gamma_refined, gamma_source, "
-                "style_label, current_step, phase FROM sessions s JOIN participants p ON p.id = s.participant_id "
-                "WHERE p.code = 'E2E01'")).one()
+            sess = conn.execute(
+                text(
+                    "SELECT s.id, participant_index, condition_order, gamma, gamma_scale, gamma_refined, gamma_source, "
+                    "style_label, current_step, phase FROM sessions s JOIN participants p ON p.id = s.participant_id "
+                    "WHERE p.code = 'E2E01'"
+                )
+            ).one()
             assert sess.participant_index == 1
             assert json.loads(sess.condition_order) == ["baseline", "tgld"], "BA for an odd index"
             assert sess.gamma_scale == 0.7 and sess.gamma_refined in (0.3, 0.5, 0.7)
             assert sess.gamma_source == "practice" and sess.gamma == sess.gamma_refined
             assert sess.current_step == 8 and sess.phase == "done"
-            trials = conn.execute(text(
-                "SELECT id, kind, condition, status, gamma, gamma_source, trust_group, trust_score_normalised "
-                "FROM trials WHERE session_id = :s ORDER BY step_index"), {"s": sess.id}).all()
+            trials = conn.execute(
+                text(
+                    "SELECT id, kind, condition, status, gamma, gamma_source, trust_group, trust_score_normalised "
+                    "FROM trials WHERE session_id = :s ORDER BY step_index"
+                ),
+                {"s": sess.id},
+            ).all()
             assert [(t.kind, t.condition) for t in trials] == [
-                ("practice", "gap_acceptance"), ("trial", "baseline"), ("trial", "tgld")]
+                ("practice", "gap_acceptance"),
+                ("trial", "baseline"),
+                ("trial", "tgld"),
+            ]
             assert all(t.status in ("completed", "timeout") for t in trials)
             assert trials[0].gamma == 0.7 and trials[0].gamma_source == "scale"
             assert all(t.gamma == sess.gamma_refined for t in trials[1:])
             assert [t.trust_group for t in trials] == [None, "high", "low"]
-            responses = conn.execute(text(
-                "SELECT step_index, instrument, trial_id, answers, scores FROM responses WHERE session_id = :s "
-                "ORDER BY step_index"), {"s": sess.id}).all()
+            responses = conn.execute(
+                text(
+                    "SELECT step_index, instrument, trial_id, answers, scores FROM responses WHERE session_id = :s "
+                    "ORDER BY step_index"
+                ),
+                {"s": sess.id},
+            ).all()
             assert [r.instrument for r in responses] == [
-                "consent", "demographics", "dbq_aggressive_violations", "jian_trust", "jian_trust"]
+                "consent",
+                "demographics",
+                "dbq_aggressive_violations",
+                "jian_trust",
+                "jian_trust",
+            ]
             demo = json.loads(responses[1].answers)
-            assert demo == {"age_years": 31, "gender": "prefer_not_to_say", "years_licensed": 6.5,
-                            "annual_mileage_km": 9000}
+            assert demo == {
+                "age_years": 31,
+                "gender": "prefer_not_to_say",
+                "years_licensed": 6.5,
+                "annual_mileage_km": 9000,
+            }
             dbq = json.loads(responses[2].scores)
             assert dbq["total"] == pytest.approx(5.0) and dbq["normalised"] == pytest.approx(0.8)
             j1, j2 = (json.loads(r.scores) for r in responses[3:])

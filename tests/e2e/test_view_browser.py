@@ -41,8 +41,10 @@ def test_browser_gets_the_chase_camera_and_sees_the_vehicles(page, artifacts_dir
         client = next(iter(view.server.get_clients().values()))
         want_pos, want_look = chase_camera(world.vehicle("HV1"))
         _wait_for(
-            lambda: np.allclose(client.camera.position, want_pos, atol=0.05)
-            and np.allclose(client.camera.look_at, want_look, atol=0.05),
+            lambda: (
+                np.allclose(client.camera.position, want_pos, atol=0.05)
+                and np.allclose(client.camera.look_at, want_look, atol=0.05)
+            ),
             10.0,
             "the client to report the chase camera",
         )

@@ -21,9 +21,29 @@ TABLES = ("outcomes", "groups", "wilcoxon", "trust_vs_reported", "trust_trajecto
 def sim(tmp_path_factory) -> Path:
     """A small synthetic study (3 participants x 1 trial x tgld, baseline, gap_acceptance; constant trust)."""
     out = tmp_path_factory.mktemp("sim") / "sim"
-    assert main(["simulate", "--participants", "3", "--trials-per-condition", "1", "--seed", "5", "--out", str(out),
-                 "--controllers", "tgld,baseline,gap_acceptance", "--no-progress", "--trust", "constant",
-                 "--sample-every", "30"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--participants",
+                "3",
+                "--trials-per-condition",
+                "1",
+                "--seed",
+                "5",
+                "--out",
+                str(out),
+                "--controllers",
+                "tgld,baseline,gap_acceptance",
+                "--no-progress",
+                "--trust",
+                "constant",
+                "--sample-every",
+                "30",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -65,8 +85,15 @@ def test_a_live_shaped_folder_gives_the_same_tables_and_columns(sim, tmp_path) -
     live = []
     for i, r in enumerate(_rows(sim / "trials.csv")):
         row = {k: v for k, v in r.items() if k not in ("participant_index", "trust_latent", "ticks")}
-        row.update(study="pilot", session_id=r["participant_index"], attempt="1", status="completed", kind="trial",
-                   started_at=f"2026-01-01T10:{i:02d}:00Z", trust_score=r["trust_latent"])
+        row.update(
+            study="pilot",
+            session_id=r["participant_index"],
+            attempt="1",
+            status="completed",
+            kind="trial",
+            started_at=f"2026-01-01T10:{i:02d}:00Z",
+            trust_score=r["trust_latent"],
+        )
         live.append(row)
     live.append({**live[0], "trial_id": "practice", "kind": "practice", "controller": "gap_acceptance"})
     _write(tmp_path / "export" / "trials.csv", live)
@@ -124,11 +151,28 @@ def test_calibrate_trust_writes_the_fit_with_its_metadata(sim, tmp_path, capsys)
     # The default target is the questionnaire score, which synthetic participants now give too.
     assert main(["calibrate-trust", str(sim), "--out", str(out)]) == 2
     assert "at least 20 needed" in capsys.readouterr().err
-    assert main(["calibrate-trust", str(sim), "--target", "trust_latent", "--raw-column", "final_p_j",
-                 "--out", str(out)]) == 2
+    assert (
+        main(["calibrate-trust", str(sim), "--target", "trust_latent", "--raw-column", "final_p_j", "--out", str(out)])
+        == 2
+    )
     assert "at least 20 needed" in capsys.readouterr().err
-    assert main(["calibrate-trust", str(sim), "--target", "trust_latent", "--raw-column", "final_p_j",
-                 "--n-min", "5", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "calibrate-trust",
+                str(sim),
+                "--target",
+                "trust_latent",
+                "--raw-column",
+                "final_p_j",
+                "--n-min",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     cal = load_calibration(out)
     assert cal.meta.n == 9 and cal.meta.target == "trust_latent" and str(sim) in cal.meta.source
     assert cal.meta.fitted_at.endswith("Z") and cal.meta.rmse >= 0.0

@@ -104,8 +104,12 @@ def test_made_up_token_is_refused_everywhere(client: TestClient) -> None:
     page = client.get(f"/p/{bad}")
     assert page.status_code == 404 and page.headers["content-type"].startswith("text/html")
     assert "does not open a session" in page.text and "no session" in page.text
-    for r in (client.get(f"/api/p/{bad}/state"), client.get(f"/api/p/{bad}/step"), client.post(f"/api/p/{bad}/next"),
-              client.post(f"/api/p/{bad}/steps/0/answers", json={"answers": CONSENT})):
+    for r in (
+        client.get(f"/api/p/{bad}/state"),
+        client.get(f"/api/p/{bad}/step"),
+        client.post(f"/api/p/{bad}/next"),
+        client.post(f"/api/p/{bad}/steps/0/answers", json={"answers": CONSENT}),
+    ):
         assert r.status_code == 404
         assert "no session" in r.json()["detail"]
     with client.websocket_connect(f"/ws/p/{bad}") as ws, pytest.raises(WebSocketDisconnect) as exc:
@@ -143,9 +147,18 @@ def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) ->
         rt = manager.get(s["token"])
         assert rt.phase == "driving"
         rt.run(until_s=0.5)  # 30 ticks without input
-        ws.send_text(json.dumps(
-            {"type": "input", "held": ["ArrowUp"], "throttle": None, "brake": None, "client_ts_ms": 1234.5, "seq": 1}
-        ))
+        ws.send_text(
+            json.dumps(
+                {
+                    "type": "input",
+                    "held": ["ArrowUp"],
+                    "throttle": None,
+                    "brake": None,
+                    "client_ts_ms": 1234.5,
+                    "seq": 1,
+                }
+            )
+        )
         ws.send_text(json.dumps({"type": "input", "held": "not a list", "seq": 2}))
         msgs = until_pong(ws)
         assert any(m["type"] == "error" and "bad input" in m["message"] for m in msgs)

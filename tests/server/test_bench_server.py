@@ -39,8 +39,15 @@ def test_bench_refuses_unbounded_runs() -> None:
 
 @pytest.mark.slow
 def test_bench_churn_adds_a_session_halfway_and_views_draw() -> None:
-    (row,) = run_bench((1,), seconds=4.0, rate_hz=60.0, conditions=("gap_acceptance",),
-                       session_workers=("thread",), churn=True, views=True)
+    (row,) = run_bench(
+        (1,),
+        seconds=4.0,
+        rate_hz=60.0,
+        conditions=("gap_acceptance",),
+        session_workers=("thread",),
+        churn=True,
+        views=True,
+    )
     assert row.churn and row.views
     assert row.view_messages > 60, "the headless viser clients got the scene as it moved"
     # The late session's ticks land in the timed part too: more than one session's worth per second.

@@ -68,5 +68,5 @@ def test_migration_renders_for_postgresql() -> None:
     ddl = buf.getvalue()
     for name in Base.metadata.tables:
         assert f"CREATE TABLE {name} (" in ddl
-    samples = ddl[ddl.index("CREATE TABLE samples ("):]
+    samples = ddl[ddl.index("CREATE TABLE samples (") :]
     assert samples.splitlines()[1].strip().startswith("id BIGSERIAL"), "64-bit sample keys on PostgreSQL"

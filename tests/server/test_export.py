@@ -34,51 +34,139 @@ from server.tidy import FORMULA_PREFIXES, guard_text, iso_utc, split_action, spl
 from server.trial_metrics import METRIC_FIELDS, encode_value
 from tests.server.test_api import AUTH, _new_session
 
-EVIL = ("=HYPERLINK(\"http://x\",\"y\")", "+1+1", "-2+3", "@SUM(A1)", "\tx", "\rx")
+EVIL = ('=HYPERLINK("http://x","y")', "+1+1", "-2+3", "@SUM(A1)", "\tx", "\rx")
 
 
 def _session(db: Session, code: str, study_name: str) -> SessionRow:
-    return study.create_session(db=db, participant_code=code, study_name=study_name, protocol=load_protocol(),
-                                default_gamma=0.5)
+    return study.create_session(
+        db=db, participant_code=code, study_name=study_name, protocol=load_protocol(), default_gamma=0.5
+    )
 
 
 def _trial(conn, tid: str, sid: int, *, seed: int = 2**62 + 7, evil: str = "") -> None:
     t0 = dt.datetime(2026, 12, 1, 9, 30, tzinfo=dt.UTC)
-    conn.execute(insert(Trial).values(
-        id=tid, session_id=sid, index=1, condition="tgld", controller="tgld", gamma=0.3, trust_model="constant",
-        seed=seed, status="completed", end_reason=evil or "merged", started_at=t0,
-        ended_at=t0 + dt.timedelta(seconds=30), sim_hz=60.0, ticks=3, kind="trial", block=1, trial_in_block=2,
-        step_index=5, step_key="trial:b1:t2", attempt=1, gamma_source="scale", style_label="defensive",
-        trust_score_normalised=0.8, trust_group="high",
-    ))
+    conn.execute(
+        insert(Trial).values(
+            id=tid,
+            session_id=sid,
+            index=1,
+            condition="tgld",
+            controller="tgld",
+            gamma=0.3,
+            trust_model="constant",
+            seed=seed,
+            status="completed",
+            end_reason=evil or "merged",
+            started_at=t0,
+            ended_at=t0 + dt.timedelta(seconds=30),
+            sim_hz=60.0,
+            ticks=3,
+            kind="trial",
+            block=1,
+            trial_in_block=2,
+            step_index=5,
+            step_key="trial:b1:t2",
+            attempt=1,
+            gamma_source="scale",
+            style_label="defensive",
+            trust_score_normalised=0.8,
+            trust_group="high",
+        )
+    )
     for tick in range(2):
         for vid, role in (("SV", "sv"), ("HV", "hv"), (evil or "AV1", "av")):
-            conn.execute(insert(Sample).values(
-                trial_id=tid, tick=tick, t_s=tick / 60, vid=vid, role=role, x_m=10.0 * tick, y_m=-1.75,
-                speed_mps=20.0, accel_mps2=-0.5, jerk_mps3=-1.0, heading_rad=0.0, lane=1, target_lane=1, blinker=0,
-            ))
-    conn.execute(insert(EventRow).values(trial_id=tid, tick=1, t_s=1 / 60, kind="end", vid=None,
-                                         detail=evil or "merged", unix_ms=1.0))
+            conn.execute(
+                insert(Sample).values(
+                    trial_id=tid,
+                    tick=tick,
+                    t_s=tick / 60,
+                    vid=vid,
+                    role=role,
+                    x_m=10.0 * tick,
+                    y_m=-1.75,
+                    speed_mps=20.0,
+                    accel_mps2=-0.5,
+                    jerk_mps3=-1.0,
+                    heading_rad=0.0,
+                    lane=1,
+                    target_lane=1,
+                    blinker=0,
+                )
+            )
+    conn.execute(
+        insert(EventRow).values(
+            trial_id=tid, tick=1, t_s=1 / 60, kind="end", vid=None, detail=evil or "merged", unix_ms=1.0
+        )
+    )
     conn.execute(insert(TickTiming).values(trial_id=tid, tick=1, lateness_ms=-0.2, work_ms=1.0, missed_deadlines=0))
-    conn.execute(insert(Decision).values(
-        trial_id=tid, tick=1, t_s=1 / 60, p_j=0.5, gamma=0.3, controller="tgld", chosen_action="a=+1.0,c=left",
-        chosen_gap="HV|AV1", accel_mps2=1.0, lane_change=True, blinker=1, override=evil,
-        rows=[["", "", "p_fv_a=-1.0", 0.25], ["", "", "p_fv_a=+1.0", 0.75], ["", "", "p_j_raw", 0.61],
-              ["a=+0.0,c=keep", "HV|AV1", "u_total", 1.5], ["a=-1.0,c=keep", evil or "HV|AV1", "u_total", None]],
-    ))
-    conn.execute(insert(Decision).values(
-        trial_id=tid, tick=2, t_s=2 / 60, p_j=0.5, gamma=0.3, controller="tgld", chosen_action="follow",
-        chosen_gap="", accel_mps2=0.0, lane_change=False, blinker=0, override="", rows=[["", "", "", None]],
-    ))
-    conn.execute(insert(InputMessage).values(
-        session_id=sid, trial_id=tid, recv_unix_ms=1000.0, client_ts_ms=990.0, seq=1,
-        held=[evil or "ArrowUp"], throttle=None, brake=None, applied_tick=1, applied_unix_ms=1001.0, raw="{}",
-    ))
+    conn.execute(
+        insert(Decision).values(
+            trial_id=tid,
+            tick=1,
+            t_s=1 / 60,
+            p_j=0.5,
+            gamma=0.3,
+            controller="tgld",
+            chosen_action="a=+1.0,c=left",
+            chosen_gap="HV|AV1",
+            accel_mps2=1.0,
+            lane_change=True,
+            blinker=1,
+            override=evil,
+            rows=[
+                ["", "", "p_fv_a=-1.0", 0.25],
+                ["", "", "p_fv_a=+1.0", 0.75],
+                ["", "", "p_j_raw", 0.61],
+                ["a=+0.0,c=keep", "HV|AV1", "u_total", 1.5],
+                ["a=-1.0,c=keep", evil or "HV|AV1", "u_total", None],
+            ],
+        )
+    )
+    conn.execute(
+        insert(Decision).values(
+            trial_id=tid,
+            tick=2,
+            t_s=2 / 60,
+            p_j=0.5,
+            gamma=0.3,
+            controller="tgld",
+            chosen_action="follow",
+            chosen_gap="",
+            accel_mps2=0.0,
+            lane_change=False,
+            blinker=0,
+            override="",
+            rows=[["", "", "", None]],
+        )
+    )
+    conn.execute(
+        insert(InputMessage).values(
+            session_id=sid,
+            trial_id=tid,
+            recv_unix_ms=1000.0,
+            client_ts_ms=990.0,
+            seq=1,
+            held=[evil or "ArrowUp"],
+            throttle=None,
+            brake=None,
+            applied_tick=1,
+            applied_unix_ms=1001.0,
+            raw="{}",
+        )
+    )
     metrics = {k: encode_value(v) for k, v in {f: 1.0 for f in METRIC_FIELDS}.items()}
-    metrics |= {"min_thw_s": "inf", "merge_time_s": "nan", "collision": False, "merge_completed": True,
-                "gap_taken": evil or "HV|AV1"}
-    conn.execute(insert(TrialMetricsRow).values(trial_id=tid, metrics=metrics, final_p_j=0.5, final_p_j_raw=0.61,
-                                                end_tick=1, computed_at=t0))
+    metrics |= {
+        "min_thw_s": "inf",
+        "merge_time_s": "nan",
+        "collision": False,
+        "merge_completed": True,
+        "gap_taken": evil or "HV|AV1",
+    }
+    conn.execute(
+        insert(TrialMetricsRow).values(
+            trial_id=tid, metrics=metrics, final_p_j=0.5, final_p_j_raw=0.61, end_tick=1, computed_at=t0
+        )
+    )
 
 
 @pytest.fixture
@@ -88,10 +176,26 @@ def dataset(engine: Engine) -> Engine:
         pilot = _session(db, "P001", "pilot")
         demo = _session(db, "demo", "demo")
         legacy = _session(db, "L001", "legacy")
-        db.add(Response(session_id=pilot.id, step_index=2, instrument="dbq_aggressive_violations", answers={"q1": 3},
-                        scores={"total": 3.0, "normalised": 0.4, "n_items": 1}, step_key="dbq"))
-        db.add(Response(session_id=legacy.id, step_index=1, instrument="demographics",
-                        answers={"free": EVIL[0], "other": EVIL[2]}, scores={}, step_key="demographics"))
+        db.add(
+            Response(
+                session_id=pilot.id,
+                step_index=2,
+                instrument="dbq_aggressive_violations",
+                answers={"q1": 3},
+                scores={"total": 3.0, "normalised": 0.4, "n_items": 1},
+                step_key="dbq",
+            )
+        )
+        db.add(
+            Response(
+                session_id=legacy.id,
+                step_index=1,
+                instrument="demographics",
+                answers={"free": EVIL[0], "other": EVIL[2]},
+                scores={},
+                step_key="demographics",
+            )
+        )
         ids = pilot.id, demo.id, legacy.id
     with engine.begin() as conn:
         # Rows stored before names were checked: a study and a code that are formulas.
@@ -149,8 +253,10 @@ def test_no_exported_text_cell_starts_a_formula_in_any_table_or_format(dataset: 
     assert guard_text("ok") == "ok" and guard_text("-x") == "'-x" and guard_text("") == ""
 
 
-@pytest.mark.parametrize("field,value", [("study", EVIL[0]), ("participant_code", EVIL[2]),
-                                         ("participant_code", "@x"), ("study", "+s"), ("study", "a b")])
+@pytest.mark.parametrize(
+    "field,value",
+    [("study", EVIL[0]), ("participant_code", EVIL[2]), ("participant_code", "@x"), ("study", "+s"), ("study", "a b")],
+)
 def test_study_names_and_codes_that_could_start_a_formula_are_refused(client, field: str, value: str) -> None:
     body = {"participant_code": "P1", "study": "pilot"} | {field: value}
     r = client.post("/api/admin/sessions", json=body, auth=AUTH)
@@ -178,8 +284,16 @@ def test_trials_columns_contain_simulates(tmp_path: Path) -> None:
     from tgld.scenario import load_scenario
 
     out = tmp_path / "sim"
-    simulate(load_scenario(), out=out, participants=2, trials_per_condition=1, controllers=("baseline",), seed=0,
-             progress=False, trust="constant")
+    simulate(
+        load_scenario(),
+        out=out,
+        participants=2,
+        trials_per_condition=1,
+        controllers=("baseline",),
+        seed=0,
+        progress=False,
+        trust="constant",
+    )
     with (out / "trials.csv").open() as fh:
         sim_rows = list(csv.DictReader(fh))
     sim_cols = set(sim_rows[0])
@@ -206,23 +320,31 @@ def test_timestamps_are_utc_with_z_on_every_table(dataset: Engine) -> None:
                 assert r[c] == "" or (r[c].endswith("Z") and "+" not in r[c]), (name, c, r[c])
     naive = dt.datetime(2026, 1, 2, 3, 4, 5)
     assert iso_utc(naive) == iso_utc(naive.replace(tzinfo=dt.UTC)) == "2026-01-02T03:04:05.000000Z"
-    assert iso_utc(dt.datetime(2026, 1, 2, 4, 4, 5, tzinfo=dt.timezone(dt.timedelta(hours=1)))).endswith("03:04:05.000000Z")
+    assert iso_utc(dt.datetime(2026, 1, 2, 4, 4, 5, tzinfo=dt.timezone(dt.timedelta(hours=1)))).endswith(
+        "03:04:05.000000Z"
+    )
 
 
 def test_decisions_are_tidy(dataset: Engine) -> None:
     f = export.ExportFilter(study="pilot")
     decisions = _csv(dataset, "decisions", f)
     assert [(d["chosen_action"], d["chosen_option_accel_mps2"], d["chosen_option_lane"]) for d in decisions] == [
-        ("game", "1", "left"), ("follow", "", "")]
+        ("game", "1", "left"),
+        ("follow", "", ""),
+    ]
     assert decisions[0]["decision_id"] and decisions[0]["lane_change"] == "1"
     values = _csv(dataset, "decision_values", f)
     assert all(v["quantity"] for v in values), "no empty quantity: a decision without quantities has its own row"
     assert len(values) == 5
-    resp = [(v["quantity"], float(v["response_accel_mps2"]), float(v["value"])) for v in values
-            if v["response_accel_mps2"]]
+    resp = [
+        (v["quantity"], float(v["response_accel_mps2"]), float(v["value"])) for v in values if v["response_accel_mps2"]
+    ]
     assert resp == [("p_fv", -1.0, 0.25), ("p_fv", 1.0, 0.75)]
-    cand = [(v["candidate_action"], float(v["candidate_option_accel_mps2"]), v["candidate_option_lane"])
-            for v in values if v["candidate_action"]]
+    cand = [
+        (v["candidate_action"], float(v["candidate_option_accel_mps2"]), v["candidate_option_lane"])
+        for v in values
+        if v["candidate_action"]
+    ]
     assert cand == [("game", 0.0, "keep"), ("game", -1.0, "keep")]
     assert all("=" not in v["quantity"] and "=" not in v["candidate_action"] for v in values)
 
@@ -230,11 +352,29 @@ def test_decisions_are_tidy(dataset: Engine) -> None:
 def test_split_labels_and_the_simulate_row_function() -> None:
     assert split_action("a=-2.5,c=keep") == ("game", -2.5, "keep") and split_action("merge") == ("merge", None, None)
     assert split_quantity("p_fv_a=+0.0") == ("p_fv", 0.0) and split_quantity("u_total") == ("u_total", None)
-    base = {"t_s": 0.1, "tick": 6, "controller": "tgld", "p_j": 0.5, "gamma": 0.3, "chosen_action": "a=+1.0,c=left",
-            "chosen_gap": "g", "accel_mps2": 1.0, "lane_change": 1, "blinker": 1, "override": "",
-            "candidate_action": "", "candidate_gap": "", "quantity": "p_fv_a=-1.0", "value": 0.2}
+    base = {
+        "t_s": 0.1,
+        "tick": 6,
+        "controller": "tgld",
+        "p_j": 0.5,
+        "gamma": 0.3,
+        "chosen_action": "a=+1.0,c=left",
+        "chosen_gap": "g",
+        "accel_mps2": 1.0,
+        "lane_change": 1,
+        "blinker": 1,
+        "override": "",
+        "candidate_action": "",
+        "candidate_gap": "",
+        "quantity": "p_fv_a=-1.0",
+        "value": 0.2,
+    }
     row = tidy_decision_row(base)
-    assert row is not None and (row["quantity"], row["response_accel_mps2"], row["chosen_action"]) == ("p_fv", -1.0, "game")
+    assert row is not None and (row["quantity"], row["response_accel_mps2"], row["chosen_action"]) == (
+        "p_fv",
+        -1.0,
+        "game",
+    )
     assert tidy_decision_row(base | {"quantity": "", "value": math.nan}) is None
 
 
@@ -255,7 +395,9 @@ def test_the_zip_holds_every_table_as_csv_and_parquet_with_the_dictionary(datase
     export.write_zip(dataset, path, export.ExportFilter(study="pilot"))
     with zipfile.ZipFile(path) as zf:
         names = set(zf.namelist())
-        assert names == {export.README_NAME} | {f"{t}.{ext}" for t in export.table_names() for ext in ("csv", "parquet")}
+        assert names == {export.README_NAME} | {
+            f"{t}.{ext}" for t in export.table_names() for ext in ("csv", "parquet")
+        }
         for t in export.table_names():
             n_csv = len(list(csv.DictReader(io.StringIO(zf.read(f"{t}.csv").decode()))))
             table = pq.read_table(io.BytesIO(zf.read(f"{t}.parquet")))
@@ -278,8 +420,9 @@ def test_the_zip_route_needs_the_admin_and_knows_the_study(client) -> None:
     assert [s["participant"] for s in sessions] == ["P7"]
 
 
-def test_export_cli_zip_study_and_recompute(dataset: Engine, db_url: str, tmp_path: Path, capsys,
-                                            monkeypatch: pytest.MonkeyPatch) -> None:
+def test_export_cli_zip_study_and_recompute(
+    dataset: Engine, db_url: str, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from server.cli import main
 
     monkeypatch.setenv("TGLD_DATABASE_URL", db_url)

@@ -47,11 +47,42 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     exp = tmp_path / "export"
     assert main(["export", "--out", str(exp), "--database-url", db_url]) == 0
     assert main(["analyze", str(exp), "--bootstrap", "200"]) == 0
-    assert main(["analyze", "--database-url", db_url, "--study", "pilot", "--out", str(tmp_path / "db"),
-                 "--bootstrap", "200"]) == 0
+    assert (
+        main(
+            [
+                "analyze",
+                "--database-url",
+                db_url,
+                "--study",
+                "pilot",
+                "--out",
+                str(tmp_path / "db"),
+                "--bootstrap",
+                "200",
+            ]
+        )
+        == 0
+    )
     sim = tmp_path / "sim"
-    assert main(["simulate", "--participants", "2", "--trials-per-condition", "1", "--seed", "5",
-                 "--out", str(sim), "--no-progress", "--trust", "constant"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--participants",
+                "2",
+                "--trials-per-condition",
+                "1",
+                "--seed",
+                "5",
+                "--out",
+                str(sim),
+                "--no-progress",
+                "--trust",
+                "constant",
+            ]
+        )
+        == 0
+    )
     assert main(["analyze", str(sim), "--bootstrap", "200", "--no-figures"]) == 0
     out = capsys.readouterr().out
     assert "paired within participants" in out and "paired on (participant, trial)" in out
@@ -59,7 +90,9 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     # The zip a researcher downloads analyses the same: the export's own files, in one.
     zipped = tmp_path / "pilot.zip"
     assert main(["export", "--out", str(zipped), "--zip", "--database-url", db_url, "--study", "pilot"]) == 0
-    assert main(["analyze", str(zipped), "--out", str(tmp_path / "from_zip"), "--no-figures", "--bootstrap", "200"]) == 0
+    assert (
+        main(["analyze", str(zipped), "--out", str(tmp_path / "from_zip"), "--no-figures", "--bootstrap", "200"]) == 0
+    )
     for name in TABLES:
         live_cols, live_rows = _read(exp / "analysis" / f"{name}.csv")
         sim_cols, sim_rows = _read(sim / "analysis" / f"{name}.csv")
@@ -71,7 +104,8 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     live_summary = json.loads((exp / "analysis" / "summary.json").read_text())
     db_summary = json.loads((tmp_path / "db" / "summary.json").read_text())
     assert {k: v for k, v in live_summary.items() if k != "source"} == {
-        k: v for k, v in db_summary.items() if k != "source"}
+        k: v for k, v in db_summary.items() if k != "source"
+    }
     assert live_summary["pairing"] == "participant_median"
     assert live_summary["n_trials"] == 6 and live_summary["n_left_out"] == 3, "three practice drives left out"
     wil = [r for r in live_summary["wilcoxon"] if r["metric"] == "avg_speed_sv_mps"]
@@ -82,14 +116,31 @@ def test_a_live_study_analyses_like_a_simulated_one_on_every_path(live, tmp_path
     # calibrate-trust reads the same rows; the constant trust model gives one value (0.5, its raw value
     # too), so a flat map at the mean score.
     cal = tmp_path / "cal.json"
-    assert main(["calibrate-trust", "--database-url", db_url, "--study", "pilot", "--n-min", "3",
-                 "--raw-column", "final_p_j", "--out", str(cal)]) == 0
+    assert (
+        main(
+            [
+                "calibrate-trust",
+                "--database-url",
+                db_url,
+                "--study",
+                "pilot",
+                "--n-min",
+                "3",
+                "--raw-column",
+                "final_p_j",
+                "--out",
+                str(cal),
+            ]
+        )
+        == 0
+    )
     from tgld.trust.calibration import load_calibration
 
     c = load_calibration(cal)
     assert c.meta.n == 6 and c.meta.target == "trust_score" and "pilot" in c.meta.source
-    assert c.knots_trust[0] == c.knots_trust[-1] == pytest.approx(
-        sum(float(r["trust_score"]) for r in traj) / 6), "no monotone signal: the mean score"
+    assert c.knots_trust[0] == c.knots_trust[-1] == pytest.approx(sum(float(r["trust_score"]) for r in traj) / 6), (
+        "no monotone signal: the mean score"
+    )
     for name in ("fig4_safety", "trust_scatter", "pj_over_time"):
         assert (exp / "analysis" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
         assert b"<svg" in (exp / "analysis" / f"{name}.svg").read_bytes()[:400]
@@ -100,8 +151,10 @@ def test_the_admin_analysis_routes_serve_the_same_tables(live, tmp_path) -> None
     from server.app import create_app
     from server.clock import FakeClock
 
-    assert main(["analyze", "--database-url", db_url, "--study", "pilot", "--out", str(tmp_path / "db"),
-                 "--no-figures"]) == 0
+    assert (
+        main(["analyze", "--database-url", db_url, "--study", "pilot", "--out", str(tmp_path / "db"), "--no-figures"])
+        == 0
+    )
     settings = study_settings(tmp_path, db_url, timeout_s=4.0, trials_per_condition=1)
     with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
         assert c.get("/api/admin/analysis/studies").status_code == 401

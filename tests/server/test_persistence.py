@@ -23,8 +23,9 @@ def _seed_session(engine) -> int:
         p = Participant(study_id=st.id, code="P1")
         s.add(p)
         s.flush()
-        row = SessionRow(token="t", participant_id=p.id, study_id=st.id, condition_order=["a"], gamma=0.5,
-                         participant_index=0)
+        row = SessionRow(
+            token="t", participant_id=p.id, study_id=st.id, condition_order=["a"], gamma=0.5, participant_index=0
+        )
         s.add(row)
         s.commit()
         return row.id
@@ -32,9 +33,19 @@ def _seed_session(engine) -> int:
 
 def _trial(session_id: int, tid: str = "t1") -> dict:
     return {
-        "id": tid, "session_id": session_id, "index": 0, "condition": "x", "controller": "x", "gamma": 0.5,
-        "trust_model": "constant", "seed": 1, "status": "running", "started_at": dt.datetime.now(dt.UTC), "sim_hz": 60.0,
-        "ticks": 0, "missed_deadlines": 0,
+        "id": tid,
+        "session_id": session_id,
+        "index": 0,
+        "condition": "x",
+        "controller": "x",
+        "gamma": 0.5,
+        "trust_model": "constant",
+        "seed": 1,
+        "status": "running",
+        "started_at": dt.datetime.now(dt.UTC),
+        "sim_hz": 60.0,
+        "ticks": 0,
+        "missed_deadlines": 0,
     }
 
 

@@ -172,8 +172,9 @@ def test_counterbalancing_alternates_across_participants_of_a_study(client: Test
 
 def test_the_protocol_snapshot_keeps_running_sessions_steps(client: TestClient, settings) -> None:
     token = _new(client)
-    settings.protocol_path.write_text(settings.protocol_path.read_text().replace("trials_per_condition: 1",
-                                                                                 "trials_per_condition: 3"))
+    settings.protocol_path.write_text(
+        settings.protocol_path.read_text().replace("trials_per_condition: 1", "trials_per_condition: 3")
+    )
     app2 = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app2) as c2:
         assert _step(c2, token)["n_steps"] == 9, "the old session keeps its snapshot"
@@ -214,13 +215,17 @@ def test_a_whole_session_scores_trust_groups_and_exports_analysis_groups(quick_c
         row = db.scalar(select(SessionRow))
         trials = db.scalars(select(Trial).order_by(Trial.step_index)).all()
         assert [(t.kind, t.condition) for t in trials] == [
-            ("practice", "gap_acceptance"), ("trial", "tgld"), ("trial", "baseline")]
+            ("practice", "gap_acceptance"),
+            ("trial", "tgld"),
+            ("trial", "baseline"),
+        ]
         # The practice drive's gamma (1 s of a passive driver) drives the trials and is recorded beside the scale's.
         assert row.gamma_scale == 0.7 and row.gamma_refined in (0.3, 0.5, 0.7) and row.gamma_source == "practice"
         assert trials[0].gamma == 0.7 and trials[0].gamma_source == "scale"
         assert all(t.gamma == row.gamma_refined and t.gamma_source == "practice" for t in trials[1:])
-        jian = db.scalars(select(Response).where(Response.instrument == "jian_trust")
-                          .order_by(Response.step_index)).all()
+        jian = db.scalars(
+            select(Response).where(Response.instrument == "jian_trust").order_by(Response.step_index)
+        ).all()
         assert [r.trial_id for r in jian] == [trials[1].id, trials[2].id]
         s = jian[0].scores
         assert s["total"] == pytest.approx(70 / 12) and s["normalised"] == pytest.approx((70 / 12 - 1) / 6)
@@ -306,14 +311,23 @@ def test_migration_0002_gives_old_sessions_their_index_by_creation_order(tmp_pat
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, "0001")
     with eng.begin() as conn:
-        conn.execute(text("INSERT INTO studies (id, name, created_at) VALUES (1, 'a', '2026-01-01'), (2, 'b', '2026-01-01')"))
-        conn.execute(text("INSERT INTO participants (id, study_id, code, created_at) VALUES (1, 1, 'P1', '2026-01-01'), "
-                          "(2, 2, 'P2', '2026-01-01')"))
+        conn.execute(
+            text("INSERT INTO studies (id, name, created_at) VALUES (1, 'a', '2026-01-01'), (2, 'b', '2026-01-01')")
+        )
+        conn.execute(
+            text(
+                "INSERT INTO participants (id, study_id, code, created_at) VALUES (1, 1, 'P1', '2026-01-01'), "
+                "(2, 2, 'P2', '2026-01-01')"
+            )
+        )
         for sid, study in ((1, 1), (2, 2), (3, 1)):
-            conn.execute(text(
-                "INSERT INTO sessions (id, token, participant_id, study_id, condition_order, gamma, phase, current_step,"
-                " created_at, updated_at) VALUES (:id, :tok, :p, :s, '[]', 0.5, 'ready', 0, '2026-01-01', '2026-01-01')"
-            ), {"id": sid, "tok": f"t{sid}", "p": study, "s": study})
+            conn.execute(
+                text(
+                    "INSERT INTO sessions (id, token, participant_id, study_id, condition_order, gamma, phase, current_step,"
+                    " created_at, updated_at) VALUES (:id, :tok, :p, :s, '[]', 0.5, 'ready', 0, '2026-01-01', '2026-01-01')"
+                ),
+                {"id": sid, "tok": f"t{sid}", "p": study, "s": study},
+            )
     upgrade_head(eng)
     with eng.connect() as conn:
         got = conn.execute(text("SELECT id, participant_index, gamma_source FROM sessions ORDER BY id")).all()

@@ -70,8 +70,11 @@ def test_the_frames_are_the_stored_ticks(replay_client: TestClient) -> None:
     state = replay_client.app.state.tgld
     trial, frames = trial_frames(state.engine, tid, state.scenario)
     with Session(state.engine) as db:
-        rows = db.execute(select(Sample.tick, Sample.vid, Sample.x_m, Sample.y_m, Sample.blinker)
-                          .where(Sample.trial_id == tid).order_by(Sample.tick, Sample.vid)).all()
+        rows = db.execute(
+            select(Sample.tick, Sample.vid, Sample.x_m, Sample.y_m, Sample.blinker)
+            .where(Sample.trial_id == tid)
+            .order_by(Sample.tick, Sample.vid)
+        ).all()
     assert trial.id == tid and [f.tick for f in frames] == sorted({r.tick for r in rows})
     assert len(frames) >= 60, "a second of driving at 60 Hz"
     got = [(f.tick, v.vid, v.x_m, v.y_m, v.blinker) for f in frames for v in sorted(f.vehicles, key=lambda v: v.vid)]
@@ -88,7 +91,7 @@ def test_a_replay_plays_at_trial_time_loops_and_closes(replay_client: TestClient
     view.clock = replay.clock  # record the replay's own clock
     replay.run()  # on its fake clock: returns when the replay's lifetime is over
     assert view.closed
-    first_loop = view.frames[1:1 + len(range(0, len(replay.frames), replay._stride))]
+    first_loop = view.frames[1 : 1 + len(range(0, len(replay.frames), replay._stride))]
     t0_clock, t0_trial = first_loop[0][0], first_loop[0][1]
     for clock_s, t_s, hud in first_loop:
         assert clock_s - t0_clock == pytest.approx(t_s - t0_trial), "each frame at its trial time"

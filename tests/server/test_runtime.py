@@ -44,8 +44,15 @@ def _runtime(engine, clock, *, scenario=None, steps=TWO_DRIVES, **params) -> tup
     sid = _seed_session(engine)
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
     rt = SessionRuntime(
-        session_id=sid, token="tok", scenario=scenario or load_scenario(), steps=steps, protocol=load_protocol(),
-        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(**params),
+        session_id=sid,
+        token="tok",
+        scenario=scenario or load_scenario(),
+        steps=steps,
+        protocol=load_protocol(),
+        gamma=0.5,
+        writer=writer,
+        clock=clock,
+        params=RuntimeParams(**params),
     )
     return rt, writer
 
@@ -184,8 +191,13 @@ def test_trial_flow_timeout_pull_over_end_screen_next_done(engine) -> None:
     writer.flush()
     with Session(engine) as db:
         trials = db.scalars(select(Trial).order_by(Trial.index)).all()
-        assert [(t.index, t.status, t.end_reason) for t in trials] == [(0, "timeout", "timeout"), (1, "timeout", "timeout")]
-        kinds = [e.kind for e in db.scalars(select(EventRow).where(EventRow.trial_id == trials[0].id).order_by(EventRow.id))]
+        assert [(t.index, t.status, t.end_reason) for t in trials] == [
+            (0, "timeout", "timeout"),
+            (1, "timeout", "timeout"),
+        ]
+        kinds = [
+            e.kind for e in db.scalars(select(EventRow).where(EventRow.trial_id == trials[0].id).order_by(EventRow.id))
+        ]
         assert kinds[0] == "start" and kinds[-3:] == ["end", "pull_over", "stopped"]
 
 
@@ -247,8 +259,16 @@ def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -
     view = _RecordingView()
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
     rt = SessionRuntime(
-        session_id=sid, token="tok", scenario=load_scenario(), steps=TWO_DRIVES, protocol=load_protocol(),
-        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
+        session_id=sid,
+        token="tok",
+        scenario=load_scenario(),
+        steps=TWO_DRIVES,
+        protocol=load_protocol(),
+        gamma=0.5,
+        writer=writer,
+        clock=clock,
+        params=RuntimeParams(),
+        view_factory=lambda scenario: view,
     )
     _start(rt)
     assert rt.snapshot()["viser_port"] == 8123
@@ -283,8 +303,16 @@ def test_a_drive_starts_only_when_the_page_is_ready_and_the_view_has_a_client(en
     view.clients = 0
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
     rt = SessionRuntime(
-        session_id=sid, token="tok", scenario=load_scenario(), steps=TWO_DRIVES, protocol=load_protocol(),
-        gamma=0.5, writer=writer, clock=clock, params=RuntimeParams(), view_factory=lambda scenario: view,
+        session_id=sid,
+        token="tok",
+        scenario=load_scenario(),
+        steps=TWO_DRIVES,
+        protocol=load_protocol(),
+        gamma=0.5,
+        writer=writer,
+        clock=clock,
+        params=RuntimeParams(),
+        view_factory=lambda scenario: view,
     )
     rt.connect()
     clock.advance(5.0)  # the page loads slowly: no world, no clock, no dead-man meanwhile
@@ -350,11 +378,14 @@ def test_a_short_disconnect_resumes_the_same_trial(engine) -> None:
 
 
 def test_continue_policy_goes_to_the_trials_questionnaire(engine) -> None:
-    protocol = load_protocol().model_copy(update={"interrupted_trial": load_protocol().interrupted_trial.model_copy(
-        update={"policy": "continue"})})
-    steps = [Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
-             Step(1, "questionnaire", "trial:b1:t1:jian_trust", instrument_id="jian_trust", rates_step=0),
-             Step(2, "end", "end")]
+    protocol = load_protocol().model_copy(
+        update={"interrupted_trial": load_protocol().interrupted_trial.model_copy(update={"policy": "continue"})}
+    )
+    steps = [
+        Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+        Step(1, "questionnaire", "trial:b1:t1:jian_trust", instrument_id="jian_trust", rates_step=0),
+        Step(2, "end", "end"),
+    ]
     clock = FakeClock()
     rt, writer = _runtime(engine, clock, steps=steps)
     rt.protocol = protocol
@@ -369,9 +400,11 @@ def test_continue_policy_goes_to_the_trials_questionnaire(engine) -> None:
 
 
 def test_the_practice_drive_refines_gamma_for_the_next_drives(engine) -> None:
-    steps = [Step(0, "practice", "practice:1", condition="gap_acceptance", trial=1),
-             Step(1, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
-             Step(2, "end", "end")]
+    steps = [
+        Step(0, "practice", "practice:1", condition="gap_acceptance", trial=1),
+        Step(1, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+        Step(2, "end", "end"),
+    ]
     scenario = dataclasses.replace(load_scenario(), timeout_s=3.0)
     seen: list[np.ndarray] = []
 

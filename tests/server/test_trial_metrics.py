@@ -46,8 +46,11 @@ def test_a_live_trial_gets_its_metrics_when_it_ends(engine) -> None:
             assert row.end_tick == end, "the metrics stop at the drive's end"
             assert t.ticks > end, "the pull-over ran on after it and is not counted"
             m = trial_metrics.metric_values(row.metrics)
-            hv = db.execute(select(Sample.t_s, Sample.speed_mps).where(
-                Sample.trial_id == t.id, Sample.role == "hv", Sample.tick <= end).order_by(Sample.tick)).all()
+            hv = db.execute(
+                select(Sample.t_s, Sample.speed_mps)
+                .where(Sample.trial_id == t.id, Sample.role == "hv", Sample.tick <= end)
+                .order_by(Sample.tick)
+            ).all()
             t_s = np.array([r[0] for r in hv])
             v = np.array([r[1] for r in hv])
             inside = (t_s >= m["window_start_s"] - 1e-9) & (t_s <= m["window_end_s"] + 1e-9)

@@ -69,9 +69,16 @@ def worker_manager(process_settings, session_db):
 
     eng, new = session_db
     pool = WorkerPool(process_settings, spares=0)
-    manager = RuntimeManager(sessions=make_sessionmaker(eng), writer=None, scenario=pool.scenario, params=None,
-                             clock_factory=None, view_factory=None,
-                             study=load_study_protocol(process_settings.protocol_path), runtime_factory=pool.runtime)
+    manager = RuntimeManager(
+        sessions=make_sessionmaker(eng),
+        writer=None,
+        scenario=pool.scenario,
+        params=None,
+        clock_factory=None,
+        view_factory=None,
+        study=load_study_protocol(process_settings.protocol_path),
+        runtime_factory=pool.runtime,
+    )
     yield manager, new
     manager.stop_all()
     pool.close()
@@ -106,8 +113,9 @@ def test_a_session_in_a_worker_process_drives_and_stores_everything(process_sett
             speed = 0.0
             while time.monotonic() < t_end and speed < 16.0:  # the HV starts at 14 m/s
                 seq += 1
-                ws.send_text(json.dumps({"type": "input", "held": ["ArrowUp"], "client_ts_ms": time.time() * 1e3,
-                                         "seq": seq}))
+                ws.send_text(
+                    json.dumps({"type": "input", "held": ["ArrowUp"], "client_ts_ms": time.time() * 1e3, "seq": seq})
+                )
                 speed = client.get(f"/api/p/{token}/state").json()["speed_mps"] or 0.0
             assert speed >= 16.0, "holding ArrowUp did not speed the HV up"
             # An export mid-drive holds every tick up to the request: the worker flushes its buffer first.
@@ -123,16 +131,20 @@ def test_a_session_in_a_worker_process_drives_and_stores_everything(process_sett
         with Session(eng) as db:
             trial = db.scalars(select(Trial)).one()
             assert trial.status == "interrupted" and trial.end_reason == "server shutdown"
-            inputs = db.scalars(select(InputMessage).where(InputMessage.trial_id == trial.id)
-                                .order_by(InputMessage.seq)).all()
+            inputs = db.scalars(
+                select(InputMessage).where(InputMessage.trial_id == trial.id).order_by(InputMessage.seq)
+            ).all()
             assert [i.seq for i in inputs] == list(range(1, seq + 1)), "every message is stored"
             # Only the last few, queued when the shutdown came, can be left unapplied.
             applied = [i.applied_tick is not None for i in inputs]
             assert applied == sorted(applied, reverse=True) and sum(applied) > seq // 2
             # Receipt is stamped in the web process, on the same clock the worker's ticks use.
             assert all(i.recv_unix_ms <= i.applied_unix_ms for i in inputs if i.applied_tick is not None)
-            hv = db.scalars(select(Sample.speed_mps).where(Sample.trial_id == trial.id, Sample.role == ROLE_HV)
-                            .order_by(Sample.tick)).all()
+            hv = db.scalars(
+                select(Sample.speed_mps)
+                .where(Sample.trial_id == trial.id, Sample.role == ROLE_HV)
+                .order_by(Sample.tick)
+            ).all()
             assert max(hv) >= 16.0 > hv[0]
             assert db.scalar(select(TickTiming).where(TickTiming.trial_id == trial.id).limit(1)) is not None
             kinds = set(db.scalars(select(EventRow.kind).where(EventRow.trial_id == trial.id)))
@@ -186,10 +198,14 @@ def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_set
     token = new("W2", current_step=3, phase="ready")  # at the practice drive
     script = tmp_path / "web.py"
     script.write_text(CRASHING_WEB_PROCESS)
-    settings_json = process_settings.model_copy(
-        update={"admin_password": None}).model_dump_json()
-    web = subprocess.Popen([sys.executable, str(script), settings_json, token], stdout=subprocess.PIPE, text=True,
-                           cwd=os.getcwd(), env={**os.environ, "PYTHONPATH": os.getcwd()})
+    settings_json = process_settings.model_copy(update={"admin_password": None}).model_dump_json()
+    web = subprocess.Popen(
+        [sys.executable, str(script), settings_json, token],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=os.getcwd(),
+        env={**os.environ, "PYTHONPATH": os.getcwd()},
+    )
     try:
         worker_pid = int(web.stdout.readline())
     finally:

@@ -93,10 +93,13 @@ def test_trial_pairing_matches_participant_and_trial_regardless_of_row_order():
 def test_participant_pairing_takes_each_participants_median_per_condition():
     # S001 drove tgld 3 times and the baseline twice (a repeat); S002 has an inf in one tgld trial.
     t = [
-        trial("tgld", "S001", 0, min_thw_s=1.0), trial("tgld", "S001", 1, min_thw_s=5.0),
+        trial("tgld", "S001", 0, min_thw_s=1.0),
+        trial("tgld", "S001", 1, min_thw_s=5.0),
         trial("tgld", "S001", 2, min_thw_s=2.0),
-        trial("baseline", "S001", 0, min_thw_s=4.0), trial("baseline", "S001", 1, min_thw_s=6.0),
-        trial("tgld", "S002", 0, min_thw_s=math.inf), trial("tgld", "S002", 1, min_thw_s=3.0),
+        trial("baseline", "S001", 0, min_thw_s=4.0),
+        trial("baseline", "S001", 1, min_thw_s=6.0),
+        trial("tgld", "S002", 0, min_thw_s=math.inf),
+        trial("tgld", "S002", 1, min_thw_s=3.0),
         trial("baseline", "S002", 0, min_thw_s=1.0),
         trial("baseline", "S003", 0, min_thw_s=1.0),  # one condition only: unmatched
     ]
@@ -139,8 +142,11 @@ def test_wilcoxon_with_identical_sides_reports_instead_of_failing():
 
 
 def test_ablation_compares_tgld_with_every_other_controller():
-    t = [trial(c, f"S{i:03d}", 0, min_thw_s=float(i + j)) for i in range(6)
-         for j, c in enumerate(("tgld", "baseline", "static_trust", "tgld_no_reward"))]
+    t = [
+        trial(c, f"S{i:03d}", 0, min_thw_s=float(i + j))
+        for i in range(6)
+        for j, c in enumerate(("tgld", "baseline", "static_trust", "tgld_no_reward"))
+    ]
     rows = ablation(t, Pairing.TRIAL)
     assert {(r["a"], r["b"]) for r in rows} == {("tgld", b) for b in ("baseline", "static_trust", "tgld_no_reward")}
     assert len(rows) == 3 * len(METRICS)
@@ -250,11 +256,22 @@ def test_trajectories_follow_the_start_time_and_pj_over_time_keeps_one_point_per
 
 
 def test_analyse_makes_every_table_and_says_what_it_could_not_compute():
-    t = [trial(c, f"S{i:03d}", k, final_p_j=0.1 * i, trust_latent=0.1 * i + 0.01 * k)
-         for i in range(5) for k in range(2) for c in ("tgld", "baseline")]
+    t = [
+        trial(c, f"S{i:03d}", k, final_p_j=0.1 * i, trust_latent=0.1 * i + 0.01 * k)
+        for i in range(5)
+        for k in range(2)
+        for c in ("tgld", "baseline")
+    ]
     a = analyse(prepare_trials(t, source="x"), np.random.default_rng(0), bootstrap=BootstrapParams(50))
-    assert set(a.tables()) == {"outcomes", "groups", "wilcoxon", "trust_vs_reported", "trust_trajectories",
-                               "pj_over_time", "paper_fidelity"}
+    assert set(a.tables()) == {
+        "outcomes",
+        "groups",
+        "wilcoxon",
+        "trust_vs_reported",
+        "trust_trajectories",
+        "pj_over_time",
+        "paper_fidelity",
+    }
     # The paper's values beside ours (tgld.fidelity), one row per paper value, for the TGLD trials.
     assert a.fidelity and all({"group", "metric", "paper", "median", "within_tolerance"} <= set(r) for r in a.fidelity)
     assert a.pairing is Pairing.TRIAL and a.n_trials == 20

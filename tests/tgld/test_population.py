@@ -35,7 +35,10 @@ def test_default_population_is_shipped():
 
 def test_trust_shifts_yielding_only_where_the_population_says():
     dec, coop, expl = (load_population(n) for n in ("decisive", "cooperative", "exploiting"))
-    margin = {p.name: (make_driver(0.5, 0.9, p).yield_margin_m - make_driver(0.5, 0.1, p).yield_margin_m) for p in (dec, coop, expl)}
+    margin = {
+        p.name: (make_driver(0.5, 0.9, p).yield_margin_m - make_driver(0.5, 0.1, p).yield_margin_m)
+        for p in (dec, coop, expl)
+    }
     assert margin["decisive"] == 0.0
     assert margin["cooperative"] < 0.0 < margin["exploiting"]
 

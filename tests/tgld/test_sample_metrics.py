@@ -31,8 +31,12 @@ def test_stored_samples_give_the_simulated_metrics(controller: str) -> None:
         for r in res.decisions:
             first.setdefault(r["tick"], StoredDecision(r["tick"], r["p_j"], None))
         got = metrics_from_samples(
-            cols, events, list(first.values()), lengths_m={v.vid: v.length_m for v in sc.vehicles},
-            lane_center_y_m=sc.road.lane_center_y_m, merge_start_m=sc.road.merge_start_m,
+            cols,
+            events,
+            list(first.values()),
+            lengths_m={v.vid: v.length_m for v in sc.vehicles},
+            lane_center_y_m=sc.road.lane_center_y_m,
+            merge_start_m=sc.road.merge_start_m,
         )
         want = res.metrics.as_row()
         for k, v in got.metrics.as_row().items():
@@ -51,11 +55,15 @@ def test_samples_after_the_end_tick_do_not_count() -> None:
     res = run_trial(sc, "baseline", make_driver(p.gamma, p.trust), trial_seed(0, 0, 0), sample_every=1)
     cols = {c: [r[c] for r in res.samples] for c in SAMPLE_COLUMNS}
     cut = res.ticks // 2
-    kw = {"lengths_m": {v.vid: v.length_m for v in sc.vehicles}, "lane_center_y_m": sc.road.lane_center_y_m,
-          "merge_start_m": sc.road.merge_start_m}
+    kw = {
+        "lengths_m": {v.vid: v.length_m for v in sc.vehicles},
+        "lane_center_y_m": sc.road.lane_center_y_m,
+        "merge_start_m": sc.road.merge_start_m,
+    }
     half = metrics_from_samples(cols, [], [], end_tick=cut, **kw)
     assert half.end_tick == cut
     assert half.metrics.window_end_s == pytest.approx(cut * sc.rates.dt_s)
     with pytest.raises(ValueError, match="no SV"):
-        metrics_from_samples({c: [v for v, role in zip(cols[c], cols["role"], strict=True) if role != "sv"]
-                              for c in cols}, [], [], **kw)
+        metrics_from_samples(
+            {c: [v for v, role in zip(cols[c], cols["role"], strict=True) if role != "sv"] for c in cols}, [], [], **kw
+        )

@@ -428,9 +428,7 @@ class TgldController:
         ue_sv = (1.0 - p.merge_share) * np.tile(ue_speed, 2) + p.merge_share * self._change  # (A,)
         # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
         uc_sv = np.tile(u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm), 2)  # (A,)
-        collide = (
-            np.min(np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m), axis=-1) < p.min_predicted_gap_m
-        )
+        collide = np.min(np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m), axis=-1) < p.min_predicted_gap_m
         collide = np.concatenate([np.zeros_like(collide), collide], axis=1)  # keep actions never collide in lane 1
 
         # Follower payoffs. Its leader is the gap's lead, and the SV once the SV is ahead of it:
@@ -618,7 +616,13 @@ class TgldController:
         norm = p.weights.norm
         t = self._t
         plan = plan_profiles(
-            hv.x_m + 0.5 * hv.length_m, hv.speed_mps, hv.accel_mps2, self._resp, t, p.plan_time_s, max_jerk_mps3=p.plan_jerk_mps3
+            hv.x_m + 0.5 * hv.length_m,
+            hv.speed_mps,
+            hv.accel_mps2,
+            self._resp,
+            t,
+            p.plan_time_s,
+            max_jerk_mps3=p.plan_jerk_mps3,
         )
         xf, vf = plan.x_m, plan.speed_mps
         if hv_leader is None:

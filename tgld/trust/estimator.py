@@ -106,7 +106,9 @@ class TrustConfig:
         if self.response_window_s is not None and not (
             math.isfinite(self.response_window_s) and self.response_window_s > 0.0
         ):
-            raise ParameterError(f"response_window_s: must be a positive finite number or None, got {self.response_window_s!r}")
+            raise ParameterError(
+                f"response_window_s: must be a positive finite number or None, got {self.response_window_s!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True)

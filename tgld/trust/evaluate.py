@@ -204,7 +204,9 @@ def evaluate_online(
     return TrustEvaluation(np.array(taus), np.array(gams), np.array(ps), np.array(raws))
 
 
-def practice_trial_gamma(scenario: Scenario, clf: StyleClassifier, gamma: float, tau: float, index: int, controller: str) -> float:
+def practice_trial_gamma(
+    scenario: Scenario, clf: StyleClassifier, gamma: float, tau: float, index: int, controller: str
+) -> float:
     """gamma the style classifier reads from a practice trial of driver (gamma, tau) with its own seed."""
     from tgld.style import track_style_features
     from tgld.trust.data import DATA_TAG

@@ -42,15 +42,24 @@ HELP = (
 
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld analyze [DIR | --database-url URL --study NAME] [--out OUT] [--no-figures] [--seed N]``."""
-    parser.add_argument("dir", type=Path, nargs="?", metavar="DIR",
-                        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv), or an export zip")
+    parser.add_argument(
+        "dir",
+        type=Path,
+        nargs="?",
+        metavar="DIR",
+        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv), or an export zip",
+    )
     parser.add_argument("--database-url", help="read the study database instead of a folder (with --study)")
     parser.add_argument("--study", help="study name (with --database-url)")
     parser.add_argument("--out", type=Path, help="output folder (default DIR/analysis; required with --database-url)")
     parser.add_argument("--no-figures", action="store_true", help="write the tables and JSON only")
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap interval (default 0)")
-    parser.add_argument("--bootstrap", type=int, default=BootstrapParams().n_resamples,
-                        help=f"bootstrap resamples (default {BootstrapParams().n_resamples})")
+    parser.add_argument(
+        "--bootstrap",
+        type=int,
+        default=BootstrapParams().n_resamples,
+        help=f"bootstrap resamples (default {BootstrapParams().n_resamples})",
+    )
 
 
 def source_of(args: argparse.Namespace) -> tuple[TrialSource, Path]:
@@ -108,24 +117,36 @@ def run(args: argparse.Namespace) -> int:
     r = run_analysis(source, seed=args.seed, bootstrap=BootstrapParams(n_resamples=args.bootstrap))
     write_outputs(r, out, figures=not args.no_figures)
     a = r.analysis
-    print(f"{source.label}: {a.n_trials} trials analysed ({a.n_left_out} left out: practice or unfinished); "
-          f"groups {', '.join(a.groups)}")
+    print(
+        f"{source.label}: {a.n_trials} trials analysed ({a.n_left_out} left out: practice or unfinished); "
+        f"groups {', '.join(a.groups)}"
+    )
     for o in a.outcomes:
-        print(f"{o['controller']:>14s}: {o['trials']} trials, {o['participants']} participants, {o['merged']} merged, "
-              f"{o['collisions']} collisions, {o['timeouts']} timeouts")
+        print(
+            f"{o['controller']:>14s}: {o['trials']} trials, {o['participants']} participants, {o['merged']} merged, "
+            f"{o['collisions']} collisions, {o['timeouts']} timeouts"
+        )
     print(f"Wilcoxon signed-rank, two-sided, {a.pairing.description}:")
     for w in a.wilcoxon:
-        print(f"  {w['a']} vs {w['b']:<14s} {w['metric']:>18s}: n={w['n_pairs']:4d} "
-              f"(dropped {w['n_dropped_nonfinite']}, unmatched {w['n_unmatched']})  "
-              f"median {_f(w['median_a'])} vs {_f(w['median_b'])}  diff {_f(w['median_diff'], '+.3f')}  "
-              f"p={_f(w['p_value'], '.3g')}{'  (' + w['note'] + ')' if w['note'] else ''}")
+        print(
+            f"  {w['a']} vs {w['b']:<14s} {w['metric']:>18s}: n={w['n_pairs']:4d} "
+            f"(dropped {w['n_dropped_nonfinite']}, unmatched {w['n_unmatched']})  "
+            f"median {_f(w['median_a'])} vs {_f(w['median_b'])}  diff {_f(w['median_diff'], '+.3f')}  "
+            f"p={_f(w['p_value'], '.3g')}{'  (' + w['note'] + ')' if w['note'] else ''}"
+        )
     print("online trust (final p_j) against reported trust, Spearman rho [bootstrap CI]:")
     for t in a.trust + a.trust_latent:
-        print(f"  {t['target']:>12s} {t['controller']:>14s}: n={t['n']:4d}  rho={_f(t['rho'], '+.3f')} "
-              f"[{_f(t['ci_low'], '+.3f')}, {_f(t['ci_high'], '+.3f')}]  p={_f(t['p_value'], '.3g')}"
-              f"{'  (' + t['note'] + ')' if t['note'] else ''}")
+        print(
+            f"  {t['target']:>12s} {t['controller']:>14s}: n={t['n']:4d}  rho={_f(t['rho'], '+.3f')} "
+            f"[{_f(t['ci_low'], '+.3f')}, {_f(t['ci_high'], '+.3f')}]  p={_f(t['p_value'], '.3g')}"
+            f"{'  (' + t['note'] + ')' if t['note'] else ''}"
+        )
     for n in a.notes:
         print(f"note: {n}")
-    print(f"wrote {out}/: " + ", ".join(f"{k}.csv" for k in a.tables()) + ", summary.json"
-          + ("" if args.no_figures else ", figures (png, svg)"))
+    print(
+        f"wrote {out}/: "
+        + ", ".join(f"{k}.csv" for k in a.tables())
+        + ", summary.json"
+        + ("" if args.no_figures else ", figures (png, svg)")
+    )
     return 0

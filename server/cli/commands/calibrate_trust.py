@@ -28,19 +28,36 @@ RAW_COLUMNS = ("final_p_j_raw", "final_p_j")
 
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld calibrate-trust [DIR | --database-url URL --study NAME] [--target T] [--out PATH]``."""
-    parser.add_argument("dir", type=Path, nargs="?", metavar="DIR",
-                        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv)")
+    parser.add_argument(
+        "dir",
+        type=Path,
+        nargs="?",
+        metavar="DIR",
+        help="output folder of `tgld simulate` or `tgld export` (holds trials.csv)",
+    )
     parser.add_argument("--database-url", help="read the study database instead of a folder (with --study)")
     parser.add_argument("--study", help="study name (with --database-url)")
-    parser.add_argument("--target", choices=TARGETS, default="trust_score",
-                        help="what p_j is calibrated onto: the questionnaire score (default) or, for a synthetic "
-                             "study, the latent trust")
-    parser.add_argument("--raw-column", choices=RAW_COLUMNS, default="final_p_j_raw",
-                        help="the raw estimate: final_p_j_raw (eq. 15 before calibration, default); final_p_j only "
-                             "for data recorded before calibration existed, where the two are the same")
+    parser.add_argument(
+        "--target",
+        choices=TARGETS,
+        default="trust_score",
+        help="what p_j is calibrated onto: the questionnaire score (default) or, for a synthetic "
+        "study, the latent trust",
+    )
+    parser.add_argument(
+        "--raw-column",
+        choices=RAW_COLUMNS,
+        default="final_p_j_raw",
+        help="the raw estimate: final_p_j_raw (eq. 15 before calibration, default); final_p_j only "
+        "for data recorded before calibration existed, where the two are the same",
+    )
     parser.add_argument("--n-min", type=int, default=20, help="fewest trials to fit on (default 20)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                        help="where to write the calibration (default data/models/trust_calibration.json)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT,
+        help="where to write the calibration (default data/models/trust_calibration.json)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,15 +84,19 @@ def run(args: argparse.Namespace) -> int:
         raise AnalysisInputError("give DIR (a simulate or export folder) or --database-url URL --study NAME")
     pairs = calibration_pairs(source.rows, source=source.label, raw_column=args.raw_column, target=args.target)
     cal = fit_trust_calibration(
-        pairs.raw, pairs.target,
+        pairs.raw,
+        pairs.target,
         source=f"{label} ({args.raw_column} on {args.target})",
         fitted_at=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        target_name=args.target, n_min=args.n_min,
+        target_name=args.target,
+        n_min=args.n_min,
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_calibration(cal, args.out)
     m = cal.meta
-    print(f"{source.label}: fitted on {m.n} of {pairs.n_trials} finished trials, {len(cal.knots_raw)} knots; "
-          f"RMSE {m.rmse:.3f} (uncalibrated {m.rmse_identity:.3f}), MAE {m.mae:.3f}")
+    print(
+        f"{source.label}: fitted on {m.n} of {pairs.n_trials} finished trials, {len(cal.knots_raw)} knots; "
+        f"RMSE {m.rmse:.3f} (uncalibrated {m.rmse_identity:.3f}), MAE {m.mae:.3f}"
+    )
     print(f"wrote {args.out}")
     return 0

@@ -20,17 +20,30 @@ HELP = "Write the study data as tidy CSV and Parquet files with dictionary.csv (
 
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld export --out DIR [--study NAME] [--zip] [--include-demo] [--no-parquet] [--recompute-metrics]``."""
-    parser.add_argument("--out", required=True, type=Path,
-                        help="output folder (created when missing); with --zip, the zip file (or a folder for it)")
+    parser.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="output folder (created when missing); with --zip, the zip file (or a folder for it)",
+    )
     parser.add_argument("--study", help="only this study (default: every study)")
-    parser.add_argument("--zip", action="store_true", help="write one zip with every table, the dictionary and a README")
+    parser.add_argument(
+        "--zip", action="store_true", help="write one zip with every table, the dictionary and a README"
+    )
     parser.add_argument("--include-demo", action="store_true", help="keep demo studies (left out by default)")
     parser.add_argument("--no-parquet", action="store_true", help="CSV only")
-    parser.add_argument("--recompute-metrics", action="store_true",
-                        help="(re)compute the metrics of every ended trial from its stored samples first")
-    parser.add_argument("--scenario", type=Path, default=None,
-                        help="scenario TOML the trials ran (vehicle lengths, road) for --recompute-metrics "
-                             "(default: the server's, TGLD_SCENARIO_PATH or the shipped one)")
+    parser.add_argument(
+        "--recompute-metrics",
+        action="store_true",
+        help="(re)compute the metrics of every ended trial from its stored samples first",
+    )
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="scenario TOML the trials ran (vehicle lengths, road) for --recompute-metrics "
+        "(default: the server's, TGLD_SCENARIO_PATH or the shipped one)",
+    )
     parser.add_argument("--database-url", help="SQLAlchemy URL (TGLD_DATABASE_URL, default sqlite data/tgld.db)")
 
 
@@ -50,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
                     print(f"tgld export: error: no study {args.study!r}", file=sys.stderr)
                     return 2
         if args.recompute_metrics:
-            report = trial_metrics.recompute(engine, load_scenario(args.scenario or settings.scenario_path), study=args.study)
+            report = trial_metrics.recompute(
+                engine, load_scenario(args.scenario or settings.scenario_path), study=args.study
+            )
             print(f"metrics recomputed for {report.computed} trials")
             for tid, reason in report.failed:
                 print(f"  trial {tid}: no metrics ({reason})")

@@ -27,10 +27,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, help="HTTP port (TGLD_PORT, default 8000)")
     parser.add_argument("--database-url", help="SQLAlchemy URL (TGLD_DATABASE_URL, default sqlite data/tgld.db)")
     parser.add_argument("--scenario", help="scenario TOML (TGLD_SCENARIO_PATH, default the shipped one)")
-    parser.add_argument("--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)")
+    parser.add_argument(
+        "--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)"
+    )
     parser.add_argument("--no-view", action="store_true", help="run sessions headless, without viser views")
     parser.add_argument(
-        "--reset-admin-password", action="store_true",
+        "--reset-admin-password",
+        action="store_true",
         help="generate and show a new admin password (ignored when TGLD_ADMIN_PASSWORD is set)",
     )
 
@@ -97,7 +100,9 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
             )
             if demo is None:
                 demo = study.create_session(
-                    db=db, participant_code=DEMO_PARTICIPANT, study_name=DEMO_STUDY,
+                    db=db,
+                    participant_code=DEMO_PARTICIPANT,
+                    study_name=DEMO_STUDY,
                     protocol=study.load_study_protocol(settings.protocol_path).protocol,
                     default_gamma=settings.default_gamma,
                 )
@@ -124,8 +129,10 @@ def run(args: argparse.Namespace) -> int:
     elif settings.admin_password is not None:
         print(f"  admin login:  {settings.admin_user} / the password in TGLD_ADMIN_PASSWORD")
     else:
-        print(f"  admin login:  {settings.admin_user} / the password shown on first start "
-              "(`tgld serve --reset-admin-password` makes a new one)")
+        print(
+            f"  admin login:  {settings.admin_user} / the password shown on first start "
+            "(`tgld serve --reset-admin-password` makes a new one)"
+        )
     print(f"  demo participant link: {base}{demo_link}")
     print(f"  database: {settings.database_url}")
     print(f"  protocol: {settings.protocol_path or 'data/protocols/default.yaml'}")
@@ -134,6 +141,12 @@ def run(args: argparse.Namespace) -> int:
     sys.setswitchinterval(settings.gil_switch_interval_s)
     app = create_app(settings)
     # No per-message deflate: the messages are a few hundred bytes, and compressing them only costs CPU.
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, ws="websockets-sansio",
-                ws_per_message_deflate=False)
+    uvicorn.run(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_config=None,
+        ws="websockets-sansio",
+        ws_per_message_deflate=False,
+    )
     return 0

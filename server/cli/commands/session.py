@@ -13,7 +13,9 @@ HELP = "Create a participant session and print its link, or list the sessions."
 def register(parser: argparse.ArgumentParser) -> None:
     """``tgld session create --participant CODE [--study NAME]`` and ``tgld session list``."""
     parser.add_argument("--database-url", help="SQLAlchemy URL (TGLD_DATABASE_URL, default sqlite data/tgld.db)")
-    parser.add_argument("--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)")
+    parser.add_argument(
+        "--protocol", help="study protocol YAML (TGLD_PROTOCOL_PATH, default data/protocols/default.yaml)"
+    )
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     sub.required = True
     c = sub.add_parser("create", help="create a session and print its participant link")
