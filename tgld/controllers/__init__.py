@@ -8,6 +8,7 @@ SV and, through a binding cooperative agreement, a partner AV.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Protocol
 
@@ -144,6 +145,42 @@ class Decision:
     """Commands for the SV and, under a cooperative agreement, partner AVs."""
     record: DecisionRecord | None = None
     """The decision record."""
+
+
+def decision_record(
+    ctx: DecisionContext,
+    controller: str,
+    *,
+    action: str,
+    gap: str,
+    accel_mps2: float,
+    lane_change: bool,
+    blinker: int,
+    override: str = "",
+    candidates: Iterable[Candidate] = (),
+    extra: Iterable[tuple[str, float]] = (),
+) -> DecisionRecord:
+    """The record of a decision taken in ``ctx``: time, tick, p_j and gamma from the context.
+
+    The raw eq. (15) p_j leads the decision-level quantities (``p_j_raw``) so that the live trial's
+    ``final_p_j_raw`` can be read back from the stored decisions whatever the controller.
+    """
+    world = ctx.world
+    return DecisionRecord(
+        t_s=world.t_s,
+        tick=world.tick,
+        controller=controller,
+        p_j=ctx.hv_trust,
+        gamma=ctx.hv_gamma,
+        chosen_action=action,
+        chosen_gap=gap,
+        accel_mps2=accel_mps2,
+        lane_change=lane_change,
+        blinker=blinker,
+        override=override,
+        candidates=tuple(candidates),
+        extra=(("p_j_raw", ctx.raw_trust), *extra),
+    )
 
 
 class Controller(Protocol):

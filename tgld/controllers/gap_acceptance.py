@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord
+from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord, decision_record
 from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
@@ -102,19 +102,16 @@ class GapAcceptanceController:
             override: str = "",
             cands: Iterable[Candidate] = (),
         ) -> DecisionRecord:
-            return DecisionRecord(
-                t_s=world.t_s,
-                tick=world.tick,
-                controller=self.name,
-                p_j=ctx.hv_trust,
-                gamma=ctx.hv_gamma,
-                chosen_action=action,
-                chosen_gap=gap,
+            return decision_record(
+                ctx,
+                self.name,
+                action=action,
+                gap=gap,
                 accel_mps2=accel,
                 lane_change=lc,
                 blinker=blinker,
                 override=override,
-                candidates=tuple(cands),
+                candidates=cands,
             )
 
         if sv.lane == MAIN_RIGHT_LANE and sv.plan is None:

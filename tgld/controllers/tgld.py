@@ -40,7 +40,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord
+from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord, decision_record
 from tgld.controllers.gap_acceptance import mainline_gaps
 from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles
 from tgld.controllers.safety import (
@@ -672,20 +672,17 @@ class TgldController:
             cands: tuple[Candidate, ...] = (),
             extra: tuple[tuple[str, float], ...] = (),
         ) -> DecisionRecord:
-            return DecisionRecord(
-                t_s=t,
-                tick=world.tick,
-                controller=self.name,
-                p_j=ctx.hv_trust,
-                gamma=ctx.hv_gamma,
-                chosen_action=action,
-                chosen_gap=gap,
+            return decision_record(
+                ctx,
+                self.name,
+                action=action,
+                gap=gap,
                 accel_mps2=accel,
                 lane_change=lc,
                 blinker=blinker,
                 override=override,
                 candidates=cands,
-                extra=(("p_j_raw", ctx.raw_trust), *extra),
+                extra=extra,
             )
 
         # Merged: follow the lane.
