@@ -23,6 +23,10 @@ services:
         COPY data/scenarios ./data/scenarios
         COPY data/protocols ./data/protocols
         COPY data/models ./data/models
+        # The synthetic populations (tgld simulate) and the paper's reported values (paper_fidelity
+        # on tgld analyze and /admin/analysis).
+        COPY data/populations ./data/populations
+        COPY data/paper ./data/paper
         COPY alembic.ini ./
         # torch is pinned in constraints.txt; the CPU index keeps pip off the multi-GB CUDA build.
         # psycopg comes from pyproject's `postgres` extra (>=3.2); -c constraints.txt holds it at the
