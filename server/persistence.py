@@ -86,6 +86,31 @@ class WriterStats:
     last_error: str | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class WriterHealth:
+    """One writer's health, as ``/healthz`` aggregates it over the web process and every worker.
+
+    This record is the contract between the writer (``server/persistence.py``), the workers that
+    report it over their pipe (``server/workers.py``) and ``/healthz``. ``ok`` is False when the
+    writer thread is dead, or its last flush failed, or a batch was quarantined.
+    """
+
+    alive: bool
+    pending_rows: int
+    oldest_pending_age_s: float | None
+    rows_written: int
+    flushes: int
+    failed_flushes: int
+    consecutive_failures: int
+    quarantined_batches: int
+    last_error: str | None
+    last_error_unix_s: float | None
+
+    @property
+    def ok(self) -> bool:
+        return self.alive and self.consecutive_failures == 0 and self.quarantined_batches == 0
+
+
 @dataclass(slots=True)
 class _Pending:
     inserts: dict[str, list[Mapping[str, Any]]] = field(default_factory=dict)
@@ -111,6 +136,8 @@ class BatchWriter:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.stats = WriterStats()
+        self._consecutive_failures = 0
+        self._last_error_unix_s: float | None = None
 
     # -- producers (any thread) --------------------------------------------------
 
@@ -169,6 +196,23 @@ class BatchWriter:
             oldest = self._pending.oldest_s
         return None if oldest is None else self._clock.now() - oldest
 
+    def health(self) -> WriterHealth:
+        """A snapshot of this writer's health (see ``WriterHealth``)."""
+        s = self.stats
+        alive = self._thread is not None and self._thread.is_alive()
+        return WriterHealth(
+            alive=alive,
+            pending_rows=self.pending_rows,
+            oldest_pending_age_s=self.oldest_age_s(),
+            rows_written=s.rows_written,
+            flushes=s.flushes,
+            failed_flushes=s.failed_flushes,
+            consecutive_failures=self._consecutive_failures,
+            quarantined_batches=0,
+            last_error=s.last_error,
+            last_error_unix_s=self._last_error_unix_s,
+        )
+
     # -- consumer ----------------------------------------------------------------
 
     def flush_due(self) -> bool:
@@ -194,10 +238,13 @@ class BatchWriter:
             except SQLAlchemyError as err:
                 self.stats.failed_flushes += 1
                 self.stats.last_error = str(err)
+                self._consecutive_failures += 1
+                self._last_error_unix_s = time.time()
                 logger.exception("flush of %d rows failed; keeping them for the next attempt", batch.n_rows)
                 self._requeue(batch)
                 return 0
             ms = (time.perf_counter() - t0) * 1e3
+            self._consecutive_failures = 0
             s = self.stats
             s.rows_written += batch.n_rows
             s.flushes += 1
