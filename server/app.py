@@ -21,7 +21,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import crud
-from server.api import admin, analysis, health, participant
+from server.api import admin, analysis, health, participant, studies
 from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
@@ -186,6 +186,7 @@ def create_app(
     )
     app.include_router(health.router)
     app.include_router(admin.router)
+    app.include_router(studies.router)
     app.include_router(analysis.router)
     app.include_router(participant.router)
 

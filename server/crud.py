@@ -9,7 +9,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.errors import UnknownSessionError
-from server.models import AdminCredential, Participant, SessionRow, Study
+from server.models import AdminCredential, AuditEntry, Participant, SessionRow, Study
 from server.security import generate_password, hash_password, verify_password
 
 logger = logging.getLogger(__name__)
@@ -55,15 +55,73 @@ def get_session_by_token(*, db: Session, token: str) -> SessionRow:
     return row
 
 
-def list_sessions(*, db: Session) -> list[tuple[SessionRow, str, str]]:
-    """Every session with its participant code and study name, newest first."""
+def list_sessions(*, db: Session, study_id: int | None = None) -> list[tuple[SessionRow, str, str]]:
+    """Every session (of one study with ``study_id``) with its participant code and study name, newest first."""
     q = (
         select(SessionRow, Participant.code, Study.name)
         .join(Participant, Participant.id == SessionRow.participant_id)
         .join(Study, Study.id == SessionRow.study_id)
         .order_by(SessionRow.id.desc())
     )
+    if study_id is not None:
+        q = q.where(SessionRow.study_id == study_id)
     return [(r, code, study) for r, code, study in db.execute(q).all()]
+
+
+def participant_codes(*, db: Session, session_ids: list[int]) -> list[tuple[int, str]]:
+    """(session id, participant code) of each of ``session_ids``."""
+    q = (
+        select(SessionRow.id, Participant.code)
+        .join(Participant, Participant.id == SessionRow.participant_id)
+        .where(SessionRow.id.in_(session_ids))
+    )
+    return [(sid, code) for sid, code in db.execute(q).all()]
+
+
+def session_with_code(*, db: Session, session_id: int) -> tuple[SessionRow, str, Study] | None:
+    """The session ``session_id`` with its participant code and study; None when there is none."""
+    got = db.execute(
+        select(SessionRow, Participant.code, Study)
+        .join(Participant, Participant.id == SessionRow.participant_id)
+        .join(Study, Study.id == SessionRow.study_id)
+        .where(SessionRow.id == session_id)
+    ).one_or_none()
+    return None if got is None else (got[0], got[1], got[2])
+
+
+def audit(
+    *,
+    db: Session,
+    actor: str,
+    action: str,
+    study_id: int | None = None,
+    session_id: int | None = None,
+    participant_code: str | None = None,
+    trial_id: str | None = None,
+    detail: str = "",
+) -> AuditEntry:
+    """Record a researcher's action (who, what, when) in ``audit_log``; committed with the request."""
+    entry = AuditEntry(
+        actor=actor,
+        action=action,
+        study_id=study_id,
+        session_id=session_id,
+        participant_code=participant_code,
+        trial_id=trial_id,
+        detail=detail,
+    )
+    db.add(entry)
+    db.flush()
+    logger.info("audit: %s %s (study %s, session %s) %s", actor, action, study_id, session_id, detail)
+    return entry
+
+
+def list_audit(*, db: Session, study_id: int | None = None, limit: int = 200) -> list[AuditEntry]:
+    """The newest ``limit`` audit entries (of one study with ``study_id``), newest first."""
+    q = select(AuditEntry).order_by(AuditEntry.id.desc()).limit(limit)
+    if study_id is not None:
+        q = q.where(AuditEntry.study_id == study_id)
+    return list(db.scalars(q))
 
 
 def ensure_admin(*, db: Session, username: str, password: str | None) -> str | None:

@@ -33,6 +33,9 @@ RuntimeFactory = Callable[[Callable[[], SessionSpec]], Runtime]
 it calls as late as it can: a ``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
 WORLD_PHASES = frozenset({"driving", "pull_over", "paused"})
 """Phases in which a runtime holds a world that the database does not."""
+RESUMED_PHASES = frozenset({"trial_end", "held", "closed"})
+"""Stored phases a loaded session resumes in (any other follows from its step): the break screen, and a
+researcher's interrupted drive or closed session (``server.steering``)."""
 LOAD_WAIT_S = 1.0
 """How often a thread waiting for another thread's load of the same session looks again [s]."""
 
@@ -44,6 +47,8 @@ PHASE_MESSAGES = {
     "pull_over": "This drive is over. Your car pulls over and stops.",
     "trial_end": "This drive is over. Take a short break if you like, then continue to the next drive.",
     "done": "The study is complete. Thank you for taking part!",
+    "held": "The researcher has stopped this drive. Please wait: they will tell you what happens next.",
+    "closed": "The researcher has closed this session. Thank you for your time; you can close this page.",
 }
 """Short instruction shown for each phase."""
 assert set(PHASE_MESSAGES) == set(PHASES)
@@ -243,7 +248,7 @@ class RuntimeManager:
             gamma_refined=row.gamma_refined,
             attempts=attempts,
             start_step=row.current_step,
-            phase="trial_end" if row.phase == "trial_end" else None,
+            phase=row.phase if row.phase in RESUMED_PHASES else None,
         )
 
     def _thread_runtime(self, read_spec: Callable[[], SessionSpec]) -> SessionRuntime:
@@ -297,6 +302,17 @@ class RuntimeManager:
                 "retired after %s idle", "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s"
             )
         return [rt.session_id for rt in retired]
+
+    def retire(self, token: str) -> Runtime | None:
+        """Stop the runtime of ``token`` now, whatever its phase (its link was reissued, or the session
+        deleted); the stopped runtime, or None when none was active."""
+        with self._lock:
+            rt = self._runtimes.pop(token, None)
+            self._idle_since.pop(token, None)
+        if rt is not None:
+            rt.stop()
+            session_logger(logger, rt.session_id).info("retired by the researcher")
+        return rt
 
     def stop_all(self) -> None:
         """Stop every runtime (their trials are marked interrupted where running)."""

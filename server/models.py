@@ -51,8 +51,12 @@ class Base(DeclarativeBase):
     """Declarative base of every table."""
 
 
+COUNTERBALANCING_SCHEMES = ("ab_ba", "fixed")
+"""Every value of ``studies.counterbalancing`` (``questionnaires.OrderSpec.scheme``)."""
+
+
 class Study(Base):
-    """A study groups sessions under one name."""
+    """A study: its sessions, the protocol they follow (a snapshot), its target N and counterbalancing."""
 
     __tablename__ = "studies"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -60,6 +64,15 @@ class Study(Base):
     is_demo: Mapped[bool] = mapped_column(Boolean, default=False)
     """A demo or test study (``tgld serve``'s ``demo``): flagged in the export and left out by default."""
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    description: Mapped[str] = mapped_column(Text, default="")
+    target_n: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Participants the study means to complete; None when not set."""
+    protocol_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    protocol_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    protocol_snapshot: Mapped[str | None] = mapped_column(Text, nullable=True)
+    """``Protocol.model_dump_json()`` when the study was made; its new sessions follow it."""
+    counterbalancing: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    """The snapshot's condition-order scheme (``COUNTERBALANCING_SCHEMES``)."""
 
 
 class Participant(Base):
@@ -83,7 +96,10 @@ class SessionRow(Base):
     """
 
     __tablename__ = "sessions"
-    __table_args__ = (UniqueConstraint("study_id", "participant_index", name="uq_sessions_study_participant_index"),)
+    __table_args__ = (
+        UniqueConstraint("study_id", "participant_index", name="uq_sessions_study_participant_index"),
+        UniqueConstraint("participant_id", name="uq_sessions_participant"),
+    )
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     token: Mapped[str] = mapped_column(String(64), unique=True, index=True)
     participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id"))
@@ -108,6 +124,10 @@ class SessionRow(Base):
     """Where ``gamma`` comes from: default (before the scale), scale or practice."""
     style_label: Mapped[str | None] = mapped_column(String(32), nullable=True)
     """Style label of ``gamma`` (defensive, normal, aggressive)."""
+    is_test: Mapped[bool] = mapped_column(Boolean, default=False)
+    """A researcher's test session: marked in lists, and the only kind (with demo studies') that can be deleted."""
+    step_started_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    """When the session arrived at ``current_step`` (the monitor's time on the step); None before 0004."""
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow, onupdate=utcnow)
 
@@ -281,3 +301,20 @@ class AdminCredential(Base):
     username: Mapped[str] = mapped_column(String(64), unique=True)
     password_hash: Mapped[str] = mapped_column(String(255))
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class AuditEntry(Base):
+    """One researcher action on a study or a session: who, what, when (steering, links, deletions)."""
+
+    __tablename__ = "audit_log"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
+    actor: Mapped[str] = mapped_column(String(64))
+    """The admin's user name."""
+    action: Mapped[str] = mapped_column(String(32))
+    study_id: Mapped[int | None] = mapped_column(Integer, nullable=True, index=True)
+    """Plain integers, not foreign keys: an entry outlives the session it names (a deleted test session)."""
+    session_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    participant_code: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    trial_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    detail: Mapped[str] = mapped_column(Text, default="")

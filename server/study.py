@@ -10,6 +10,10 @@ Questionnaire steps are answered through the API (``submit_answers``, one
 transaction); drive steps are run by the session runtime. The step pointer
 ``sessions.current_step`` only moves forward: the API moves it past a
 questionnaire, the runtime past a drive.
+
+This module is over 400 lines: it is a session's whole protocol life (its creation from the
+study's snapshot, its steps, its answers) in one place. Study records, participants in bulk,
+link reissues and deletions are in ``server.studies``.
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ from questionnaires import (
     validate_answers,
 )
 from server.errors import SessionStateError, SettingsError
-from server.models import Response, SessionRow, Trial, as_utc
+from server.models import Participant, Response, SessionRow, Study, Trial, as_utc, utcnow
 from server.security import new_session_token
 
 logger = logging.getLogger(__name__)
@@ -196,10 +200,57 @@ def analysis_group(style_label: str | None, group: str | None) -> str:
 # -- sessions ------------------------------------------------------------------------------
 
 
+class DuplicateCodeError(SessionStateError):
+    """A participant code that already has a session in its study (the API answers 409)."""
+
+
+class SessionClosedError(SessionStateError):
+    """The researcher has closed this session: nothing more is stored for it."""
+
+
+def study_protocol(*, db: Session, study: Study, fallback: Protocol) -> Protocol:
+    """The protocol the study's new sessions follow: its snapshot; a study without one takes ``fallback``'s.
+
+    The snapshot is taken when the study is made (``server.studies.create_study``); a study made
+    before migration 0004 without sessions, or by a session link on the command line, takes the
+    server's protocol at its first session and keeps it.
+    """
+    if study.protocol_snapshot is None:
+        study.protocol_snapshot = fallback.model_dump_json()
+        study.protocol_id = fallback.id
+        study.protocol_version = fallback.version
+        study.counterbalancing = fallback.blocks.order.scheme
+        db.flush()
+        return fallback
+    return _parse_snapshot(study.protocol_snapshot)
+
+
+def _free_demo_code(db: Session, study: Study, code: str) -> str:
+    """``code`` or, when taken, ``code-2``, ``code-3``, ...: a demo study's repeated code (``tgld serve``'s)."""
+    taken = set(db.scalars(select(Participant.code).where(Participant.study_id == study.id)))
+    k, out = 2, code
+    while out in taken:
+        out = f"{code}-{k}"[:64]
+        k += 1
+    return out
+
+
 def create_session(
-    *, db: Session, participant_code: str, study_name: str, protocol: Protocol, default_gamma: float
+    *,
+    db: Session,
+    participant_code: str,
+    study_name: str,
+    protocol: Protocol,
+    default_gamma: float,
+    is_test: bool = False,
 ) -> SessionRow:
-    """A new session with a fresh token, the next participant index of its study and the protocol's steps.
+    """A new session with a fresh token, the next participant index of its study and the study's steps.
+
+    The session follows its study's protocol snapshot (``protocol`` when the study is new or has
+    none). A participant code has one session per study: a code already used gets
+    ``DuplicateCodeError`` (reissue its link instead), and a unique constraint on the session's
+    participant keeps two concurrent creations of one code from both succeeding. In a demo study a
+    used code becomes ``CODE-2``, ``CODE-3``, ... instead (``tgld serve`` makes a fresh demo).
 
     The participant index is the number of sessions the study had before this
     one (creation order, 0-based). A unique constraint on (study, index)
@@ -208,7 +259,40 @@ def create_session(
     from server import crud
 
     study = crud.get_or_create_study(db=db, name=study_name)
-    participant = crud.get_or_create_participant(db=db, study=study, code=participant_code)
+    return create_session_in(
+        db=db, study=study, participant_code=participant_code, protocol=protocol, default_gamma=default_gamma, is_test=is_test
+    )
+
+
+def _refuse_taken(db: Session, study: Study, code: str) -> None:
+    taken = db.scalar(
+        select(SessionRow.id)
+        .join(Participant, Participant.id == SessionRow.participant_id)
+        .where(Participant.study_id == study.id, Participant.code == code)
+    )
+    if taken is not None:
+        raise DuplicateCodeError(
+            f"participant code {code!r} already has a session in study {study.name!r} (session {taken}); "
+            "choose another code, or reissue that session's link"
+        )
+
+
+def create_session_in(
+    *, db: Session, study: Study, participant_code: str, protocol: Protocol, default_gamma: float, is_test: bool = False
+) -> SessionRow:
+    """``create_session`` in a study row already at hand (the bulk creation makes many)."""
+    from server import crud
+
+    protocol = study_protocol(db=db, study=study, fallback=protocol)
+    if study.is_demo:
+        participant_code = _free_demo_code(db, study, participant_code)
+    _refuse_taken(db, study, participant_code)
+    try:
+        with db.begin_nested():
+            participant = crud.get_or_create_participant(db=db, study=study, code=participant_code)
+    except IntegrityError:  # the same code created concurrently
+        _refuse_taken(db, study, participant_code)
+        raise
     for _attempt in range(MAX_INDEX_RETRIES):
         index = db.scalar(select(func.count()).select_from(SessionRow).where(SessionRow.study_id == study.id))
         row = SessionRow(
@@ -220,6 +304,8 @@ def create_session(
             gamma_source="default",
             phase="questionnaire",
             current_step=0,
+            is_test=is_test,
+            step_started_at=utcnow(),
         )
         _apply_protocol(row, protocol)
         row.phase = phase_for_step([step_from_dict(s) for s in row.steps or []], 0)
@@ -228,18 +314,19 @@ def create_session(
                 db.add(row)
                 db.flush()
         except IntegrityError:
-            logger.info("participant index %s of study %s taken concurrently; retrying", index, study_name)
+            _refuse_taken(db, study, participant_code)  # the same code's session made concurrently
+            logger.info("participant index %s of study %s taken concurrently; retrying", index, study.name)
             continue
         logger.info(
             "session %d created for participant %s in study %s (index %d, order %s)",
             row.id,
             participant_code,
-            study_name,
+            study.name,
             row.participant_index,
             row.condition_order,
         )
         return row
-    raise SessionStateError(f"could not assign a participant index in study {study_name!r}; try again")
+    raise SessionStateError(f"could not assign a participant index in study {study.name!r}; try again")
 
 
 def public_step(row: SessionRow, study: StudyProtocol) -> dict[str, Any]:
@@ -319,6 +406,8 @@ def submit_answers(*, db: Session, row: SessionRow, step_index: int, answers: An
     A step that is not the current one gets ``SessionStateError`` too.
     """
     protocol, steps = session_protocol(row)
+    if row.phase == "closed":
+        raise SessionClosedError("the researcher has closed this session; nothing more can be submitted")
     if not 0 <= step_index < len(steps):
         raise UnknownStepError(f"this session has no step {step_index}")
     step = steps[step_index]
@@ -383,6 +472,7 @@ def submit_answers(*, db: Session, row: SessionRow, step_index: int, answers: An
         trial.trust_score_normalised = scores.normalised
         trial.trust_group = trust_group(protocol, scores.normalised)
     row.current_step = step_index + 1
+    row.step_started_at = utcnow()
     row.phase = phase_for_step(steps, row.current_step)
     db.flush()
     return Submitted(_result(resp), False, row.current_step, row.gamma, row.gamma_source, row.style_label)

@@ -89,6 +89,7 @@ def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
         "page_ready": rt.page_ready,
         "request_next": rt.request_next,
         "advance_to": rt.advance_to,
+        "steer": rt.steer,
         "disconnect": rt.disconnect,
     }
 
@@ -345,6 +346,9 @@ class ProcessRuntime:
 
     def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
         self._call("advance_to", index, gamma=gamma, gamma_source=gamma_source)
+
+    def steer(self, action: str, notice: str | None = None) -> str:
+        return str(self._call("steer", action, notice))
 
     def flush(self) -> int:
         """Write the worker's buffered rows now (an export wants everything up to this moment); rows written."""

@@ -71,10 +71,17 @@ MAX_ANSWERS_BYTES = 65536
 """Larger answer bodies are refused unread."""
 
 
+MONITOR_ONLY_KEYS = ("p_j", "lateness_ms", "missed_deadlines", "last_input_unix_ms")
+"""Snapshot fields for the researcher's monitor that the participant's page is not sent."""
+
+
 def _state(rt: Runtime) -> dict[str, Any]:
     snap = rt.snapshot()
+    for key in MONITOR_ONLY_KEYS:
+        snap.pop(key, None)
     snap["sim_hz"] = rt.scenario.rates.sim_hz
-    snap["message"] = PHASE_MESSAGES[snap["phase"]]
+    # A researcher's notice (a replaced link, a removed session) replaces the phase's own message.
+    snap["message"] = snap.pop("notice", None) or PHASE_MESSAGES[snap["phase"]]
     return snap
 
 

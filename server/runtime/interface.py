@@ -92,6 +92,9 @@ class Runtime(Protocol):
     def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
         """The API completed the questionnaire before step ``index``."""
 
+    def steer(self, action: str, notice: str | None = None) -> str:
+        """A researcher's steering (``SessionRuntime.steer``); the phase it leaves."""
+
     def flush(self) -> int:
         """Write the session's buffered rows now; the rows written."""
 

@@ -27,10 +27,21 @@ from tgld.episode import EpisodeConfig, EpisodeState
 from tgld.sim import World
 from tgld.vehicle import ROLE_HV, Vehicle
 
-Phase = Literal["questionnaire", "ready", "driving", "paused", "pull_over", "trial_end", "done"]
+Phase = Literal["questionnaire", "ready", "driving", "paused", "pull_over", "trial_end", "done", "held", "closed"]
 """A session phase."""
-PHASES: tuple[Phase, ...] = ("questionnaire", "ready", "driving", "paused", "pull_over", "trial_end", "done")
-"""Every session phase, in the order a session meets them."""
+PHASES: tuple[Phase, ...] = (
+    "questionnaire",
+    "ready",
+    "driving",
+    "paused",
+    "pull_over",
+    "trial_end",
+    "done",
+    "held",
+    "closed",
+)
+"""Every session phase, in the order a session meets them; the last two only by a researcher's steering:
+``held`` (the researcher interrupted the drive; it waits for a repeat or a skip) and ``closed``."""
 STEPPING_PHASES: frozenset[str] = frozenset({"driving", "pull_over"})
 """Phases in which the loop ticks."""
 

@@ -56,7 +56,7 @@ from questionnaires import Protocol as StudyProtocolModel
 from questionnaires import Step, step_after_interruption
 from server import trial_metrics
 from server.clock import Clock
-from server.errors import RuntimeStoppedError
+from server.errors import RuntimeStoppedError, SessionStateError
 from server.logs import session_logger
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg, InputState
@@ -88,6 +88,10 @@ logger = logging.getLogger(__name__)
 
 IDLE_WAKE_S = 0.05
 """How often an idle (not stepping) loop looks for work [s]."""
+LATENESS_EWMA_ALPHA = 0.05
+"""Weight of a tick's lateness in the monitor's average (about the last 20 ticks, 0.4 s at 50 Hz)."""
+STEER_ACTIONS = ("interrupt", "repeat", "skip", "close", "detach")
+"""What ``SessionRuntime.steer`` does."""
 
 
 def _wall_ms() -> float:
@@ -172,6 +176,13 @@ class SessionRuntime:
         self.trial: TrialState | None = None
         self.version = 0
         """Bumped on every phase change, so pushers know when to send a new state."""
+        self._notice: str | None = None
+        """A researcher's message for the page (a closed session, a replaced link); None for the phase's own."""
+        self._last_input_unix_ms: float | None = None
+        self._lateness_ms = 0.0
+        """Exponentially weighted tick lateness (``LATENESS_EWMA_ALPHA``), for the monitor [ms]."""
+        self._p_j: float | None = None
+        """p_j of the running drive's last SV decision [-] (monitor only; the page never gets it)."""
         self._published: dict[str, Any] = {}
         self._publish()
 
@@ -192,7 +203,68 @@ class SessionRuntime:
 
     def queue_input(self, msg: InputMsg) -> None:
         """Queue a message already stamped where it was received (a worker process gets them stamped)."""
+        self._last_input_unix_ms = msg.recv_unix_ms
         self._inputs.append(msg)
+
+    def steer(self, action: str, notice: str | None = None) -> str:
+        """A researcher's steering (``STEER_ACTIONS``); returns the phase it leaves; ``SessionStateError`` when
+        the session is not where the action applies. The audit log is the caller's (``server.steering``).
+
+        ``interrupt`` ends the running (or paused) drive as interrupted and holds the session at that step
+        (phase ``held``) until ``repeat`` (a new attempt) or ``skip`` (the next step). ``close`` ends the
+        session for good (``closed``, stored). ``detach`` shows ``notice`` to the page before the web side
+        stops this runtime (its link was reissued, or the test session deleted): a running drive is
+        interrupted as at a shutdown and the stored phase is left as that makes it.
+        """
+        with self._lock:
+            tr = self.trial
+            live = tr is not None and self.phase in (*STEPPING_PHASES, "paused")
+            if action == "interrupt":
+                if not live or tr is None or tr.status not in ("running", "paused"):
+                    raise SessionStateError(f"no drive is running to interrupt (the session is {self.phase})")
+                self._event("interrupt", detail="interrupted by the researcher")
+                self._end_trial("interrupted", "interrupted by the researcher")
+                self.trial = None
+                self._set_phase("held")
+                self.writer.flush()
+            elif action in ("repeat", "skip"):
+                if self.phase != "held":
+                    raise SessionStateError(f"{action} needs an interrupted drive (the session is {self.phase})")
+                if action == "repeat":
+                    self._set_phase("ready")
+                    self.writer.flush()
+                    self._maybe_start()
+                else:
+                    self._move_to(self.step_index + 1, arrival_phase(self.steps, self.step_index + 1))
+            elif action in ("close", "detach"):
+                if self.phase == "closed":
+                    raise SessionStateError("the session is closed already")
+                if live and tr is not None:
+                    if tr.status in ("running", "paused"):
+                        why = "closed by the researcher" if action == "close" else "link replaced by the researcher"
+                        self._event("interrupt", detail=why)
+                        self._end_trial("interrupted", why)
+                        if action == "detach":  # the session goes on under its new link: the protocol's policy
+                            nxt = step_after_interruption(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
+                            self.trial = None
+                            self._move_to(nxt, "ready" if nxt == tr.step.index else arrival_phase(self.steps, nxt))
+                    else:  # ended, pulling over: the drive step is complete
+                        self._event("stopped", detail=f"{action} during pull-over")
+                        self.rows.trial_counts(tr)
+                        if action == "detach":
+                            self._complete_drive_step()
+                    self.trial = None
+                self._notice = notice
+                if action == "close":
+                    self._set_phase("closed")
+                else:  # shown to the old page only; the database keeps the session's real phase
+                    self.phase = "closed"
+                    self.version += 1
+                    self._publish()
+                self.writer.flush()
+            else:
+                raise ValueError(f"unknown steering action {action!r}; one of {STEER_ACTIONS}")
+            return self.phase
 
     def connect(self) -> None:
         """A participant connection opened: start, or resume, the current trial.
@@ -366,6 +438,12 @@ class SessionRuntime:
             "viser_port": self.view.port if self.view is not None else None,
             "connections": self.connections,
             "version": self.version,
+            # For the researcher's monitor (server.monitor); the participant routes leave p_j out.
+            "notice": self._notice,
+            "missed_deadlines": tr.missed if tr is not None else None,
+            "lateness_ms": self._lateness_ms if tr is not None else None,
+            "p_j": self._p_j if tr is not None else None,
+            "last_input_unix_ms": self._last_input_unix_ms,
         }
         if self._on_publish is not None:
             self._on_publish(self._published)
@@ -412,6 +490,7 @@ class SessionRuntime:
         ep = start_episode(cfg, rng)
         n_before = sum(1 for s in self.steps[:index] if s.kind in DRIVE_KINDS)
         self.trial = TrialState(uuid.uuid4().hex, n_before, step_, attempt, condition, cfg, rng, ep, ep.world)
+        self._lateness_ms, self._p_j = 0.0, None
         self.rows.trial_started(
             self.trial,
             seed=seed,
@@ -535,6 +614,8 @@ class SessionRuntime:
         self.rows.inputs(applied.msgs, tr.trial_id, tick, now_ms)
 
         tr.missed += timing.missed
+        late_ms = max(0.0, timing.lateness_s * 1e3)
+        self._lateness_ms += LATENESS_EWMA_ALPHA * (late_ms - self._lateness_ms)
         if self.phase == "driving":
             inp.pedals = update_pedals(inp.pedals, inp.held, inp.throttle, inp.brake, self.dt_s, self.params.pedals)
             cmd = hv_command(inp.pedals, applied.lane_request, tr.ep.world, self.params.pedals)
@@ -545,6 +626,7 @@ class SessionRuntime:
             for e in out.events:
                 self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
             if out.decision is not None:
+                self._p_j = out.decision.p_j
                 self.rows.decision(tr, out.decision)
         else:  # pull over: the HV brakes to a stop, everyone else follows IDM
             hv = hv_of(tr.world)

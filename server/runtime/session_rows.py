@@ -29,7 +29,11 @@ class SessionRows:
         self._wall_ms = wall_ms
 
     def session(self, values: dict[str, Any], *, flush: bool = False) -> None:
-        """Update the session's row; with ``flush`` the batch is written before this returns."""
+        """Update the session's row; with ``flush`` the batch is written before this returns.
+
+        A move of ``current_step`` stamps ``step_started_at`` (the monitor's time on the step)."""
+        if "current_step" in values:
+            values = {**values, "step_started_at": utcnow()}
         self.writer.update("sessions", self.session_id, values)
         if flush:
             self.writer.flush()

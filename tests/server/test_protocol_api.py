@@ -178,7 +178,10 @@ def test_the_protocol_snapshot_keeps_running_sessions_steps(client: TestClient, 
     app2 = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app2) as c2:
         assert _step(c2, token)["n_steps"] == 9, "the old session keeps its snapshot"
-        assert _step(c2, _new(c2, "P002"))["n_steps"] == 17, "a new one follows the edited file"
+        # A study keeps the protocol it was made with (issue 13): its new sessions follow its snapshot,
+        # and a new study follows the edited file.
+        assert _step(c2, _new(c2, "P002"))["n_steps"] == 9, "a new session of the study follows its snapshot"
+        assert _step(c2, _new(c2, "P003", study="edited"))["n_steps"] == 17, "a new study follows the edited file"
 
 
 @pytest.mark.parametrize(("dbq", "gamma", "label"), [(DBQ_LOW, 0.3, "defensive"), (DBQ_HIGH, 0.7, "aggressive")])
