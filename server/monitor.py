@@ -64,7 +64,12 @@ class MonitorRecord:
 
 
 def session_alerts(
-    *, phase: str, dead: str | None, snapshot: Mapping[str, Any] | None, tick_period_ms: float, since_input_s: float | None
+    *,
+    phase: str,
+    dead: str | None,
+    snapshot: Mapping[str, Any] | None,
+    tick_period_ms: float,
+    since_input_s: float | None,
 ) -> list[str]:
     """The alerts of one session: a paused drive, a dead worker, rising lateness, a silent page, a held drive."""
     alerts = []

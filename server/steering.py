@@ -26,6 +26,10 @@ NOTICE_DELETED = "The researcher has removed this test session. You can close th
 """What the page of a deleted test session shows."""
 
 
+class ConfirmationError(ValueError):
+    """A deletion whose confirmation does not repeat the session's participant code (422)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Target:
     """The session a researcher steers: its row, participant code and study."""
@@ -113,7 +117,7 @@ def reissue(*, db: Session, manager: RuntimeManager, writer: BatchWriter, t: Tar
 def delete(*, db: Session, manager: RuntimeManager, writer: BatchWriter, t: Target, actor: str, confirm: str) -> None:
     """Delete a test session and its rows once ``confirm`` repeats its participant code."""
     if confirm != t.code:
-        raise ValueError(f"to delete session {t.row.id}, confirm with its participant code {t.code!r}")
+        raise ConfirmationError(f"to delete session {t.row.id}, confirm with its participant code {t.code!r}")
     if not (t.row.is_test or t.study.is_demo):
         studies.delete_session(db=db, row=t.row, study_row=t.study)  # raises NotDeletableError
     _detach(manager, writer, t.row.token, NOTICE_DELETED)

@@ -260,7 +260,12 @@ def create_session(
 
     study = crud.get_or_create_study(db=db, name=study_name)
     return create_session_in(
-        db=db, study=study, participant_code=participant_code, protocol=protocol, default_gamma=default_gamma, is_test=is_test
+        db=db,
+        study=study,
+        participant_code=participant_code,
+        protocol=protocol,
+        default_gamma=default_gamma,
+        is_test=is_test,
     )
 
 

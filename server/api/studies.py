@@ -131,9 +131,7 @@ def get_study(study_id: int, db: SessionDep, state: StateDep) -> StudyDetail:
     row = _study(db, study_id)
     protocol = study.study_protocol(db=db, study=row, fallback=state.study.protocol)
     base = _public(row, studies.session_counts(db=db))
-    return StudyDetail(
-        **base.model_dump(), conditions=list(protocol.blocks.conditions), tallies=_tallies(db, study_id)
-    )
+    return StudyDetail(**base.model_dump(), conditions=list(protocol.blocks.conditions), tallies=_tallies(db, study_id))
 
 
 @router.post("/api/admin/studies/{study_id}/participants", response_model=BulkCreated, status_code=201)
@@ -325,9 +323,7 @@ def steer_session(
 
 
 @router.post("/api/admin/sessions/{session_id}/reissue", response_model=SessionLink)
-def reissue_link(
-    session_id: int, db: SessionDep, state: StateDep, manager: ManagerDep, admin: AdminDep
-) -> SessionLink:
+def reissue_link(session_id: int, db: SessionDep, state: StateDep, manager: ManagerDep, admin: AdminDep) -> SessionLink:
     """A new link for the session; the old link stops working at once."""
     t = _target(db, session_id)
     steering.reissue(db=db, manager=manager, writer=state.writer, t=t, actor=admin)
@@ -343,6 +339,6 @@ def delete_session(
     code = t.code
     try:
         steering.delete(db=db, manager=manager, writer=state.writer, t=t, actor=admin, confirm=confirm)
-    except ValueError as err:
+    except steering.ConfirmationError as err:
         raise HTTPException(status_code=422, detail=str(err)) from None
     return Deleted(session_id=session_id, participant_code=code)

@@ -101,7 +101,9 @@ def _split_repeated_codes(conn: sa.Connection) -> None:
         later = conn.execute(
             sa.text("SELECT id FROM sessions WHERE participant_id = :p ORDER BY id"), {"p": participant_id}
         ).all()[1:]
-        taken = {c for (c,) in conn.execute(sa.text("SELECT code FROM participants WHERE study_id = :s"), {"s": study_id})}
+        taken = {
+            c for (c,) in conn.execute(sa.text("SELECT code FROM participants WHERE study_id = :s"), {"s": study_id})
+        }
         k = 2
         for (session_id,) in later:
             while f"{code}-{k}"[:64] in taken:
@@ -115,7 +117,9 @@ def _split_repeated_codes(conn: sa.Connection) -> None:
             new_id = conn.execute(
                 sa.text("SELECT id FROM participants WHERE study_id = :s AND code = :c"), {"s": study_id, "c": new_code}
             ).scalar_one()
-            conn.execute(sa.text("UPDATE sessions SET participant_id = :n WHERE id = :i"), {"n": new_id, "i": session_id})
+            conn.execute(
+                sa.text("UPDATE sessions SET participant_id = :n WHERE id = :i"), {"n": new_id, "i": session_id}
+            )
 
 
 def downgrade() -> None:
@@ -127,5 +131,12 @@ def downgrade() -> None:
         batch_op.drop_column("step_started_at")
         batch_op.drop_column("is_test")
     with op.batch_alter_table("studies", schema=None) as batch_op:
-        for name in ("counterbalancing", "protocol_snapshot", "protocol_version", "protocol_id", "target_n", "description"):
+        for name in (
+            "counterbalancing",
+            "protocol_snapshot",
+            "protocol_version",
+            "protocol_id",
+            "target_n",
+            "description",
+        ):
             batch_op.drop_column(name)
