@@ -19,12 +19,72 @@
   async function api(path, options) {
     const r = await fetch(path, { cache: "no-store", credentials: "same-origin", ...options });
     const body = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
-    if (!r.ok) {
-      const detail = body && body.detail;
-      throw new Error(typeof detail === "string" ? detail : JSON.stringify(detail ?? body));
-    }
+    if (!r.ok) throw new Error(readable(body, r.status));
     return body;
   }
+
+  // A readable message from an error body: the detail text, or each validation error as "field: message"
+  // (never the raw validation JSON).
+  function readable(body, status) {
+    const detail = body && body.detail;
+    if (typeof detail === "string") return detail;
+    if (Array.isArray(detail)) {
+      return detail.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".") || "request"}: ${e.msg}`)
+        .join("; ");
+    }
+    return `the server answered ${status}`;
+  }
+
+  // ---- studies ----------------------------------------------------------------------
+
+  async function loadStudies() {
+    const showDemo = $("show-demo").checked;
+    const list = await api(`/api/admin/studies?include_demo=${showDemo}`);
+    const body = document.querySelector("#studies tbody");
+    body.replaceChildren();
+    $("no-studies").hidden = list.length > 0;
+    for (const s of list) {
+      const tr = document.createElement("tr");
+      tr.dataset.studyId = String(s.study_id);
+      const name = cell(tr, "");
+      const a = document.createElement("a");
+      a.href = `/admin/studies/${s.study_id}`;
+      a.textContent = s.name + (s.is_demo ? " (demo)" : "");
+      name.appendChild(a);
+      cell(tr, s.description);
+      cell(tr, s.protocol_id == null ? "" : `${s.protocol_id} v${s.protocol_version}`);
+      cell(tr, s.counterbalancing ?? "");
+      cell(tr, String(s.sessions));
+      cell(tr, String(s.completed));
+      cell(tr, s.target_n == null ? "" : String(s.target_n));
+      body.appendChild(tr);
+    }
+  }
+
+  $("show-demo").addEventListener("change", () => loadStudies().catch((e) => { debug.lastError = String(e); }));
+
+  $("study-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const err = $("study-error");
+    err.hidden = true;
+    const target = $("new-study-target").value;
+    try {
+      const made = await api("/api/admin/studies", {
+        method: "POST",
+        headers: { "Content-Type": "application/json" },
+        body: JSON.stringify({
+          name: $("new-study-name").value.trim(),
+          description: $("new-study-description").value.trim(),
+          target_n: target ? Number.parseInt(target, 10) : null,
+          is_demo: $("new-study-demo").checked,
+        }),
+      });
+      location.href = `/admin/studies/${made.study_id}`;
+    } catch (e) {
+      err.textContent = `Could not create the study: ${e.message}`;
+      err.hidden = false;
+    }
+  });
 
   function cell(row, text, cls) {
     const td = document.createElement("td");
@@ -83,7 +143,8 @@
       cell(tr, s.style_label ?? "");
       cell(tr, s.active ? "yes" : "");
       const link = cell(tr, "");
-      link.appendChild(anchor(s.link, "open"));
+      // A read-only preview: it never connects as the participant (no drive websocket, no view).
+      link.appendChild(anchor(`${s.link}?preview=1`, "preview"));
       if (s.viser_port != null) {
         // The session's own view: the researcher sees what the participant sees, live.
         link.append(" · ");
@@ -169,6 +230,9 @@
   ui.form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
     ui.createError.hidden = true;
+    ui.created.hidden = true; // a failed create must not leave the previous session's link on show
+    ui.createdLink.removeAttribute("href");
+    ui.createdLink.textContent = "";
     try {
       const made = await api("/api/admin/sessions", {
         method: "POST",
@@ -190,6 +254,7 @@
   ui.copy.addEventListener("click", () => navigator.clipboard?.writeText(ui.createdLink.textContent));
 
   loadExports().catch((err) => { debug.lastError = String(err); });
+  loadStudies().catch((err) => { debug.lastError = String(err); });
   refresh();
   setInterval(refresh, REFRESH_MS);
 })();

@@ -90,7 +90,13 @@
     trial_end: "Drive finished",
     questionnaire: "Questions",
     done: "All done — thank you!",
+    held: "Stopped by the researcher",
+    closed: "Session closed",
   };
+  // ?preview=1: a researcher's read-only look at this page. It never opens the drive websocket nor the
+  // driving view (either would count as the participant's connection) and never sends answers.
+  const PREVIEW = query.get("preview") === "1";
+  const PREVIEW_POLL_MS = 2000;
 
   const keysHeld = new Set();
   const padHeld = new Set();
@@ -140,6 +146,18 @@
     debug.state = s;
     const phase = s.phase ?? "";
     ui.phase.textContent = PHASE_LABELS[phase] ?? phase.replace(/_/g, " ");
+    if (phase === "closed" && !PREVIEW) {
+      // Closed by the researcher, or this link replaced: say so, and stop reconnecting.
+      ui.endText.textContent = s.message || "This session has been closed.";
+      ui.end.hidden = false;
+      ui.message.hidden = true;
+      ui.trialEnd.hidden = true;
+      hideForm();
+      refused = true;
+      setConn("lost", "Session closed");
+      if (ws) ws.close();
+      return;
+    }
     // "Practice drive" or "Drive k of N"; the participant never sees the condition (blinding).
     ui.trial.textContent = s.drive_label ?? "";
     // The server moved on (a drive ended, a reload elsewhere): show the page it is at now.
@@ -158,7 +176,7 @@
       continuePending = false;
       ui.continueError.hidden = true;
     }
-    setViserPort(Number.isInteger(s.viser_port) ? s.viser_port : null);
+    if (!PREVIEW) setViserPort(Number.isInteger(s.viser_port) ? s.viser_port : null);
   }
 
   // A waiting drive starts once the page says its driving view has loaded (the server also
@@ -322,6 +340,11 @@
 
   ui.form.addEventListener("submit", async (ev) => {
     ev.preventDefault();
+    if (PREVIEW) {
+      ui.pageFormError.textContent = "Preview: answers are not sent.";
+      ui.pageFormError.hidden = false;
+      return;
+    }
     if (submitting || !step) return;
     submitting = true;
     ui.pageSubmit.disabled = true;
@@ -624,6 +647,13 @@
 
   if (!token) {
     refuse("This page needs your personal session link.");
+  } else if (PREVIEW) {
+    document.body.classList.add("preview");
+    const poll = async () => {
+      if (await fetchState()) setConn("connecting", "Preview (read-only): not connected as the participant");
+    };
+    poll().then(loadStep);
+    setInterval(poll, PREVIEW_POLL_MS);
   } else {
     window.focus();
     setInterval(() => sendInput(true), HEARTBEAT_MS);
