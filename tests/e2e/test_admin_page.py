@@ -107,3 +107,100 @@ def test_a_researcher_replays_a_drive(journey_server, browser, answer_first_page
     # The replay moves on while the page renders: the HV stays in front of the chase camera, while the SV may
     # be anywhere near it (a fresh-clone run caught it at 0.08 % of the pixels).
     assert stats["hv_blue"] > 0.001 and stats["sv_orange"] > 0.0002, stats
+
+
+def test_a_researcher_runs_a_study_live(live_server, browser, answer_first_pages, artifacts_dir) -> None:
+    """Issue 13: create a study and 3 participants in bulk, download their links, watch one drive live,
+    interrupt it, and the participant's page says so; the preview never connects as the participant."""
+    server = live_server
+    admin_ctx = browser.new_context(
+        viewport={"width": 1400, "height": 900},
+        http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD},
+        accept_downloads=True,
+    )
+    participant_ctx = browser.new_context(viewport={"width": 1280, "height": 720})
+    try:
+        admin = admin_ctx.new_page()
+        admin.on("pageerror", lambda e: print(f"[admin pageerror] {e}"))
+        admin.goto(server.base_url + "/admin")
+        admin.fill("#new-study-name", "exp1")
+        admin.fill("#new-study-description", "Merging with trust")
+        admin.fill("#new-study-target", "36")
+        admin.click("#study-btn")
+        admin.wait_for_url("**/admin/studies/*", timeout=TIMEOUT_MS)
+        admin.locator("#study-facts", has_text="counterbalancing ab_ba").wait_for(timeout=TIMEOUT_MS)
+
+        admin.fill("#bulk-pattern", "P{n:03d}")
+        admin.fill("#bulk-count", "3")
+        admin.click("#bulk-btn")
+        admin.locator("#bulk-done").wait_for(state="visible", timeout=TIMEOUT_MS)
+        assert "P001, P002, P003" in admin.locator("#bulk-summary").inner_text()
+        with admin.expect_download(timeout=TIMEOUT_MS) as dl:
+            admin.click("#bulk-csv")
+        csv_text = open(dl.value.path(), encoding="utf-8").read()  # noqa: SIM115 - a temp file Playwright owns
+        lines = csv_text.strip().splitlines()
+        assert lines[0].startswith("participant_code,") and len(lines) == 4
+        sheet = admin.request.get(server.base_url + admin.locator("#bulk-sheet").get_attribute("href"))
+        assert sheet.status == 200 and sheet.text().count("<svg") == 3
+        url = lines[1].split(",")[-1]
+        token = url.rsplit("/", 1)[1]
+
+        # A failed create (a code the study has) hides the links just made and reads as a sentence.
+        admin.check("input[name='mode'][value='list']")
+        admin.fill("#bulk-codes", "P002\nP004")
+        admin.click("#bulk-btn")
+        admin.locator("#bulk-error").wait_for(state="visible", timeout=TIMEOUT_MS)
+        assert admin.locator("#bulk-done").is_hidden()
+        message = admin.locator("#bulk-error").inner_text()
+        assert "P002" in message and "nothing was created" in message and "{" not in message
+
+        row = admin.locator("#monitor tbody tr[data-code='P001']")
+        row.wait_for(timeout=TIMEOUT_MS)
+        answer_first_pages(server, token)
+        participant = participant_ctx.new_page()
+        participant.on("pageerror", lambda e: print(f"[participant pageerror] {e}"))
+        participant.goto(url)
+        participant.wait_for_function(
+            "() => { const s = window.tgldParticipant.state; return s && s.phase === 'driving'; }", timeout=60_000
+        )
+        row.locator("td.phase", has_text="driving").wait_for(timeout=TIMEOUT_MS)
+        admin.wait_for_function(
+            "() => { const m = window.tgldStudy.monitor; const s = m && m.sessions.find(x => x.participant_code"
+            " === 'P001'); return s && s.speed_mps > 0 && s.p_j !== null && s.connections === 1; }",
+            timeout=TIMEOUT_MS,
+        )
+        assert row.locator("td.step").inner_text() == "Practice drive"
+        assert "km/h" in row.locator("td.speed").inner_text()
+
+        row.locator("button[data-action='interrupt']").click()
+        participant.locator("#message", has_text="The researcher has stopped this drive").wait_for(
+            state="visible", timeout=TIMEOUT_MS
+        )
+        row.locator("td.phase", has_text="held").wait_for(timeout=TIMEOUT_MS)
+        admin.locator("#alerts", has_text="P001: drive interrupted").wait_for(timeout=TIMEOUT_MS)
+        admin.locator("#audit tbody tr", has_text="interrupt").wait_for(timeout=TIMEOUT_MS)
+        # The preview reads the page but never connects as the participant.
+        with admin_ctx.expect_page(timeout=TIMEOUT_MS) as opened:
+            row.locator("a.preview").click()
+        preview = opened.value
+        preview.wait_for_function("() => window.tgldParticipant.state !== null", timeout=TIMEOUT_MS)
+        assert preview.evaluate("() => window.tgldParticipant.wsOpen") is False
+        assert preview.locator("#phase").inner_text() == "Stopped by the researcher"
+        seen = admin.evaluate("() => window.tgldStudy.refreshes")
+        admin.wait_for_function(f"() => window.tgldStudy.refreshes >= {seen + 2}", timeout=TIMEOUT_MS)
+        assert (
+            admin.evaluate(
+                "() => window.tgldStudy.monitor.sessions.find(x => x.participant_code === 'P001').connections"
+            )
+            == 1
+        )
+        preview.close()
+
+        admin.screenshot(path=str(artifacts_dir / "study_page.png"), full_page=True)
+        participant.screenshot(path=str(artifacts_dir / "participant_interrupted.png"))
+    finally:
+        participant_ctx.close()
+        admin_ctx.close()
+    status, trials = server.get("/api/admin/sessions/1/trials", admin=True)
+    assert status == 200 and trials[0]["status"] == "interrupted"
+    assert trials[0]["end_reason"] == "interrupted by the researcher"

@@ -241,47 +241,85 @@
 
   // ---- the monitor ---------------------------------------------------------------------
 
+  // Rows are kept and updated in place (not rebuilt every second), so a researcher's click on a
+  // steering button never lands on a row that is being replaced.
+  const rows = new Map(); // session id -> { tr, cells, buttons, links, s }
+
+  function makeRow(s) {
+    const tr = document.createElement("tr");
+    tr.dataset.sessionId = String(s.session_id);
+    tr.dataset.code = s.participant_code;
+    const names = ["who", "phase", "step", "onStep", "connections", "lastInput", "speed", "pj", "missed", "order",
+      "alerts", "steer", "links"];
+    const cells = {};
+    for (const n of names) cells[n] = cell(tr, "", n === "onStep" ? "on-step" : n === "lastInput" ? "last-input" : n);
+    const entry = { tr, cells, buttons: {}, s };
+    cells.who.textContent = s.participant_code;
+    if (s.is_test) {
+      const b = document.createElement("span");
+      b.className = "badge";
+      b.textContent = "test";
+      cells.who.appendChild(b);
+    }
+    for (const [action, label] of ACTIONS) {
+      entry.buttons[action] = button(label, (b) => steer(entry.s, action, b), false);
+      cells.steer.appendChild(entry.buttons[action]);
+    }
+    cells.steer.appendChild(button("new link", () => reissue(entry.s), true));
+    if (s.is_test) cells.steer.appendChild(button("delete", () => remove(entry.s), true));
+    return entry;
+  }
+
+  function updateRow(entry, s) {
+    entry.s = s;
+    const c = entry.cells;
+    c.phase.textContent = s.phase.replace(/_/g, " ");
+    c.phase.className = "phase phase-" + s.phase;
+    c.step.textContent = s.drive_label
+      ?? `${s.step_key.replace(/^questionnaire:/, "")} (${s.step_index + 1} of ${s.n_steps})`;
+    c.onStep.textContent = fmtS(s.time_on_step_s);
+    c.connections.textContent = s.active ? String(s.connections) : "";
+    c.lastInput.textContent = s.since_last_input_s == null ? "" : `${s.since_last_input_s.toFixed(1)} s ago`;
+    c.speed.textContent = s.speed_mps == null ? "" : `${(s.speed_mps * 3.6).toFixed(0)} km/h`;
+    c.pj.textContent = s.p_j == null ? "" : s.p_j.toFixed(2);
+    c.missed.textContent = s.missed_deadlines == null ? "" : String(s.missed_deadlines);
+    c.order.textContent = s.condition_order.join(" → ");
+    c.alerts.textContent = s.alerts.join("; ");
+    for (const [action, , phases] of ACTIONS) {
+      entry.buttons[action].disabled = phases === null ? s.phase === "closed" : !phases.has(s.phase);
+    }
+    // A preview reads the page without connecting as the participant (no drive websocket, no view).
+    const links = [anchor(s.preview, "preview", "preview")];
+    if (s.viser_port != null) {
+      links.push(" · ", anchor(`/viser-client/?websocket=ws://${location.hostname}:${s.viser_port}`, "watch"));
+    }
+    const key = `${s.preview}|${s.viser_port}`;
+    if (c.links.dataset.key !== key) {
+      c.links.dataset.key = key;
+      c.links.replaceChildren(...links);
+    }
+  }
+
   function renderMonitor(m) {
     const body = document.querySelector("#monitor tbody");
-    body.replaceChildren();
     $("no-sessions").hidden = m.sessions.length > 0;
-    for (const s of m.sessions) {
-      const tr = document.createElement("tr");
-      tr.dataset.sessionId = String(s.session_id);
-      tr.dataset.code = s.participant_code;
-      const who = cell(tr, s.participant_code);
-      if (s.is_test) {
-        const b = document.createElement("span");
-        b.className = "badge";
-        b.textContent = "test";
-        who.appendChild(b);
+    const seen = new Set();
+    for (const [i, s] of m.sessions.entries()) {
+      seen.add(s.session_id);
+      let entry = rows.get(s.session_id);
+      if (!entry) {
+        entry = makeRow(s);
+        rows.set(s.session_id, entry);
       }
-      cell(tr, s.phase.replace(/_/g, " "), "phase phase-" + s.phase);
-      cell(tr, s.drive_label ?? `${s.step_key.replace(/^questionnaire:/, "")} (${s.step_index + 1} of ${s.n_steps})`,
-        "step");
-      cell(tr, fmtS(s.time_on_step_s));
-      cell(tr, s.active ? String(s.connections) : "", "connections");
-      cell(tr, s.since_last_input_s == null ? "" : `${s.since_last_input_s.toFixed(1)} s ago`);
-      cell(tr, s.speed_mps == null ? "" : `${(s.speed_mps * 3.6).toFixed(0)} km/h`, "speed");
-      cell(tr, s.p_j == null ? "" : s.p_j.toFixed(2), "pj");
-      cell(tr, s.missed_deadlines == null ? "" : String(s.missed_deadlines));
-      cell(tr, s.condition_order.join(" → "));
-      cell(tr, s.alerts.join("; "), "alerts");
-      const steerCell = cell(tr, "", "steer");
-      for (const [action, label, phases] of ACTIONS) {
-        const on = phases === null ? s.phase !== "closed" : phases.has(s.phase);
-        steerCell.appendChild(button(label, (b) => steer(s, action, b), on));
+      updateRow(entry, s);
+      // The server's order (newest first); a row already in its place is left alone.
+      if (body.children[i] !== entry.tr) body.insertBefore(entry.tr, body.children[i] ?? null);
+    }
+    for (const [id, entry] of rows) {
+      if (!seen.has(id)) {
+        entry.tr.remove();
+        rows.delete(id);
       }
-      steerCell.appendChild(button("new link", () => reissue(s), true));
-      if (s.is_test) steerCell.appendChild(button("delete", () => remove(s), true));
-      const links = cell(tr, "");
-      // A preview reads the page without connecting as the participant (no drive websocket, no view).
-      links.appendChild(anchor(s.preview, "preview", "preview"));
-      if (s.viser_port != null) {
-        links.append(" · ");
-        links.appendChild(anchor(`/viser-client/?websocket=ws://${location.hostname}:${s.viser_port}`, "watch"));
-      }
-      body.appendChild(tr);
     }
     const alerts = [...healthAlerts, ...m.alerts];
     for (const s of m.sessions) for (const a of s.alerts) alerts.push(`${s.participant_code}: ${a}`);
