@@ -41,7 +41,7 @@ class ExportFilter:
     study: str | None = None
     """Only this study (all studies when None)."""
     include_demo: bool = False
-    """Keep demo studies (``studies.is_demo``)."""
+    """Keep demo studies (``studies.is_demo``) and test sessions (``sessions.is_test``)."""
 
 
 @dataclass(slots=True)
@@ -328,7 +328,8 @@ def _apply_filter(q: AnySelect, f: ExportFilter) -> AnySelect:
     if f.study is not None:
         q = q.where(Study.name == f.study)
     if not f.include_demo:
-        q = q.where(Study.is_demo.is_(False))
+        # Researchers' test sessions (issue 13) are left out with the demo studies.
+        q = q.where(Study.is_demo.is_(False), SessionRow.is_test.is_(False))
     return q
 
 

@@ -401,3 +401,49 @@ def test_migration_makes_existing_studies_records_and_splits_repeated_codes(tmp_
     assert study[0] == "default" and study[1] == "ab_ba" and study[2] == snap
     assert started is not None
     eng.dispose()
+
+
+def test_the_export_leaves_test_sessions_out_unless_demo_data_is_asked_for(client: TestClient) -> None:
+    st = _study(client)
+    _bulk(client, st["study_id"], codes="E1")
+    _bulk(client, st["study_id"], codes="ET", is_test=True)
+    plain = client.get("/api/admin/export/sessions.csv", auth=AUTH).text
+    assert "E1" in plain and "ET" not in plain
+    assert "ET" in client.get("/api/admin/export/sessions.csv?include_demo=true", auth=AUTH).text
+
+
+def _wait_state(ws, predicate, what: str, deadline_s: float = 120.0) -> dict:
+    import time
+
+    t_end = time.monotonic() + deadline_s
+    while time.monotonic() < t_end:
+        m = ws.receive_json()
+        if m.get("type") == "state" and predicate(m):
+            return m
+    raise AssertionError(f"no state with {what} within {deadline_s} s")
+
+
+def test_steering_reaches_a_session_in_a_worker_process(settings) -> None:
+    """The steering call goes over the worker's pipe; the monitor reads the worker's published snapshot."""
+    app = create_app(settings.model_copy(update={"session_workers": "process", "worker_spares": 0}))
+    with TestClient(app) as client:
+        st = _study(client, "w")
+        (s,) = _bulk(client, st["study_id"], codes="W1")["sessions"]
+        token, sid = s["link"].split("/")[-1], s["session_id"]
+        with client.websocket_connect(f"/ws/p/{token}") as ws:
+            _to_first_drive(client, token)
+            until_pong(ws)
+            ws.send_text(json.dumps({"type": "ready"}))
+            _wait_state(ws, lambda m: m["phase"] == "driving", "phase driving")
+            ws.send_text(json.dumps({"type": "input", "held": ["ArrowUp"], "seq": 1}))
+            _wait_state(ws, lambda m: (m["t_s"] or 0.0) > 0.5, "half a second of driving")
+            row = _monitor_row(client, st["study_id"], sid)
+            assert row["active"] and row["phase"] == "driving" and row["missed_deadlines"] is not None
+            assert _steer(client, sid, "interrupt").json()["phase"] == "held"
+            held = _wait_state(ws, lambda m: m["phase"] == "held", "phase held")
+            assert "researcher has stopped this drive" in held["message"]
+            r = client.post(f"/api/admin/sessions/{sid}/reissue", auth=AUTH)
+            assert r.status_code == 200, r.text
+        new = r.json()["link"].split("/")[-1]
+        assert client.get(f"/api/p/{token}/state").status_code == 404
+        assert client.get(f"/api/p/{new}/state").json()["phase"] == "held", "the new link keeps the held drive"

@@ -95,7 +95,8 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
                 select(SessionRow)
                 .join(Participant, Participant.id == SessionRow.participant_id)
                 .join(Study, Study.id == SessionRow.study_id)
-                .where(Study.name == DEMO_STUDY, Participant.code == DEMO_PARTICIPANT, SessionRow.phase != "done")
+                # Any open demo session: a code has one session per study, so a fresh demo is demo-2, demo-3, ...
+                .where(Study.name == DEMO_STUDY, SessionRow.phase.not_in(("done", "closed")))
                 .order_by(SessionRow.id.desc())
             )
             if demo is None:
