@@ -53,6 +53,10 @@ class SessionPublic(BaseModel):
     created_at: dt.datetime
     updated_at: dt.datetime
     active: bool
+    is_test: bool = False
+    """A researcher's test session (issue 13): left out of the export and the tallies, and deletable."""
+    study_id: int | None = None
+    """The study's id: its page is ``/admin/studies/{study_id}``."""
     viser_port: int | None = None
     """The live session's viser view, to watch it (``/viser-client/?websocket=ws://HOST:PORT``)."""
 

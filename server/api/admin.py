@@ -1,4 +1,7 @@
-"""Admin API under ``/api/admin``: every route needs HTTP Basic credentials."""
+"""Admin API under ``/api/admin``: every route needs the admin (``server.deps.require_admin``).
+
+Studies, bulk links, the monitor and steering are in ``server.api.studies``.
+"""
 
 from __future__ import annotations
 
@@ -64,6 +67,8 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
                 created_at=row.created_at,
                 updated_at=row.updated_at,
                 active=rt is not None,
+                is_test=row.is_test,
+                study_id=row.study_id,
                 viser_port=rt.snapshot().get("viser_port") if rt is not None else None,
             )
         )

@@ -10,6 +10,8 @@ import csv
 import dataclasses
 import html
 import io
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi.responses import FileResponse, HTMLResponse, Response
@@ -33,6 +35,7 @@ from server.api.study_schemas import (
     StudyPublic,
 )
 from server.deps import AdminDep, AppState, ManagerDep, SessionDep, StateDep, require_admin
+from server.errors import RuntimeStoppedError
 from server.models import SessionRow, Study, utcnow
 
 router = APIRouter(tags=["studies"], dependencies=[Depends(require_admin)])
@@ -302,6 +305,17 @@ def study_audit(study_id: int, db: SessionDep, limit: int = Query(default=200, g
 # -- steering ------------------------------------------------------------------------------
 
 
+@contextmanager
+def _worker_errors() -> Iterator[None]:
+    """A session worker that died or does not answer mid-action: 503 with a message, not a 500."""
+    try:
+        yield
+    except RuntimeStoppedError as err:
+        raise HTTPException(
+            status_code=503, detail=f"the session's worker did not take the action ({err}); try again"
+        ) from None
+
+
 def _target(db: Session, session_id: int) -> steering.Target:
     try:
         return steering.target(db=db, session_id=session_id)
@@ -315,10 +329,11 @@ def steer_session(
 ) -> SteerResult:
     """Interrupt the running drive, then repeat or skip it; or close the session. 409 when it does not apply."""
     t = _target(db, session_id)
-    if body.action == "close":
-        phase = steering.close(db=db, manager=manager, t=t, actor=admin)
-    else:
-        phase = steering.steer_drive(db=db, manager=manager, t=t, actor=admin, action=body.action)
+    with _worker_errors():
+        if body.action == "close":
+            phase = steering.close(db=db, manager=manager, t=t, actor=admin)
+        else:
+            phase = steering.steer_drive(db=db, manager=manager, t=t, actor=admin, action=body.action)
     return SteerResult(session_id=session_id, action=body.action, phase=phase)
 
 
@@ -326,7 +341,8 @@ def steer_session(
 def reissue_link(session_id: int, db: SessionDep, state: StateDep, manager: ManagerDep, admin: AdminDep) -> SessionLink:
     """A new link for the session; the old link stops working at once."""
     t = _target(db, session_id)
-    steering.reissue(db=db, manager=manager, writer=state.writer, t=t, actor=admin)
+    with _worker_errors():
+        steering.reissue(db=db, manager=manager, writer=state.writer, t=t, actor=admin)
     return _link(state, t.row, t.code)
 
 
@@ -338,7 +354,8 @@ def delete_session(
     t = _target(db, session_id)
     code = t.code
     try:
-        steering.delete(db=db, manager=manager, writer=state.writer, t=t, actor=admin, confirm=confirm)
+        with _worker_errors():
+            steering.delete(db=db, manager=manager, writer=state.writer, t=t, actor=admin, confirm=confirm)
     except steering.ConfirmationError as err:
         raise HTTPException(status_code=422, detail=str(err)) from None
     return Deleted(session_id=session_id, participant_code=code)

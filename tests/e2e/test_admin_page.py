@@ -51,6 +51,18 @@ def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, art
         page.locator("#trials-section").wait_for(state="visible", timeout=TIMEOUT_MS)
         assert page.locator("#trials tbody tr").count() == 0
 
+        # A failed create hides the link just shown and reads as a sentence, never as validation JSON.
+        page.fill("#participant-code", "ADM01")  # the study has this code already: 409
+        page.click("#create-btn")
+        page.locator("#create-error", has_text="already has a session").wait_for(timeout=TIMEOUT_MS)
+        assert page.locator("#created").is_hidden()
+        page.fill("#participant-code", "=SUM(A1)")  # not a valid code: a 422 with a list of errors
+        page.click("#create-btn")
+        page.locator("#create-error", has_text="participant_code").wait_for(timeout=TIMEOUT_MS)
+        assert "{" not in page.locator("#create-error").inner_text()
+        # The list's link to the participant page is a read-only preview.
+        assert row.locator("a", has_text="preview").get_attribute("href") == link + "?preview=1"
+
         # The session the page made is the server's: its link opens the participant page.
         status, body = live_server.get("/api/admin/sessions", admin=True)
         assert status == 200 and any(s["link"] == link and s["study"] == "pilot" for s in body)

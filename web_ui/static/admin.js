@@ -134,8 +134,18 @@
       tr.dataset.sessionId = String(s.session_id);
       if (s.session_id === selected) tr.className = "selected";
       cell(tr, String(s.session_id));
-      cell(tr, s.participant_code);
-      cell(tr, s.study);
+      const who = cell(tr, s.participant_code);
+      if (s.is_test) {
+        const badge = document.createElement("span");
+        badge.className = "badge";
+        badge.textContent = "test";
+        who.appendChild(badge);
+      }
+      const studyCell = cell(tr, "");
+      const sa = document.createElement("a");
+      sa.href = `/admin/studies/${s.study_id}`;
+      sa.textContent = s.study;
+      studyCell.appendChild(sa);
       cell(tr, s.phase.replace(/_/g, " "), "phase-" + s.phase);
       cell(tr, String(s.current_step));
       cell(tr, s.condition_order.join(" → "));
