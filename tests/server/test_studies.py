@@ -59,8 +59,13 @@ def _ready(ws) -> list[dict]:
     return until_pong(ws, "ready")
 
 
-def _last_state(msgs: list[dict]) -> dict:
-    return [m for m in msgs if m["type"] == "state"][-1]
+def _state_in(ws, phase: str, max_messages: int = 100) -> dict:
+    """The first state pushed in ``phase`` (the pusher sends one on each change and at 5 Hz)."""
+    for _ in range(max_messages):
+        m = ws.receive_json()
+        if m["type"] == "state" and m["phase"] == phase:
+            return m
+    raise AssertionError(f"no state in phase {phase} within {max_messages} messages")
 
 
 def _monitor_row(client: TestClient, study_id: int, session_id: int) -> dict:
@@ -183,9 +188,8 @@ def test_reissuing_a_link_invalidates_the_old_one(client: TestClient) -> None:
         ws.receive_json()
         r = client.post(f"/api/admin/sessions/{s['session_id']}/reissue", auth=AUTH)
         assert r.status_code == 200, r.text
-        msgs = until_pong(ws)
-        last = _last_state(msgs)
-        assert last["phase"] == "closed" and "replaced" in last["message"], "the open page is told"
+        last = _state_in(ws, "closed")
+        assert "replaced" in last["message"], "the open page is told"
     new = r.json()["link"].split("/")[-1]
     assert new != old
     assert client.get(f"/api/p/{old}/state").status_code == 404
@@ -219,13 +223,14 @@ def test_monitor_shows_a_drive_live_and_steering_interrupts_repeats_and_skips_it
         assert live["speed_mps"] is not None and live["speed_mps"] > 0.0
         assert live["p_j"] is not None and 0.0 <= live["p_j"] <= 1.0
         assert live["missed_deadlines"] == 0 and live["since_last_input_s"] is not None
-        assert "p_j" not in _last_state(until_pong(ws)), "the participant's page is not sent p_j"
+        pushed = _state_in(ws, "driving")
+        assert not {"p_j", "lateness_ms", "missed_deadlines"} & set(pushed), "the participant's page is not sent them"
 
         assert _steer(client, sid, "repeat").status_code == 409, "nothing to repeat while it drives"
         r = _steer(client, sid, "interrupt")
         assert r.status_code == 200 and r.json()["phase"] == "held", r.text
-        held = _last_state(until_pong(ws))
-        assert held["phase"] == "held" and "researcher has stopped this drive" in held["message"]
+        held = _state_in(ws, "held")
+        assert "researcher has stopped this drive" in held["message"]
         assert _monitor_row(client, st["study_id"], sid)["alerts"] == ["drive interrupted: repeat it or skip it"]
         assert _steer(client, sid, "interrupt").status_code == 409
 
@@ -278,8 +283,8 @@ def test_closing_a_session_tells_the_page_and_refuses_more_answers(client: TestC
     with client.websocket_connect(f"/ws/p/{ta}") as ws:
         ws.receive_json()
         assert _steer(client, a["session_id"], "close").json()["phase"] == "closed"
-        last = _last_state(until_pong(ws))
-        assert last["phase"] == "closed" and "closed this session" in last["message"]
+        last = _state_in(ws, "closed")
+        assert "closed this session" in last["message"]
     r = client.post(f"/api/p/{ta}/steps/0/answers", json={"answers": CONSENT})
     assert r.status_code == 409 and "closed" in r.json()["detail"]
     tb = b["link"].split("/")[-1]
@@ -305,8 +310,8 @@ def test_only_test_sessions_are_deleted_and_only_with_confirmation(client: TestC
         assert r.status_code == 422 and "T1" in r.json()["detail"]
         r = client.delete(f"/api/admin/sessions/{test['session_id']}", params={"confirm": "T1"}, auth=AUTH)
         assert r.status_code == 200, r.text
-        last = _last_state(until_pong(ws))
-        assert last["phase"] == "closed" and "removed this test session" in last["message"]
+        last = _state_in(ws, "closed")
+        assert "removed this test session" in last["message"]
     with db_session(client) as db:
         assert db.get(SessionRow, test["session_id"]) is None
         assert db.scalars(select(Trial)).all() == [] and db.scalars(select(Sample)).all() == []
