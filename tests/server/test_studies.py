@@ -452,3 +452,23 @@ def test_steering_reaches_a_session_in_a_worker_process(settings) -> None:
         new = r.json()["link"].split("/")[-1]
         assert client.get(f"/api/p/{token}/state").status_code == 404
         assert client.get(f"/api/p/{new}/state").json()["phase"] == "held", "the new link keeps the held drive"
+
+
+def test_reissuing_during_a_drive_interrupts_it_and_the_new_link_goes_on(client: TestClient) -> None:
+    st = _study(client)
+    (s,) = _bulk(client, st["study_id"], codes="RD")["sessions"]
+    token, sid = s["link"].split("/")[-1], s["session_id"]
+    _to_first_drive(client, token)
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        ws.receive_json()
+        _ready(ws)
+        client.app.state.tgld.manager.get(token).run(until_s=0.5)
+        r = client.post(f"/api/admin/sessions/{sid}/reissue", auth=AUTH)
+        assert r.status_code == 200, r.text
+        assert "replaced" in _state_in(ws, "closed")["message"]
+    new = r.json()["link"].split("/")[-1]
+    state = client.get(f"/api/p/{new}/state").json()
+    assert state["phase"] == "ready" and state["step_index"] == 3, "the protocol's policy: repeat the drive"
+    with db_session(client) as db:
+        (trial,) = db.scalars(select(Trial).where(Trial.session_id == sid)).all()
+        assert trial.status == "interrupted" and trial.end_reason == "link replaced by the researcher"
