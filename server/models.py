@@ -281,3 +281,24 @@ class AdminCredential(Base):
     username: Mapped[str] = mapped_column(String(64), unique=True)
     password_hash: Mapped[str] = mapped_column(String(255))
     created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class WriterQuarantineRow(Base):
+    """A queued write the batched writer could never store (``server.persistence``): kept here, not lost.
+
+    The writer bisects a batch that keeps failing on a non-transient error (an integrity error, a value
+    the driver cannot bind) and moves each row that fails on its own here, with its error, so the rest
+    of the batch is written. ``row_json`` is the row (or an update's values) as JSON text; a value JSON
+    has no form for (a time, a non-finite float) is kept as its ``repr``.
+    """
+
+    __tablename__ = "writer_quarantine"
+    id: Mapped[int] = mapped_column(BigId, primary_key=True, autoincrement=True)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    table_name: Mapped[str] = mapped_column(String(64))
+    operation: Mapped[str] = mapped_column(String(16))
+    """``insert`` or ``update``."""
+    row_pk: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    """The primary key an update targeted (None for an insert)."""
+    row_json: Mapped[str] = mapped_column(Text)
+    error: Mapped[str] = mapped_column(Text)

@@ -14,23 +14,38 @@ therefore never reach the database before the trial itself. Callbacks queued
 with ``after_commit`` run on the writer thread once everything queued before
 them is committed (the metrics of a trial that has just ended read its
 samples back this way), before ``flush`` returns.
+
+Failure handling (docs/protocol_server.md, "Failure handling"): a flush that
+raises anything keeps its rows. A *transient* error (the database is
+unreachable, locked, read-only or full: ``OperationalError`` and kin) is
+retried with a capped exponential backoff until it passes. Any other error
+(an integrity error, a value the driver cannot bind) means some row can never
+be written; after ``QUARANTINE_AFTER_FAILURES`` such failures in a row the
+batch is bisected, every row that fails on its own goes to the
+``writer_quarantine`` table (kept there as JSON with its error), and the rest
+is written. The first failure of a streak logs its traceback, then at most
+one line every ``LOG_SUMMARY_EVERY_S``, and one line when it recovers.
 """
 
 from __future__ import annotations
 
+import datetime as dt
+import json
 import logging
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
-from sqlalchemy import Engine, insert, update
-from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy import Connection, Engine, insert, update
+from sqlalchemy.exc import DBAPIError, DisconnectionError, InterfaceError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeoutError
 
 from server.clock import Clock, RealClock
-from server.models import Base
+from server.models import Base, WriterQuarantineRow
 
 logger = logging.getLogger(__name__)
 
@@ -40,10 +55,46 @@ PARENT_TABLES = ("trials",)
 MAX_PENDING_ROWS = 2_000_000
 """Refuse to grow past this many unflushed rows (about 15 min of 8 sessions with the DB down)."""
 
+RETRY_BASE_S = 0.05
+"""Wait after the first failed flush before the writer thread tries again [s]; doubled per failure."""
+RETRY_MAX_S = 5.0
+"""Longest wait between two attempts of the writer thread [s] (a database back up is written within this)."""
+QUARANTINE_AFTER_FAILURES = 3
+"""Non-transient failures in a row before the batch is bisected and its unwritable rows quarantined.
+Not 1: the same error twice more (about 0.15 s of backoff) rules out a one-off race."""
+LOG_SUMMARY_EVERY_S = 5.0
+"""During a streak of failed flushes, one summary line at most this often [s] (the first gets a traceback)."""
+MAX_ERROR_CHARS = 500
+"""``last_error`` and a quarantined row's error are cut to this many characters."""
+STOP_DRAIN_S = 10.0
+"""``stop()`` keeps retrying a failing flush for up to this long before it gives up on the rows [s]."""
 
 WRITER_NICE = 10
 """Nice increment of the writer thread: a flush is batch work, and a session loop waking for its tick
 (in the same process or another) should get the CPU first. Raising one's own nice needs no privilege."""
+
+TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
+    OperationalError,
+    InterfaceError,
+    DisconnectionError,
+    PoolTimeoutError,
+    OSError,
+)
+"""Errors of the database rather than of a row: unreachable, locked, read-only, full, a dropped connection."""
+
+
+def is_transient(err: BaseException) -> bool:
+    """Whether ``err`` says the database cannot write now (retry) rather than that a row can never be written."""
+    if isinstance(err, DBAPIError) and err.connection_invalidated:
+        return True
+    return isinstance(err, TRANSIENT_ERRORS)
+
+
+def error_text(err: BaseException) -> str:
+    """One line naming ``err``: its type and the first line of its message, cut to ``MAX_ERROR_CHARS``."""
+    first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    text = f"{type(err).__name__}: {first}" if first else type(err).__name__
+    return text[:MAX_ERROR_CHARS]
 
 
 def _lower_thread_priority(nice: int) -> None:
@@ -67,11 +118,20 @@ class Deferred:
     def __init__(self, fn: Callable[[], Any]) -> None:
         self.fn = fn
 
+    def __repr__(self) -> str:
+        return f"Deferred({self.fn!r})"
+
+
+def _resolve_row(row: Mapping[str, Any]) -> Mapping[str, Any]:
+    if not any(isinstance(v, Deferred) for v in row.values()):
+        return row
+    return {k: (v.fn() if isinstance(v, Deferred) else v) for k, v in row.items()}
+
 
 def _resolve(rows: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     if not rows or not any(isinstance(v, Deferred) for v in rows[0].values()):
         return rows
-    return [{k: (v.fn() if isinstance(v, Deferred) else v) for k, v in r.items()} for r in rows]
+    return [_resolve_row(r) for r in rows]
 
 
 @dataclass(slots=True)
@@ -84,6 +144,8 @@ class WriterStats:
     max_flush_ms: float = 0.0
     max_age_at_flush_ms: float = 0.0
     last_error: str | None = None
+    quarantined_batches: int = 0
+    quarantined_rows: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,10 +167,33 @@ class WriterHealth:
     quarantined_batches: int
     last_error: str | None
     last_error_unix_s: float | None
+    quarantined_rows: int = 0
+    """Rows moved to ``writer_quarantine`` because they could never be written."""
 
     @property
     def ok(self) -> bool:
         return self.alive and self.consecutive_failures == 0 and self.quarantined_batches == 0
+
+    @property
+    def flush_failing(self) -> bool:
+        """Rows are waiting behind a failed flush (an export now would miss them)."""
+        return self.consecutive_failures > 0 and self.pending_rows > 0
+
+
+@dataclass(frozen=True, slots=True)
+class _Op:
+    """One queued write: an insert of ``row`` into ``table``, or an update of row ``pk`` to ``row``."""
+
+    kind: Literal["insert", "update"]
+    table: str
+    row: Mapping[str, Any]
+    pk: Any = None
+
+
+@dataclass(frozen=True, slots=True)
+class _Quarantined:
+    op: _Op
+    error: str
 
 
 @dataclass(slots=True)
@@ -118,6 +203,82 @@ class _Pending:
     callbacks: list[Callable[[Engine], None]] = field(default_factory=list)
     n_rows: int = 0
     oldest_s: float | None = None
+
+    def ops(self) -> list[_Op]:
+        """Every write in flush order: parent inserts, the other inserts, then the updates."""
+        order = [t for t in PARENT_TABLES if t in self.inserts] + [t for t in self.inserts if t not in PARENT_TABLES]
+        out = [_Op("insert", name, row) for name in order for row in self.inserts[name]]
+        out.extend(_Op("update", name, values, pk) for name, pk, values in self.updates)
+        return out
+
+    @classmethod
+    def of_ops(cls, ops: Iterable[_Op], callbacks: list[Callable[[Engine], None]], oldest_s: float | None) -> _Pending:
+        p = cls(callbacks=list(callbacks), oldest_s=oldest_s)
+        for op in ops:
+            if op.kind == "insert":
+                p.inserts.setdefault(op.table, []).append(op.row)
+            else:
+                p.updates.append((op.table, op.pk, op.row))
+            p.n_rows += 1
+        p.n_rows += len(p.callbacks)
+        return p
+
+
+class _FailureLog:
+    """Rate-limited logging of a streak of failed flushes: one traceback, then a summary line at most every
+    ``LOG_SUMMARY_EVERY_S``, then one line when a flush passes again."""
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self.streak = 0
+        self._since_s = 0.0
+        self._last_log_s = 0.0
+        self._suppressed = 0
+
+    def failed(self, err: BaseException, n_rows: int, retry_in_s: float) -> None:
+        now = self._clock.now()
+        self.streak += 1
+        if self.streak == 1:
+            self._since_s = self._last_log_s = now
+            self._suppressed = 0
+            logger.error("flush of %d rows failed; keeping them, retrying in %.2f s", n_rows, retry_in_s, exc_info=err)
+        elif now - self._last_log_s >= LOG_SUMMARY_EVERY_S:
+            self._last_log_s = now
+            logger.error(
+                "flush still failing: %d attempts in %.1f s (%d not logged), %d rows kept; last error %s",
+                self.streak,
+                now - self._since_s,
+                self._suppressed,
+                n_rows,
+                error_text(err),
+            )
+            self._suppressed = 0
+        else:
+            self._suppressed += 1
+
+    def recovered(self, n_rows: int) -> None:
+        if self.streak:
+            logger.warning(
+                "flush recovered after %d failed attempts in %.1f s; wrote %d rows",
+                self.streak,
+                self._clock.now() - self._since_s,
+                n_rows,
+            )
+        self.streak = 0
+
+
+def _quarantine_record(q: _Quarantined, now: dt.datetime) -> dict[str, Any]:
+    op = q.op
+    payload = {k: (repr(v) if isinstance(v, Deferred) else v) for k, v in op.row.items()}
+    return {
+        "created_at": now,
+        "table_name": op.table,
+        "operation": op.kind,
+        "row_pk": None if op.pk is None else str(op.pk),
+        # default=repr: whatever the row held (a datetime, an int too large for SQL) is kept readably.
+        "row_json": json.dumps(payload, default=repr, sort_keys=True),
+        "error": q.error,
+    }
 
 
 class BatchWriter:
@@ -137,7 +298,13 @@ class BatchWriter:
         self._thread: threading.Thread | None = None
         self.stats = WriterStats()
         self._consecutive_failures = 0
+        self._row_failures = 0
+        """Non-transient failures in a row (a bad row); at ``QUARANTINE_AFTER_FAILURES`` the batch is bisected."""
+        self._retry_at_s = float("-inf")
         self._last_error_unix_s: float | None = None
+        self._unstored: list[_Quarantined] = []
+        """Quarantined rows not yet in ``writer_quarantine`` (its insert failed); kept and retried."""
+        self._log = _FailureLog(self._clock)
 
     # -- producers (any thread) --------------------------------------------------
 
@@ -186,9 +353,9 @@ class BatchWriter:
 
     @property
     def pending_rows(self) -> int:
-        """Rows and updates not yet committed."""
+        """Rows and updates not yet committed (quarantined rows not yet stored included)."""
         with self._lock:
-            return self._pending.n_rows
+            return self._pending.n_rows + len(self._unstored)
 
     def oldest_age_s(self) -> float | None:
         """Age of the oldest pending row [s], or None when nothing is pending."""
@@ -208,25 +375,35 @@ class BatchWriter:
             flushes=s.flushes,
             failed_flushes=s.failed_flushes,
             consecutive_failures=self._consecutive_failures,
-            quarantined_batches=0,
+            quarantined_batches=s.quarantined_batches,
             last_error=s.last_error,
             last_error_unix_s=self._last_error_unix_s,
+            quarantined_rows=s.quarantined_rows,
         )
 
     # -- consumer ----------------------------------------------------------------
 
     def flush_due(self) -> bool:
-        """Whether the oldest pending row has waited ``batch_age_s``."""
+        """Whether the oldest pending row has waited ``batch_age_s`` and no retry backoff is running."""
         age = self.oldest_age_s()
-        return age is not None and age >= self.batch_age_s
+        return age is not None and age >= self.batch_age_s and self._clock.now() >= self._retry_at_s
+
+    def retry_delay_s(self) -> float:
+        """The backoff after the current streak of failures [s]: 0 with none, then 50 ms doubling to 5 s."""
+        n = self._consecutive_failures
+        return 0.0 if n == 0 else min(RETRY_MAX_S, RETRY_BASE_S * 2.0 ** min(n - 1, 32))
 
     def poll(self) -> int:
         """Flush if due; returns the rows written."""
         return self.flush() if self.flush_due() else 0
 
     def flush(self) -> int:
-        """Commit everything pending now; returns the rows written. On a DB error the rows are kept."""
+        """Commit everything pending now; returns the rows written.
+
+        Never raises on a write failure: the rows are kept (see the module's "Failure handling").
+        """
         with self._flush_lock:
+            self._store_quarantine()
             with self._lock:
                 batch, self._pending = self._pending, _Pending()
             if batch.n_rows == 0:
@@ -234,19 +411,20 @@ class BatchWriter:
             age_ms = 0.0 if batch.oldest_s is None else (self._clock.now() - batch.oldest_s) * 1e3
             t0 = time.perf_counter()
             try:
-                self._write(batch)
-            except SQLAlchemyError as err:
-                self.stats.failed_flushes += 1
-                self.stats.last_error = str(err)
-                self._consecutive_failures += 1
-                self._last_error_unix_s = time.time()
-                logger.exception("flush of %d rows failed; keeping them for the next attempt", batch.n_rows)
-                self._requeue(batch)
+                if self._row_failures >= QUARANTINE_AFTER_FAILURES:
+                    written = self._bisect(batch)
+                else:
+                    self._write(batch)
+                    written = batch.n_rows - len(batch.callbacks)
+            except Exception as err:  # noqa: BLE001 - anything at all keeps the rows; the writer goes on
+                self._failed(batch, err)
                 return 0
             ms = (time.perf_counter() - t0) * 1e3
-            self._consecutive_failures = 0
+            self._consecutive_failures = self._row_failures = 0
+            self._retry_at_s = float("-inf")
+            self._log.recovered(written)
             s = self.stats
-            s.rows_written += batch.n_rows
+            s.rows_written += written + len(batch.callbacks)
             s.flushes += 1
             s.max_flush_ms = max(s.max_flush_ms, ms)
             s.max_age_at_flush_ms = max(s.max_age_at_flush_ms, age_ms)
@@ -255,7 +433,22 @@ class BatchWriter:
                     fn(self._engine)
                 except Exception:  # noqa: BLE001 - a failing callback must not stop the writer
                     logger.exception("after-commit callback %r failed", fn)
-            return batch.n_rows
+            return written + len(batch.callbacks)
+
+    def _failed(self, batch: _Pending, err: BaseException) -> None:
+        self._requeue(batch)
+        s = self.stats
+        s.failed_flushes += 1
+        s.last_error = error_text(err)
+        self._last_error_unix_s = time.time()
+        self._consecutive_failures += 1
+        if is_transient(err):
+            self._row_failures = 0
+        else:
+            self._row_failures += 1
+        delay = self.retry_delay_s()
+        self._retry_at_s = self._clock.now() + delay
+        self._log.failed(err, self.pending_rows, delay)
 
     def _write(self, batch: _Pending) -> None:
         tables = Base.metadata.tables
@@ -264,9 +457,70 @@ class BatchWriter:
             for name in order:
                 conn.execute(insert(tables[name]), _resolve(batch.inserts[name]))
             for name, pk, values in batch.updates:
-                tbl = tables[name]
-                (pk_col,) = tbl.primary_key.columns
-                conn.execute(update(tbl).where(pk_col == pk).values(**values))
+                _update(conn, name, pk, values)
+
+    def _bisect(self, batch: _Pending) -> int:
+        """Write ``batch`` in halves until each failing row stands alone; quarantine those. Returns the rows
+        written. A transient error midway requeues what is left (what was committed stays) and raises."""
+        chunks: deque[list[_Op]] = deque([batch.ops()])
+        written = 0
+        bad: list[_Quarantined] = []
+        while chunks:
+            chunk = chunks.popleft()
+            try:
+                with self._engine.begin() as conn:
+                    _write_ops(conn, chunk)
+                written += len(chunk)
+            except Exception as err:  # noqa: BLE001 - a row that cannot be written, or the database
+                if is_transient(err):
+                    left = [op for c in (chunk, *chunks) for op in c]
+                    with self._lock:
+                        self._unstored.extend(bad)
+                    # What is left is requeued by flush's handler; what was written is not written again.
+                    batch.inserts, batch.updates = {}, []
+                    rest = _Pending.of_ops(left, batch.callbacks, batch.oldest_s)
+                    batch.inserts, batch.updates, batch.n_rows = rest.inserts, rest.updates, rest.n_rows
+                    self.stats.rows_written += written
+                    raise
+                if len(chunk) == 1:
+                    bad.append(_Quarantined(chunk[0], error_text(err)))
+                else:
+                    mid = len(chunk) // 2
+                    chunks.appendleft(chunk[mid:])
+                    chunks.appendleft(chunk[:mid])
+        if bad:
+            s = self.stats
+            s.quarantined_batches += 1
+            s.quarantined_rows += len(bad)
+            logger.error(
+                "quarantined %d of %d rows that cannot be written (first: %s into %s: %s); wrote the other %d",
+                len(bad),
+                len(bad) + written,
+                bad[0].op.kind,
+                bad[0].op.table,
+                bad[0].error,
+                written,
+            )
+            with self._lock:
+                self._unstored.extend(bad)
+            self._store_quarantine()
+        return written
+
+    def _store_quarantine(self) -> None:
+        """Move the quarantined rows into ``writer_quarantine``; on failure keep them for the next flush."""
+        with self._lock:
+            todo, self._unstored = self._unstored, []
+        if not todo:
+            return
+        now = dt.datetime.now(dt.UTC)
+        try:
+            with self._engine.begin() as conn:
+                conn.execute(insert(WriterQuarantineRow.__table__), [_quarantine_record(q, now) for q in todo])
+        except Exception as err:  # noqa: BLE001 - kept in memory and retried; the failure shows in health
+            with self._lock:
+                self._unstored = todo + self._unstored
+            self.stats.last_error = error_text(err)
+            logger.error("could not store %d quarantined rows yet: %s", len(todo), error_text(err))
 
     def _requeue(self, batch: _Pending) -> None:
         with self._lock:
@@ -293,15 +547,45 @@ class BatchWriter:
         _lower_thread_priority(WRITER_NICE)
         wake_s = self.batch_age_s / 5.0
         while not self._stop.wait(wake_s):
-            self.poll()
+            try:
+                self.poll()
+            except Exception:  # noqa: BLE001 - flush handles its own errors; this keeps the thread alive regardless
+                logger.exception("writer thread: unexpected error; going on")
 
-    def stop(self) -> None:
-        """Stop the thread and flush everything still pending."""
+    def stop(self, drain_s: float = STOP_DRAIN_S) -> None:
+        """Stop the thread and flush everything still pending, retrying a failing flush for up to ``drain_s``."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+        deadline = time.monotonic() + drain_s
         self.flush()
+        while self.pending_rows and self._consecutive_failures and time.monotonic() < deadline:
+            time.sleep(min(self.retry_delay_s(), max(0.0, deadline - time.monotonic())))
+            self.flush()
         left = self.pending_rows
         if left:
             logger.error("writer stopped with %d rows it could not write: %s", left, self.stats.last_error)
+
+
+def _update(conn: Connection, name: str, pk: Any, values: Mapping[str, Any]) -> None:
+    tbl = Base.metadata.tables[name]
+    (pk_col,) = tbl.primary_key.columns
+    conn.execute(update(tbl).where(pk_col == pk).values(**values))
+
+
+def _write_ops(conn: Connection, ops: list[_Op]) -> None:
+    """Write ``ops`` in order, consecutive inserts into one table as one executemany."""
+    tables = Base.metadata.tables
+    i = 0
+    while i < len(ops):
+        op = ops[i]
+        if op.kind == "update":
+            _update(conn, op.table, op.pk, op.row)
+            i += 1
+            continue
+        j = i
+        while j < len(ops) and ops[j].kind == "insert" and ops[j].table == op.table:
+            j += 1
+        conn.execute(insert(tables[op.table]), [_resolve_row(o.row) for o in ops[i:j]])
+        i = j
