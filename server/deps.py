@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -10,12 +11,13 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPBasic, HTTPBasicCredentials
 from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
 from server import crud
 from server.manager import RuntimeManager
-from server.persistence import BatchWriter
+from server.persistence import BatchWriter, error_text, is_transient
 from server.replay import ReplayRegistry
 from server.settings import Settings
 from server.study import StudyProtocol
@@ -40,6 +42,21 @@ class AppState:
     Counted on the event loop only."""
 
 
+logger = logging.getLogger(__name__)
+
+DB_UNAVAILABLE_DETAIL = "the database did not store this change ({error}); nothing was saved, please try again"
+"""The 503's detail when the database refuses a request's writes (read-only, full, unreachable)."""
+
+
+def db_unavailable(err: BaseException) -> HTTPException:
+    """The 503 of a request whose writes the database refused."""
+    return HTTPException(
+        status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+        detail=DB_UNAVAILABLE_DETAIL.format(error=error_text(err)),
+        headers={"Retry-After": "5"},
+    )
+
+
 def get_state(request: HTTPConnection) -> AppState:
     """The app's open resources."""
     return request.app.state.tgld
@@ -49,17 +66,30 @@ StateDep = Annotated[AppState, Depends(get_state)]
 
 
 def get_db(state: StateDep) -> Iterator[Session]:
-    """A DB session committed when the request succeeds."""
+    """A DB session committed when the route returns, *before* the response is sent (``scope="function"``
+    below): a commit the database refuses is a 503 and nothing is stored, never a 2xx for a row that is
+    not there. A transient database error inside the route (read-only, full, unreachable) is a 503 too."""
     with state.sessions() as db:
         try:
             yield db
-            db.commit()
+        except SQLAlchemyError as err:
+            db.rollback()
+            if is_transient(err):
+                logger.error("request refused by the database: %s", error_text(err))
+                raise db_unavailable(err) from None
+            raise
         except BaseException:
             db.rollback()
             raise
+        try:
+            db.commit()
+        except Exception as err:  # noqa: BLE001 - whatever stopped the commit, the client must not hear "stored"
+            db.rollback()
+            logger.error("commit refused by the database: %s", error_text(err))
+            raise db_unavailable(err) from None
 
 
-SessionDep = Annotated[Session, Depends(get_db)]
+SessionDep = Annotated[Session, Depends(get_db, scope="function")]
 
 _basic = HTTPBasic(auto_error=False, realm="TGLD Lab admin")
 
