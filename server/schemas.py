@@ -3,15 +3,46 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
 
+from server.models import as_utc
 from tgld.hv_input import DRIVING_KEYS
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 """Participant codes and study names: ASCII letters, digits, ``_``, ``.`` and ``-``, starting with a letter or
 a digit, so that no code or name can start a spreadsheet formula (``=``, ``+``, ``-``, ``@``) in an export."""
+
+
+UtcDateTime = Annotated[dt.datetime, AfterValidator(as_utc)]
+"""A time with its zone: SQLite hands stored UTC times back naive; they are sent as ISO 8601 with ``Z``."""
+
+MAX_SQL_INT = 2**63 - 1
+"""Largest value a 64-bit SQL integer column holds (SQLite's INTEGER, PostgreSQL's BIGINT)."""
+MAX_STEP_INDEX = 10_000
+"""Largest protocol step index a route accepts (a protocol has tens of steps)."""
+
+
+class ErrorBody(BaseModel):
+    """The body of every refusal (``HTTPException``): what went wrong, in words."""
+
+    detail: str
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses=`` entries for the refusals ``codes`` (a router's or a route's)."""
+    return {code: {"model": ErrorBody, "description": ERROR_DESCRIPTIONS[code]} for code in codes}
+
+
+ERROR_DESCRIPTIONS: dict[int, str] = {
+    401: "admin credentials required (HTTP Basic)",
+    404: "no session has this token, or no such object",
+    409: "the request does not fit the session's current phase",
+    413: "the request body is larger than the route accepts",
+    503: "the database did not store the change (read-only, full or unreachable); nothing was saved",
+}
+"""What each refusal of the API means."""
 
 
 class SessionCreate(BaseModel):
@@ -50,8 +81,8 @@ class SessionPublic(BaseModel):
     gamma_refined: float | None
     gamma_source: str
     style_label: str | None
-    created_at: dt.datetime
-    updated_at: dt.datetime
+    created_at: UtcDateTime
+    updated_at: UtcDateTime
     active: bool
     viser_port: int | None = None
     """The live session's viser view, to watch it (``/viser-client/?websocket=ws://HOST:PORT``)."""
@@ -69,8 +100,8 @@ class TrialPublic(BaseModel):
     gamma: float
     status: str
     end_reason: str | None
-    started_at: dt.datetime
-    ended_at: dt.datetime | None
+    started_at: UtcDateTime
+    ended_at: UtcDateTime | None
     ticks: int
     missed_deadlines: int
     trust_score_normalised: float | None
@@ -143,6 +174,37 @@ class AnswersSubmitted(BaseModel):
     next_step_index: int
 
 
+MAX_ANSWER_ITEMS = 200
+"""Most answers one page may send (an instrument has tens of items)."""
+MAX_ITEM_ID_CHARS = 128
+"""Longest item id."""
+MAX_ANSWER_CHARS = 4000
+"""Longest text answer."""
+MAX_ANSWER_NUMBER = 1e15
+"""Largest magnitude of a numeric answer (the instruments' own ranges are far smaller; this keeps any number
+the page sends exact in a float and storable in SQL)."""
+
+AnswerValue = (
+    bool
+    | Annotated[int, Field(ge=-int(MAX_ANSWER_NUMBER), le=int(MAX_ANSWER_NUMBER))]
+    | Annotated[float, Field(ge=-MAX_ANSWER_NUMBER, le=MAX_ANSWER_NUMBER, allow_inf_nan=False)]
+    | Annotated[str, Field(max_length=MAX_ANSWER_CHARS)]
+    | None
+)
+"""One answer as the page sends it; the instrument then checks it against the item (``questionnaires``)."""
+
+
+class AnswersBody(BaseModel):
+    """``POST /api/p/{token}/steps/{index}/answers``: the answers of one page, by item id."""
+
+    model_config = ConfigDict(extra="ignore")
+    answers: dict[Annotated[str, Field(max_length=MAX_ITEM_ID_CHARS)], AnswerValue] = Field(max_length=MAX_ANSWER_ITEMS)
+
+
+ANSWERS_BODY: TypeAdapter[AnswersBody] = TypeAdapter(AnswersBody)
+"""Parses the raw body (``validate_json``: bounded depth, no recursion error) into ``AnswersBody``."""
+
+
 KeyCode = Literal["ArrowUp", "KeyW", "ArrowDown", "KeyS", "ArrowLeft", "KeyA", "ArrowRight", "KeyD"]
 """The ``KeyboardEvent.code`` values an input message may hold: the driving keys of ``tgld.hv_input``."""
 assert frozenset(get_args(KeyCode)) == DRIVING_KEYS, "the allow-list must be the library's driving keys"
@@ -162,8 +224,8 @@ class InputMessage(BaseModel):
     model_config = ConfigDict(extra="ignore")
     type: Literal["input"]
     held: list[KeyCode] = Field(default_factory=list, max_length=MAX_HELD_KEYS)
-    throttle: float | None = Field(default=None, ge=0.0, le=1.0)
-    brake: float | None = Field(default=None, ge=0.0, le=1.0)
+    throttle: float | None = Field(default=None, ge=0.0, le=1.0, allow_inf_nan=False)
+    brake: float | None = Field(default=None, ge=0.0, le=1.0, allow_inf_nan=False)
     client_ts_ms: float | None = Field(default=None, ge=0.0, le=MAX_EPOCH_MS, allow_inf_nan=False)
     seq: int | None = Field(default=None, ge=0, le=MAX_SEQ)
 

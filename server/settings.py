@@ -61,6 +61,11 @@ class Settings(BaseSettings):
     decision_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="SV decision rate override [Hz]")
     trust_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="trust update rate override [Hz]")
     render_hz: float | None = Field(default=None, gt=0.0, le=240.0, description="view update rate; default sim rate")
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="origins besides this server's own whose pages may open the participant websocket "
+        "(JSON list, e.g. '[\"https://lab.example.org\"]' behind a proxy)",
+    )
     admin_user: str = Field(default="admin", min_length=1, description="HTTP Basic user of the admin API")
     admin_password: SecretStr | None = Field(default=None, description="admin password; generated when unset")
     scenario_path: Path | None = Field(default=None, description="scenario TOML; the shipped default when unset")

@@ -13,26 +13,31 @@ from __future__ import annotations
 
 import asyncio
 import html
-import json
 import logging
 from functools import partial
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
+import pydantic_core
+from fastapi import APIRouter, HTTPException, Path, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from pydantic import ValidationError
+from sqlalchemy.exc import SQLAlchemyError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
-from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
+from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, db_unavailable
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.logs import session_logger
 from server.manager import PHASE_MESSAGES
+from server.persistence import is_transient
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import Runtime
 from server.schemas import (
+    ANSWERS_BODY,
     CLIENT_MESSAGE,
+    MAX_STEP_INDEX,
     MESSAGE_TYPES,
+    AnswersBody,
     AnswersSubmitted,
     ClientMessage,
     InputMessage,
@@ -41,16 +46,26 @@ from server.schemas import (
     PingMessage,
     ReadyMessage,
     StepPublic,
+    error_responses,
 )
+from server.settings import Settings
 from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
-router = APIRouter(tags=["participant"])
+router = APIRouter(tags=["participant"], responses=error_responses(404))
 
 WS_CLOSE_UNKNOWN_TOKEN = 4404
 """Close code of a websocket whose token no session has."""
 WS_CLOSE_CANNOT_START = 1011
 """Close code when the session's trial cannot start (a server-side configuration problem)."""
+WS_CLOSE_POLICY = 1008
+"""Policy violation: the websocket's Origin is not allowed (sent as HTTP 403 before the handshake)."""
+WS_CLOSE_TOO_BIG = 1009
+"""Message too big: a frame over ``WS_MAX_FRAME_BYTES`` (closed by the server before it is read)."""
+WS_MAX_FRAME_BYTES = 16384
+"""Largest websocket frame the server reads (uvicorn's ``ws_max_size``): a longer frame closes the connection
+with 1009 as its header arrives, without reading it. Four bytes a character covers any frame that
+``MAX_MESSAGE_CHARS`` could accept."""
 WS_CLOSE_RESTART = 1012
 """Service restart: the session's worker process died; the page reconnects and the session is recovered."""
 STATE_PUSH_INTERVAL_S = 0.2
@@ -68,7 +83,7 @@ REFUSAL_PAGE = """<!doctype html>
 """
 """What a browser shows for a link whose token no session has (status 404)."""
 MAX_ANSWERS_BYTES = 65536
-"""Larger answer bodies are refused unread."""
+"""Larger answer bodies are refused (413) before they are read whole."""
 
 
 def _state(rt: Runtime) -> dict[str, Any]:
@@ -167,36 +182,44 @@ def participant_step(token: str, db: SessionDep, state: StateDep) -> dict:
     response_model=AnswersSubmitted,
     responses={
         422: {"description": "per-item messages: `{detail, errors: {item_id: message}}`"},
-        409: {"description": "not the current page, or already answered differently"},
+        **error_responses(409, 413, 503),
+    },
+    openapi_extra={
+        "requestBody": {"required": True, "content": {"application/json": {"schema": AnswersBody.model_json_schema()}}}
     },
 )
 async def participant_answers(
-    token: str, index: int, request: Request, state: StateDep, manager: ManagerDep
+    token: str,
+    index: Annotated[int, Path(ge=0, le=MAX_STEP_INDEX)],
+    request: Request,
+    state: StateDep,
+    manager: ManagerDep,
 ) -> JSONResponse:
     """Validate, score and store the answers of page ``index`` (``{"answers": {item_id: value}}``).
 
     A missing, out-of-range or malformed answer gets a 422 whose ``errors``
     map each item id to a message for the page; nothing is stored then. A
     repeat of an answered page with the same answers returns the same body.
+    A body over ``MAX_ANSWERS_BYTES`` is refused (413) from its Content-Length,
+    or once that many bytes have arrived, never read whole.
     """
-    raw = await request.body()
-    if len(raw) > MAX_ANSWERS_BYTES:
-        return _invalid({FORM_ERROR_KEY: "These answers are too long to send."})
+    raw = await read_body_limited(request, MAX_ANSWERS_BYTES)
     try:
-        body = json.loads(raw or b"null")
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return _invalid({FORM_ERROR_KEY: "The answers could not be read; please try again."})
-    answers = body.get("answers") if isinstance(body, dict) else None
-    if not isinstance(body, dict) or "answers" not in body:
-        return _invalid({FORM_ERROR_KEY: 'Send the answers as {"answers": {item_id: value}}.'})
+        body = ANSWERS_BODY.validate_json(raw or b"null")
+    except ValidationError as err:
+        return _invalid(_answer_errors(err))
     try:
-        result = await asyncio.to_thread(_submit, state, token, index, answers)
+        result = await asyncio.to_thread(_submit, state, token, index, body.answers)
     except AnswerValidationError as err:
         return _invalid(dict(err.errors))
     except study.UnknownStepError as err:
         raise HTTPException(status_code=404, detail=str(err)) from None
     except SessionStateError as err:
         raise HTTPException(status_code=409, detail=str(err)) from None
+    except SQLAlchemyError as err:
+        if not is_transient(err):
+            raise
+        raise db_unavailable(err) from None
     if not result.repeated:
         rt = await asyncio.to_thread(manager.get, token)  # waits for a load in progress
         if rt is not None:
@@ -208,6 +231,35 @@ async def participant_answers(
             except RuntimeStoppedError:
                 pass  # retired meanwhile: the next load reads the answer's step from the database
     return JSONResponse(result.body)
+
+
+async def read_body_limited(request: Request, limit_bytes: int) -> bytes:
+    """The request's body, or a 413 as soon as it is known to exceed ``limit_bytes``: from its
+    Content-Length before anything is read, else while it streams in (never more than the limit held)."""
+    declared = request.headers.get("content-length")
+    if declared is not None and (not declared.isdigit() or int(declared) > limit_bytes):
+        raise HTTPException(status_code=413, detail=f"the body is over {limit_bytes} bytes")
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit_bytes:
+            raise HTTPException(status_code=413, detail=f"the body is over {limit_bytes} bytes")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _answer_errors(err: ValidationError) -> dict[str, str]:
+    """A body the schema refuses, as the page's per-item messages (``FORM_ERROR_KEY`` for the whole form)."""
+    errors = err.errors(include_url=False, include_input=False)
+    if any(e["type"] == "json_invalid" for e in errors):
+        return {FORM_ERROR_KEY: "The answers could not be read; please try again."}
+    items = {str(e["loc"][1]): "This answer is not a value this page accepts." for e in errors if len(e["loc"]) >= 3}
+    if items:
+        return items
+    if any(e["loc"][:1] == ("answers",) and e["type"] == "too_long" for e in errors):
+        return {FORM_ERROR_KEY: "These answers are too long to send."}
+    return {FORM_ERROR_KEY: 'Send the answers as {"answers": {item_id: value}}.'}
 
 
 def _submit(state, token: str, index: int, answers) -> study.Submitted:
@@ -230,7 +282,7 @@ def _invalid(errors: dict[str, str]) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": "Some answers need attention.", "errors": errors})
 
 
-@router.post("/api/p/{token}/next")
+@router.post("/api/p/{token}/next", responses=error_responses(409))
 async def participant_next(token: str, manager: ManagerDep) -> dict:
     """Continue from the end-of-trial screen; 409 when the session is not there."""
     try:
@@ -284,6 +336,13 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
     """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping`` (``server.schemas.ClientMessage``);
     out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted)."""
     refused = state.refused_messages
+    origin = websocket.headers.get("origin")
+    if not origin_allowed(origin, websocket, state.settings):
+        # Refused before the handshake completes (HTTP 403): a page of another site cannot drive a session.
+        refused["bad_origin"] += 1
+        logger.warning("websocket refused: origin %r is not this server's", origin)
+        await websocket.close(code=WS_CLOSE_POLICY)
+        return
     await websocket.accept()
     try:
         rt = await asyncio.to_thread(manager.load, token)
@@ -308,8 +367,15 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
     pusher = asyncio.create_task(_push_state(websocket, rt))
     try:
         while True:
-            text = await websocket.receive_text()
+            frame = await websocket.receive()
+            if frame["type"] == "websocket.disconnect":
+                if frame.get("code") == WS_CLOSE_TOO_BIG:  # over WS_MAX_FRAME_BYTES: refused by the server unread
+                    refused["too_large"] += 1
+                raise WebSocketDisconnect(frame.get("code", 1000), frame.get("reason"))
+            text = frame.get("text")
             try:
+                if text is None:
+                    raise RefusedMessage("binary", "binary frames are not accepted; send JSON text")
                 msg = parse_message(text)
             except RefusedMessage as err:
                 refused[err.reason] += 1
@@ -347,11 +413,30 @@ def _close_reason(text: str) -> str:
 
 
 def _kind(text: str) -> object:
+    """The ``type`` of a JSON object message; None for anything else (pydantic's parser: a bounded depth,
+    so 1000 nested brackets are a ValueError here, not a RecursionError)."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError:
+        data = pydantic_core.from_json(text)
+    except ValueError:
         return None
     return data.get("type") if isinstance(data, dict) else None
+
+
+def origin_allowed(origin: str | None, websocket: WebSocket, settings: Settings) -> bool:
+    """Whether a websocket from ``origin`` may connect: this server's own origin (the Host it was reached
+    at, or ``base_url``) or one of ``settings.allowed_origins``. ``null`` (a sandboxed or file page) is
+    refused. No Origin at all is a client that is not a browser (a script, the bench), which a foreign
+    page cannot make a browser be: allowed, as the token still decides what it reaches."""
+    if origin is None:
+        return True
+    origin = origin.strip().rstrip("/").lower()
+    if origin == "null" or not origin:
+        return False
+    host = websocket.headers.get("host", "").lower()
+    scheme = "https" if websocket.url.scheme == "wss" else "http"
+    own = {f"{scheme}://{host}", settings.base_url.rstrip("/").lower()}
+    extra = {o.strip().rstrip("/").lower() for o in settings.allowed_origins}
+    return origin in own | extra
 
 
 async def _push_state(websocket: WebSocket, rt: Runtime) -> None:

@@ -139,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
     sys.setswitchinterval(settings.gil_switch_interval_s)
+    from server.api.participant import WS_MAX_FRAME_BYTES
+
     app = create_app(settings)
     # No per-message deflate: the messages are a few hundred bytes, and compressing them only costs CPU.
     uvicorn.run(
@@ -148,5 +150,6 @@ def run(args: argparse.Namespace) -> int:
         log_config=None,
         ws="websockets-sansio",
         ws_per_message_deflate=False,
+        ws_max_size=WS_MAX_FRAME_BYTES,  # a longer frame is refused as its header arrives, never read
     )
     return 0
