@@ -188,6 +188,8 @@ class _Op:
     table: str
     row: Mapping[str, Any]
     pk: Any = None
+    where: Mapping[str, Any] | None = None
+    """An update's guard: it applies only where these columns hold these values."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,10 +198,18 @@ class _Quarantined:
     error: str
 
 
+@dataclass(frozen=True, slots=True)
+class _Update:
+    table: str
+    pk: Any
+    values: Mapping[str, Any]
+    where: Mapping[str, Any] | None
+
+
 @dataclass(slots=True)
 class _Pending:
     inserts: dict[str, list[Mapping[str, Any]]] = field(default_factory=dict)
-    updates: list[tuple[str, Any, Mapping[str, Any]]] = field(default_factory=list)
+    updates: list[_Update] = field(default_factory=list)
     callbacks: list[Callable[[Engine], None]] = field(default_factory=list)
     n_rows: int = 0
     oldest_s: float | None = None
@@ -208,7 +218,7 @@ class _Pending:
         """Every write in flush order: parent inserts, the other inserts, then the updates."""
         order = [t for t in PARENT_TABLES if t in self.inserts] + [t for t in self.inserts if t not in PARENT_TABLES]
         out = [_Op("insert", name, row) for name in order for row in self.inserts[name]]
-        out.extend(_Op("update", name, values, pk) for name, pk, values in self.updates)
+        out.extend(_Op("update", u.table, u.values, u.pk, u.where) for u in self.updates)
         return out
 
     @classmethod
@@ -218,7 +228,7 @@ class _Pending:
             if op.kind == "insert":
                 p.inserts.setdefault(op.table, []).append(op.row)
             else:
-                p.updates.append((op.table, op.pk, op.row))
+                p.updates.append(_Update(op.table, op.pk, op.row, op.where))
             p.n_rows += 1
         p.n_rows += len(p.callbacks)
         return p
@@ -327,12 +337,14 @@ class BatchWriter:
             if p.oldest_s is None:
                 p.oldest_s = now
 
-    def update(self, table: str, pk: Any, values: Mapping[str, Any]) -> None:
-        """Queue an update of the row with primary key ``pk``."""
+    def update(self, table: str, pk: Any, values: Mapping[str, Any], *, where: Mapping[str, Any] | None = None) -> None:
+        """Queue an update of the row with primary key ``pk``; with ``where``, only if the row still has
+        those column values when the update is written (a compare-and-set: a queued update that the row
+        has moved past meanwhile changes nothing)."""
         now = self._clock.now()
         with self._lock:
             p = self._pending
-            p.updates.append((table, pk, dict(values)))
+            p.updates.append(_Update(table, pk, dict(values), None if where is None else dict(where)))
             p.n_rows += 1
             if p.oldest_s is None:
                 p.oldest_s = now
@@ -456,8 +468,8 @@ class BatchWriter:
         with self._engine.begin() as conn:
             for name in order:
                 conn.execute(insert(tables[name]), _resolve(batch.inserts[name]))
-            for name, pk, values in batch.updates:
-                _update(conn, name, pk, values)
+            for u in batch.updates:
+                _update(conn, u.table, u.pk, u.values, u.where)
 
     def _bisect(self, batch: _Pending) -> int:
         """Write ``batch`` in halves until each failing row stands alone; quarantine those. Returns the rows
@@ -568,10 +580,13 @@ class BatchWriter:
             logger.error("writer stopped with %d rows it could not write: %s", left, self.stats.last_error)
 
 
-def _update(conn: Connection, name: str, pk: Any, values: Mapping[str, Any]) -> None:
+def _update(conn: Connection, name: str, pk: Any, values: Mapping[str, Any], where: Mapping[str, Any] | None) -> None:
     tbl = Base.metadata.tables[name]
     (pk_col,) = tbl.primary_key.columns
-    conn.execute(update(tbl).where(pk_col == pk).values(**values))
+    stmt = update(tbl).where(pk_col == pk)
+    for col, value in (where or {}).items():
+        stmt = stmt.where(tbl.c[col] == value)
+    conn.execute(stmt.values(**values))
 
 
 def _write_ops(conn: Connection, ops: list[_Op]) -> None:
@@ -581,7 +596,7 @@ def _write_ops(conn: Connection, ops: list[_Op]) -> None:
     while i < len(ops):
         op = ops[i]
         if op.kind == "update":
-            _update(conn, op.table, op.pk, op.row)
+            _update(conn, op.table, op.pk, op.row, op.where)
             i += 1
             continue
         j = i

@@ -11,6 +11,17 @@ complete and the session moves to the next step: its page
 (``questionnaire``), ``done``, or ``trial_end`` when the next step is another
 drive (a break screen; the participant continues with ``request_next``).
 A disconnect during ``driving`` or ``pull_over`` makes it ``paused``.
+
+Who writes ``sessions.phase`` (and ``current_step``): the owner of the step the
+session is at. The answers API owns questionnaire and consent steps: it stores
+the answers and moves the pointer and the phase on in one transaction, then
+tells the runtime (``advance_to``, which writes nothing). The runtime owns drive
+steps: it moves the pointer after a drive (``_move_to``, flushed before it is
+published) and writes each phase change within a drive. Every runtime phase
+write goes through the batched writer *guarded by its step* (``current_step =
+k``), so a phase change queued at step k that is flushed after the API moved
+the session on to k+1 changes nothing: the delayed flush can no longer put a
+stale ``questionnaire`` over the API's ``ready`` (issue 15).
 """
 
 from __future__ import annotations

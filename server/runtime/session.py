@@ -374,8 +374,9 @@ class SessionRuntime:
         self.phase = phase
         self.version += 1
         self._publish()
-        # The step pointer is written only where it moves (_move_to), never from a stale copy here.
-        self.rows.session({"phase": phase})
+        # The step pointer is written only where it moves (_move_to), never from a stale copy here; the
+        # phase only while the row is still at this step (one writer of sessions.phase: runtime/phases.py).
+        self.rows.session({"phase": phase}, at_step=self.step_index)
         self._render()
 
     def _move_to(self, index: int, phase: str, extra: dict[str, Any] | None = None) -> None:

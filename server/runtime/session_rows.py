@@ -28,9 +28,12 @@ class SessionRows:
         self.session_id = session_id
         self._wall_ms = wall_ms
 
-    def session(self, values: dict[str, Any], *, flush: bool = False) -> None:
-        """Update the session's row; with ``flush`` the batch is written before this returns."""
-        self.writer.update("sessions", self.session_id, values)
+    def session(self, values: dict[str, Any], *, flush: bool = False, at_step: int | None = None) -> None:
+        """Update the session's row; with ``flush`` the batch is written before this returns. With
+        ``at_step`` the update applies only while the row's step pointer is still there (a phase write
+        queued at step k never lands after the API has moved the session past k: ``runtime/phases.py``)."""
+        where = None if at_step is None else {"current_step": at_step}
+        self.writer.update("sessions", self.session_id, values, where=where)
         if flush:
             self.writer.flush()
 
