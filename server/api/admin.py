@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import re
+from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, Path, status
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
@@ -12,15 +13,19 @@ from server import crud, export, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
 from server.models import Study, Trial
 from server.schemas import (
+    MAX_SQL_INT,
     ExportTables,
     ReplayStarted,
     SessionCreate,
     SessionCreated,
     SessionPublic,
     TrialPublic,
+    error_responses,
 )
 
-router = APIRouter(prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)])
+router = APIRouter(
+    prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 503)
+)
 
 
 @router.post("/sessions", response_model=SessionCreated, status_code=status.HTTP_201_CREATED)
@@ -71,7 +76,9 @@ def list_sessions(db: SessionDep, manager: ManagerDep) -> list[SessionPublic]:
 
 
 @router.get("/sessions/{session_id}/trials", response_model=list[TrialPublic])
-def list_trials(session_id: int, db: SessionDep, manager: ManagerDep) -> list[TrialPublic]:
+def list_trials(
+    session_id: Annotated[int, Path(ge=1, le=MAX_SQL_INT)], db: SessionDep, manager: ManagerDep
+) -> list[TrialPublic]:
     """The trials of a session in the order they ran (every attempt), as stored now."""
     manager.flush_all(session_id)  # the admin page polls this: only this session's worker, not all of them
     rows = db.scalars(select(Trial).where(Trial.session_id == session_id).order_by(Trial.started_at)).all()
@@ -134,8 +141,16 @@ def export_table(
     return StreamingResponse(
         export.iter_csv_bytes(state.engine, table, export.ExportFilter(study=study, include_demo=include_demo)),
         media_type="text/csv",
-        headers={"Content-Disposition": f'attachment; filename="{table}.csv"'},
+        headers={"Content-Disposition": f'attachment; filename="{table}.csv"', **_export_headers(state)},
     )
+
+
+def _export_headers(state) -> dict[str, str]:  # noqa: ANN001 - AppState
+    """Refuse an export behind a failed flush (503); warn of quarantined rows (``server.export.guard``)."""
+    try:
+        return export.checked_headers(state.engine, [state.writer.health()])
+    except export.UnwrittenRowsError as err:
+        raise HTTPException(status_code=503, detail=str(err), headers={"Retry-After": "5"}) from None
 
 
 @router.get("/export.zip", response_class=StreamingResponse)
@@ -152,5 +167,5 @@ def export_zip(
     return StreamingResponse(
         export.iter_zip(state.engine, export.ExportFilter(study=study, include_demo=include_demo)),
         media_type="application/zip",
-        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+        headers={"Content-Disposition": f'attachment; filename="{name}"', **_export_headers(state)},
     )

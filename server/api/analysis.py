@@ -28,9 +28,10 @@ from pydantic import BaseModel
 
 from server.analysis_source import AnalysisRun, csv_text, database_source, database_trials, json_safe, run_analysis
 from server.deps import ManagerDep, StateDep, require_admin
+from server.schemas import error_responses
 from tgld.analysis import AnalysisInputError
 
-router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)])
+router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 404))
 
 CACHE_SIZE = 4
 """Analyses kept (one per study and content)."""

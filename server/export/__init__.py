@@ -23,7 +23,8 @@ rows are fetched ``CHUNK_ROWS`` at a time and written as they come.
 
 Modules: ``cells`` (column types, the text guard, timestamps and bools per
 format), ``queries`` (the SELECTs, row builders and ``ExportFilter``),
-``tables`` (the table registry ``TABLES``), ``dictionary`` (the data
+``tables`` (the table registry ``TABLES``), ``guard`` (refuse an export behind
+a failed flush, warn of quarantined rows), ``dictionary`` (the data
 dictionary, of ``tgld simulate`` too), ``batches`` (reading a table in
 cleaned batches) and ``writers`` (CSV, Parquet, folder and zip). Every name
 is re-exported here: import from ``server.export``.
@@ -42,6 +43,13 @@ from server.export.dictionary import (
     simulate_column,
     write_simulate_dictionary,
 )
+from server.export.guard import (
+    WARNING_HEADER,
+    UnwrittenRowsError,
+    checked_headers,
+    quarantine_warning,
+    refuse_if_unwritten,
+)
 from server.export.queries import STYLE_CODES, TRIAL_PARAM, TRUST_GROUP_CODES, AnySelect, ExportFilter
 from server.export.tables import TABLES, TRIAL_COLUMNS, RowFn, Table
 from server.export.writers import (
@@ -58,6 +66,11 @@ from server.export.writers import (
 from server.tidy import guard_text, iso_utc, split_action, split_quantity
 
 __all__ = [
+    "WARNING_HEADER",
+    "UnwrittenRowsError",
+    "checked_headers",
+    "quarantine_warning",
+    "refuse_if_unwritten",
     "CHUNK_ROWS",
     "DICTIONARY_COLUMNS",
     "DICTIONARY_NAME",

@@ -69,12 +69,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"metrics recomputed for {report.computed} trials")
             for tid, reason in report.failed:
                 print(f"  trial {tid}: no metrics ({reason})")
+        # The CLI reads the database only: rows a running server still holds are not visible from here
+        # (its /healthz and the admin export say so); rows the writer quarantined are, and are noted.
+        note = export.quarantine_warning(engine)
         if args.zip:
             path = args.out / f"{args.study or 'tgld'}-export.zip" if args.out.is_dir() else args.out
             size = export.write_zip(engine, path, f, parquet=not args.no_parquet)
             print(f"{path}\t{size} bytes")
-            return 0
-        counts = export.write_all(engine, args.out, f, parquet=not args.no_parquet)
-    for name, n in counts.items():
-        print(f"{args.out / (name + '.csv')}\t{n} rows")
+        else:
+            counts = export.write_all(engine, args.out, f, parquet=not args.no_parquet)
+            for name, n in counts.items():
+                print(f"{args.out / (name + '.csv')}\t{n} rows")
+    if note is not None:
+        print(f"note: {note}")
     return 0
