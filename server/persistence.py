@@ -180,6 +180,27 @@ class WriterHealth:
         return self.consecutive_failures > 0 and self.pending_rows > 0
 
 
+def writer_alert(healths: Iterable[WriterHealth]) -> str | None:
+    """The admin page's one-line alert for these writers (the web process's and each worker's), or None
+    when every one is ok: a dead writer, writes refused by the database, or quarantined rows."""
+    hs = list(healths)
+    dead = sum(1 for h in hs if not h.alive)
+    failing = [h for h in hs if h.consecutive_failures > 0]
+    quarantined = sum(h.quarantined_rows for h in hs)
+    parts = []
+    if failing:
+        rows = sum(h.pending_rows for h in failing)
+        parts.append(
+            f"the database is refusing writes ({failing[0].last_error}): {rows} rows are kept in memory and "
+            "will be written when it accepts them again"
+        )
+    if dead:
+        parts.append(f"{dead} writer thread(s) not running")
+    if quarantined:
+        parts.append(f"{quarantined} rows could not be stored and are kept in writer_quarantine")
+    return "; ".join(parts).capitalize() if parts else None
+
+
 @dataclass(frozen=True, slots=True)
 class _Op:
     """One queued write: an insert of ``row`` into ``table``, or an update of row ``pk`` to ``row``."""

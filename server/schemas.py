@@ -8,6 +8,7 @@ from typing import Annotated, Any, Literal, get_args
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
 
 from server.models import as_utc
+from server.persistence import WriterHealth
 from tgld.hv_input import DRIVING_KEYS
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
@@ -273,3 +274,39 @@ class Health(BaseModel):
     writer_max_flush_ms: float
     refused_messages: int
     """Participant websocket messages refused since the start (malformed, unknown type, a key not allowed)."""
+
+
+class WriterHealthPublic(BaseModel):
+    """One batched writer's health (``server.persistence.WriterHealth``), as ``/healthz`` lists it per process."""
+
+    alive: bool
+    pending_rows: int
+    oldest_pending_age_s: float | None
+    rows_written: int
+    flushes: int
+    failed_flushes: int
+    consecutive_failures: int
+    quarantined_batches: int
+    quarantined_rows: int
+    last_error: str | None
+    last_error_unix_s: float | None
+    ok: bool
+    """Alive, its last flush passed, nothing quarantined."""
+
+    @classmethod
+    def of(cls, h: WriterHealth) -> WriterHealthPublic:
+        """The public form of ``h``."""
+        return cls(
+            alive=h.alive,
+            pending_rows=h.pending_rows,
+            oldest_pending_age_s=h.oldest_pending_age_s,
+            rows_written=h.rows_written,
+            flushes=h.flushes,
+            failed_flushes=h.failed_flushes,
+            consecutive_failures=h.consecutive_failures,
+            quarantined_batches=h.quarantined_batches,
+            quarantined_rows=h.quarantined_rows,
+            last_error=h.last_error,
+            last_error_unix_s=h.last_error_unix_s,
+            ok=h.ok,
+        )
