@@ -83,10 +83,21 @@ TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
 """Errors of the database rather than of a row: unreachable, locked, read-only, full, a dropped connection."""
 
 
+TRANSIENT_SQLSTATES = ("08", "25006", "40", "53", "57", "58")
+"""PostgreSQL SQLSTATEs (or their classes) of a database that cannot write now: connection exceptions,
+a read-only transaction (a hot standby after a failover), a rollback (serialization, deadlock),
+insufficient resources (disk full, out of memory), operator intervention (shutdown) and system errors.
+psycopg maps some of them (25006) to ``InternalError``, not ``OperationalError``."""
+
+
 def is_transient(err: BaseException) -> bool:
     """Whether ``err`` says the database cannot write now (retry) rather than that a row can never be written."""
-    if isinstance(err, DBAPIError) and err.connection_invalidated:
-        return True
+    if isinstance(err, DBAPIError):
+        if err.connection_invalidated:
+            return True
+        sqlstate = getattr(err.orig, "sqlstate", None)  # psycopg's errors carry it; sqlite3's do not
+        if isinstance(sqlstate, str) and sqlstate.startswith(TRANSIENT_SQLSTATES):
+            return True
     return isinstance(err, TRANSIENT_ERRORS)
 
 

@@ -10,6 +10,7 @@ from contextlib import contextmanager
 
 import pytest
 from sqlalchemy import Engine, event, func, select
+from sqlalchemy.exc import OperationalError
 
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, SessionRow, Trial, WriterQuarantineRow
@@ -322,3 +323,19 @@ def test_backoff_doubles_from_50_ms_to_a_5_s_cap(engine) -> None:
             clock.advance(w.retry_delay_s())
             assert w.flush_due()
     assert delays[:4] == pytest.approx([0.05, 0.1, 0.2, 0.4]) and delays[-1] == RETRY_MAX_S
+
+
+def test_postgresqls_read_only_and_disk_full_states_are_transient_and_an_integrity_error_is_not() -> None:
+    import psycopg.errors as pg
+    from sqlalchemy.exc import IntegrityError, InternalError
+
+    from server.persistence import is_transient
+
+    read_only = InternalError(
+        "INSERT", {}, pg.ReadOnlySqlTransaction("cannot execute INSERT in a read-only transaction")
+    )
+    assert read_only.orig.sqlstate == "25006" and is_transient(read_only)
+    full = OperationalError("INSERT", {}, pg.DiskFull("could not extend file"))
+    assert is_transient(full)
+    fk = IntegrityError("INSERT", {}, pg.ForeignKeyViolation("violates foreign key constraint"))
+    assert not is_transient(fk) and not is_transient(OverflowError("Python int too large to convert to SQLite INTEGER"))
