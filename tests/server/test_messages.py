@@ -37,6 +37,11 @@ def test_each_type_parses_to_its_own_model() -> None:
         ('{"type": "input", "held": ["arrowup"]}', "bad_key"),
         ('{"type": "input", "seq": 9007199254740993}', "bad_input"),
         ('{"type": "input", "seq": -1}', "bad_input"),
+        ('{"type": "input", "seq": 100000000000000000000}', "bad_input"),  # 10**20: sqlite's OverflowError
+        ('{"type": "input", "throttle": NaN}', "bad_input"),
+        ('{"type": "input", "brake": Infinity}', "bad_input"),
+        ("[" * 1000 + "]" * 1000, "unknown_type"),  # no RecursionError
+        ('{"type": "input", "held": ' + "[" * 1000 + "]" * 1000 + "}", "unknown_type"),  # past the depth limit
         ('{"type": "input", "client_ts_ms": 1e300}', "bad_input"),
         ('{"type": "input", "throttle": 1.5}', "bad_input"),
         ('{"type": "input", "held": "not a list"}', "bad_input"),
