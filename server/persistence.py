@@ -347,6 +347,7 @@ class BatchWriter:
         self._unstored: list[_Quarantined] = []
         """Quarantined rows not yet in ``writer_quarantine`` (its insert failed); kept and retried."""
         self._log = _FailureLog(self._clock)
+        self._quarantine_logged_s = float("-inf")
 
     # -- producers (any thread) --------------------------------------------------
 
@@ -564,7 +565,10 @@ class BatchWriter:
             with self._lock:
                 self._unstored = todo + self._unstored
             self.stats.last_error = error_text(err)
-            logger.error("could not store %d quarantined rows yet: %s", len(todo), error_text(err))
+            now = self._clock.now()
+            if now - self._quarantine_logged_s >= LOG_SUMMARY_EVERY_S:  # rate-limited like the flush log
+                self._quarantine_logged_s = now
+                logger.error("could not store %d quarantined rows yet (kept, retried): %s", len(todo), error_text(err))
 
     def _requeue(self, batch: _Pending) -> None:
         with self._lock:

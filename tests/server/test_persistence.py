@@ -339,3 +339,21 @@ def test_postgresqls_read_only_and_disk_full_states_are_transient_and_an_integri
     assert is_transient(full)
     fk = IntegrityError("INSERT", {}, pg.ForeignKeyViolation("violates foreign key constraint"))
     assert not is_transient(fk) and not is_transient(OverflowError("Python int too large to convert to SQLite INTEGER"))
+
+
+def test_quarantined_rows_wait_in_memory_until_the_quarantine_table_takes_them(engine, caplog) -> None:
+    clock = FakeClock()
+    w = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    sid = _seed_session(engine)
+    WriterQuarantineRow.__table__.drop(engine)  # a database that cannot take the quarantined row either
+    caplog.set_level(logging.ERROR, logger="server.persistence")
+    w.insert("trials", _trial(sid, "t8"))
+    w.insert("inputs", _input(sid, "t8", 10**20))
+    for _ in range(50):
+        w.flush()
+        clock.advance(0.1)
+    assert _count(engine, Trial) == 1 and w.pending_rows == 1, "the bad row is kept, everything else written"
+    assert sum("could not store" in r.getMessage() for r in caplog.records) <= 2, "rate-limited"
+    WriterQuarantineRow.__table__.create(engine)
+    w.flush()
+    assert w.pending_rows == 0 and _count(engine, WriterQuarantineRow) == 1
