@@ -557,10 +557,10 @@ class BatchWriter:
             todo, self._unstored = self._unstored, []
         if not todo:
             return
-        now = dt.datetime.now(dt.UTC)
+        stamp = dt.datetime.now(dt.UTC)
         try:
             with self._engine.begin() as conn:
-                conn.execute(insert(WriterQuarantineRow), [_quarantine_record(q, now) for q in todo])
+                conn.execute(insert(WriterQuarantineRow), [_quarantine_record(q, stamp) for q in todo])
         except Exception as err:  # noqa: BLE001 - kept in memory and retried; the failure shows in health
             with self._lock:
                 self._unstored = todo + self._unstored
