@@ -2,13 +2,13 @@
 
 Pure functions of what they are given (the row's values, a snapshot, the time now): the route
 (``server.api.studies``) reads the database and the runtimes, these make the records, so the
-alert rules are tested without a server.
+alert rules are tested without a server. The database writers' alert is ``server.persistence.writer_alert``.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -89,19 +89,6 @@ def session_alerts(
         if phase == "driving" and since_input_s is not None and since_input_s > QUIET_INPUT_ALERT_S:
             alerts.append(f"no input from the page for {since_input_s:.0f} s")
     return alerts
-
-
-def writer_alerts(writers: Sequence[Mapping[str, Any]]) -> list[str]:
-    """Alerts for the database writers (``server.persistence.WriterHealth`` fields) that are failing."""
-    out = []
-    for i, w in enumerate(writers):
-        if not w.get("alive", True):
-            out.append(f"database writer {i} has stopped")
-        elif int(w.get("consecutive_failures") or 0) > 0:
-            out.append(f"database writes failing ({w.get('consecutive_failures')} in a row): {w.get('last_error')}")
-        if int(w.get("quarantined_batches") or 0) > 0:
-            out.append(f"{w.get('quarantined_batches')} batch(es) of rows set aside after failed writes")
-    return out
 
 
 def record(

@@ -37,8 +37,10 @@ from server.api.study_schemas import (
 from server.deps import AdminDep, AppState, ManagerDep, SessionDep, StateDep, require_admin
 from server.errors import RuntimeStoppedError
 from server.models import SessionRow, Study, utcnow
+from server.persistence import writer_alert
+from server.schemas import error_responses
 
-router = APIRouter(tags=["studies"], dependencies=[Depends(require_admin)])
+router = APIRouter(tags=["studies"], dependencies=[Depends(require_admin)], responses=error_responses(401, 503))
 
 
 def _study(db: Session, study_id: int) -> Study:
@@ -113,7 +115,12 @@ def list_studies(db: SessionDep, include_demo: bool = True) -> list[StudyPublic]
     return [_public(s, counts) for s in db.scalars(q)]
 
 
-@router.post("/api/admin/studies", response_model=StudyDetail, status_code=status.HTTP_201_CREATED)
+@router.post(
+    "/api/admin/studies",
+    response_model=StudyDetail,
+    status_code=status.HTTP_201_CREATED,
+    responses=error_responses(409),
+)
 def create_study(body: StudyCreate, db: SessionDep, state: StateDep, admin: AdminDep) -> StudyDetail:
     """A new study that snapshots the server's protocol; 409 when the name is taken."""
     row = studies.create_study(
@@ -137,7 +144,12 @@ def get_study(study_id: int, db: SessionDep, state: StateDep) -> StudyDetail:
     return StudyDetail(**base.model_dump(), conditions=list(protocol.blocks.conditions), tallies=_tallies(db, study_id))
 
 
-@router.post("/api/admin/studies/{study_id}/participants", response_model=BulkCreated, status_code=201)
+@router.post(
+    "/api/admin/studies/{study_id}/participants",
+    response_model=BulkCreated,
+    status_code=201,
+    responses=error_responses(404, 409) | {422: {"description": "the codes or the pattern cannot be used"}},
+)
 def create_participants(
     study_id: int, body: BulkCreate, db: SessionDep, state: StateDep, admin: AdminDep
 ) -> BulkCreated:
@@ -277,7 +289,7 @@ def study_monitor(study_id: int, db: SessionDep, state: StateDep, manager: Manag
         study_id=study_id,
         at=now,
         sessions=out,
-        alerts=monitor.writer_alerts([dataclasses.asdict(state.writer.health())]),
+        alerts=[a for a in (writer_alert([state.writer.health()]),) if a is not None],
         tallies=tallies,
         target_n=row.target_n,
         completed=sum(t.completed for t in tallies),
@@ -323,7 +335,7 @@ def _target(db: Session, session_id: int) -> steering.Target:
         raise HTTPException(status_code=404, detail=str(err)) from None
 
 
-@router.post("/api/admin/sessions/{session_id}/steer", response_model=SteerResult)
+@router.post("/api/admin/sessions/{session_id}/steer", response_model=SteerResult, responses=error_responses(404, 409))
 def steer_session(
     session_id: int, body: SteerRequest, db: SessionDep, manager: ManagerDep, admin: AdminDep
 ) -> SteerResult:
@@ -337,7 +349,7 @@ def steer_session(
     return SteerResult(session_id=session_id, action=body.action, phase=phase)
 
 
-@router.post("/api/admin/sessions/{session_id}/reissue", response_model=SessionLink)
+@router.post("/api/admin/sessions/{session_id}/reissue", response_model=SessionLink, responses=error_responses(404))
 def reissue_link(session_id: int, db: SessionDep, state: StateDep, manager: ManagerDep, admin: AdminDep) -> SessionLink:
     """A new link for the session; the old link stops working at once."""
     t = _target(db, session_id)
@@ -346,7 +358,11 @@ def reissue_link(session_id: int, db: SessionDep, state: StateDep, manager: Mana
     return _link(state, t.row, t.code)
 
 
-@router.delete("/api/admin/sessions/{session_id}", response_model=Deleted)
+@router.delete(
+    "/api/admin/sessions/{session_id}",
+    response_model=Deleted,
+    responses=error_responses(404, 409) | {422: {"description": "the confirmation is not the participant code"}},
+)
 def delete_session(
     session_id: int, db: SessionDep, state: StateDep, manager: ManagerDep, admin: AdminDep, confirm: str = ""
 ) -> Deleted:

@@ -342,7 +342,7 @@ def test_the_study_page_tallies_completed_participants_per_condition_order(clien
 
 
 def test_monitor_alerts() -> None:
-    from server.monitor import session_alerts, writer_alerts
+    from server.monitor import session_alerts
 
     assert session_alerts(phase="paused", dead=None, snapshot={}, tick_period_ms=20.0, since_input_s=None) == [
         "drive paused: the participant's page lost its connection"
@@ -353,11 +353,6 @@ def test_monitor_alerts() -> None:
     assert [a.split(":")[0].split(" ")[0] for a in got] == ["ticks", "2", "no"]
     calm = {"lateness_ms": 1.0, "missed_deadlines": 0}
     assert session_alerts(phase="driving", dead=None, snapshot=calm, tick_period_ms=20.0, since_input_s=0.1) == []
-    ok = {"alive": True, "consecutive_failures": 0, "quarantined_batches": 0}
-    assert writer_alerts([ok]) == []
-    failing = {**ok, "consecutive_failures": 3, "last_error": "disk I/O error"}
-    assert writer_alerts([ok, failing]) == ["database writes failing (3 in a row): disk I/O error"]
-    assert writer_alerts([{**ok, "alive": False}]) == ["database writer 0 has stopped"]
 
 
 # -- migration 0004 ----------------------------------------------------------------------
@@ -472,3 +467,12 @@ def test_reissuing_during_a_drive_interrupts_it_and_the_new_link_goes_on(client:
     with db_session(client) as db:
         (trial,) = db.scalars(select(Trial).where(Trial.session_id == sid)).all()
         assert trial.status == "interrupted" and trial.end_reason == "link replaced by the researcher"
+
+
+def test_the_monitor_alerts_when_the_database_writer_is_down(client: TestClient) -> None:
+    st = _study(client)
+    url = f"/api/admin/studies/{st['study_id']}/monitor"
+    assert client.get(url, auth=AUTH).json()["alerts"] == []
+    client.app.state.tgld.writer.stop()  # its thread ends: nothing buffered from now on is written
+    alerts = client.get(url, auth=AUTH).json()["alerts"]
+    assert len(alerts) == 1 and "writer thread(s) not running" in alerts[0]

@@ -99,7 +99,8 @@
         else if (w.consecutive_failures > 0) {
           alerts.push(`database writes failing (${w.consecutive_failures} in a row): ${w.last_error ?? ""}`);
         }
-        if (w.quarantined_batches > 0) alerts.push(`${w.quarantined_batches} batch(es) set aside after failed writes`);
+        const rows = w.quarantined_rows ?? 0;
+        if (rows > 0) alerts.push(`${rows} rows could not be stored and are kept in writer_quarantine`);
       }
       healthAlerts = alerts;
     } catch (err) {

@@ -1,7 +1,7 @@
 """studies as records, unique participant codes, test sessions, the step clock and the audit log
 
 Revision ID: 0004_studies
-Revises: 0003
+Revises: 0007_writer_quarantine (re-chained after main's 0007, which came first)
 Create Date: 2026-12-17 17:40:00
 
 Studies get a description, a target N, the protocol snapshot their new sessions follow and its
@@ -23,7 +23,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0004_studies"
-down_revision = "0003"
+down_revision = "0007_writer_quarantine"
 branch_labels = None
 depends_on = None
 
