@@ -610,6 +610,11 @@
   // ---- trial end -----------------------------------------------------------
 
   ui.continueBtn.addEventListener("click", async () => {
+    if (PREVIEW) {
+      ui.continueError.textContent = "Preview: the session is not moved on.";
+      ui.continueError.hidden = false;
+      return;
+    }
     continuePending = true;
     ui.continueBtn.disabled = true;
     ui.continueError.hidden = true;
