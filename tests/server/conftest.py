@@ -1,4 +1,4 @@
-"""Fixtures of the server tests: settings on a tmp path, an isolated migrated engine, a fake clock."""
+"""Fixtures of the server tests: settings on a tmp path, an isolated migrated engine (SQLite and PostgreSQL), a fake clock."""
 
 from __future__ import annotations
 
@@ -16,8 +16,11 @@ ADMIN_PASSWORD = "test-admin-pw-7f3a9c"
 
 
 @pytest.fixture
-def db_url(tmp_path: Path) -> str:
-    """A fresh SQLite file per test."""
+def db_url(tmp_path: Path, db_backend: str, request: pytest.FixtureRequest) -> str:
+    """A fresh database per test: a SQLite file, or (the PostgreSQL variant) a database of its own on the
+    run's PostgreSQL server, already migrated (see ``tests/conftest.py``)."""
+    if db_backend == "postgresql":
+        return str(request.getfixturevalue("pg_url"))
     return f"sqlite:///{tmp_path / 'tgld.db'}"
 
 

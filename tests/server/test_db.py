@@ -36,6 +36,7 @@ def test_migration_is_idempotent_and_autogenerate_finds_no_drift(tmp_path: Path)
     eng.dispose()
 
 
+@pytest.mark.sqlite_only
 def test_sqlite_is_wal_with_foreign_keys(engine) -> None:
     with engine.connect() as conn:
         assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
