@@ -5,14 +5,22 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
+# The CPU build of torch (constraints.txt pins torch==2.13.0+cpu) is on this index only; PyPI's is the CUDA
+# build. Asked for torch alone, with no retries and a short timeout: where the index cannot be reached (an
+# offline mirror, a local wheel cache on pip's find-links), pip warns once and takes torch from there.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+TORCH_PIP_ARGS := --retries 0 --timeout 15 --no-deps -c constraints.txt --extra-index-url $(TORCH_INDEX)
 
 .PHONY: setup serve test test-all lint bench browser simulate-demo
 
-# A venv with the project and its pinned dependencies (constraints.txt pins torch==2.13.0, the CPU build).
+# A venv with the project and its pinned dependencies: torch first, the CPU build from TORCH_INDEX (its own
+# dependencies come with the project, from the ordinary index), then everything else. The `postgres` extra
+# (psycopg) is there for the database tests' PostgreSQL variants (.ci/run starts a server).
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q -c constraints.txt -e '.[dev,bench]'
+	$(PIP) install -q $(TORCH_PIP_ARGS) torch
+	$(PIP) install -q -c constraints.txt -e '.[dev,bench,postgres]'
 	touch $(STAMP)
 
 setup: $(STAMP)
