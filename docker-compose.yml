@@ -1,5 +1,11 @@
-# TGLD Lab: the app on its embedded SQLite database by default;
-# `docker compose --profile postgres up` adds PostgreSQL and points the app at it.
+# TGLD Lab: the app on its embedded SQLite database by default (`docker compose up`).
+# PostgreSQL: `docker compose --profile postgres up`, with both of these in .env:
+#   POSTGRES_PASSWORD=<a secret>
+#   TGLD_DATABASE_URL=postgresql+psycopg://tgld:<the same secret, URL-encoded>@db:5432/tgld
+# The profile refuses to start, saying why, when the app would not use it (TGLD_DATABASE_URL unset or
+# not pointing at the db service) or when the password is missing: never an app left silently on
+# SQLite beside a running PostgreSQL. No ${VAR:?...} here: Compose interpolates the whole file,
+# profiles or not, so one would stop the default SQLite `docker compose up` as well.
 #
 # The app listens on 0.0.0.0 inside the container (so the port mapping
 # reaches it); the mapping binds only the host's loopback. Each participant
@@ -40,7 +46,7 @@ services:
     environment:
       TGLD_HOST: 0.0.0.0
       TGLD_PORT: "8000"
-      # Embedded SQLite on the named volume; the postgres profile overrides this (see below).
+      # Embedded SQLite on the named volume unless .env sets it (the postgres profile requires that).
       TGLD_DATABASE_URL: ${TGLD_DATABASE_URL:-sqlite:////app/data/db/tgld.db}
       TGLD_VISER_PORT_BASE: "8100"
       # The study protocol; mount your own file and point at it to change the study without a rebuild.
@@ -65,15 +71,34 @@ services:
       retries: 5
     restart: unless-stopped
 
-  # Optional: `docker compose --profile postgres up`, with
-  # TGLD_DATABASE_URL=postgresql+psycopg://tgld:${POSTGRES_PASSWORD}@db:5432/tgld in .env.
+  # Optional: `docker compose --profile postgres up` (see the top of this file for .env). Before
+  # PostgreSQL starts, the entrypoint checks that the app will use it and that there is a password; if
+  # not it exits with the reason, and the app, which waits for this service to be healthy, does not start.
   db:
     image: postgres:16
     profiles: ["postgres"]
+    entrypoint:
+      - sh
+      - -c
+      - |
+        case "$${TGLD_DATABASE_URL}" in
+          postgresql*@db:5432/tgld|postgresql*@db:5432/tgld\?*|postgresql*@db/tgld) ;;
+          *)
+            echo "the postgres profile needs TGLD_DATABASE_URL=postgresql+psycopg://tgld:<POSTGRES_PASSWORD>@db:5432/tgld in .env;" >&2
+            echo "(it is unset or points elsewhere): without it the app would stay on SQLite beside this database" >&2
+            exit 1 ;;
+        esac
+        if [ -z "$${POSTGRES_PASSWORD}" ]; then
+          echo "the postgres profile needs POSTGRES_PASSWORD=<a secret> in .env" >&2
+          exit 1
+        fi
+        exec docker-entrypoint.sh postgres
     environment:
       POSTGRES_USER: tgld
       POSTGRES_DB: tgld
-      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env}
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:-}
+      # Only for the check above: the URL the app will use (its password is the app's, already in .env).
+      TGLD_DATABASE_URL: ${TGLD_DATABASE_URL:-}
     volumes:
       - tgld-pg:/var/lib/postgresql/data
     healthcheck:

@@ -112,6 +112,13 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
     return generated, link
 
 
+def masked_url(url: str) -> str:
+    """``url`` with its password shown as ``***``: what ``tgld serve`` prints (its output lands in logs)."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
 def run(args: argparse.Namespace) -> int:
     """Prepare the database, print the login and the demo link, serve until Ctrl-C."""
     import uvicorn
@@ -134,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             "(`tgld serve --reset-admin-password` makes a new one)"
         )
     print(f"  demo participant link: {base}{demo_link}")
-    print(f"  database: {settings.database_url}")
+    print(f"  database: {masked_url(settings.database_url)}")
     print(f"  protocol: {settings.protocol_path or 'data/protocols/default.yaml'}")
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
