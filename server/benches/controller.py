@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import gc
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from server.benches import Figure, at_most
 from server.benches.sim import pin_one_core
 from tgld.controllers import DecisionContext
 from tgld.controllers.tgld import make_tgld_controller
@@ -29,6 +31,58 @@ HELP = "p50/p99 latency of one TGLD (and baseline) SV decision over decisions sa
 
 TARGET_P99_MS = 2.0
 """Latency budget of one decision at p99 [ms]."""
+
+
+@dataclass(frozen=True, slots=True)
+class Latency:
+    """Percentiles of a set of decision latencies [ms]."""
+
+    n: int
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+
+    @classmethod
+    def of(cls, latencies_ms) -> Latency:
+        lat = np.asarray(latencies_ms, dtype=float)
+        if lat.size == 0:
+            return cls(0, float("nan"), float("nan"), float("nan"))
+        return cls(int(lat.size), float(np.percentile(lat, 50)), float(np.percentile(lat, 99)), float(lat.max()))
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerTiming:
+    """One controller's on-ramp decisions: timed live in the episodes, and replayed back to back."""
+
+    name: str
+    decisions: int
+    live: Latency
+    replay: Latency
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerResult:
+    """The figures of one ``tgld bench controller`` run."""
+
+    episodes: int
+    repeats: int
+    pinning: str
+    timings: tuple[ControllerTiming, ...]
+
+    @property
+    def worst_p99_ms(self) -> float:
+        return max(max(t.live.p99_ms, t.replay.p99_ms) for t in self.timings)
+
+    def figures(self) -> tuple[Figure, ...]:
+        out = []
+        for t in self.timings:
+            note = f"{t.decisions} on-ramp decisions from {self.episodes} episodes"
+            out.append(
+                at_most(f"{t.name} decision p99, live (in episode, GC on)", t.live.p99_ms, "ms", TARGET_P99_MS, note)
+            )
+            out.append(Figure(f"{t.name} decision p50, live", t.live.p50_ms, "ms"))
+            out.append(at_most(f"{t.name} decision p99, replay x{self.repeats}", t.replay.p99_ms, "ms", TARGET_P99_MS))
+        return tuple(out)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -107,14 +161,12 @@ def time_decisions(trust_aware: bool, samples: list, repeats: int) -> np.ndarray
     return out
 
 
-def _line(label: str, lat) -> str:
-    lat = np.asarray(lat, dtype=float)
-    p50, p99 = np.percentile(lat, 50), np.percentile(lat, 99)
-    return f"    {label:34s} n={lat.size:6d}  p50 {p50:.3f} ms  p99 {p99:.3f} ms  max {lat.max():.3f} ms"
+def _line(label: str, lat: Latency) -> str:
+    return f"    {label:34s} n={lat.n:6d}  p50 {lat.p50_ms:.3f} ms  p99 {lat.p99_ms:.3f} ms  max {lat.max_ms:.3f} ms"
 
 
-def run(args: argparse.Namespace) -> int:
-    """Sample, time and print.
+def measure(episodes: int, repeats: int, seed: int = 0) -> ControllerResult:
+    """Sample and time both controllers.
 
     Two figures per controller. "live": each on-ramp decision timed as it happened inside the
     episodes (the real heap, garbage collection included). "replay": the sampled decisions timed
@@ -122,21 +174,30 @@ def run(args: argparse.Namespace) -> int:
     (``gc.freeze``), as a server does with its start-up state, so that the thousands of kept
     snapshots, which no real decision holds, do not inflate full collections.
     """
-    print(f"tgld bench controller: {pin_one_core()}")
-    worst = 0.0
+    pinning = pin_one_core()
+    timings = []
     for trust_aware, name in ((True, "tgld"), (False, "baseline")):
         live: list[float] = []
-        samples = sample_contexts(trust_aware, args.episodes, args.seed, live)
+        samples = sample_contexts(trust_aware, episodes, seed, live)
         gc.collect()
         gc.freeze()
         try:
-            lat = time_decisions(trust_aware, samples, args.repeats)
+            lat = time_decisions(trust_aware, samples, repeats)
         finally:
             gc.unfreeze()
-        print(f"  {name}: {len(samples)} on-ramp decisions from {args.episodes} episodes")
-        print(_line("live (in episode, GC on)", live))
-        print(_line(f"replay x{args.repeats} (fixtures frozen, GC on)", lat))
-        worst = max(worst, float(np.percentile(live, 99)), float(np.percentile(lat, 99)))
+        timings.append(ControllerTiming(name, len(samples), Latency.of(live), Latency.of(lat)))
+    return ControllerResult(episodes=episodes, repeats=repeats, pinning=pinning, timings=tuple(timings))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Sample, time and print (see ``measure``)."""
+    r = measure(args.episodes, args.repeats, args.seed)
+    print(f"tgld bench controller: {r.pinning}")
+    for t in r.timings:
+        print(f"  {t.name}: {t.decisions} on-ramp decisions from {args.episodes} episodes")
+        print(_line("live (in episode, GC on)", t.live))
+        print(_line(f"replay x{args.repeats} (fixtures frozen, GC on)", t.replay))
+    worst = r.worst_p99_ms
     verdict = "within" if worst <= TARGET_P99_MS else "OVER"
     print(f"  target p99 <= {TARGET_P99_MS:.1f} ms: {verdict} (worst p99 {worst:.3f} ms)")
     return 0

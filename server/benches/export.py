@@ -22,7 +22,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+from server.benches import Figure, at_most
 
 HELP = "Time and peak memory of exporting one million sample rows (CSV, Parquet, zip), beside the targets."
 TARGET_S = 10.0
@@ -32,6 +35,55 @@ TARGET_MB = 200.0
 FORMATS = ("csv", "parquet", "zip")
 VEHICLES = ("sv", "hv", "av1", "lv")
 INSERT_CHUNK = 50_000
+TARGET_ROWS = 1_000_000
+"""The targets are for this many rows; a run with fewer scales its wall time up to it."""
+
+
+@dataclass(frozen=True, slots=True)
+class ExportRun:
+    """One format exported once in a fresh child process."""
+
+    format: str
+    wall_s: float
+    cpu_s: float
+    rss_before_mb: float
+    """The child's resident memory after its imports, before the export [MB]."""
+    rss_peak_mb: float
+    bytes: int
+
+    def wall_s_per_million(self, rows: int) -> float:
+        return self.wall_s * TARGET_ROWS / rows
+
+
+@dataclass(frozen=True, slots=True)
+class ExportResult:
+    """The figures of one ``tgld bench export`` run."""
+
+    rows: int
+    populate_s: float
+    runs: tuple[ExportRun, ...]
+
+    def figures(self) -> tuple[Figure, ...]:
+        out = []
+        scaled = "" if self.rows == TARGET_ROWS else f"measured on {self.rows:,} rows, scaled to 1e6"
+        for r in self.runs:
+            out.append(
+                at_most(f"{r.format}: wall time per 1e6 rows", r.wall_s_per_million(self.rows), "s", TARGET_S, scaled)
+            )
+            out.append(
+                at_most(
+                    f"{r.format}: peak RSS",
+                    r.rss_peak_mb,
+                    "MB",
+                    TARGET_MB,
+                    f"{r.rss_before_mb:.0f} MB of it before the export; {self.rows:,} rows",
+                )
+            )
+        return tuple(out)
+
+
+class ExportBenchError(RuntimeError):
+    """A child export failed; the message carries its stderr."""
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -160,24 +212,19 @@ def child(url: str, out: Path, fmt: str) -> dict[str, float]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    """Populate, export each format in a child process, print the figures beside the targets."""
-    formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+def measure(rows: int, formats: tuple[str, ...] = FORMATS) -> ExportResult:
+    """Populate a temporary SQLite database with ``rows`` sample rows and export each format in a child."""
     bad = [f for f in formats if f not in FORMATS]
     if bad:
-        print(f"tgld bench export: error: unknown format(s) {bad}; choose from {list(FORMATS)}", file=sys.stderr)
-        return 2
+        raise ValueError(f"unknown format(s) {bad}; choose from {list(FORMATS)}")
+    if rows < len(VEHICLES):
+        raise ValueError(f"rows must be at least {len(VEHICLES)}, got {rows}")
+    runs = []
     with tempfile.TemporaryDirectory(prefix="tgld-bench-export-") as tmp:
         url = f"sqlite:///{Path(tmp) / 'bench.db'}"
         t0 = time.perf_counter()
-        populate(url, args.rows)
-        print(f"populated {args.rows:,} sample rows in {time.perf_counter() - t0:.1f} s (not timed below)")
-        print(f"targets for 1,000,000 rows: < {TARGET_S:.0f} s and < {TARGET_MB:.0f} MB peak RSS")
-        print("wall s: elapsed; cpu s: this process's CPU time (the machine may be shared: wall > cpu when it is)")
-        print(
-            f"{'format':<10}{'wall s':>9}{'cpu s':>8}{'rows/s':>12}{'peak RSS MB':>13}{'of it before':>14}"
-            f"{'size MB':>10}  vs target (time: wall, scaled to 1e6 rows)"
-        )
+        populate(url, rows)
+        populate_s = time.perf_counter() - t0
         for fmt in formats:
             proc = subprocess.run(
                 [sys.executable, "-m", "server.benches.export", "--child", url, tmp, fmt],
@@ -186,17 +233,47 @@ def run(args: argparse.Namespace) -> int:
                 check=False,
             )
             if proc.returncode != 0:
-                print(f"{fmt}: the child failed:\n{proc.stderr}", file=sys.stderr)
-                return 1
+                raise ExportBenchError(f"{fmt}: the child failed:\n{proc.stderr}")
             r = json.loads(proc.stdout.strip().splitlines()[-1])
-            scale = 1_000_000 / args.rows
-            ok_t = r["wall_s"] * scale < TARGET_S
-            ok_m = r["rss_peak_mb"] < TARGET_MB
-            verdict = f"time {'ok' if ok_t else 'OVER'}, memory {'ok' if ok_m else 'OVER'}"
-            print(
-                f"{fmt:<10}{r['wall_s']:>9.2f}{r['cpu_s']:>8.2f}{args.rows / r['wall_s']:>12,.0f}{r['rss_peak_mb']:>13.0f}"
-                f"{r['rss_before_mb']:>14.0f}{r['bytes'] / 2**20:>10.1f}  {verdict}"
+            runs.append(
+                ExportRun(
+                    format=fmt,
+                    wall_s=r["wall_s"],
+                    cpu_s=r["cpu_s"],
+                    rss_before_mb=r["rss_before_mb"],
+                    rss_peak_mb=r["rss_peak_mb"],
+                    bytes=int(r["bytes"]),
+                )
             )
+    return ExportResult(rows=rows, populate_s=populate_s, runs=tuple(runs))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Populate, export each format in a child process, print the figures beside the targets."""
+    formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
+    try:
+        res = measure(args.rows, formats)
+    except ValueError as e:
+        print(f"tgld bench export: error: {e}", file=sys.stderr)
+        return 2
+    except ExportBenchError as e:
+        print(str(e), file=sys.stderr)
+        return 1
+    print(f"populated {args.rows:,} sample rows in {res.populate_s:.1f} s (not timed below)")
+    print(f"targets for 1,000,000 rows: < {TARGET_S:.0f} s and < {TARGET_MB:.0f} MB peak RSS")
+    print("wall s: elapsed; cpu s: this process's CPU time (the machine may be shared: wall > cpu when it is)")
+    print(
+        f"{'format':<10}{'wall s':>9}{'cpu s':>8}{'rows/s':>12}{'peak RSS MB':>13}{'of it before':>14}"
+        f"{'size MB':>10}  vs target (time: wall, scaled to 1e6 rows)"
+    )
+    for r in res.runs:
+        ok_t = r.wall_s_per_million(args.rows) < TARGET_S
+        ok_m = r.rss_peak_mb < TARGET_MB
+        verdict = f"time {'ok' if ok_t else 'OVER'}, memory {'ok' if ok_m else 'OVER'}"
+        print(
+            f"{r.format:<10}{r.wall_s:>9.2f}{r.cpu_s:>8.2f}{args.rows / r.wall_s:>12,.0f}{r.rss_peak_mb:>13.0f}"
+            f"{r.rss_before_mb:>14.0f}{r.bytes / 2**20:>10.1f}  {verdict}"
+        )
     return 0
 
 

@@ -15,17 +15,51 @@ The process is pinned to one CPU (``sched_setaffinity``) where the OS allows.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from server.benches import Figure, at_least
 from tgld.drivers import make_driver
 from tgld.scenario import initial_world, load_scenario
 from tgld.sim import step
 from tgld.study import run_trial
 
 HELP = "Sim-seconds per wall-second of the default scenario, and of highway-env merge-v0 when installed."
+
+TARGET_RATIO = 10.0
+"""Whole episodes must simulate at least this many times faster than highway-env merge-v0."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimResult:
+    """The figures of one ``tgld bench sim`` run [sim-s per wall-s]."""
+
+    physics_sps: float
+    episode_sps: float
+    highway_env_sps: float | None
+    """None when highway-env (the ``bench`` extra) is not installed."""
+    controller: str
+    seconds: float
+    pinning: str
+
+    def figures(self) -> tuple[Figure, ...]:
+        hw = self.highway_env_sps
+        out = [
+            Figure("tgld physics step (60 Hz, 4 vehicles, IDM)", self.physics_sps, "sim-s/wall-s"),
+            Figure(f"tgld episode ({self.controller} SV, synthetic HV)", self.episode_sps, "sim-s/wall-s"),
+        ]
+        if hw is None:
+            out.append(Figure("highway-env merge-v0", math.nan, "sim-s/wall-s", note="not installed"))
+            out.append(at_least("ratio episode / highway-env", math.nan, "x", TARGET_RATIO, "highway-env missing"))
+            return tuple(out)
+        out.append(Figure("highway-env merge-v0 (15 Hz sim, 1 Hz policy)", hw, "sim-s/wall-s"))
+        out.append(Figure("ratio physics / highway-env", self.physics_sps / hw, "x"))
+        out.append(at_least("ratio episode / highway-env", self.episode_sps / hw, "x", TARGET_RATIO))
+        return tuple(out)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -97,18 +131,30 @@ def bench_highway_env(budget_s: float) -> float | None:
     return sim_s / (time.perf_counter() - t0)
 
 
+def measure(seconds: float, controller: str = "gap_acceptance") -> SimResult:
+    """Pin to one core and measure each figure for ``seconds`` of wall time."""
+    pinning = pin_one_core()
+    return SimResult(
+        physics_sps=bench_physics(seconds),
+        episode_sps=bench_episode(seconds, controller),
+        highway_env_sps=bench_highway_env(seconds),
+        controller=controller,
+        seconds=seconds,
+        pinning=pinning,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Print the figures and the ratios."""
-    print(f"tgld bench sim ({pin_one_core()}; {args.seconds:g} s per figure)")
-    phys = bench_physics(args.seconds)
-    epis = bench_episode(args.seconds, args.controller)
-    print(f"  tgld physics step (60 Hz, 4 vehicles, IDM)      : {phys:10.1f} sim-s/wall-s")
-    print(f"  tgld episode ({args.controller} SV, synthetic HV) : {epis:10.1f} sim-s/wall-s")
-    hw = bench_highway_env(args.seconds)
+    r = measure(args.seconds, args.controller)
+    print(f"tgld bench sim ({r.pinning}; {args.seconds:g} s per figure)")
+    print(f"  tgld physics step (60 Hz, 4 vehicles, IDM)      : {r.physics_sps:10.1f} sim-s/wall-s")
+    print(f"  tgld episode ({args.controller} SV, synthetic HV) : {r.episode_sps:10.1f} sim-s/wall-s")
+    hw = r.highway_env_sps
     if hw is None:
         print("  highway-env merge-v0: not installed (pip install -c constraints.txt -e '.[bench]')")
         return 0
     print(f"  highway-env merge-v0 (15 Hz sim, 1 Hz policy)   : {hw:10.1f} sim-s/wall-s")
-    print(f"  ratio physics / highway-env : {phys / hw:6.1f}x")
-    print(f"  ratio episode / highway-env : {epis / hw:6.1f}x   (target >= 10x)")
+    print(f"  ratio physics / highway-env : {r.physics_sps / hw:6.1f}x")
+    print(f"  ratio episode / highway-env : {r.episode_sps / hw:6.1f}x   (target >= {TARGET_RATIO:g}x)")
     return 0

@@ -27,13 +27,122 @@ if TYPE_CHECKING:
 
 import argparse
 import datetime as dt
+import math
 import os
 import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from server.benches import Figure, at_least, at_most
+
 HELP = "Trust estimator: p50/p99 of one update, Spearman rho of p_j vs latent trust, predictor RMSE, style confusion."
+
+TARGET_UPDATE_P99_MS = 5.0
+"""Budget of one trust update at p99 [ms]."""
+TARGET_RHO = 0.6
+"""Spearman rho of end-of-interaction p_j against the drivers' latent trust, at least."""
+TARGET_MAE = 0.15
+"""Mean |p_j - tau| at the trial's end, at most."""
+
+Progress = Callable[[range], Iterable[int]] | None
+
+
+@dataclass(frozen=True, slots=True)
+class TrustLatency:
+    """One ``OnlineTrustEstimator.update`` on one torch thread [ms]."""
+
+    z_samples: int
+    horizon_s: float
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    features_lstm_p50_ms: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrustScale:
+    """p_j against the latent trust of synthetic drivers, with the estimator in the loop."""
+
+    controller: str
+    population: str
+    calibration: str
+    trials: range
+    rho: float
+    rho_raw: float
+    rho_by_gamma: dict[float, float]
+    mae: float
+    mae_raw: float
+    p_j_min: float
+    p_j_max: float
+    p_j_mean: float
+    rho_classified_style: float | None
+    rho_without_style: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class PredictorFit:
+    """The LSTM predictor's RMSE against the constant-acceleration baseline [m/s^2]."""
+
+    n_windows: int
+    trials: int
+    one_step_rmse: float
+    one_step_baseline_rmse: float
+    horizon_rmse: float
+    horizon_baseline_rmse: float
+
+
+@dataclass(frozen=True, slots=True)
+class StyleFit:
+    """The style classifier on held-out trials."""
+
+    trials: range
+    confusion: str
+    """The confusion matrix as text (``tgld.style.format_confusion``)."""
+    accuracy: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrustResult:
+    """The figures of one ``tgld bench trust`` run (None: that part was skipped)."""
+
+    latency: TrustLatency
+    scale: TrustScale | None
+    predictor: PredictorFit | None
+    style: StyleFit | None
+
+    def figures(self) -> tuple[Figure, ...]:
+        lat = self.latency
+        out = [
+            at_most(
+                f"trust update p99 (Z = {lat.z_samples}, H = {lat.horizon_s:.1f} s, 1 thread)",
+                lat.p99_ms,
+                "ms",
+                TARGET_UPDATE_P99_MS,
+                f"p50 {lat.p50_ms:.3f} ms; features + LSTM alone p50 {lat.features_lstm_p50_ms:.3f} ms",
+            )
+        ]
+        if (sc := self.scale) is not None:
+            where = f"{sc.controller} SV, population {sc.population}, trials {sc.trials.start}-{sc.trials.stop - 1}"
+            out.append(at_least("Spearman rho(p_j at merge, latent tau), calibrated", sc.rho, "", TARGET_RHO, where))
+            out.append(at_least("Spearman rho, raw eq. (15) p_j", sc.rho_raw, "", TARGET_RHO))
+            out.append(at_most("mean |p_j - tau| at the trial's end, calibrated", sc.mae, "", TARGET_MAE))
+            if sc.rho_classified_style is not None:
+                out.append(Figure("rho, style classified from a practice trial", sc.rho_classified_style, ""))
+            if sc.rho_without_style is not None:
+                out.append(Figure("rho, ablation: style unknown (gamma 0.5)", sc.rho_without_style, ""))
+        if (pf := self.predictor) is not None:
+            note = f"{pf.n_windows} held-out windows of {pf.trials} trials"
+            ratio = pf.horizon_rmse / pf.horizon_baseline_rmse if pf.horizon_baseline_rmse else math.nan
+            out.append(Figure("predictor RMSE, whole 2 s horizon (LSTM)", pf.horizon_rmse, "m/s^2", note=note))
+            out.append(at_most("predictor RMSE ratio LSTM / constant acceleration, 2 s", ratio, "x", 1.0))
+            out.append(Figure("predictor RMSE, one step 0.1 s (LSTM)", pf.one_step_rmse, "m/s^2"))
+        if (st := self.style) is not None:
+            n = len(st.trials)
+            out.append(Figure("style classifier accuracy", st.accuracy, "", note=f"{n} held-out trials"))
+        return tuple(out)
 
 
 def _learned(predictor: object) -> Predictor:
@@ -115,9 +224,11 @@ def _interaction_worlds(scenario, n_worlds: int):
     return worlds
 
 
-def _latency(est, worlds, n_updates: int) -> dict[str, float]:
+def measure_latency(scenario, est, n_updates: int) -> TrustLatency:
+    """p50/p99 of one update over real worlds of a trial during the interaction, and the features + LSTM split."""
     from tgld.trust.features import world_features
 
+    worlds = _interaction_worlds(scenario, 200)
     rng = np.random.default_rng(1)
     state = est.init_state()
     for w in worlds[:30]:  # warm up torch and fill the window
@@ -137,12 +248,123 @@ def _latency(est, worlds, n_updates: int) -> dict[str, float]:
         est.predictor.predict(hist)
         pred[i] = time.perf_counter_ns() - t0
     ms = 1e-6
-    return {
-        "p50_ms": float(np.percentile(times, 50) * ms),
-        "p99_ms": float(np.percentile(times, 99) * ms),
-        "max_ms": float(times.max() * ms),
-        "features_lstm_p50_ms": float(np.percentile(pred, 50) * ms),
-    }
+    return TrustLatency(
+        z_samples=est.config.z_samples,
+        horizon_s=est.config.horizon_steps * est.predictor.step_s,
+        p50_ms=float(np.percentile(times, 50) * ms),
+        p99_ms=float(np.percentile(times, 99) * ms),
+        max_ms=float(times.max() * ms),
+        features_lstm_p50_ms=float(np.percentile(pred, 50) * ms),
+    )
+
+
+def measure_scale(
+    scenario,
+    est,
+    trials: int,
+    *,
+    controller: str,
+    population: str | None,
+    ablation: bool,
+    progress: Callable[[str], Progress] = lambda _desc: None,
+) -> TrustScale:
+    """rho and |p_j - tau| on the evaluation trials; with ``ablation``, also classified style and no style."""
+    from tgld.population import load_population
+    from tgld.trust.evaluate import EVALUATION_TRIALS, evaluate_online
+
+    idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + trials)
+    pop = load_population(population)
+    ev = evaluate_online(
+        scenario, est, idx, controller=controller, progress=progress("evaluation trials"), population=pop
+    )
+    classified = without = None
+    if ablation:
+        classified = evaluate_online(
+            scenario, est, idx, style="classified", progress=progress("classified-style trials")
+        ).spearman_rho
+        without = evaluate_online(
+            scenario, est, idx, controller=controller, style="none", progress=progress("ablation trials")
+        ).spearman_rho
+    return TrustScale(
+        controller=controller,
+        population=pop.name,
+        calibration="none (raw)" if est.calibration is None else f"{len(est.calibration.knots_raw)} knots",
+        trials=idx,
+        rho=float(ev.spearman_rho),
+        rho_raw=float(ev.spearman_rho_raw),
+        rho_by_gamma={float(g): float(r) for g, r in ev.rho_by_gamma().items()},
+        mae=float(ev.mean_abs_error),
+        mae_raw=float(ev.mean_abs_error_raw),
+        p_j_min=float(ev.p_j.min()),
+        p_j_max=float(ev.p_j.max()),
+        p_j_mean=float(ev.p_j.mean()),
+        rho_classified_style=None if classified is None else float(classified),
+        rho_without_style=None if without is None else float(without),
+    )
+
+
+def measure_predictor(scenario, est, trials: int) -> PredictorFit:
+    """One-step and whole-horizon RMSE of the LSTM on held-out trials, beside constant acceleration."""
+    from tgld.trust.data import synthetic_tracks
+    from tgld.trust.evaluate import EVAL_GAMMAS, EVALUATION_TRIALS, predictor_errors
+
+    idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + trials)
+    tracks = list(synthetic_tracks(scenario, idx, gammas=EVAL_GAMMAS))
+    e = predictor_errors(_learned(est.predictor), tracks)
+    return PredictorFit(
+        n_windows=e.n_windows,
+        trials=len(tracks),
+        one_step_rmse=e.one_step_rmse_mps2,
+        one_step_baseline_rmse=e.one_step_baseline_rmse_mps2,
+        horizon_rmse=e.horizon_rmse_mps2,
+        horizon_baseline_rmse=e.horizon_baseline_rmse_mps2,
+    )
+
+
+def measure_style(scenario, trials: int) -> StyleFit:
+    """The shipped style classifier's confusion matrix on held-out trials."""
+    from tgld.style import (
+        STYLE_TEST_TRIALS,
+        confusion_matrix,
+        format_confusion,
+        load_style_classifier,
+        synthetic_style_data,
+    )
+
+    clf = load_style_classifier()
+    idx = range(STYLE_TEST_TRIALS.start, STYLE_TEST_TRIALS.start + trials)
+    x, g = synthetic_style_data(scenario, idx)
+    cm = confusion_matrix(g, clf.predict_gamma(x))
+    return StyleFit(trials=idx, confusion=format_confusion(cm), accuracy=float(np.trace(cm) / max(1, cm.sum())))
+
+
+def measure(
+    *,
+    updates: int = 2000,
+    rho_trials: int = 200,
+    rmse_trials: int = 100,
+    style_trials: int = 300,
+    controller: str = "gap_acceptance",
+    ablation: bool = True,
+) -> TrustResult:
+    """The benchmark with the shipped estimator and calibration, Z = 100 (what ``tgld bench`` reports)."""
+    import torch
+
+    from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+    from tgld.trust import default_calibration, load_default_estimator
+
+    torch.set_num_threads(1)
+    sc = load_scenario(DEFAULT_SCENARIO_PATH)
+    cal = default_calibration()
+    est = load_default_estimator(0.5, calibration=cal if cal is not None else False)
+    return TrustResult(
+        latency=measure_latency(sc, est, updates),
+        scale=measure_scale(sc, est, rho_trials, controller=controller, population=None, ablation=ablation)
+        if rho_trials > 0
+        else None,
+        predictor=measure_predictor(sc, est, rmse_trials) if rmse_trials > 0 else None,
+        style=measure_style(sc, style_trials) if style_trials > 0 else None,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -151,7 +373,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
     from tgld.trust import TrustConfig, load_default_estimator
-    from tgld.trust.evaluate import EVAL_GAMMAS, EVALUATION_TRIALS, evaluate_online, predictor_errors
+    from tgld.trust.evaluate import EVAL_GAMMAS, evaluate_online
 
     torch.set_num_threads(1)
     sc = load_scenario(DEFAULT_SCENARIO_PATH)
@@ -215,12 +437,12 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"trust update latency (Z = {cfg.z_samples}, H = {cfg.horizon_steps * est.predictor.step_s:.1f} s, 1 thread):"
     )
-    lat = _latency(est, _interaction_worlds(sc, 200), args.updates)
+    lat = measure_latency(sc, est, args.updates)
     load1 = os.getloadavg()[0]
     print(f"  (1-min load average {load1:.2f} on {os.cpu_count()} cores: the p99 is the scheduler's as much as ours)")
     print(
-        f"  p50 {lat['p50_ms']:.3f} ms   p99 {lat['p99_ms']:.3f} ms   max {lat['max_ms']:.3f} ms"
-        f"   (features + LSTM alone p50 {lat['features_lstm_p50_ms']:.3f} ms)   target p99 <= 5 ms"
+        f"  p50 {lat.p50_ms:.3f} ms   p99 {lat.p99_ms:.3f} ms   max {lat.max_ms:.3f} ms"
+        f"   (features + LSTM alone p50 {lat.features_lstm_p50_ms:.3f} ms)   target p99 <= {TARGET_UPDATE_P99_MS:g} ms"
     )
 
     if args.calibrate:
@@ -250,74 +472,46 @@ def run(args: argparse.Namespace) -> int:
     if args.rho_trials > 0:
         from tqdm import tqdm
 
-        idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rho_trials)
-        from tgld.population import load_population
-
-        pop = load_population(args.population)
-        ev = evaluate_online(
+        scale = measure_scale(
             sc,
             est,
-            idx,
+            args.rho_trials,
             controller=args.controller,
-            progress=lambda it: tqdm(it, desc="evaluation trials"),
-            population=pop,
+            population=args.population,
+            ablation=not args.no_ablation,
+            progress=lambda desc: lambda it: tqdm(it, desc=desc),
         )
-        by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in ev.rho_by_gamma().items())
-        cal_name = "none (raw)" if est.calibration is None else f"{len(est.calibration.knots_raw)} knots"
+        by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in scale.rho_by_gamma.items())
         print(
-            f"trust scale with {args.controller} in the loop, population {pop.name}, calibration {cal_name}, "
-            f"trials {idx.start}-{idx.stop - 1}:"
-        )
-        print(
-            f"  Spearman rho(p_j at merge, latent tau): calibrated {ev.spearman_rho:+.3f}  ({by}), "
-            f"raw {ev.spearman_rho_raw:+.3f}  target >= 0.6"
+            f"trust scale with {scale.controller} in the loop, population {scale.population}, calibration "
+            f"{scale.calibration}, trials {scale.trials.start}-{scale.trials.stop - 1}:"
         )
         print(
-            f"  mean |p_j - tau| at the trial's end: calibrated {ev.mean_abs_error:.3f}, raw {ev.mean_abs_error_raw:.3f}"
-            "  target <= 0.15"
+            f"  Spearman rho(p_j at merge, latent tau): calibrated {scale.rho:+.3f}  ({by}), "
+            f"raw {scale.rho_raw:+.3f}  target >= {TARGET_RHO:g}"
         )
-        print(f"  p_j range {ev.p_j.min():.3f}-{ev.p_j.max():.3f}, mean {ev.p_j.mean():.3f}")
-        if not args.no_ablation:
-            cl = evaluate_online(
-                sc, est, idx, style="classified", progress=lambda it: tqdm(it, desc="classified-style trials")
-            )
-            print(f"  style classified from a practice trial: rho = {cl.spearman_rho:+.3f}")
-            ab = evaluate_online(
-                sc,
-                est,
-                idx,
-                controller=args.controller,
-                style="none",
-                progress=lambda it: tqdm(it, desc="ablation trials"),
-            )
-            print(f"  ablation, style unknown (reference gamma = 0.5): rho = {ab.spearman_rho:+.3f}")
+        print(
+            f"  mean |p_j - tau| at the trial's end: calibrated {scale.mae:.3f}, raw {scale.mae_raw:.3f}"
+            f"  target <= {TARGET_MAE:g}"
+        )
+        print(f"  p_j range {scale.p_j_min:.3f}-{scale.p_j_max:.3f}, mean {scale.p_j_mean:.3f}")
+        if scale.rho_classified_style is not None:
+            print(f"  style classified from a practice trial: rho = {scale.rho_classified_style:+.3f}")
+        if scale.rho_without_style is not None:
+            print(f"  ablation, style unknown (reference gamma = 0.5): rho = {scale.rho_without_style:+.3f}")
 
     if args.rmse_trials > 0:
-        from tgld.trust.data import synthetic_tracks
-
-        idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + args.rmse_trials)
-        tracks = list(synthetic_tracks(sc, idx, gammas=EVAL_GAMMAS))
-        e = predictor_errors(_learned(est.predictor), tracks)
-        print(f"predictor RMSE on {e.n_windows} held-out windows ({len(tracks)} trials):")
+        e = measure_predictor(sc, est, args.rmse_trials)
+        print(f"predictor RMSE on {e.n_windows} held-out windows ({e.trials} trials):")
         print(
-            f"  one step (0.1 s): LSTM {e.one_step_rmse_mps2:.4f} m/s^2, constant acceleration {e.one_step_baseline_rmse_mps2:.4f} m/s^2"
+            f"  one step (0.1 s): LSTM {e.one_step_rmse:.4f} m/s^2, constant acceleration {e.one_step_baseline_rmse:.4f} m/s^2"
         )
         print(
-            f"  whole 2 s horizon: LSTM {e.horizon_rmse_mps2:.4f} m/s^2, constant acceleration {e.horizon_baseline_rmse_mps2:.4f} m/s^2"
+            f"  whole 2 s horizon: LSTM {e.horizon_rmse:.4f} m/s^2, constant acceleration {e.horizon_baseline_rmse:.4f} m/s^2"
         )
 
     if args.style_trials > 0:
-        from tgld.style import (
-            STYLE_TEST_TRIALS,
-            confusion_matrix,
-            format_confusion,
-            load_style_classifier,
-            synthetic_style_data,
-        )
-
-        clf = load_style_classifier()
-        idx = range(STYLE_TEST_TRIALS.start, STYLE_TEST_TRIALS.start + args.style_trials)
-        x, g = synthetic_style_data(sc, idx)
-        print(f"style classifier on held-out trials {idx.start}-{idx.stop - 1}:")
-        print(format_confusion(confusion_matrix(g, clf.predict_gamma(x))))
+        st = measure_style(sc, args.style_trials)
+        print(f"style classifier on held-out trials {st.trials.start}-{st.trials.stop - 1}:")
+        print(st.confusion)
     return 0
