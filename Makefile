@@ -50,7 +50,7 @@ lint: setup
 	$(VENV)/bin/mypy
 
 bench: setup
-	$(VENV)/bin/tgld bench sim
+	$(VENV)/bin/tgld bench
 
 simulate-demo: setup
 	$(VENV)/bin/tgld simulate --participants 4 --trials-per-condition 1 --out out/demo
