@@ -29,6 +29,10 @@ def test_each_postgresql_test_gets_a_database_of_its_own(pg_server) -> None:
         eng_b.dispose()
         pg_server.drop(a)
         pg_server.drop(b)
-    with make_engine(pg_server.url_of("postgres")).connect() as c:
-        left = c.scalar(text("SELECT count(*) FROM pg_database WHERE datname IN (:a, :b)"), {"a": a, "b": b})
+    maintenance = make_engine(pg_server.url_of("postgres"))
+    try:
+        with maintenance.connect() as c:
+            left = c.scalar(text("SELECT count(*) FROM pg_database WHERE datname IN (:a, :b)"), {"a": a, "b": b})
+    finally:
+        maintenance.dispose()
     assert left == 0, "dropped after the test"
