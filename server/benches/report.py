@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from server.benches import Figure, at_least, at_most
+from server.benches import Figure, at_most
 
 HELP = "Run every benchmark (sim, controller, trust, server, export) into one markdown report."
 
