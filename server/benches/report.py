@@ -24,6 +24,7 @@ import io
 import logging
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -39,6 +40,8 @@ HELP = "Run every benchmark (sim, controller, trust, server, export) into one ma
 
 SECTIONS = ("sim", "controller", "trust", "server", "export")
 DEFAULT_OUT = Path("out/bench/report.md")
+ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;]*m")
+"""Terminal colour codes (gymnasium colours its warnings): not for a markdown file."""
 QUIET_LOGGERS = ("httpx", "httpcore", "websockets")
 """Client libraries that log every request at INFO: silenced while the report runs."""
 
@@ -105,6 +108,7 @@ class Report:
     machine: str
     commit: str = ""
     notes: tuple[str, ...] = field(default_factory=tuple)
+    """Each distinct warning raised while measuring."""
 
     @property
     def failed(self) -> bool:
@@ -250,15 +254,20 @@ def run_report(
     for name in quiet:
         logging.getLogger(name).setLevel(logging.WARNING)
     done: list[Section] = []
-    with warnings.catch_warnings():
-        # Library deprecations (gymnasium's merge-v0) and scipy's "constant input" on tiny samples: noise here.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        warnings.filterwarnings("ignore", message="An input array is constant")
+    # Warnings are recorded, not printed (gymnasium's merge-v0 deprecation, scipy's "constant input" on tiny
+    # samples): the report lists each distinct one once. Recording also beats the filters a library sets
+    # when it is imported mid-run (gymnasium turns DeprecationWarning back on).
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
         try:
             _run_sections(sizes, sections, progress, affinity, done)
         finally:
             for name, level in quiet.items():
                 logging.getLogger(name).setLevel(level)
+    seen: dict[str, None] = {}
+    for w in caught:
+        text = ANSI_ESCAPE.sub("", " ".join(str(w.message).split()))[:200]
+        seen.setdefault(f"{w.category.__name__}: {text}", None)
     return Report(
         started_utc=started,
         sizes=sizes,
@@ -266,6 +275,7 @@ def run_report(
         cpu_count=os.cpu_count() or 0,
         machine=f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
         commit=_commit(),
+        notes=tuple(seen),
     )
 
 
@@ -327,6 +337,10 @@ def render(report: Report) -> str:
         f"- sizes: {', '.join(f'{k}={v}' for k, v in _sizes_items(report.sizes))}",
         "",
     ]
+    if report.notes:
+        lines += ["Warnings raised while measuring (each once):", ""]
+        lines += [f"- {_cell(n)}" for n in report.notes]
+        lines.append("")
     for s in report.sections:
         lines += [
             f"## {s.name}",

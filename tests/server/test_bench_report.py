@@ -103,4 +103,5 @@ def test_the_whole_report_on_tiny_sizes_has_every_section_and_no_request_logs(tm
     assert "trust update p99" in md and "Spearman rho" in md
     assert "| tgld decision p99, live (in episode, GC on) |" in md and "<= 2 ms" in md
     assert "HTTP Request" not in printed.out + printed.err, "no per-request log lines"
+    assert "Warning" not in printed.err, "warnings go into the report, not the console"
     assert len(printed.out.splitlines()) == 2 * len(SECTIONS) + 1
