@@ -22,6 +22,8 @@ from fastapi.staticfiles import StaticFiles
 
 from server import crud
 from server.api import admin, analysis, health, participant
+from server.api import auth as auth_routes
+from server.api import replay as replay_routes
 from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
@@ -31,6 +33,7 @@ from server.persistence import BatchWriter
 from server.replay import REPLAY_PORT_OFFSETS, ReplayRegistry
 from server.runtime.gc_monitor import install_gc_monitor
 from server.runtime.render_pump import View, ViewFactory
+from server.security_headers import SecurityHeadersMiddleware
 from server.settings import Settings
 from server.startup import make_view_factory, runtime_env
 from server.workers import WorkerPool
@@ -188,6 +191,10 @@ def create_app(
     app.include_router(admin.router)
     app.include_router(analysis.router)
     app.include_router(participant.router)
+    app.include_router(auth_routes.router)
+    app.include_router(auth_routes.tokens)
+    app.include_router(replay_routes.router)
+    app.add_middleware(SecurityHeadersMiddleware)
 
     @app.exception_handler(UnknownSessionError)
     async def _unknown_session(_req: Request, err: UnknownSessionError) -> JSONResponse:

@@ -88,13 +88,3 @@ def ensure_admin(*, db: Session, username: str, password: str | None) -> str | N
     db.add(AdminCredential(username=username, password_hash=hash_password(generated)))
     db.flush()
     return generated
-
-
-def check_admin(*, db: Session, username: str, password: str) -> bool:
-    """Whether the credentials are valid."""
-    cred = db.scalar(select(AdminCredential).where(AdminCredential.username == username))
-    if cred is None:
-        # Hash anyway so that a wrong user name costs as long as a wrong password.
-        verify_password(password, hash_password("x"))
-        return False
-    return verify_password(password, cred.password_hash)

@@ -6,14 +6,14 @@ from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Annotated
+from urllib.parse import quote
 
-from fastapi import Depends, HTTPException, status
-from fastapi.security import HTTPBasic, HTTPBasicCredentials
+from fastapi import Depends, HTTPException, Request, status
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import HTTPConnection
 
-from server import crud
+from server.auth import AdminAuth, AdminIdentity, AuthRefusal, RequestFacts
 from server.manager import RuntimeManager
 from server.persistence import BatchWriter
 from server.replay import ReplayRegistry
@@ -38,6 +38,8 @@ class AppState:
     refused_messages: Counter[str] = field(default_factory=Counter)
     """Websocket messages refused, by reason (``too_long``, ``not_json``, ``unknown_type``, ``bad_input``, ...).
     Counted on the event loop only."""
+    auth: AdminAuth = field(default_factory=AdminAuth)
+    """Admin logins, sessions, API tokens and the failed-login throttle (``server.auth``)."""
 
 
 def get_state(request: HTTPConnection) -> AppState:
@@ -61,18 +63,44 @@ def get_db(state: StateDep) -> Iterator[Session]:
 
 SessionDep = Annotated[Session, Depends(get_db)]
 
-_basic = HTTPBasic(auto_error=False, realm="TGLD Lab admin")
+
+def request_facts(request: Request, state: AppState) -> RequestFacts:
+    """What ``server.auth`` reads of a request."""
+    return RequestFacts(
+        method=request.method,
+        headers=request.headers,
+        cookies=request.cookies,
+        client=request.client.host if request.client is not None else "unknown",
+        scheme=request.url.scheme,
+        base_url=state.settings.base_url,
+    )
 
 
-def require_admin(db: SessionDep, credentials: Annotated[HTTPBasicCredentials | None, Depends(_basic)]) -> str:
-    """The admin's user name; 401 without valid HTTP Basic credentials."""
-    if credentials is None or not crud.check_admin(db=db, username=credentials.username, password=credentials.password):
-        raise HTTPException(
-            status_code=status.HTTP_401_UNAUTHORIZED,
-            detail="admin credentials required",
-            headers={"WWW-Authenticate": 'Basic realm="TGLD Lab admin"'},
-        )
-    return credentials.username
+def require_admin_identity(request: Request, db: SessionDep, state: StateDep) -> AdminIdentity:
+    """The admin behind the request (``server.auth``: session cookie + CSRF, or a bearer API token).
+
+    The one check every admin route uses. A page (a GET outside ``/api/``) without a login is sent to
+    ``/login``; everything else gets the refusal's status (401, or 403 for a missing CSRF token).
+    """
+    try:
+        identity = state.auth.identify(db, request_facts(request, state))
+    except AuthRefusal as err:
+        if err.status_code == 401 and request.method == "GET" and not request.url.path.startswith("/api/"):
+            target = quote(request.url.path, safe="/")
+            raise HTTPException(
+                status_code=status.HTTP_303_SEE_OTHER, headers={"Location": f"/login?next={target}"}
+            ) from None
+        raise HTTPException(status_code=err.status_code, detail=err.detail, headers=err.headers or None) from None
+    request.state.admin = identity
+    return identity
+
+
+AdminIdentityDep = Annotated[AdminIdentity, Depends(require_admin_identity)]
+
+
+def require_admin(identity: AdminIdentityDep) -> str:
+    """The admin's name for audit logs (``AdminIdentity.who``); refuses as ``require_admin_identity`` does."""
+    return identity.who
 
 
 AdminDep = Annotated[str, Depends(require_admin)]

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Generator
 
+import httpx
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
@@ -24,3 +26,49 @@ def until_pong(ws, data: str = "x") -> list[dict]:
         seen.append(m)
         if m["type"] == "pong" and m["data"] == data:
             return seen
+
+
+class AdminLogin(httpx.Auth):
+    requires_response_body = True
+    """``auth=`` of a TestClient request made as the admin: logs in once per app, makes an API token, logs
+    out again (so the client's cookie jar keeps no admin cookie), and sends ``Authorization: Bearer``.
+
+    The one place the server tests log in (``admin_auth``): a refused token (a new app, a new database)
+    starts the round again.
+    """
+
+    requires_response_body = True
+
+    def __init__(self, username: str, password: str) -> None:
+        self.username = username
+        self.password = password
+        self.token: str | None = None
+
+    def _new_token(self, request: httpx.Request) -> Generator[httpx.Request, httpx.Response, None]:
+        base = request.url.copy_with(path="/", query=None)
+        login = yield httpx.Request(
+            "POST", base.join("/api/auth/login"), json={"username": self.username, "password": self.password}
+        )
+        assert login.status_code == 200, (login.status_code, login.text)
+        cookie = f"tgld_admin={login.cookies['tgld_admin']}"
+        headers = {"Cookie": cookie, "X-CSRF-Token": login.json()["csrf_token"]}
+        made = yield httpx.Request("POST", base.join("/api/admin/tokens"), json={"name": "tests"}, headers=headers)
+        assert made.status_code == 201, (made.status_code, made.text)
+        out = yield httpx.Request("POST", base.join("/api/auth/logout"), headers=headers)
+        assert out.status_code == 204, (out.status_code, out.text)
+        self.token = made.json()["token"]
+
+    def auth_flow(self, request: httpx.Request) -> Generator[httpx.Request, httpx.Response, None]:
+        if self.token is None:
+            yield from self._new_token(request)
+        request.headers["Authorization"] = f"Bearer {self.token}"
+        response = yield request
+        if response.status_code == 401:
+            yield from self._new_token(request)
+            request.headers["Authorization"] = f"Bearer {self.token}"
+            yield request
+
+
+def admin_auth(username: str = "admin", password: str = "test-admin-pw-7f3a9c") -> AdminLogin:
+    """The admin's ``auth=`` for TestClient requests (defaults: the admin of ``tests/server/conftest.settings``)."""
+    return AdminLogin(username, password)

@@ -19,10 +19,10 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.clock import FakeClock
 from server.settings import Settings
-from tests.server.helpers import until_pong
+from tests.server.helpers import admin_auth, until_pong
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth("admin", ADMIN_PASSWORD)
 CONSENT = {"agree": True}
 DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
 DBQ = {

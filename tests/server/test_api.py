@@ -13,10 +13,10 @@ from starlette.websockets import WebSocketDisconnect
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, SessionRow, Trial
-from tests.server.helpers import db_session, until_pong
+from tests.server.helpers import admin_auth, db_session, until_pong
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth("admin", ADMIN_PASSWORD)
 
 
 @pytest.fixture
@@ -75,10 +75,11 @@ def test_openapi_docs_are_served(client: TestClient) -> None:
     [("get", "/api/admin/sessions"), ("post", "/api/admin/sessions"), ("get", "/api/admin/export/samples.csv")],
 )
 def test_admin_refuses_without_valid_credentials(client: TestClient, method: str, path: str) -> None:
-    for auth in (None, ("admin", "wrong-password"), ("root", ADMIN_PASSWORD)):
+    # HTTP Basic is refused even with the right password: only the login's cookie or an API token count.
+    for auth in (None, ("admin", "wrong-password"), ("root", ADMIN_PASSWORD), ("admin", ADMIN_PASSWORD)):
         r = client.request(method, path, auth=auth, json={"participant_code": "P1"})
         assert r.status_code == 401, (auth, r.text)
-        assert r.headers["www-authenticate"].startswith("Basic")
+        assert r.headers["www-authenticate"].startswith("Bearer")
 
 
 def test_create_and_list_sessions(client: TestClient) -> None:
@@ -265,8 +266,10 @@ def test_admin_password_is_generated_once_when_unset(db_url: str) -> None:
     assert pw is not None and len(pw) >= 20
     with session_scope(factory) as db:
         assert crud.ensure_admin(db=db, username="admin", password=None) is None
-        assert crud.check_admin(db=db, username="admin", password=pw)
-        assert not crud.check_admin(db=db, username="admin", password=pw + "x")
+        from server.auth import AdminAuth
+
+        assert AdminAuth().check_password(db, "admin", pw)
+        assert not AdminAuth().check_password(db, "admin", pw + "x")
     eng.dispose()
 
 

@@ -13,7 +13,7 @@ from server.api.participant import RefusedMessage, parse_message
 from server.app import create_app
 from server.clock import FakeClock
 from server.schemas import MAX_SEQ, InputMessage, PingMessage, ReadyMessage
-from tests.server.helpers import until_pong
+from tests.server.helpers import admin_auth, until_pong
 from tgld.hv_input import DRIVING_KEYS
 
 
@@ -74,7 +74,7 @@ def test_refused_messages_are_answered_and_counted_in_healthz(settings) -> None:
         r = c.post(
             "/api/admin/sessions",
             json={"participant_code": "P001", "study": "pilot"},
-            auth=("admin", settings.admin_password.get_secret_value()),
+            auth=admin_auth("admin", settings.admin_password.get_secret_value()),
         )
         token = r.json()["token"]
         assert c.get("/healthz").json()["refused_messages"] == 0

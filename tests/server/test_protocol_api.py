@@ -14,10 +14,10 @@ from sqlalchemy import func, select
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import Response, SessionRow, Trial
-from tests.server.helpers import db_session, until_pong
+from tests.server.helpers import admin_auth, db_session, until_pong
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth("admin", ADMIN_PASSWORD)
 CONSENT = {"agree": True}
 DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
 DBQ_LOW = {"horn_annoyance": 1, "anger_chase": 2, "anger_hostility": 1}

@@ -19,11 +19,11 @@ from server.clock import FakeClock
 from server.errors import SettingsError
 from server.models import EventRow, InputMessage, Sample, SessionRow, TickTiming, Trial
 from server.workers import WorkerError, WorkerPool
-from tests.server.helpers import until_pong
+from tests.server.helpers import admin_auth, until_pong
 from tgld.vehicle import ROLE_HV
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth("admin", ADMIN_PASSWORD)
 ANSWERS = (
     {"agree": True},
     {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000},
