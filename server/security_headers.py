@@ -14,7 +14,8 @@ Two policies:
   needs ``'unsafe-inline'``, ``'wasm-unsafe-eval'`` and ``blob:``. We chose to
   loosen only that prefix rather than the whole site.
 
-Both forbid being framed by another site (``frame-ancestors 'self'``, and
+FastAPI's API docs (``DOCS_PATHS``) get ``DOCS_CSP``: they load from a CDN.
+All forbid being framed by another site (``frame-ancestors 'self'``, and
 ``X-Frame-Options: SAMEORIGIN`` for browsers without CSP level 2).
 """
 
@@ -34,6 +35,13 @@ VISER_CSP = (
     "connect-src 'self' ws: wss: data: blob:; worker-src 'self' blob:; object-src 'none'; base-uri 'self'; "
     "frame-ancestors 'self'"
 )
+DOCS_CSP = (
+    "default-src 'self'; script-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; "
+    "style-src 'self' 'unsafe-inline' https://cdn.jsdelivr.net; img-src 'self' data: https://fastapi.tiangolo.com; "
+    "connect-src 'self'; object-src 'none'; base-uri 'self'; frame-ancestors 'self'"
+)
+"""FastAPI's own /docs and /redoc pages load Swagger UI and ReDoc from jsDelivr with an inline bootstrap."""
+DOCS_PATHS = ("/docs", "/redoc")
 VISER_PREFIXES = ("/viser-client", "/view/")
 """Paths that serve the viser client (``web_ui.viser_client.VISER_CLIENT_MOUNT``, and a same-origin view proxy)."""
 COMMON_HEADERS = (
@@ -51,7 +59,11 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 
 def csp_for(path: str) -> str:
     """The Content-Security-Policy of a response to ``path``."""
-    return VISER_CSP if path.startswith(VISER_PREFIXES) else APP_CSP
+    if path.startswith(VISER_PREFIXES):
+        return VISER_CSP
+    if path in DOCS_PATHS or path.startswith("/docs/"):
+        return DOCS_CSP
+    return APP_CSP
 
 
 class SecurityHeadersMiddleware:

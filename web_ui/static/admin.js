@@ -119,7 +119,11 @@
       b.textContent = "replay";
       b.dataset.trialId = t.trial_id;
       b.addEventListener("click", () => replay(t.trial_id, b));
-      cell(tr, "").appendChild(b);
+      const td = cell(tr, "");
+      td.appendChild(b);
+      const timeline = anchor(`/admin/replay?trial=${encodeURIComponent(t.trial_id)}`, "timeline");
+      timeline.className = "timeline-link";
+      td.append(" ", timeline);
       ui.trials.appendChild(tr);
     }
   }
