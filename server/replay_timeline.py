@@ -6,8 +6,9 @@ to the trial's first stored tick [s]. The page draws its own top-down view
 from the vehicle columns and plots the rest beside it, so seeking is exact and
 needs no viser port (``server.replay``'s 3D replay stays available).
 
-Size: samples are thinned to at most ``TIMELINE_HZ`` frames per second of
-trial time (every tick is kept at or below that rate); decisions, inputs and
+Size: samples are thinned to every ``frame_stride``-th tick, the largest
+stride that still gives at least ``TIMELINE_HZ`` frames per second of trial
+time (every tick at or below that rate); decisions, inputs and
 events are all kept (they are sparse: 10 Hz decisions, inputs on change).
 """
 
@@ -118,7 +119,8 @@ def trial_timeline(db: Session, trial_id: str, sizes_m: dict[str, tuple[float, f
         raise NoTimelineError(f"trial {trial_id!r} has no samples yet")
     t0_s = ticks[0].t_s
     span_s = ticks[-1].t_s - t0_s
-    stride = max(1, math.ceil(len(ticks) / max(span_s * TIMELINE_HZ, 1.0))) if span_s > 0 else 1
+    # Stored ticks per frame: the largest stride whose frames still come at TIMELINE_HZ or more often.
+    stride = max(1, math.floor((len(ticks) - 1) / (span_s * TIMELINE_HZ) + 1e-9)) if span_s > 0 else 1
     kept = [tk.tick for tk in ticks[::stride]]
     if kept[-1] != ticks[-1].tick:
         kept.append(ticks[-1].tick)
