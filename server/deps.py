@@ -86,7 +86,8 @@ def require_admin_identity(request: Request, db: SessionDep, state: StateDep) ->
         identity = state.auth.identify(db, request_facts(request, state))
     except AuthRefusal as err:
         if err.status_code == 401 and request.method == "GET" and not request.url.path.startswith("/api/"):
-            target = quote(request.url.path, safe="/")
+            query = request.url.query
+            target = quote(request.url.path + (f"?{query}" if query else ""), safe="/")
             raise HTTPException(
                 status_code=status.HTTP_303_SEE_OTHER, headers={"Location": f"/login?next={target}"}
             ) from None

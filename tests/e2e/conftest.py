@@ -7,7 +7,6 @@ under uvicorn on 127.0.0.1, on a free port, with its own SQLite file.
 
 from __future__ import annotations
 
-import base64
 import importlib
 import json
 import socket
@@ -81,6 +80,14 @@ class LiveServer:
     base_url: str
     settings: Any
     database_url: str
+    admin_token: str | None = None
+    """A bearer API token of the admin, made on the first ``admin=True`` request (``admin_api_token``)."""
+
+    def admin_api_token(self) -> str:
+        """Log in once, make an API token, log out: scripts' way in (``server.auth``)."""
+        if self.admin_token is None:
+            self.admin_token = admin_api_token(self.base_url)
+        return self.admin_token
 
     def _request(self, method: str, path: str, body: dict | None = None, admin: bool = False) -> tuple[int, Any]:
         data = json.dumps(body).encode() if body is not None else None
@@ -88,8 +95,7 @@ class LiveServer:
         if data is not None:
             req.add_header("Content-Type", "application/json")
         if admin:
-            cred = base64.b64encode(f"{ADMIN_USER}:{ADMIN_PASSWORD}".encode()).decode()
-            req.add_header("Authorization", f"Basic {cred}")
+            req.add_header("Authorization", f"Bearer {self.admin_api_token()}")
         try:
             with urllib.request.urlopen(req, timeout=10) as r:
                 return r.status, json.loads(r.read() or b"null")
@@ -113,6 +119,50 @@ class LiveServer:
         status, body = self.post("/api/admin/sessions", {"participant_code": participant_code}, admin=True)
         assert status in (200, 201), (status, body)
         return body
+
+
+def admin_api_token(base_url: str) -> str:
+    """A new bearer token of the admin: log in, ``POST /api/admin/tokens`` with the session's CSRF token, log out."""
+
+    def call(method: str, path: str, body: dict | None, headers: dict[str, str]) -> tuple[Any, Any]:
+        req = urllib.request.Request(base_url + path, data=json.dumps(body).encode() if body else None, method=method)
+        req.add_header("Content-Type", "application/json")
+        for k, v in headers.items():
+            req.add_header(k, v)
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return r.headers, json.loads(r.read() or b"null")
+
+    got, session = call("POST", "/api/auth/login", {"username": ADMIN_USER, "password": ADMIN_PASSWORD}, {})
+    cookie = next(c.split(";")[0] for c in got.get_all("Set-Cookie") if c.startswith("tgld_admin="))
+    headers = {"Cookie": cookie, "X-CSRF-Token": session["csrf_token"]}
+    _h, made = call("POST", "/api/admin/tokens", {"name": "e2e"}, headers)
+    call("POST", "/api/auth/logout", None, headers)
+    return made["token"]
+
+
+def log_in(page: Any, base_url: str, next_path: str = "/admin") -> None:
+    """Log ``page`` in through the login page, which then opens ``next_path``."""
+    page.goto(f"{base_url}/login?next={next_path}")
+    page.fill("#username", ADMIN_USER)
+    page.fill("#password", ADMIN_PASSWORD)
+    with page.expect_navigation(url=f"{base_url}{next_path}"):
+        page.click("#login-btn")
+
+
+def admin_context(browser: Any, server: LiveServer, **context_options: Any) -> Any:
+    """A new browser context logged in as the admin (the one place the browser tests log in)."""
+    context = browser.new_context(**{"viewport": {"width": 1280, "height": 720}, **context_options})
+    page = context.new_page()
+    log_in(page, server.base_url)
+    page.close()
+    return context
+
+
+def csrf_header(context: Any) -> dict[str, str]:
+    """``X-CSRF-Token`` of the context's admin session, for ``context.request`` calls (the page's script adds it
+    to its own requests; Playwright's API requests are not a page's)."""
+    token = next(c["value"] for c in context.cookies() if c["name"] == "tgld_csrf")
+    return {"X-CSRF-Token": token}
 
 
 PAGES_BEFORE_THE_FIRST_DRIVE = (
@@ -209,8 +259,7 @@ def serve(tmp_path: Path, **overrides: Any) -> Iterator[LiveServer]:
         admin_user=ADMIN_USER,
         admin_password=ADMIN_PASSWORD,
         viser_port_base=_free_port(),
-        enable_view=True,
-        **overrides,
+        **{"enable_view": True, **overrides},
     )
     app = app_module.create_app(settings)
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")

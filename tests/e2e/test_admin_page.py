@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.e2e.conftest import ADMIN_PASSWORD, ADMIN_USER
+from tests.e2e.conftest import ADMIN_USER, admin_context, csrf_header
 
 pytestmark = pytest.mark.e2e
 
@@ -12,20 +12,22 @@ TIMEOUT_MS = 30_000
 
 
 def test_the_admin_page_needs_the_login(live_server, page) -> None:
-    # A request, not a navigation: headless Chromium turns the 401 of a navigation into a network error.
-    response = page.request.get(live_server.base_url + "/admin")
-    assert response.status == 401
-    assert response.headers["www-authenticate"].startswith("Basic")
-    wrong = page.request.get(
-        live_server.base_url + "/admin", headers={"Authorization": "Basic " + "YWRtaW46d3Jvbmc="}
-    )  # admin:wrong
-    assert wrong.status == 401
+    response = page.request.get(live_server.base_url + "/admin", max_redirects=0)
+    assert response.status == 303 and response.headers["location"] == "/login?next=/admin"
+    wrong = page.request.post(
+        live_server.base_url + "/api/auth/login", data={"username": ADMIN_USER, "password": "wrong-password"}
+    )
+    assert wrong.status == 401 and wrong.json()["detail"] == "wrong user name or password"
+    page.goto(live_server.base_url + "/admin")  # a navigation lands on the login page
+    assert page.url.endswith("/login?next=/admin")
+    page.fill("#password", "wrong-password")
+    page.click("#login-btn")
+    page.locator("#login-error").wait_for(state="visible", timeout=TIMEOUT_MS)
+    assert "wrong user name or password" in page.locator("#login-error").inner_text()
 
 
 def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, artifacts_dir) -> None:
-    context = browser.new_context(
-        viewport={"width": 1280, "height": 720}, http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD}
-    )
+    context = admin_context(browser, live_server)
     page = context.new_page()
     page.on("pageerror", lambda e: print(f"[browser pageerror] {e}"))
     try:
@@ -62,7 +64,7 @@ def test_a_researcher_creates_a_session_and_follows_it(live_server, browser, art
         page.locator("#exports a[data-table='samples']").wait_for(timeout=TIMEOUT_MS)
         hrefs = page.eval_on_selector_all("#exports a", "els => els.map(e => e.getAttribute('href'))")
         assert "/api/admin/export/sessions.csv" in hrefs and "/api/admin/export/dictionary.csv" in hrefs
-        csv = page.request.get(live_server.base_url + "/api/admin/export/sessions.csv")
+        csv = page.request.get(live_server.base_url + "/api/admin/export/sessions.csv", headers=csrf_header(context))
         assert csv.status == 200 and "ADM01" in csv.text()
         page.screenshot(path=str(artifacts_dir / "admin_page.png"), full_page=True)
     finally:
@@ -75,9 +77,7 @@ def test_a_researcher_replays_a_drive(journey_server, browser, answer_first_page
     token = created["link"].rsplit("/", 1)[1]
     answer_first_pages(server, token)
     participant_ctx = browser.new_context(viewport={"width": 1280, "height": 720})
-    admin_ctx = browser.new_context(
-        viewport={"width": 1280, "height": 720}, http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD}
-    )
+    admin_ctx = admin_context(browser, server)
     try:
         participant = participant_ctx.new_page()
         participant.goto(server.base_url + created["link"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.e2e.conftest import ADMIN_PASSWORD, ADMIN_USER, serve, write_protocol
+from tests.e2e.conftest import admin_context, csrf_header, serve, write_protocol
 from tests.server.live_study import LiveParticipant, run_live_study
 from tgld.figures import FIGURES
 
@@ -31,9 +31,7 @@ def study_server(tmp_path):
 def test_the_analysis_page_shows_a_study_and_explains_an_empty_one(study_server, browser, artifacts_dir) -> None:
     server = study_server
     server.create_session("EMPTY01")  # a session of study "default" with no drive yet
-    context = browser.new_context(
-        viewport={"width": 1280, "height": 900}, http_credentials={"username": ADMIN_USER, "password": ADMIN_PASSWORD}
-    )
+    context = admin_context(browser, server, viewport={"width": 1280, "height": 900})
     page = context.new_page()
     page.on("pageerror", lambda e: print(f"[browser pageerror] {e}"))
     try:
@@ -57,7 +55,8 @@ def test_the_analysis_page_shows_a_study_and_explains_an_empty_one(study_server,
         svg = page.request.get(
             page.locator("#figure-trust_scatter figcaption a", has_text="SVG")
             .get_attribute("href")
-            .replace("/api", server.base_url + "/api", 1)
+            .replace("/api", server.base_url + "/api", 1),
+            headers=csrf_header(context),
         )
         assert svg.status == 200 and "<svg" in svg.text()
         page.screenshot(path=str(artifacts_dir / "analysis_page.png"), full_page=True)

@@ -195,7 +195,8 @@
     ts.forEach((t, k) => {
       const t1 = k + 1 < ts.length ? ts[k + 1] : state.tl.duration_s;
       g.fillStyle = colourOf(colours, values[k]);
-      g.fillRect(ax.x(t), y0, Math.max(1, ax.x(t1) - ax.x(t)), h);
+      const x0 = Math.floor(ax.x(t));
+      g.fillRect(x0, y0, Math.max(1, Math.ceil(ax.x(t1)) - x0), h); // whole pixels: no seams between bands
     });
   }
 
