@@ -47,6 +47,14 @@ class VehicleTrack:
     lane: list[int] = field(default_factory=list)
     blinker: list[int] = field(default_factory=list)
 
+    def add(self, x_m: float, y_m: float, speed_mps: float, heading_rad: float, lane: int, blinker: int) -> None:
+        self.x_m.append(x_m)
+        self.y_m.append(y_m)
+        self.speed_mps.append(speed_mps)
+        self.heading_rad.append(heading_rad)
+        self.lane.append(lane)
+        self.blinker.append(blinker)
+
 
 @dataclass(slots=True)
 class DecisionColumns:
@@ -149,23 +157,10 @@ def trial_timeline(db: Session, trial_id: str, sizes_m: dict[str, tuple[float, f
         if tr is None:
             length_m, width_m = sizes_m.get(r.vid, (4.8, 1.9))
             tr = tracks[r.vid] = VehicleTrack(r.vid, r.role, length_m, width_m)
-        # A vehicle missing from earlier frames (none is, in our scenarios) is padded with its first state.
-        while len(tr.x_m) < frame_of[r.tick]:
-            for col, v in (
-                (tr.x_m, r.x_m),
-                (tr.y_m, r.y_m),
-                (tr.speed_mps, r.speed_mps),
-                (tr.heading_rad, r.heading_rad),
-                (tr.lane, r.lane),
-                (tr.blinker, r.blinker),
-            ):
-                col.append(col[-1] if col else v)
-        tr.x_m.append(r.x_m)
-        tr.y_m.append(r.y_m)
-        tr.speed_mps.append(r.speed_mps)
-        tr.heading_rad.append(r.heading_rad)
-        tr.lane.append(r.lane)
-        tr.blinker.append(r.blinker)
+        # A vehicle missing from earlier frames (none is, in our scenarios) repeats its state: the columns of
+        # every vehicle stay aligned with the frame times.
+        while len(tr.x_m) <= frame_of[r.tick]:
+            tr.add(r.x_m, r.y_m, r.speed_mps, r.heading_rad, r.lane, r.blinker)
 
     dec = DecisionColumns()
     for d in db.execute(
