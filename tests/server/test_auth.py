@@ -243,3 +243,23 @@ def test_pages_send_a_csp_and_x_frame_options(client: TestClient) -> None:
     if viser.status_code == 200:  # the installed viser has its client build
         assert "frame-ancestors 'self'" in viser.headers["content-security-policy"]
         assert "'unsafe-inline'" in viser.headers["content-security-policy"]
+
+
+def test_tgld_api_token_makes_lists_and_revokes_a_token_the_api_accepts(settings, capsys) -> None:
+    from server.cli import main
+
+    url = settings.database_url
+    assert main(["api-token", "--database-url", url, "create", "--name", "nightly", "--expires-days", "7"]) == 0
+    token = capsys.readouterr().out.strip()
+    assert token.startswith("tgld_")
+    assert main(["api-token", "--database-url", url, "create", "--name", "bad name"]) == 2
+    capsys.readouterr()
+    with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
+        assert c.get("/api/admin/sessions", headers={"Authorization": f"Bearer {token}"}).status_code == 200
+        assert main(["api-token", "--database-url", url, "list"]) == 0
+        listed = capsys.readouterr().out
+        assert "nightly" in listed and token not in listed and "live" in listed
+        token_id = listed.split("\t", 1)[0]
+        assert main(["api-token", "--database-url", url, "revoke", token_id]) == 0
+        assert c.get("/api/admin/sessions", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    assert main(["api-token", "--database-url", url, "revoke", token_id]) == 2
