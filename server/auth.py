@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 from urllib.parse import urlsplit
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from server.models import AdminApiToken, AdminCredential, AdminSessionRow
@@ -64,6 +64,8 @@ API_TOKEN_PREFIX = "tgld_"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 BROWSER_SAME_SITE = frozenset({"same-origin", "none"})
 """``Sec-Fetch-Site`` values of a request the user or our own pages made (``none``: typed URL, bookmark)."""
+SESSION_ROWS_KEPT = dt.timedelta(days=7)
+"""Expired session rows are deleted at the next login after this long."""
 TOKEN_BYTES = 32
 """Random bytes of a session secret, a CSRF token and an API token (256 bits)."""
 
@@ -277,6 +279,8 @@ class AdminAuth:
             raise AuthRefusal(401, "wrong user name or password")
         self.throttle.record_success(facts.client, username)
         now = self.now()
+        # Sessions ended over a week ago are of no use any more (a login is rare: this costs nothing).
+        db.execute(delete(AdminSessionRow).where(AdminSessionRow.expires_at < now - SESSION_ROWS_KEPT))
         secret, csrf = secrets.token_urlsafe(TOKEN_BYTES), secrets.token_urlsafe(TOKEN_BYTES)
         expires = now + dt.timedelta(seconds=self.params.session_lifetime_s)
         db.add(
@@ -328,7 +332,8 @@ class AdminAuth:
             detail = "log in at /login" if SESSION_COOKIE not in facts.cookies else "your login expired; log in again"
             raise AuthRefusal(401, detail, {"WWW-Authenticate": "Bearer"})
         sent = facts.headers.get(CSRF_HEADER)
-        token_ok = sent is not None and hmac.compare_digest(sent, row.csrf_token)
+        # Bytes: compare_digest refuses non-ASCII str, and a header may hold any latin-1 text.
+        token_ok = sent is not None and hmac.compare_digest(sent.encode("latin-1", "replace"), row.csrf_token.encode())
         if facts.method.upper() in SAFE_METHODS:
             if not token_ok and facts.headers.get("sec-fetch-site") not in BROWSER_SAME_SITE:
                 raise AuthRefusal(403, "this request has the admin cookie but no CSRF token (X-CSRF-Token)")

@@ -263,3 +263,25 @@ def test_tgld_api_token_makes_lists_and_revokes_a_token_the_api_accepts(settings
         assert main(["api-token", "--database-url", url, "revoke", token_id]) == 0
         assert c.get("/api/admin/sessions", headers={"Authorization": f"Bearer {token}"}).status_code == 401
     assert main(["api-token", "--database-url", url, "revoke", token_id]) == 2
+
+
+def test_a_non_ascii_csrf_header_is_refused_not_an_error(client: TestClient) -> None:
+    secret, _csrf = _session(client)
+    r = client.post(
+        "/api/admin/sessions",
+        json={"participant_code": "P1"},
+        headers={"Cookie": f"tgld_admin={secret}", "X-CSRF-Token": b"caf\xc3\xa9"},
+    )
+    assert r.status_code == 403
+
+
+def test_expired_session_rows_are_deleted_a_week_later(client: TestClient) -> None:
+    from server.models import AdminSessionRow
+
+    now = [dt.datetime(2026, 12, 1, 9, 0, tzinfo=dt.UTC)]
+    client.app.state.tgld.auth = AdminAuth(now=lambda: now[0])
+    _session(client)
+    now[0] += dt.timedelta(days=8)
+    _session(client)
+    with client.app.state.tgld.sessions() as db:
+        assert db.query(AdminSessionRow).count() == 1
