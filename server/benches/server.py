@@ -373,16 +373,17 @@ def bench_one(
         try:
             _wait_healthy(base, proc)
             tokens = []
-            for i in range(n_sessions + (1 if churn else 0)):
-                r = httpx.post(
-                    f"{base}/api/admin/sessions",
-                    json={"participant_code": f"B{i:03d}", "study": "bench"},
-                    auth=("admin", password),
-                    timeout=10.0,
-                )
-                r.raise_for_status()
-                tokens.append(r.json()["token"])
-                answer_until_drive(base, tokens[-1])
+            with httpx.Client(base_url=base, timeout=10.0) as admin:  # keeps the login's session cookie
+                login = admin.post("/api/auth/login", json={"username": "admin", "password": password})
+                login.raise_for_status()
+                csrf = {"X-CSRF-Token": login.json()["csrf_token"]}  # server.auth: every POST needs it
+                for i in range(n_sessions + (1 if churn else 0)):
+                    r = admin.post(
+                        "/api/admin/sessions", json={"participant_code": f"B{i:03d}", "study": "bench"}, headers=csrf
+                    )
+                    r.raise_for_status()
+                    tokens.append(r.json()["token"])
+                    answer_until_drive(base, tokens[-1])
 
             async def drive_all() -> None:
                 barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
