@@ -1,7 +1,7 @@
 """admin login sessions and API tokens
 
 Revision ID: 0005_admin_auth
-Revises: 0003
+Revises: 0007_writer_quarantine (re-chained after main merged writer's 0007; was 0003)
 Create Date: 2026-12-17 17:30:00
 
 ``admin_sessions`` holds the logged-in admin browsers (the SHA-256 of the
@@ -16,7 +16,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0005_admin_auth"
-down_revision = "0003"
+down_revision = "0007_writer_quarantine"
 branch_labels = None
 depends_on = None
 
