@@ -38,6 +38,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import hmac
+import logging
 import math
 import secrets
 import threading
@@ -54,6 +55,8 @@ from sqlalchemy.orm import Session
 from server.models import AdminApiToken, AdminCredential, AdminSessionRow
 from server.security import hash_password, verify_password
 
+logger = logging.getLogger(__name__)
+
 SESSION_COOKIE = "tgld_admin"
 """HttpOnly cookie holding the admin session's secret."""
 CSRF_COOKIE = "tgld_csrf"
@@ -66,6 +69,8 @@ BROWSER_SAME_SITE = frozenset({"same-origin", "none"})
 """``Sec-Fetch-Site`` values of a request the user or our own pages made (``none``: typed URL, bookmark)."""
 SESSION_ROWS_KEPT = dt.timedelta(days=7)
 """Expired session rows are deleted at the next login after this long."""
+TOKEN_USE_NOTE_INTERVAL = dt.timedelta(minutes=1)
+"""A token's ``last_used_at`` is stored at most this often."""
 TOKEN_BYTES = 32
 """Random bytes of a session secret, a CSRF token and an API token (256 bits)."""
 
@@ -174,6 +179,7 @@ class AdminIdentity:
     username: str
     via: Literal["session", "token"]
     session_id: int | None = None
+    token_id: int | None = None
     token_name: str | None = None
 
     @property
@@ -245,6 +251,7 @@ class AdminAuth:
         self.throttle = LoginThrottle(self.params.throttle, now_s)
         self._dummy_hash: str | None = None
         self._dummy_lock = threading.Lock()
+        self._token_noted: dict[int, dt.datetime] = {}
 
     # -- login ----------------------------------------------------------------------------------------------
 
@@ -350,9 +357,28 @@ class AdminAuth:
             raise AuthRefusal(
                 401, "unknown, revoked or expired API token", {"WWW-Authenticate": 'Bearer error="invalid_token"'}
             )
-        if row.last_used_at is None or now - _aware(row.last_used_at) > dt.timedelta(minutes=1):
-            row.last_used_at = now  # at most one write a minute per token
-        return AdminIdentity(username=row.created_by, via="token", token_name=row.name)
+        return AdminIdentity(username=row.created_by, via="token", token_id=row.id, token_name=row.name)
+
+    def note_token_use(self, sessions: Callable[[], Session], token_id: int) -> None:
+        """Store a token's ``last_used_at``, at most once a minute per token, in a transaction of its own.
+
+        Not in the request's: a read must not write (a read-only database still serves the admin's GETs),
+        and a failure here never fails the request (the time of last use is for people, not for checks).
+        """
+        now = self.now()
+        with self._dummy_lock:
+            last = self._token_noted.get(token_id)
+            if last is not None and now - last < TOKEN_USE_NOTE_INTERVAL:
+                return
+            self._token_noted[token_id] = now
+        try:
+            with sessions() as db:
+                row = db.get(AdminApiToken, token_id)
+                if row is not None:
+                    row.last_used_at = now
+                    db.commit()
+        except Exception:  # noqa: BLE001 - best effort, see above
+            logger.warning("could not store the last use of API token %d", token_id, exc_info=True)
 
     # -- API tokens ----------------------------------------------------------------------------------------
 

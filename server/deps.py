@@ -122,6 +122,8 @@ def require_admin_identity(request: Request, db: SessionDep, state: StateDep) ->
                 status_code=status.HTTP_303_SEE_OTHER, headers={"Location": f"/login?next={target}"}
             ) from None
         raise HTTPException(status_code=err.status_code, detail=err.detail, headers=err.headers or None) from None
+    if identity.token_id is not None:
+        state.auth.note_token_use(state.sessions, identity.token_id)
     request.state.admin = identity
     return identity
 

@@ -37,10 +37,12 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 
 ERROR_DESCRIPTIONS: dict[int, str] = {
-    401: "admin credentials required (HTTP Basic)",
+    401: "admin login required: the session cookie of /login, or Authorization: Bearer <API token>",
+    403: "the admin session's CSRF token (X-CSRF-Token) is missing or wrong, or the request is cross-site",
     404: "no session has this token, or no such object",
     409: "the request does not fit the session's current phase",
     413: "the request body is larger than the route accepts",
+    429: "too many failed logins from this address or for this user name; wait for Retry-After seconds",
     503: "the database did not store the change (read-only, full or unreachable); nothing was saved",
 }
 """What each refusal of the API means."""

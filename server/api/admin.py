@@ -24,7 +24,7 @@ from server.schemas import (
 )
 
 router = APIRouter(
-    prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 503)
+    prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 403, 503)
 )
 
 

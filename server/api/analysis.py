@@ -31,7 +31,7 @@ from server.deps import ManagerDep, StateDep, require_admin
 from server.schemas import error_responses
 from tgld.analysis import AnalysisInputError
 
-router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 404))
+router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 403, 404))
 
 CACHE_SIZE = 4
 """Analyses kept (one per study and content)."""

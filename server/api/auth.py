@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import datetime as dt
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
@@ -19,6 +18,7 @@ from pydantic import BaseModel, Field
 
 from server.auth import CSRF_COOKIE, SESSION_COOKIE, AdminIdentity, AuthRefusal
 from server.deps import AdminIdentityDep, SessionDep, StateDep, request_facts, require_admin_identity
+from server.schemas import UtcDateTime, error_responses
 
 router = APIRouter(tags=["auth"])
 
@@ -31,7 +31,7 @@ class LoginBody(BaseModel):
 class SessionInfo(BaseModel):
     username: str
     csrf_token: str = Field(description="send it as X-CSRF-Token with every state-changing admin request")
-    expires_at: dt.datetime
+    expires_at: UtcDateTime
 
 
 class TokenCreate(BaseModel):
@@ -44,17 +44,17 @@ class TokenPublic(BaseModel):
     name: str
     prefix: str
     created_by: str
-    created_at: dt.datetime
-    expires_at: dt.datetime | None
-    revoked_at: dt.datetime | None
-    last_used_at: dt.datetime | None
+    created_at: UtcDateTime
+    expires_at: UtcDateTime | None
+    revoked_at: UtcDateTime | None
+    last_used_at: UtcDateTime | None
 
 
 class TokenCreated(BaseModel):
     token_id: int
     name: str
     token: str = Field(description="shown once: send it as Authorization: Bearer <token>")
-    expires_at: dt.datetime | None
+    expires_at: UtcDateTime | None
 
 
 def _refused(err: AuthRefusal) -> HTTPException:
@@ -72,7 +72,7 @@ def login_page() -> FileResponse:
     return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-store"})
 
 
-@router.post("/api/auth/login", response_model=SessionInfo)
+@router.post("/api/auth/login", response_model=SessionInfo, responses=error_responses(401, 403, 429))
 def login(body: LoginBody, request: Request, response: Response, db: SessionDep, state: StateDep) -> SessionInfo:
     """Check the password once and open a session: an HttpOnly, SameSite=Strict cookie with an expiry."""
     try:
@@ -96,7 +96,7 @@ def _session_identity(identity: AdminIdentityDep) -> AdminIdentity:
 SessionIdentityDep = Annotated[AdminIdentity, Depends(_session_identity)]
 
 
-@router.post("/api/auth/logout", status_code=status.HTTP_204_NO_CONTENT)
+@router.post("/api/auth/logout", status_code=status.HTTP_204_NO_CONTENT, responses=error_responses(401, 403))
 def logout(identity: SessionIdentityDep, db: SessionDep, state: StateDep) -> Response:
     """End the session: its row is revoked (the cookie no longer opens anything) and the cookies are cleared."""
     assert identity.session_id is not None
@@ -107,7 +107,7 @@ def logout(identity: SessionIdentityDep, db: SessionDep, state: StateDep) -> Res
     return out
 
 
-@router.get("/api/auth/session", response_model=SessionInfo)
+@router.get("/api/auth/session", response_model=SessionInfo, responses=error_responses(401, 403))
 def session_info(identity: SessionIdentityDep, request: Request, db: SessionDep, state: StateDep) -> SessionInfo:
     """The logged-in admin, the session's expiry and its CSRF token."""
     row = state.auth.session_of(db, request.cookies)
@@ -115,7 +115,12 @@ def session_info(identity: SessionIdentityDep, request: Request, db: SessionDep,
     return SessionInfo(username=identity.username, csrf_token=row.csrf_token, expires_at=row.expires_at)
 
 
-tokens = APIRouter(prefix="/api/admin/tokens", tags=["admin"], dependencies=[Depends(require_admin_identity)])
+tokens = APIRouter(
+    prefix="/api/admin/tokens",
+    tags=["admin"],
+    dependencies=[Depends(require_admin_identity)],
+    responses=error_responses(401, 403),
+)
 
 
 @tokens.get("", response_model=list[TokenPublic])
@@ -143,7 +148,9 @@ def create_token(body: TokenCreate, identity: SessionIdentityDep, db: SessionDep
     return TokenCreated(token_id=made.token_id, name=made.name, token=made.token, expires_at=made.expires_at)
 
 
-@tokens.delete("/{token_id}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response)
+@tokens.delete(
+    "/{token_id}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response, responses=error_responses(404)
+)
 def revoke_token(token_id: int, _identity: SessionIdentityDep, db: SessionDep, state: StateDep) -> Response:
     """Revoke a token at once; 404 when there is no live token with this id."""
     if not state.auth.revoke_token(db, token_id):

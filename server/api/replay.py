@@ -16,9 +16,10 @@ from fastapi.responses import FileResponse, JSONResponse
 
 from server.deps import ManagerDep, SessionDep, StateDep, require_admin
 from server.replay_timeline import NoTimelineError, trial_timeline
+from server.schemas import error_responses
 from tgld.scenario import initial_world
 
-router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)])
+router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 403))
 
 
 @router.get("/admin/replay", include_in_schema=False)
@@ -32,7 +33,7 @@ def replay_page() -> FileResponse:
     return FileResponse(path, media_type="text/html", headers={"Cache-Control": "no-store"})
 
 
-@router.get("/api/admin/trials/{trial_id}/timeline")
+@router.get("/api/admin/trials/{trial_id}/timeline", responses=error_responses(404))
 def timeline(trial_id: str, db: SessionDep, state: StateDep, manager: ManagerDep) -> JSONResponse:
     """The trial's frames, SV decisions, applied inputs and events as columns over trial time [s]."""
     manager.flush_all()  # a trial still running is shown up to now

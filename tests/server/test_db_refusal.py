@@ -13,16 +13,18 @@ from sqlalchemy.exc import OperationalError
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import SessionRow
+from tests.server.helpers import admin_auth
 from tests.server.test_persistence import refused_writes
 
 ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth("admin", ADMIN_PASSWORD)
 
 
 @pytest.fixture
 def client(settings):
     app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
     with TestClient(app) as c:
+        assert c.get("/api/admin/export", auth=AUTH).status_code == 200  # log in before the database refuses
         yield c
 
 

@@ -16,9 +16,10 @@ from server.clock import FakeClock
 from server.db import make_engine
 from server.models import SessionRow
 from server.persistence import QUARANTINE_AFTER_FAILURES, BatchWriter
+from tests.server.helpers import admin_auth
 from tests.server.test_persistence import refused_writes
 
-AUTH = ("admin", "test-admin-pw-7f3a9c")  # conftest.ADMIN_PASSWORD
+AUTH = admin_auth()  # the admin of conftest.settings
 
 
 @pytest.fixture

@@ -19,8 +19,9 @@ from websockets.sync.client import connect
 from server.api.participant import MAX_ANSWERS_BYTES, WS_CLOSE_TOO_BIG, WS_MAX_FRAME_BYTES
 from server.app import create_app
 from server.settings import Settings
+from tests.server.helpers import admin_auth
 
-AUTH = ("admin", "test-admin-pw-7f3a9c")  # conftest.ADMIN_PASSWORD
+AUTH = admin_auth()  # the admin of conftest.settings
 SOCKET_TIMEOUT_S = 10.0
 """Bound of every read in these tests: an old server that waited for a whole 300 MB body fails by it."""
 

@@ -9,8 +9,9 @@ from server.app import create_app
 from server.clock import FakeClock
 from server.persistence import WriterHealth, writer_alert
 from server.schemas import WriterHealthPublic
+from tests.server.helpers import admin_auth
 
-AUTH = ("admin", "test-admin-pw-7f3a9c")  # conftest.ADMIN_PASSWORD
+AUTH = admin_auth()  # the admin of conftest.settings
 
 
 @pytest.fixture
