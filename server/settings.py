@@ -66,7 +66,7 @@ class Settings(BaseSettings):
         description="origins besides this server's own whose pages may open the participant websocket "
         "(JSON list, e.g. '[\"https://lab.example.org\"]' behind a proxy)",
     )
-    admin_user: str = Field(default="admin", min_length=1, description="HTTP Basic user of the admin API")
+    admin_user: str = Field(default="admin", min_length=1, description="user name of the admin login (/login)")
     admin_password: SecretStr | None = Field(default=None, description="admin password; generated when unset")
     scenario_path: Path | None = Field(default=None, description="scenario TOML; the shipped default when unset")
     deadman_timeout_s: float = Field(default=0.5, gt=0.0, le=5.0, description="release keys after this silence [s]")

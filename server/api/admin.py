@@ -1,4 +1,4 @@
-"""Admin API under ``/api/admin``: every route needs HTTP Basic credentials."""
+"""Admin API under ``/api/admin``: every route needs the admin login (``server.auth``: session cookie + CSRF token, or a bearer API token)."""
 
 from __future__ import annotations
 

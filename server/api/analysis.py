@@ -1,6 +1,6 @@
 """The analysis page of ``/admin``: the tables and figures of ``tgld analyze`` for one study, from the same code.
 
-Every route needs the admin's HTTP Basic login. The study's rows are the export's
+Every route needs the admin login (``server.auth``). The study's rows are the export's
 (``server.analysis_source.database_trials``), analysed by ``tgld.analysis`` and drawn by
 ``tgld.figures``, exactly as ``tgld analyze --database-url URL --study NAME`` does.
 

@@ -147,8 +147,8 @@ def participant_page(token: str, db: SessionDep, state: StateDep) -> FileRespons
 
 @router.get("/admin", include_in_schema=False)
 def admin_page(_admin: AdminDep) -> FileResponse:
-    """The admin page (``web_ui/static/admin.html``). It needs the admin's HTTP Basic login: the browser
-    asks for it here and then sends it with the page's own API calls."""
+    """The admin page (``web_ui/static/admin.html``). Without the admin login the browser is sent to
+    ``/login`` (``server.auth``); the page's own API calls then carry the session cookie and its CSRF token."""
     from web_ui.viser_client import STATIC_DIR
 
     path = STATIC_DIR / "admin.html"

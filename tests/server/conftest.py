@@ -87,6 +87,8 @@ def rng() -> np.random.Generator:
 
 
 @pytest.fixture
-def admin_auth() -> tuple[str, str]:
-    """HTTP Basic credentials of the admin in ``settings``."""
-    return ("admin", ADMIN_PASSWORD)
+def admin_auth():
+    """``auth=`` of the admin in ``settings`` for TestClient requests (``tests.server.helpers.admin_auth``)."""
+    from tests.server.helpers import admin_auth as login
+
+    return login("admin", ADMIN_PASSWORD)
