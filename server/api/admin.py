@@ -1,4 +1,5 @@
-"""Admin API under ``/api/admin``: every route needs the admin (``server.deps.require_admin``).
+"""Admin API under ``/api/admin``: every route needs the admin login (``server.deps.require_admin``, see
+``server.auth``: session cookie + CSRF token, or a bearer API token).
 
 Studies, bulk links, the monitor and steering are in ``server.api.studies``.
 """
@@ -27,7 +28,7 @@ from server.schemas import (
 )
 
 router = APIRouter(
-    prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 503)
+    prefix="/api/admin", tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 403, 503)
 )
 
 

@@ -1,6 +1,6 @@
 """The analysis page of ``/admin``: the tables and figures of ``tgld analyze`` for one study, from the same code.
 
-Every route needs the admin's HTTP Basic login. The study's rows are the export's
+Every route needs the admin login (``server.auth``). The study's rows are the export's
 (``server.analysis_source.database_trials``), analysed by ``tgld.analysis`` and drawn by
 ``tgld.figures``, exactly as ``tgld analyze --database-url URL --study NAME`` does.
 
@@ -31,7 +31,7 @@ from server.deps import ManagerDep, StateDep, require_admin
 from server.schemas import error_responses
 from tgld.analysis import AnalysisInputError
 
-router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 404))
+router = APIRouter(tags=["admin"], dependencies=[Depends(require_admin)], responses=error_responses(401, 403, 404))
 
 CACHE_SIZE = 4
 """Analyses kept (one per study and content)."""

@@ -16,10 +16,9 @@ from sqlalchemy.exc import IntegrityError
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import AuditEntry, EventRow, InputMessage, Participant, Sample, SessionRow, Study, Trial
-from tests.server.helpers import db_session, until_pong
+from tests.server.helpers import admin_auth, db_session, until_pong
 
-ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
-AUTH = ("admin", ADMIN_PASSWORD)
+AUTH = admin_auth()
 CONSENT = {"agree": True}
 DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
 DBQ_LOW = {"horn_annoyance": 1, "anger_chase": 2, "anger_hostility": 1}
@@ -90,7 +89,8 @@ def test_a_study_is_a_record_with_its_protocol_snapshot(client: TestClient) -> N
     assert r.status_code == 409 and "exists already" in r.json()["detail"]
     page = client.get(f"/admin/studies/{made['study_id']}", auth=AUTH)
     assert page.status_code == 200 and "study.js" in page.text
-    assert client.get(f"/admin/studies/{made['study_id']}").status_code == 401
+    refused = client.get(f"/admin/studies/{made['study_id']}", follow_redirects=False)
+    assert refused.status_code == 303 and refused.headers["location"].startswith("/login")
     assert client.get("/admin/studies/999", auth=AUTH).status_code == 404
 
 
@@ -196,7 +196,9 @@ def test_reissuing_a_link_invalidates_the_old_one(client: TestClient) -> None:
     assert client.get(f"/p/{old}").status_code == 404
     assert client.get(f"/api/p/{new}/state").json()["phase"] == "questionnaire"
     audit = client.get(f"/api/admin/studies/{st['study_id']}/audit", auth=AUTH).json()
-    assert audit[0]["action"] == "reissue" and audit[0]["actor"] == "admin" and audit[0]["participant_code"] == "R1"
+    assert (
+        audit[0]["action"] == "reissue" and audit[0]["actor"] == "token:tests" and audit[0]["participant_code"] == "R1"
+    )
 
 
 # -- the monitor and steering -------------------------------------------------------------
