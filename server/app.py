@@ -74,7 +74,7 @@ RETIRE_CHECK_S = 10.0
 def _retire_idle_sessions(manager: RuntimeManager, settings: Settings, stop: threading.Event) -> None:
     while not stop.wait(RETIRE_CHECK_S):
         try:
-            manager.retire_idle(time.monotonic(), settings.session_idle_retire_s)
+            manager.retire_idle(time.monotonic(), settings.session_idle_retire_s, settings.abandon_after_s)
         except Exception:  # noqa: BLE001 - the next round tries again; the server must keep running
             logger.exception("retiring idle sessions failed")
 

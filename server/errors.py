@@ -15,6 +15,10 @@ class SessionStateError(TgldError):
     """The request does not fit the session's current phase."""
 
 
+class SessionClosedError(SessionStateError):
+    """The session is over (its study is done): nothing may load it again."""
+
+
 class SettingsError(TgldError):
     """The settings cannot be used (for example an unreadable scenario)."""
 

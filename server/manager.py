@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 from sqlalchemy import func, select
@@ -13,7 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from questionnaires import step_after_interruption
 from server import crud
 from server.clock import Clock
-from server.errors import RuntimeStoppedError
+from server.errors import RuntimeStoppedError, SessionClosedError
 from server.logs import session_logger
 from server.models import EventRow, SessionRow, Trial, utcnow
 from server.persistence import BatchWriter
@@ -28,9 +30,14 @@ from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
 
-RuntimeFactory = Callable[[Callable[[], SessionSpec]], Runtime]
+RuntimeFactory = Callable[[Callable[[], SessionSpec], Callable[[Runtime], None]], Runtime]
 """Makes a session's runtime from a reader of its database arguments (``RuntimeManager._read_spec``), which
-it calls as late as it can: a ``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
+it calls as late as it can, and a callback for the death of its loop (``RuntimeManager._on_dead``): a
+``SessionRuntime`` thread here, or a ``server.workers.ProcessRuntime``."""
+CLOSED_PHASES = frozenset({"done"})
+"""Phases of a session that never needs a runtime again: ``load`` refuses them before any worker is touched."""
+DEATH_ALERT_S = 60.0
+"""``/healthz`` reports a worker death for this long after it, though the session is recovered at once [s]."""
 WORLD_PHASES = frozenset({"driving", "pull_over", "paused"})
 """Phases in which a runtime holds a world that the database does not."""
 LOAD_WAIT_S = 1.0
@@ -105,6 +112,15 @@ def recover_interrupted(
     return len(stale)
 
 
+@dataclass(frozen=True, slots=True)
+class WorkerDeath:
+    """A session loop that died (its worker process exited without being stopped)."""
+
+    session_id: int
+    reason: str
+    unix_s: float
+
+
 class RuntimeManager:
     """Active session runtimes, by token. Thread-safe."""
 
@@ -141,6 +157,8 @@ class RuntimeManager:
         self._runtimes: dict[str, Runtime] = {}
         self._loading: dict[str, threading.Event] = {}
         self._idle_since: dict[str, float] = {}
+        self._paused_since: dict[str, float] = {}
+        self._deaths: list[WorkerDeath] = []
         self._lock = threading.Lock()
         self._closed = False
 
@@ -166,8 +184,13 @@ class RuntimeManager:
     def load(self, token: str) -> Runtime:
         """The runtime of ``token``, loaded from the database and started when not active yet.
 
-        Raises ``UnknownSessionError`` for a token no session has.
+        Raises ``UnknownSessionError`` for a token no session has and ``SessionClosedError`` for a session
+        that is over, both before any worker process is asked for: a made-up token costs one query.
         """
+        rt = self.get(token, wait=False)
+        if rt is not None and rt.dead is None:
+            return rt
+        self._check_loadable(token)
         while True:
             with self._lock:
                 rt = self._runtimes.get(token)
@@ -190,7 +213,7 @@ class RuntimeManager:
         try:
             if dead is not None:  # under our loading mark, so nobody reads the session before it is recovered
                 self._recover_dead(dead)
-            rt = self._runtime_factory(partial(self._read_spec, token))
+            rt = self._runtime_factory(partial(self._read_spec, token), self._on_dead)
             with self._lock:
                 closed = self._closed
                 if not closed:
@@ -206,6 +229,47 @@ class RuntimeManager:
             rt.start()
         session_logger(logger, rt.session_id).info("active (phase %s, step %d)", rt.phase, rt.step_index)
         return rt
+
+    def _check_loadable(self, token: str) -> None:
+        """``UnknownSessionError`` when no session has ``token``; ``SessionClosedError`` when it is over."""
+        with self._sessions() as db:
+            row = crud.get_session_by_token(db=db, token=token)
+            if row.phase in CLOSED_PHASES:
+                raise SessionClosedError(f"this session is {row.phase}; there is nothing more to do")
+
+    def _on_dead(self, rt: Runtime) -> None:
+        """The loop of ``rt`` died (its worker's pipe reached EOF): recover the session now, not at the next load.
+
+        Called on the runtime's reader thread, which ``rt.stop()`` joins, so the recovery runs on a thread of
+        its own. The session stays marked as loading meanwhile: a request for it waits for the recovery.
+        """
+        token = rt.token
+        with self._lock:
+            if self._closed or self._runtimes.get(token) is not rt:
+                return  # stopped meanwhile, or a load has already taken it over
+            del self._runtimes[token]
+            self._idle_since.pop(token, None)
+            self._paused_since.pop(token, None)
+            self._loading[token] = loading = threading.Event()
+            self._deaths.append(WorkerDeath(rt.session_id, rt.dead or "its loop died", time.time()))
+
+        def recover() -> None:
+            try:
+                self._recover_dead(rt)
+            except Exception:  # noqa: BLE001 - the trial stays running in the database; a restart recovers it
+                session_logger(logger, rt.session_id).exception("recovering the session failed")
+            finally:
+                with self._lock:
+                    self._loading.pop(token, None)
+                loading.set()
+
+        threading.Thread(target=recover, name=f"tgld-recover-{rt.session_id}", daemon=True).start()
+
+    def recent_deaths(self, now_unix_s: float, within_s: float = DEATH_ALERT_S) -> list[WorkerDeath]:
+        """The session loops that died in the last ``within_s`` seconds."""
+        with self._lock:
+            self._deaths = [d for d in self._deaths if now_unix_s - d.unix_s <= max(within_s, DEATH_ALERT_S)]
+            return [d for d in self._deaths if now_unix_s - d.unix_s <= within_s]
 
     def _recover_dead(self, rt: Runtime) -> None:
         """A session whose worker died: its running trial becomes interrupted and the protocol's policy
@@ -246,8 +310,10 @@ class RuntimeManager:
             phase="trial_end" if row.phase == "trial_end" else None,
         )
 
-    def _thread_runtime(self, read_spec: Callable[[], SessionSpec]) -> SessionRuntime:
-        """A runtime whose loop is a thread of this process, sharing its writer."""
+    def _thread_runtime(
+        self, read_spec: Callable[[], SessionSpec], _on_dead: Callable[[Runtime], None]
+    ) -> SessionRuntime:
+        """A runtime whose loop is a thread of this process, sharing its writer (it dies only with the process)."""
         return SessionRuntime(
             **read_spec(),
             scenario=self.scenario,
@@ -272,31 +338,49 @@ class RuntimeManager:
                 except RuntimeStoppedError:
                     pass  # stopped meanwhile, and flushed as it stopped
 
-    def retire_idle(self, now_s: float, idle_after_s: float) -> list[int]:
-        """Stop the runtimes no page has used for ``idle_after_s`` (at once when the study is done); their ids.
+    def retire_idle(self, now_s: float, idle_after_s: float, abandon_after_s: float | None = None) -> list[int]:
+        """Stop the runtimes no page has used for ``idle_after_s`` (at once when the study is done), and the
+        drives paused without a page for ``abandon_after_s``; their ids.
 
         Idle means no connection in a phase without a world: a questionnaire page, a drive waiting for
         its page, the break screen, the end. Everything such a runtime knows is in the database already
-        (each step change is flushed before it is published), so the next connection loads it again. A
-        drive paused by a disconnect is not retired: the reconnection resumes or interrupts it. This frees
-        a worker process (about 330 MB) per finished or abandoned session.
+        (each step change is flushed before it is published), so the next connection loads it again. This
+        frees a worker process per finished or idle session.
+
+        A drive paused by a disconnect is left alone for ``abandon_after_s``: the reconnection resumes it
+        or, after ``interrupt_after_s``, interrupts it. Past ``abandon_after_s`` (the participant closed
+        the tab and is not coming back) the reaper stops it: its trial is interrupted with the reason
+        ``abandoned``, the protocol's policy moves the session on, its rows are flushed and its worker
+        exits. ``now_s`` is the caller's clock (the reaper's monotonic clock, or a test's fake one).
         """
-        retired = []
+        retired: list[tuple[Runtime, str, bool]] = []
         with self._lock:
             for token, rt in list(self._runtimes.items()):
                 if rt.connections > 0 or rt.phase in WORLD_PHASES:
                     self._idle_since.pop(token, None)
+                    if abandon_after_s is None or rt.connections > 0 or rt.phase != "paused":
+                        self._paused_since.pop(token, None)
+                        continue
+                    since = self._paused_since.setdefault(token, now_s)
+                    if now_s - since >= abandon_after_s:
+                        why = f"abandoned: no page for {abandon_after_s:g} s"
+                        retired.append((self._runtimes.pop(token), why, True))
+                        del self._paused_since[token]
                     continue
+                self._paused_since.pop(token, None)
                 since = self._idle_since.setdefault(token, now_s)
                 if rt.phase == "done" or now_s - since >= idle_after_s:
-                    retired.append(self._runtimes.pop(token))
+                    why = "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s idle"
+                    retired.append((self._runtimes.pop(token), why, False))
                     del self._idle_since[token]
-        for rt in retired:
-            rt.stop()
-            session_logger(logger, rt.session_id).info(
-                "retired after %s idle", "the end of its study" if rt.phase == "done" else f"{idle_after_s:g} s"
-            )
-        return [rt.session_id for rt in retired]
+        for rt, why, abandoned in retired:
+            if abandoned:
+                rt.stop(why)  # interrupts the paused trial with this reason and flushes its rows
+                session_logger(logger, rt.session_id).warning("drive %s; interrupted", why)
+            else:
+                rt.stop()
+                session_logger(logger, rt.session_id).info("retired after %s", why)
+        return [rt.session_id for rt, _, _ in retired]
 
     def stop_all(self) -> None:
         """Stop every runtime (their trials are marked interrupted where running)."""

@@ -200,14 +200,68 @@ MESSAGE_TYPES: tuple[str, ...] = tuple(
 """The ``type`` of each message of ``ClientMessage``."""
 
 
-class Health(BaseModel):
-    """Liveness of the app."""
+HealthStatus = Literal[
+    "ok", "db_unreachable", "worker_dead", "writer_dead", "writer_failing", "rows_quarantined", "worker_unresponsive"
+]
+"""``/healthz``'s ``status``: ``ok``, or the most serious problem (in this order; ``problems`` lists them all)."""
 
-    status: str
+
+class WriterHealthOut(BaseModel):
+    """One batched writer (``server.persistence.WriterHealth``): the web process's or a session worker's."""
+
+    source: Literal["web", "worker"]
+    session_id: int | None
+    """The session whose worker owns this writer; None for the web process's."""
+    pid: int | None
+    ok: bool
+    alive: bool
+    pending_rows: int
+    oldest_pending_age_s: float | None
+    rows_written: int
+    flushes: int
+    failed_flushes: int
+    consecutive_failures: int
+    quarantined_batches: int
+    last_error: str | None
+    last_error_unix_s: float | None
+
+
+class WorkerOut(BaseModel):
+    """One session worker process."""
+
+    session_id: int
+    pid: int | None
+    alive: bool
+    responsive: bool
+    """Its last health report is recent (``server.workers.HEALTH_STALE_S``)."""
+    health_age_s: float | None
+
+
+class WorkerDeathOut(BaseModel):
+    """A session worker that died lately (its trial was marked interrupted)."""
+
+    session_id: int
+    reason: str
+    unix_s: float
+
+
+class Health(BaseModel):
+    """Liveness of the app: the database, every writer (web process and session workers) and every worker."""
+
+    status: HealthStatus
+    problems: list[str]
+    """One sentence per problem; empty when ``status`` is ``ok``."""
     db_ok: bool
     active_sessions: int
+    writers: list[WriterHealthOut]
+    workers: list[WorkerOut]
+    worker_deaths: list[WorkerDeathOut]
+    """Workers that died in the last minute (``server.manager.DEATH_ALERT_S``)."""
     writer_pending_rows: int
+    """Summed over every writer."""
     writer_rows_written: int
+    """Summed over every writer (a stopped worker's rows are no longer counted)."""
     writer_max_flush_ms: float
+    """The web process's writer."""
     refused_messages: int
     """Participant websocket messages refused since the start (malformed, unknown type, a key not allowed)."""

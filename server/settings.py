@@ -111,6 +111,13 @@ class Settings(BaseSettings):
         description="stop a session's loop (and its worker process) after this long without a page and without "
         "a drive; a finished study's at once [s]",
     )
+    abandon_after_s: float = Field(
+        default=300.0,
+        ge=1.0,
+        le=86400.0,
+        description="a drive paused with no page for this long is abandoned: the reaper interrupts its trial, "
+        "flushes its rows and releases its worker process (TGLD_ABANDON_AFTER_S) [s]",
+    )
     max_catchup_ticks: int = Field(default=3, ge=0, le=30, description="late ticks run back to back before skipping")
     pull_over_decel_mps2: float = Field(default=3.0, gt=0.0, le=9.0, description="braking of the HV after a trial")
     enable_view: bool = Field(default=True, description="create a viser driving view per connected session")

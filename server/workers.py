@@ -14,10 +14,12 @@ One duplex pipe per worker carries pickled tuples:
 
 - web -> worker: ``("call", id, method, args)`` (a reply follows),
   ``("cast", method, args)`` (no reply), ``("input", InputMsg)`` (stamped
-  at receipt in the web process) and ``("stop",)``.
+  at receipt in the web process) and ``("stop", reason)``.
 - worker -> web: ``("ready", pid)`` once the imports and the warm-up are done
   (or ``("failed", message)``), ``("pub", snapshot)`` after every publish of
-  the runtime, ``("reply", id, ok, value)`` and ``("stopped", rows_written)``.
+  the runtime, ``("health", WriterHealth)`` every ``HEALTH_PUSH_S`` (what
+  ``/healthz`` aggregates), ``("reply", id, ok, value)`` and
+  ``("stopped", rows_written)``.
 
 Ordering: one pipe, read in order on both ends. An answer's ``advance_to``
 therefore reaches the runtime before the ``connect`` of the page that follows.
@@ -31,7 +33,18 @@ dead-man timer, key-to-state).
 Signals and shutdown: workers ignore SIGINT, because Ctrl-C reaches the whole
 process group. The web process stops them at shutdown, side by side, and each
 one flushes its rows first. A worker whose pipe closes (the web process
-died) stops its session and flushes, as it would at a shutdown.
+died), or whose parent changes (``os.getppid``, looked at every
+``PARENT_CHECK_S``), stops its session and flushes, as it would at a
+shutdown. Every send of a worker goes through one guard that drops the
+message once the pipe is broken, so the publishes of the session's last
+steps cannot raise ``BrokenPipeError`` out of ``finally`` and skip
+``writer.stop()`` and ``engine.dispose()``; each of those steps is guarded on
+its own too.
+
+Death of a worker: the web process's reader sees the pipe's EOF and calls the
+``on_dead`` of its runtime at once (``RuntimeManager`` marks the trial
+interrupted and moves the session on), so nothing waits for the page to come
+back to notice.
 
 Spares: the pool keeps ``spares`` workers started and warmed up, so a new
 session does not wait for a start (3 to 5 s of imports on this machine). A
@@ -57,14 +70,16 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from server.clock import RealClock
 from server.errors import RuntimeStoppedError
 from server.logs import LogConfig, configure_logging, current_log_config, session_logger
+from server.persistence import WriterHealth
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import SessionSpec
 from server.runtime.session import SessionRuntime
@@ -79,6 +94,15 @@ CALL_TIMEOUT_S = 60.0
 """Longest wait for a call's reply (``connect`` builds the viser view) [s]."""
 STOP_TIMEOUT_S = 30.0
 """Longest wait for a worker to flush and exit [s]."""
+HEALTH_PUSH_S = 1.0
+"""How often a worker sends its writer's health to the web process [s]."""
+HEALTH_STALE_S = 10.0
+"""A worker whose last health report is older than this counts as unresponsive on ``/healthz`` [s]
+(ten missed pushes: a busy machine delays one, never ten)."""
+PARENT_CHECK_S = 1.0
+"""How often a worker with nothing to read looks whether its parent is still the web process [s]."""
+SHUTDOWN_REASON = "server shutdown"
+PARENT_GONE_REASON = "web process gone"
 
 
 def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
@@ -91,6 +115,25 @@ def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
         "advance_to": rt.advance_to,
         "disconnect": rt.disconnect,
     }
+
+
+@dataclass(frozen=True, slots=True)
+class WorkerHealth:
+    """One session worker as ``/healthz`` sees it: its process and the last writer health it reported."""
+
+    session_id: int
+    pid: int | None
+    alive: bool
+    """The process runs and its pipe is open."""
+    writer: WriterHealth | None
+    """The worker's ``BatchWriter.health()``, as last pushed; None before the first push."""
+    health_age_s: float | None
+    """Age of that report [s]; None before the first."""
+
+    @property
+    def responsive(self) -> bool:
+        """A report came within ``HEALTH_STALE_S`` (or the worker is too new to have sent one)."""
+        return self.health_age_s is None or self.health_age_s <= HEALTH_STALE_S
 
 
 class WorkerError(RuntimeStoppedError):
@@ -109,6 +152,7 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
     configure_logging(replace(log_config, process="worker"))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sys.setswitchinterval(settings.gil_switch_interval_s)
+    parent_pid = os.getppid()
     try:
         from server.db import make_engine
         from server.persistence import BatchWriter
@@ -127,13 +171,12 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
     gc.collect()
     gc.freeze()  # as in the web process: long-lived objects out of the collector's scans
     install_gc_monitor()
-    send_lock = threading.Lock()
-
-    def send(msg: tuple) -> None:
-        with send_lock:
-            conn.send(msg)
-
+    pipe = _WorkerPipe(conn)
+    send = pipe.send
     send(("ready", os.getpid()))
+    done = threading.Event()
+    pusher = threading.Thread(target=_push_health, args=(send, writer, done), name="tgld-worker-health", daemon=True)
+    pusher.start()
     rt: SessionRuntime | None = None
     calls: dict[str, Callable[..., object]] = {}
 
@@ -160,16 +203,25 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
             return None
         if name == "flush":
             return writer.flush()
+        if name == "writer_health":
+            return writer.health()
         if name not in calls:
             raise ValueError(f"no session runtime method {name!r} here")
         return calls[name](*args, **kwargs)
 
+    reason = SHUTDOWN_REASON
     try:
         while True:
             try:
+                if not conn.poll(PARENT_CHECK_S):
+                    if os.getppid() != parent_pid:  # reparented: the web process died without closing the pipe
+                        raise EOFError
+                    continue
                 msg = conn.recv()
             except (EOFError, OSError):
                 logger.warning("the web process is gone; stopping the session")
+                reason = PARENT_GONE_REASON
+                pipe.broken = True
                 break
             kind = msg[0]
             if kind == "input":
@@ -188,17 +240,61 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
                     if cid is not None:
                         _reply(send, cid, True, value)
             elif kind == "stop":
+                if len(msg) > 1:
+                    reason = msg[1]
                 break
     finally:
+        # Each step on its own: one that fails must not skip the flush or the engine's disposal.
+        done.set()
         if rt is not None:
-            rt.stop()
-        writer.stop()
-        engine.dispose()
+            _guarded("stopping the session", partial(rt.stop, reason))
+        _guarded("stopping the writer", writer.stop)
+        _guarded("closing the database engine", engine.dispose)
+        pusher.join(STOP_TIMEOUT_S)
+        rows = writer.stats.rows_written
+        left = writer.pending_rows
+        logger.info("worker stopped (%s): %d rows written, %d left unwritten", reason, rows, left)
+        send(("stopped", rows))
         try:
-            send(("stopped", writer.stats.rows_written))
             conn.close()
-        except (OSError, ValueError):
-            pass  # the web process is gone; the rows are in the database
+        except OSError:
+            pass
+
+
+class _WorkerPipe:
+    """The worker's end of the pipe for sending: one lock, and every message dropped once the web process is gone.
+
+    The session's last publishes (its trial interrupted at a stop) go through here after the pipe may
+    have broken; raising then would leave ``worker_main``'s ``finally`` before the writer is stopped.
+    """
+
+    def __init__(self, conn: Connection) -> None:
+        self._conn = conn
+        self._lock = threading.Lock()
+        self.broken = False
+
+    def send(self, msg: tuple) -> None:
+        buf = ForkingPickler.dumps(msg)  # outside the guard: an object that does not pickle is the caller's error
+        with self._lock:
+            if self.broken:
+                return
+            try:
+                self._conn.send_bytes(buf)
+            except (OSError, ValueError, EOFError):
+                self.broken = True  # the web process is gone; the main loop sees the EOF and stops
+
+
+def _push_health(send: Callable[[tuple], None], writer: Any, done: threading.Event) -> None:
+    """Send the writer's health every ``HEALTH_PUSH_S`` until the worker stops."""
+    while not done.wait(HEALTH_PUSH_S):
+        send(("health", writer.health()))
+
+
+def _guarded(what: str, fn: Callable[[], object]) -> None:
+    try:
+        fn()
+    except Exception:  # noqa: BLE001 - logged; the shutdown goes on to flush and close
+        logger.exception("session worker: %s failed", what)
 
 
 def _exit_on_sigterm(_signum: int, _frame: Any) -> None:
@@ -265,12 +361,17 @@ class ProcessRuntime:
         view_port: int,
         start_timeout_s: float = START_TIMEOUT_S,
         on_stopped: Callable[[], None] | None = None,
+        on_dead: Callable[[ProcessRuntime], None] | None = None,
     ) -> None:
         self.scenario = scenario
         self.view_port = view_port
         """The port the worker's viser view tries first (viser moves on to the next free one)."""
         self._on_stopped = on_stopped
+        self._on_dead = on_dead
+        """Called once, on the reader thread, when the worker exits without being stopped (it crashed)."""
         self._worker = worker
+        self._health: WriterHealth | None = None
+        self._health_at_s: float | None = None
         self._outbox: queue.SimpleQueue[tuple | None] = queue.SimpleQueue()
         """Messages the sender thread writes, in order, when the pipe cannot take them at once."""
         self._write_lock = threading.Lock()
@@ -283,6 +384,9 @@ class ProcessRuntime:
         self._stopped = threading.Event()
         self._stopping = False
         self._dead: str | None = None
+        """Set when the pipe reached EOF, for whatever reason."""
+        self._crashed: str | None = None
+        """Set when that EOF came without a stop asked for first: the worker crashed (it stays set after a stop)."""
         self.rows_written = 0
         worker.wait_ready(start_timeout_s)
         # Read the session's row only now that the worker is up: answers given while it started count.
@@ -305,7 +409,7 @@ class ProcessRuntime:
     @property
     def dead(self) -> str | None:
         """Why the worker is gone when it exited without being stopped (it crashed); None while it runs."""
-        return self._dead if not self._stopping else None
+        return self._crashed
 
     @property
     def phase(self) -> str:
@@ -326,6 +430,17 @@ class ProcessRuntime:
     def snapshot(self) -> dict[str, Any]:
         """The worker's last published snapshot."""
         return dict(self._published)
+
+    def worker_health(self) -> WorkerHealth:
+        """The process's liveness and the writer health it last pushed (never waits for the worker)."""
+        at = self._health_at_s
+        return WorkerHealth(
+            session_id=self.session_id,
+            pid=self.pid,
+            alive=self._dead is None and self._worker.proc.is_alive(),
+            writer=self._health,
+            health_age_s=None if at is None else time.monotonic() - at,
+        )
 
     def submit_input(self, msg: InputMsg) -> None:
         """Stamp the receipt here, where it happens, and forward the message."""
@@ -357,17 +472,18 @@ class ProcessRuntime:
         except WorkerError:
             pass  # the worker is gone; nothing is connected to it any more
 
-    def request_stop(self) -> None:
+    def request_stop(self, reason: str = SHUTDOWN_REASON) -> None:
         """Ask the worker to stop its session and flush; ``stop`` waits for it."""
         self._stopping = True
         try:
-            self._send(("stop",))
+            self._send(("stop", reason))
         except WorkerError:
             pass
 
-    def stop(self) -> None:
-        """Stop the session (a running trial is marked interrupted), flush its rows, end the process."""
-        self.request_stop()
+    def stop(self, reason: str = SHUTDOWN_REASON) -> None:
+        """Stop the session (a running trial is marked interrupted with ``reason``), flush its rows, end the process."""
+        if not self._stopping:
+            self.request_stop(reason)
         if not self._stopped.wait(STOP_TIMEOUT_S):
             session_logger(logger, self.session_id).error(
                 "worker %s did not stop within %g s; killing it", self._worker.proc.pid, STOP_TIMEOUT_S
@@ -450,6 +566,8 @@ class ProcessRuntime:
             kind = msg[0]
             if kind == "pub":
                 self._published = msg[1]
+            elif kind == "health":
+                self._health, self._health_at_s = msg[1], time.monotonic()
             elif kind == "reply":
                 slot = self._pending.get(msg[1])
                 if slot is not None:
@@ -458,11 +576,20 @@ class ProcessRuntime:
             elif kind == "stopped":
                 self.rows_written = msg[1]
                 self._stopped.set()
+        self._worker.proc.join(1.0)  # the exit code, when the EOF came from the process's end
         self._dead = f"session {self.session_id}: its worker process exited (code {self._worker.proc.exitcode})"
+        crashed = not self._stopping
+        if crashed:
+            self._crashed = self._dead
         self._stopped.set()
         for slot in list(self._pending.values()):
             slot[1], slot[2] = False, WorkerError(self._dead)
             slot[0].set()
+        if crashed and self._on_dead is not None:
+            try:
+                self._on_dead(self)
+            except Exception:  # noqa: BLE001 - the next load recovers the session instead
+                session_logger(logger, self.session_id).exception("handling the death of its worker failed")
 
 
 class WorkerPool:
@@ -480,6 +607,8 @@ class WorkerPool:
         self._ports_in_use: set[int] = set()
         self._closed = False
         self._runtimes: list[ProcessRuntime] = []
+        self.spawned = 0
+        """Worker processes started so far (spares included)."""
 
     def start(self) -> None:
         """Start the spares (they warm up in the background)."""
@@ -497,13 +626,28 @@ class WorkerPool:
         )
         proc.start()
         theirs.close()
+        self.spawned += 1
         return _Worker(proc, ours)
 
-    def runtime(self, read_spec: Callable[[], SessionSpec]) -> ProcessRuntime:
-        """A worker for the session ``read_spec`` reads (a spare when one is there), and a new spare started."""
+    def spare_pids(self) -> list[int | None]:
+        """The process ids of the spares started and not yet handed to a session."""
+        with self._lock:
+            return [w.proc.pid for w in self._spare]
+
+    def runtime(
+        self, read_spec: Callable[[], SessionSpec], on_dead: Callable[[ProcessRuntime], None] | None = None
+    ) -> ProcessRuntime:
+        """A worker for the session ``read_spec`` reads (a spare when one is there), and a new spare started.
+
+        ``on_dead`` is called when that worker dies without being stopped (``ProcessRuntime``).
+        """
         with self._lock:
             if self._closed:
                 raise WorkerError("the server is shutting down")
+            for dead in [w for w in self._spare if not w.proc.is_alive()]:  # died while waiting (OOM killer, ...)
+                logger.error("a spare worker exited (code %s); starting another", dead.proc.exitcode)
+                self._spare.remove(dead)
+                dead.conn.close()
             worker = self._spare.pop(0) if self._spare else self._spawn()
             while len(self._spare) < self.spares:
                 self._spare.append(self._spawn())
@@ -513,7 +657,12 @@ class WorkerPool:
             self._ports_in_use.add(port)
         try:
             rt = ProcessRuntime(
-                worker, read_spec, self.scenario, view_port=port, on_stopped=partial(self._release_port, port)
+                worker,
+                read_spec,
+                self.scenario,
+                view_port=port,
+                on_stopped=partial(self._release_port, port),
+                on_dead=on_dead,
             )
         except BaseException:
             worker.kill()

@@ -25,7 +25,7 @@ from pydantic import ValidationError
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
-from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
+from server.errors import RuntimeStoppedError, SessionClosedError, SessionStateError, UnknownSessionError
 from server.logs import session_logger
 from server.manager import PHASE_MESSAGES
 from server.runtime.input_path import InputMsg
@@ -290,6 +290,9 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
     except UnknownSessionError as err:
         await websocket.close(code=WS_CLOSE_UNKNOWN_TOKEN, reason=_close_reason(str(err)))
         return
+    except SessionClosedError:  # the study is done: its state from the row, and no worker for it
+        await _serve_closed(websocket, token, state)
+        return
     except RuntimeStoppedError as err:  # its worker process could not start
         logger.error("session %s cannot start: %s", token[:6], err)
         await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the session: {err}"))
@@ -354,11 +357,34 @@ def _kind(text: str) -> object:
     return data.get("type") if isinstance(data, dict) else None
 
 
+async def _serve_closed(websocket: WebSocket, token: str, state) -> None:
+    """A finished session's websocket: its state once, pongs to pings, until the page goes."""
+    with state.sessions() as db:
+        row = crud.get_session_by_token(db=db, token=token)
+        snap = _row_state(row, state)
+    try:
+        await websocket.send_json({"type": "state", **snap})
+        while True:
+            try:
+                msg = parse_message(await websocket.receive_text())
+            except RefusedMessage:
+                continue
+            if isinstance(msg, PingMessage):
+                await websocket.send_json({"type": "pong", "data": msg.data})
+    except WebSocketDisconnect:
+        pass
+
+
 async def _push_state(websocket: WebSocket, rt: Runtime) -> None:
     last_version = -1
     last_push = 0.0
     loop = asyncio.get_running_loop()
     while True:
+        if rt.dead is not None:
+            # The worker died (its pipe reached EOF) and the manager is recovering the session: close, so the
+            # page reconnects and gets the recovered state instead of a frozen drive.
+            await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
+            return
         now = loop.time()
         version = rt.version
         if version != last_version or now - last_push >= STATE_PUSH_INTERVAL_S:

@@ -98,5 +98,5 @@ class Runtime(Protocol):
     def request_stop(self) -> None:
         """Ask the loop to stop without waiting (``stop`` waits); lets many runtimes stop side by side."""
 
-    def stop(self) -> None:
-        """Stop the loop (a running trial is marked interrupted), flush, release the view."""
+    def stop(self, reason: str = "server shutdown") -> None:
+        """Stop the loop (a running trial is marked interrupted with ``reason``), flush, release the view."""

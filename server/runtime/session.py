@@ -293,8 +293,8 @@ class SessionRuntime:
         self._stop.set()
         self._wake.set()
 
-    def stop(self) -> None:
-        """Stop the loop, mark a running or paused trial interrupted, close the view."""
+    def stop(self, reason: str = "server shutdown") -> None:
+        """Stop the loop, mark a running or paused trial interrupted (with ``reason``), close the view."""
         self.request_stop()
         if self._thread is not None:
             self._thread.join()
@@ -303,9 +303,9 @@ class SessionRuntime:
             self._store_idle_inputs()
             if self.trial is not None and self.phase in (*STEPPING_PHASES, "paused"):
                 if self.trial.status in ("running", "paused"):
-                    self._interrupt("server shutdown")
+                    self._interrupt(reason)
                 else:  # ended, stopped during the pull-over: the drive step is complete
-                    self._event("stopped", detail="server shutdown during pull-over")
+                    self._event("stopped", detail=f"{reason} during pull-over")
                     self._complete_drive_step()
             if self._pump is not None:
                 self._pump.close()

@@ -199,9 +199,12 @@ def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_set
     script = tmp_path / "web.py"
     script.write_text(CRASHING_WEB_PROCESS)
     settings_json = process_settings.model_copy(update={"admin_password": None}).model_dump_json()
+    stderr_path = tmp_path / "web.stderr"
+    stderr = stderr_path.open("w")  # the worker inherits it: its shutdown's errors land here
     web = subprocess.Popen(
         [sys.executable, str(script), settings_json, token],
         stdout=subprocess.PIPE,
+        stderr=stderr,
         text=True,
         cwd=os.getcwd(),
         env={**os.environ, "PYTHONPATH": os.getcwd()},
@@ -215,10 +218,16 @@ def test_a_worker_whose_web_process_dies_stops_its_trial_and_flushes(process_set
     while time.monotonic() < t_end and _alive(worker_pid):
         time.sleep(0.05)
     assert not _alive(worker_pid), "the orphaned worker did not exit"
+    stderr.close()
+    log = stderr_path.read_text()
+    # The session's last publishes go to a broken pipe: they must not skip writer.stop() and engine.dispose().
+    assert "BrokenPipeError" not in log and "Traceback" not in log, log[-3000:]
     with Session(eng) as db:
         trial = db.scalars(select(Trial)).one()
-        assert trial.status == "interrupted" and trial.ticks > 0
+        assert trial.status == "interrupted" and trial.end_reason == "web process gone" and trial.ticks > 0
         assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
+        row = db.scalars(select(SessionRow).where(SessionRow.token == token)).one()
+        assert row.phase != "driving", "the session's last phase change was written too"
 
 
 def _alive(pid: int) -> bool:
@@ -316,3 +325,153 @@ def test_a_stuck_worker_never_blocks_the_sender(worker_manager) -> None:
 def test_process_workers_refuse_a_fake_clock(process_settings) -> None:
     with pytest.raises(SettingsError, match="session_workers='thread'"):
         create_app(process_settings, clock_factory=FakeClock, autostart_runtimes=False)
+
+
+def _children() -> set[int]:
+    """The worker processes this test process has started and that still run."""
+    import multiprocessing
+
+    return {p.pid for p in multiprocessing.active_children() if p.pid is not None}
+
+
+def test_made_up_tokens_start_no_worker_and_leave_the_spare_alone(process_settings, db_url) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from starlette.websockets import WebSocketDisconnect
+
+    app = create_app(process_settings.model_copy(update={"worker_spares": 1}))
+    with TestClient(app) as client:
+        spare = _children()
+        assert len(spare) == 1, "the spare is started"
+        with ThreadPoolExecutor(8) as pool:
+            codes = list(pool.map(lambda i: client.post(f"/api/p/bogus{i}/next").status_code, range(8)))
+        assert codes == [404] * 8
+        with pytest.raises(WebSocketDisconnect) as closed:
+            with client.websocket_connect("/ws/p/bogus") as ws:
+                ws.receive_json()
+        assert closed.value.code == 4404
+        # A finished session is refused before the pool too: 409, and its page gets its state from the row.
+        made = client.post("/api/admin/sessions", json={"participant_code": "D1", "study": "w"}, auth=AUTH).json()
+        with client.app.state.tgld.sessions() as db:
+            db.get(SessionRow, made["session_id"]).phase = "done"
+            db.commit()
+        assert client.post(f"/api/p/{made['token']}/next").status_code == 409
+        with client.websocket_connect(f"/ws/p/{made['token']}") as ws:
+            assert [m for m in until_pong(ws) if m["type"] == "state"][0]["phase"] == "done"
+        assert _children() == spare, "no worker was started, and the spare is the same process"
+        assert client.app.state.tgld.manager.active() == []
+
+
+def _drive_in_a_worker(client: TestClient, code: str) -> tuple[dict, object]:
+    """A new session answered up to its practice drive, driving in a worker; (its create response, the open ws)."""
+    made = client.post("/api/admin/sessions", json={"participant_code": code, "study": "w"}, auth=AUTH).json()
+    for i, answers in enumerate(ANSWERS):
+        assert client.post(f"/api/p/{made['token']}/steps/{i}/answers", json={"answers": answers}).status_code == 200
+    return made, client.websocket_connect(f"/ws/p/{made['token']}")
+
+
+def _healthz_until(client: TestClient, predicate, what: str) -> dict:
+    t_end = time.monotonic() + DEADLINE_S
+    while time.monotonic() < t_end:
+        r = client.get("/healthz")
+        body = r.json()
+        if predicate(r.status_code, body):
+            return body
+        time.sleep(0.1)
+    raise AssertionError(f"/healthz never showed {what}; last: {body}")
+
+
+def test_healthz_aggregates_each_workers_writer_and_a_dead_worker_is_recovered_at_once(process_settings) -> None:
+    import os
+    import signal
+
+    from starlette.websockets import WebSocketDisconnect
+
+    app = create_app(process_settings)
+    with TestClient(app) as client:
+        made, ws_cm = _drive_in_a_worker(client, "H1")
+        token = made["token"]
+        manager = client.app.state.tgld.manager
+        with ws_cm as ws:
+            ws.send_text(json.dumps({"type": "ready"}))
+            _wait_for(ws, lambda m: m["phase"] == "driving", "phase driving")
+            rt = manager.get(token)
+            body = _healthz_until(
+                client,
+                lambda code, b: (
+                    code == 200 and any(w["source"] == "worker" and w["rows_written"] > 0 for w in b["writers"])
+                ),
+                "the worker's writer",
+            )
+            assert body["status"] == "ok" and body["problems"] == []
+            (worker,) = body["workers"]
+            assert worker == {**worker, "session_id": made["session_id"], "pid": rt.pid, "alive": True}
+            mine = [w for w in body["writers"] if w["source"] == "worker"]
+            assert [w["session_id"] for w in mine] == [made["session_id"]] and mine[0]["ok"] is True
+            assert body["writer_rows_written"] >= mine[0]["rows_written"]
+            # The worker dies. Its pipe's EOF is enough: no page has to come back for the trial to be marked.
+            os.kill(rt.pid, signal.SIGKILL)
+            with pytest.raises(WebSocketDisconnect) as closed:
+                t_end = time.monotonic() + DEADLINE_S
+                while time.monotonic() < t_end:  # the state pusher closes the page's socket, with no input sent
+                    ws.receive_json()
+            assert closed.value.code == 1012
+        body = _healthz_until(client, lambda code, b: code == 503, "a 503")
+        assert body["status"] == "worker_dead" and body["worker_deaths"][0]["session_id"] == made["session_id"]
+        t_end = time.monotonic() + DEADLINE_S
+        while time.monotonic() < t_end and manager.get(token) is not None:
+            time.sleep(0.05)
+        with client.app.state.tgld.sessions() as db:
+            trial = db.scalars(select(Trial).where(Trial.session_id == made["session_id"])).one()
+            assert trial.status == "interrupted" and trial.end_reason == "session worker process died"
+            assert db.get(SessionRow, made["session_id"]).phase not in ("driving", "paused")
+        state = client.get(f"/api/p/{token}/state").json()
+        assert state["phase"] == "ready" and state["step_index"] == 3, "the drive waits to be repeated"
+
+
+def test_a_failing_worker_writer_makes_healthz_503(process_settings, db_url) -> None:
+    app = create_app(process_settings)
+    with TestClient(app) as client:
+        made, ws_cm = _drive_in_a_worker(client, "H2")
+        with ws_cm as ws:
+            ws.send_text(json.dumps({"type": "ready"}))
+            _wait_for(ws, lambda m: m["phase"] == "driving", "phase driving")
+            # A real failure of the worker's flushes only: the table its samples go to disappears.
+            eng = create_engine(db_url)
+            try:
+                with eng.begin() as c:
+                    c.exec_driver_sql("DROP TABLE samples")
+            finally:
+                eng.dispose()
+            body = _healthz_until(client, lambda code, b: code == 503, "a 503")
+            assert body["status"] in ("writer_failing", "rows_quarantined"), body
+            (bad,) = [w for w in body["writers"] if not w["ok"]]
+            assert bad["source"] == "worker" and bad["session_id"] == made["session_id"]
+            assert "samples" in (bad["last_error"] or "")
+            assert any(f"session {made['session_id']} worker" in p for p in body["problems"])
+
+
+def test_an_abandoned_drive_in_a_worker_is_interrupted_and_its_worker_released(worker_manager, session_db) -> None:
+    manager, new = worker_manager
+    eng, _ = session_db
+    token = new("A1", current_step=3, phase="ready")  # at the practice drive
+    rt = manager.load(token)
+    rt.connect()
+    rt.page_ready()
+    t_end = time.monotonic() + DEADLINE_S
+    while time.monotonic() < t_end and rt.phase != "driving":
+        time.sleep(0.02)
+    rt.disconnect()  # the tab closes and never comes back
+    while time.monotonic() < t_end and rt.phase != "paused":
+        time.sleep(0.02)
+    assert manager.retire_idle(0.0, idle_after_s=1.0, abandon_after_s=60.0) == []
+    assert manager.retire_idle(59.0, idle_after_s=1.0, abandon_after_s=60.0) == []
+    assert manager.retire_idle(60.0, idle_after_s=1.0, abandon_after_s=60.0) == [rt.session_id]
+    assert rt._worker.proc.exitcode == 0, "the worker flushed and exited"
+    assert manager.get(token, wait=False) is None
+    with Session(eng) as db:
+        trial = db.scalars(select(Trial)).one()
+        assert trial.status == "interrupted" and trial.end_reason == "abandoned: no page for 60 s"
+        assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
+        row = db.scalars(select(SessionRow).where(SessionRow.token == token)).one()
+        assert row.phase == "ready" and row.current_step == 3, "the protocol repeats the drive"
