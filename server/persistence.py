@@ -41,9 +41,13 @@ MAX_PENDING_ROWS = 2_000_000
 """Refuse to grow past this many unflushed rows (about 15 min of 8 sessions with the DB down)."""
 
 
-WRITER_NICE = 10
-"""Nice increment of the writer thread: a flush is batch work, and a session loop waking for its tick
-(in the same process or another) should get the CPU first. Raising one's own nice needs no privilege."""
+WRITER_NICE = 0
+"""Nice increment of the writer thread. It was 10 ("a flush is batch work"), but at nice +10 a thread
+gets about a tenth of a nice-0 thread's CPU share: with two busy processes beside the server on two
+cores, a kill -9 lost 2.0 s of a session's rows (issue 15), against the README's "under 1 s". At 0 the
+writer competes on equal terms, and a flush takes a few ms every quarter second, so the session loops
+lose nothing measurable (``tgld bench server``). ``_lower_thread_priority`` stays for a deployment
+that wants it otherwise; raising one's own nice needs no privilege."""
 
 
 def _lower_thread_priority(nice: int) -> None:
@@ -290,7 +294,8 @@ class BatchWriter:
         self._thread.start()
 
     def _run(self) -> None:
-        _lower_thread_priority(WRITER_NICE)
+        if WRITER_NICE:
+            _lower_thread_priority(WRITER_NICE)
         wake_s = self.batch_age_s / 5.0
         while not self._stop.wait(wake_s):
             self.poll()

@@ -64,6 +64,51 @@ def test_healthz(client: TestClient) -> None:
     assert body["db_ok"] is True and body["active_sessions"] == 0 and body["status"] == "ok"
 
 
+def test_healthz_is_503_and_names_the_problem_when_the_writer_fails(client: TestClient) -> None:
+    writer = client.app.state.tgld.writer
+    body = client.get("/healthz").json()
+    assert [w["source"] for w in body["writers"]] == ["web"] and body["writers"][0]["ok"] is True
+    # A row the database cannot take (no such column): the flush fails and the writer keeps or quarantines it.
+    writer.insert("events", {"no_such_column": 1})
+    writer.flush()
+    r = client.get("/healthz")
+    assert r.status_code == 503
+    body = r.json()
+    assert body["status"] in ("writer_failing", "rows_quarantined") and body["db_ok"] is True
+    assert body["writers"][0]["ok"] is False and body["problems"][0].startswith("web process:")
+
+
+def test_an_abandoned_drive_is_interrupted_by_the_reaper(client: TestClient) -> None:
+    manager = client.app.state.tgld.manager
+    made = _new_session(client)
+    token = made["token"]
+    _to_first_drive(client, token)
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        _ready(ws)
+        rt = manager.get(token)
+        rt.run(until_s=0.5)
+        assert rt.phase == "driving"
+    assert rt.phase == "paused", "the tab closed"
+    clock = rt.clock  # the session's fake clock; the reaper is given its readings
+    start_s = clock.now()
+    assert manager.retire_idle(start_s, idle_after_s=1.0, abandon_after_s=120.0) == []
+    clock.advance(119.9)
+    assert manager.retire_idle(clock.now(), idle_after_s=1.0, abandon_after_s=120.0) == []
+    clock.advance(0.1)
+    assert manager.retire_idle(clock.now(), idle_after_s=1.0, abandon_after_s=120.0) == [made["session_id"]]
+    assert manager.get(token, wait=False) is None, "its runtime (a worker in process mode) is released"
+    with Session(create_engine(client.app.state.tgld.settings.database_url)) as db:  # what is on disk, no flush
+        trial = db.scalars(select(Trial)).one()
+        assert trial.status == "interrupted" and trial.end_reason == "abandoned: no page for 120 s"
+        assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
+        row = db.get(SessionRow, made["session_id"])
+        assert (row.phase, row.current_step) == ("ready", 3), "the protocol repeats the drive"
+    # The participant comes back later: the drive waits to start again, nothing is lost.
+    with client.websocket_connect(f"/ws/p/{token}") as ws:
+        state = [m for m in until_pong(ws) if m["type"] == "state"][-1]
+        assert state["phase"] == "ready" and state["step_index"] == 3
+
+
 def test_openapi_docs_are_served(client: TestClient) -> None:
     assert client.get("/docs").status_code == 200
     paths = client.get("/openapi.json").json()["paths"]

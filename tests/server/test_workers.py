@@ -475,3 +475,71 @@ def test_an_abandoned_drive_in_a_worker_is_interrupted_and_its_worker_released(w
         assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
         row = db.scalars(select(SessionRow).where(SessionRow.token == token)).one()
         assert row.phase == "ready" and row.current_step == 3, "the protocol repeats the drive"
+
+
+N_HOGS = 6
+"""Busy processes beside the server, three per core of this machine. With two, the writer at nice +10
+still kept up here (0.05 s lost); with six it lost 1.89 s (the issue's 2.0 s) and this test failed, at
+nice 0 it loses 0.21 s."""
+CPU_HOG = "import time\nt_end = time.monotonic() + {s}\nwhile time.monotonic() < t_end:\n    pass\n"
+"""A busy process that ends by itself after ``s`` seconds (the test also kills it)."""
+
+
+@pytest.mark.slow
+def test_every_row_older_than_a_second_survives_a_kill_of_the_worker_on_a_busy_machine(process_settings) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.models import as_utc
+
+    app = create_app(process_settings)
+    hogs: list[subprocess.Popen] = []
+    with TestClient(app) as client:
+        made, ws_cm = _drive_in_a_worker(client, "K1")
+        token = made["token"]
+        try:
+            with ws_cm as ws:
+                ws.send_text(json.dumps({"type": "ready"}))
+                _wait_for(ws, lambda m: m["phase"] == "driving", "phase driving")
+                rt = client.app.state.tgld.manager.get(token)
+                # Busy processes beside the server, bounded in time: the writer must still keep up.
+                hogs = [subprocess.Popen([sys.executable, "-c", CPU_HOG.format(s=120)]) for _ in range(N_HOGS)]
+                seen: list[tuple[float, float]] = []  # (wall clock [s], the drive's t_s the worker had published)
+                t_end = time.monotonic() + 8.0  # a bounded drive; not a timing target
+                while time.monotonic() < t_end:
+                    t_s = rt.snapshot()["t_s"]
+                    if t_s is not None:
+                        seen.append((time.time(), t_s))
+                    ws.send_text(json.dumps({"type": "input", "held": ["ArrowUp"], "client_ts_ms": time.time() * 1e3}))
+                    time.sleep(0.05)
+                kill_unix_s = time.time()
+                os.kill(rt.pid, signal.SIGKILL)
+                with pytest.raises(WebSocketDisconnect):
+                    while True:
+                        ws.receive_json()
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait(30)
+        with client.app.state.tgld.sessions() as db:
+            trial = db.scalars(select(Trial).where(Trial.session_id == made["session_id"])).one()
+            hv_ticks = db.scalars(
+                select(Sample.tick).where(Sample.trial_id == trial.id, Sample.role == ROLE_HV).order_by(Sample.tick)
+            ).all()
+            started_unix_s = as_utc(trial.started_at).timestamp()
+    old_enough = [t_s for wall_s, t_s in seen if wall_s <= kill_unix_s - 1.0]
+    assert old_enough, "the drive ran for more than a second before the kill"
+    rate_hz = client.app.state.tgld.scenario.rates.sim_hz
+    must_have_tick = round(max(old_enough) * rate_hz)
+    assert hv_ticks == list(range(hv_ticks[0], hv_ticks[0] + len(hv_ticks))), "no gap in the stored ticks"
+    stored_s = [w for w, t_s in seen if round(t_s * rate_hz) <= hv_ticks[-1]]
+    print(f"rows lost at the kill: at most the last {kill_unix_s - max(stored_s, default=started_unix_s):.2f} s")
+    assert hv_ticks[-1] >= must_have_tick, (
+        f"lost rows older than 1 s: the last stored tick is {hv_ticks[-1]}, tick {must_have_tick} was published "
+        f"{kill_unix_s - max(w for w, t in seen if t <= max(old_enough)):.2f} s before the kill "
+        f"(trial started {kill_unix_s - started_unix_s:.1f} s before it)"
+    )
