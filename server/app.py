@@ -100,7 +100,9 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        env = runtime_env(settings)
+        # Session loops in worker processes: this process never runs the trust model or the style classifier,
+        # so it does not load them (nor torch); the spares started below check that the workers can.
+        env = runtime_env(settings, models=settings.session_workers == "thread")
         scenario, study = env.scenario, env.study
         engine = make_engine(settings.database_url)
         upgrade_head(engine)
@@ -119,7 +121,7 @@ def create_app(
         pool = None
         if settings.session_workers == "process":
             pool = WorkerPool(settings, spares=settings.worker_spares, scenario=scenario)
-            pool.start()
+            pool.start(wait=True)  # a worker that cannot load the models stops the start-up here
         else:
             env.warm_up()
         if isinstance(view_factory, _SettingsViews):

@@ -147,7 +147,8 @@ class RuntimeEnv:
     study: StudyProtocol
     params: RuntimeParams
     trust_factory: TrustFactory | None
-    style_refiner: StyleRefiner
+    style_refiner: StyleRefiner | None
+    """None in a web process whose sessions run in workers (``runtime_env(models=False)``)."""
 
     def warm_up(self) -> None:
         """Import and run every controller and the trust model once (``server.runtime.warm_up``)."""
@@ -159,8 +160,13 @@ class RuntimeEnv:
         )
 
 
-def runtime_env(settings: Settings) -> RuntimeEnv:
+def runtime_env(settings: Settings, *, models: bool = True) -> RuntimeEnv:
     """Scenario, protocol, loop parameters, trust model and style classifier of ``settings``.
+
+    ``models=False`` leaves the trust model and the style classifier out (None): a web process whose
+    session loops all run in worker processes never runs them, and loading them would import torch
+    and scipy's optimiser into it for nothing (about 150 MB). The workers load them, and
+    ``WorkerPool.start(wait=True)`` reports a worker that cannot as the ``SettingsError`` it is.
 
     Raises ``SettingsError`` (or the scenario's and protocol's own errors) when any of them cannot load.
     """
@@ -170,6 +176,6 @@ def runtime_env(settings: Settings) -> RuntimeEnv:
         scenario=scenario,
         study=load_study_protocol(settings.protocol_path),
         params=runtime_params(settings, scenario),
-        trust_factory=make_trust_factory(settings),
-        style_refiner=make_style_refiner(scenario),
+        trust_factory=make_trust_factory(settings) if models else None,
+        style_refiner=make_style_refiner(scenario) if models else None,
     )

@@ -77,7 +77,7 @@ from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from server.clock import RealClock
-from server.errors import RuntimeStoppedError
+from server.errors import RuntimeStoppedError, SettingsError
 from server.logs import LogConfig, configure_logging, current_log_config, session_logger
 from server.persistence import WriterHealth
 from server.runtime.input_path import InputMsg
@@ -103,6 +103,26 @@ PARENT_CHECK_S = 1.0
 """How often a worker with nothing to read looks whether its parent is still the web process [s]."""
 SHUTDOWN_REASON = "server shutdown"
 PARENT_GONE_REASON = "web process gone"
+
+
+FORKSERVER_PRELOAD = (
+    "server.workers",
+    "server.startup",
+    "server.db",
+    "server.persistence",
+    "server.runtime.gc_monitor",
+    "server.runtime.warm_up",
+    "tgld.controllers.tgld",
+    "tgld.controllers.gap_acceptance",
+    "tgld.trust.predictor",
+    "tgld.style",
+    "web_ui.view",
+    "server.worker_preload",
+)
+"""Modules the workers' forkserver imports before it forks any worker (torch with the trust predictor, scipy
+with the style classifier, viser with the view); ``server.worker_preload`` last, which freezes them for the
+collector. A module that cannot import (web_ui absent) is skipped by multiprocessing; the worker then
+imports what it needs itself."""
 
 
 def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
@@ -323,9 +343,13 @@ class _Worker:
     def __init__(self, proc: multiprocessing.process.BaseProcess, conn: Connection) -> None:
         self.proc = proc
         self.conn = conn
+        self.ready = False
+        """Its ``ready`` message has been read."""
 
     def wait_ready(self, timeout_s: float) -> None:
         """Block until the worker has imported and warmed up; ``WorkerError`` when it failed or took too long."""
+        if self.ready:
+            return
         if not self.conn.poll(timeout_s):
             self.kill()
             raise WorkerError(f"a session worker did not start within {timeout_s:g} s")
@@ -337,6 +361,7 @@ class _Worker:
         if msg[0] != "ready":
             self.proc.join(STOP_TIMEOUT_S)
             raise WorkerError(f"a session worker could not start: {msg[1]}")
+        self.ready = True
 
     def kill(self) -> None:
         """End the process now (it did not answer)."""
@@ -601,7 +626,10 @@ class WorkerPool:
         self.settings = settings
         self.scenario = scenario or load_settings_scenario(settings)
         self.spares = spares
-        self._ctx = multiprocessing.get_context("spawn")  # never fork a process that runs threads
+        # Never fork this process (it runs threads): fork a forkserver instead, a single-threaded process that
+        # has imported what every worker needs (FORKSERVER_PRELOAD), so the workers share those pages.
+        self._ctx = multiprocessing.get_context("forkserver")
+        self._ctx.set_forkserver_preload(list(FORKSERVER_PRELOAD))
         self._spare: list[_Worker] = []
         self._lock = threading.Lock()
         self._ports_in_use: set[int] = set()
@@ -610,11 +638,25 @@ class WorkerPool:
         self.spawned = 0
         """Worker processes started so far (spares included)."""
 
-    def start(self) -> None:
-        """Start the spares (they warm up in the background)."""
+    def start(self, *, wait: bool = False) -> None:
+        """Start the spares (they warm up in the background).
+
+        With ``wait`` block until they are ready: a worker that cannot start (the trust model's weights
+        missing, the database unreachable) raises ``SettingsError`` with its reason, as the web process's
+        own start-up would have when it loaded the models itself.
+        """
         with self._lock:
             while len(self._spare) < self.spares:
                 self._spare.append(self._spawn())
+            spares = list(self._spare)
+        if not wait:
+            return
+        for w in spares:
+            try:
+                w.wait_ready(START_TIMEOUT_S)
+            except WorkerError as err:
+                self.close()
+                raise SettingsError(f"the session workers cannot start: {err}") from None
 
     def _spawn(self) -> _Worker:
         ours, theirs = self._ctx.Pipe(duplex=True)

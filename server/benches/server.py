@@ -95,6 +95,24 @@ class BenchRow:
     """The machine's 1-minute load average when the run ended (other work skews the figures)."""
     rss_mb: float
     """Resident memory of the server and its worker processes at the end of the timed part [MB]."""
+    web_rss_mb: float = float("nan")
+    """The web process's resident memory [MB]."""
+    web_pss_mb: float = float("nan")
+    """The web process's proportional set size (shared pages divided among their sharers) [MB]."""
+    worker_rss_mb: float = float("nan")
+    """Mean resident memory of a session worker process [MB] (nan with thread workers)."""
+    worker_pss_mb: float = float("nan")
+    """Mean proportional set size of a session worker process [MB]: what one more session costs."""
+    pss_mb: float = float("nan")
+    """Proportional set size of the server and its workers [MB]: their real share of the machine's memory."""
+    samples_stored: int = 0
+    """Sample rows stored (one per vehicle per tick, every trial of the run)."""
+    samples_expected: int = 0
+    """Ticks x vehicles summed over the trials: (ticks + 1, tick 0 included) x the trial's vehicles."""
+
+    @property
+    def samples_lost(self) -> int:
+        return self.samples_expected - self.samples_stored
 
 
 def _free_port() -> int:
@@ -302,19 +320,46 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait(timeout=SHUTDOWN_TIMEOUT_S)
 
 
-def _tree_rss_mb(pid: int) -> float:
-    """Resident memory of ``pid`` and its descendants [MB] (0 where /proc does not tell)."""
-    total_kb, todo = 0, [pid]
+@dataclass(frozen=True, slots=True)
+class ProcessMemory:
+    """One process's memory, from /proc (kB)."""
+
+    pid: int
+    rss_kb: int
+    pss_kb: int
+    """Proportional set size: each shared page counted as 1/n of a page in each of its n sharers."""
+
+
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its descendants (those alive now)."""
+    out, todo = [], [pid]
     while todo:
         p = todo.pop()
+        out.append(p)
         try:
-            status = Path(f"/proc/{p}/status").read_text()
-            total_kb += next((int(ln.split()[1]) for ln in status.splitlines() if ln.startswith("VmRSS:")), 0)
             for task in Path(f"/proc/{p}/task").iterdir():
                 todo += [int(c) for c in (task / "children").read_text().split()]
         except (OSError, ValueError):
             continue  # gone meanwhile
-    return total_kb / 1024
+    return out
+
+
+def process_memory(pid: int) -> ProcessMemory | None:
+    """RSS and PSS of ``pid`` (``/proc/PID/smaps_rollup``); None when it is gone or /proc does not tell."""
+    try:
+        fields = dict(
+            (ln.split()[0].rstrip(":"), int(ln.split()[1]))
+            for ln in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]
+            if len(ln.split()) >= 2 and ln.split()[1].isdigit()
+        )
+    except (OSError, ValueError):
+        return None
+    return ProcessMemory(pid=pid, rss_kb=fields.get("Rss", 0), pss_kb=fields.get("Pss", 0))
+
+
+def _tree_memory(pid: int) -> list[ProcessMemory]:
+    """The memory of ``pid`` and of each of its descendants, ``pid`` first."""
+    return [m for p in _tree(pid) if (m := process_memory(p)) is not None]
 
 
 async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, int], started: asyncio.Event) -> None:
@@ -338,9 +383,9 @@ def bench_one(
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
-    from sqlalchemy import create_engine, select
+    from sqlalchemy import create_engine, func, select
 
-    from server.models import InputMessage, TickTiming, Trial, as_utc
+    from server.models import InputMessage, Sample, TickTiming, Trial, as_utc
 
     port = _free_port()
     db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
@@ -396,7 +441,9 @@ def bench_one(
                 await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0)
 
             asyncio.run(drive_all())
-            rss_mb = _tree_rss_mb(proc.pid)
+            memory = _tree_memory(proc.pid)
+            # The session workers by the server's own account (the tree also holds multiprocessing's helpers).
+            worker_pids = {w["pid"] for w in httpx.get(f"{base}/healthz", timeout=10.0).json().get("workers", [])}
         finally:
             _stop(proc)
 
@@ -421,6 +468,12 @@ def bench_one(
                     InputMessage.recv_unix_ms,
                     InputMessage.applied_unix_ms,
                 ).order_by(InputMessage.session_id, InputMessage.seq)
+            ).all()
+            # Per trial: the sample rows stored, the ticks it ran and the vehicles its samples name.
+            per_trial = c.execute(
+                select(Trial.ticks, func.count(Sample.id), func.count(func.distinct(Sample.vid)))
+                .join(Sample, Sample.trial_id == Trial.id)
+                .group_by(Trial.id)
             ).all()
     finally:
         eng.dispose()
@@ -468,8 +521,19 @@ def bench_one(
         inputs_stored=len(inputs),
         inputs_sent=counters["sent"],
         load_avg_1min=os.getloadavg()[0],
-        rss_mb=rss_mb,
+        rss_mb=sum(m.rss_kb for m in memory) / 1024,
+        web_rss_mb=memory[0].rss_kb / 1024 if memory else float("nan"),
+        web_pss_mb=memory[0].pss_kb / 1024 if memory else float("nan"),
+        worker_rss_mb=_mean_mb([m.rss_kb for m in memory if m.pid in worker_pids]),
+        worker_pss_mb=_mean_mb([m.pss_kb for m in memory if m.pid in worker_pids]),
+        pss_mb=sum(m.pss_kb for m in memory) / 1024,
+        samples_stored=sum(n for _ticks, n, _v in per_trial),
+        samples_expected=sum(((ticks or 0) + 1) * vehicles for ticks, _n, vehicles in per_trial),
     )
+
+
+def _mean_mb(kbs: list[int]) -> float:
+    return sum(kbs) / len(kbs) / 1024 if kbs else float("nan")
 
 
 def run_bench(
@@ -510,7 +574,9 @@ def run_bench(
         "  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;"
     )
     print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
-    print("  +v = --views: every session draws its viser view, to a client that takes every message")
+    print("  +v = --views: every session draws its viser view, to a client that takes every message;")
+    print("  pss = proportional set size (shared pages split among sharers); wkr = mean per worker process;")
+    print("  lost = samples expected (ticks x vehicles per trial) minus stored, target 0")
     by = {(r.n_sessions, r.session_workers): r for r in rows}
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
@@ -530,7 +596,8 @@ def _print_row(r: BenchRow, header: bool) -> None:
     if header:
         print(
             f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
-            f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7}"
+            f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7} "
+            f"{'pss MB':>7} {'web pss':>7} {'wkr pss':>7} {'wkr rss':>7} {'lost':>5}"
         )
     label = r.session_workers + ("+1" if r.churn else "") + ("+v" if r.views else "")
     print(
@@ -538,7 +605,8 @@ def _print_row(r: BenchRow, header: bool) -> None:
         f"{r.lateness_max_ms:>7.2f} {r.missed_deadlines:>6d} {r.work_p50_ms:>9.2f} {r.work_p99_ms:>6.2f} "
         f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
         f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
-        f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f}",
+        f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f} {r.pss_mb:>7.0f} {r.web_pss_mb:>7.0f} {r.worker_pss_mb:>7.0f} "
+        f"{r.worker_rss_mb:>7.0f} {r.samples_lost:>5d}",
         flush=True,
     )
 
@@ -546,7 +614,9 @@ def _print_row(r: BenchRow, header: bool) -> None:
 def register(parser: argparse.ArgumentParser) -> None:
     """Options of ``tgld bench server``."""
     parser.add_argument("--sessions", default="1,2,4,8", help="comma-separated session counts (default 1,2,4,8)")
-    parser.add_argument("--seconds", type=float, default=10.0, help="driving time per count [s] (default 10)")
+    parser.add_argument(
+        "--seconds", "--duration-s", type=float, default=10.0, help="driving time per count [s] (default 10, max 600)"
+    )
     parser.add_argument("--rate-hz", type=float, default=60.0, help="simulation rate [Hz] (default 60)")
     parser.add_argument("--conditions", help="comma-separated SV controllers (default tgld,baseline when available)")
     parser.add_argument(
@@ -582,5 +652,5 @@ def run(args: argparse.Namespace) -> int:
         views=args.views,
     )
     if args.json is not None:
-        args.json.write_text(json.dumps([asdict(r) for r in rows], indent=2))
+        args.json.write_text(json.dumps([{**asdict(r), "samples_lost": r.samples_lost} for r in rows], indent=2))
     return 0

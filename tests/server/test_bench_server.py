@@ -16,6 +16,7 @@ def test_bench_server_measures_one_session(capsys) -> None:
     for row in (proc, thread):
         _check_row(row)
     assert proc.rss_mb > thread.rss_mb > 0.0, "a worker process adds its own memory"
+    assert proc.worker_pss_mb > 0.0 and math.isnan(thread.worker_pss_mb)
     out = capsys.readouterr().out
     assert "conditions: gap_acceptance" in out and "N=1: key-to-state p99 thread/process" in out
 
@@ -24,6 +25,7 @@ def _check_row(row) -> None:
     assert row.n_sessions == 1
     assert 50.0 <= row.ticks_per_session_per_s <= 62.0, "about 60 ticks per simulated second"
     assert row.inputs_stored == row.inputs_sent > 20, "every message sent was stored"
+    assert row.samples_expected > 0 and row.samples_lost == 0, "stored samples = ticks x vehicles"
     assert row.key_changes > 0 and not math.isnan(row.key_to_state_p50_ms)
     assert 0.0 <= row.recv_to_tick_p99_ms <= row.tick_period_ms + max(row.lateness_max_ms, 0.0) + 1.0
 

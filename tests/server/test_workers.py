@@ -543,3 +543,39 @@ def test_every_row_older_than_a_second_survives_a_kill_of_the_worker_on_a_busy_m
         f"{kill_unix_s - max(w for w, t in seen if t <= max(old_enough)):.2f} s before the kill "
         f"(trial started {kill_unix_s - started_unix_s:.1f} s before it)"
     )
+
+
+WEB_PROCESS_IMPORTS = """
+import sys
+from fastapi.testclient import TestClient
+from server.app import create_app
+from server.cli import build_parser
+from server.settings import Settings
+
+build_parser()  # every command's module, as `tgld serve` imports them
+with TestClient(create_app(Settings.model_validate_json(sys.argv[1]))) as client:
+    assert client.get("/healthz").status_code == 200
+    print(sorted(m for m in ("torch", "tgld.trust.predictor") if m in sys.modules))
+"""
+
+
+def test_the_web_process_does_not_import_torch_when_the_sessions_run_in_workers(process_settings, tmp_path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "web.py"
+    script.write_text(WEB_PROCESS_IMPORTS)
+    settings_json = process_settings.model_copy(update={"trust_model": "mc_lstm"}).model_dump_json()
+    settings_json = json.loads(settings_json)
+    settings_json["admin_password"] = ADMIN_PASSWORD
+    out = subprocess.run(
+        [sys.executable, str(script), json.dumps(settings_json)],
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE_S,
+        cwd=os.getcwd(),
+        env={**os.environ, "PYTHONPATH": os.getcwd()},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]", "the web process loaded torch (about 200 MB) it never uses"

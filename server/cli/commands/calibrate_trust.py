@@ -16,12 +16,14 @@ from pathlib import Path
 
 from server.analysis_source import load_database, load_folder
 from tgld.analysis import AnalysisInputError, calibration_pairs
+from tgld.trust import DEFAULT_CALIBRATION
 from tgld.trust.calibration import fit_trust_calibration, save_calibration
-from tgld.trust.predictor import MODELS_DIR
 
 NAME = "calibrate-trust"
 HELP = "Refit the calibration of raw p_j (eq. 15) onto a study's questionnaire trust scores, and write it."
-DEFAULT_OUT = MODELS_DIR / "trust_calibration.json"
+DEFAULT_OUT = DEFAULT_CALIBRATION
+"""data/models/trust_calibration.json; named by ``tgld.trust``, not by its predictor module, whose import
+(torch, about 200 MB) would otherwise reach every ``tgld`` command, ``tgld serve`` included."""
 TARGETS = ("trust_score", "trust_latent")
 RAW_COLUMNS = ("final_p_j_raw", "final_p_j")
 
