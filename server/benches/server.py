@@ -47,7 +47,10 @@ HELP = "N concurrent headless sessions over real websockets: tick lateness and k
 
 STARTUP_TIMEOUT_S = 60.0
 """Longest wait for the child server to answer /healthz [s]."""
-SHUTDOWN_TIMEOUT_S = 30.0
+START_PER_SESSION_S = 15.0
+"""Added to ``STARTUP_TIMEOUT_S`` per session for the wait until every session drives: N worker
+processes warm up side by side on 2 cores (16 of them under load take more than a minute)."""
+SHUTDOWN_TIMEOUT_S = 90.0
 """Longest wait for the child to flush and exit after SIGINT [s]."""
 HEARTBEAT_S = 0.1
 """The page's heartbeat period [s]."""
@@ -188,6 +191,7 @@ async def _drive(
     counters: dict[str, int],
     barrier: asyncio.Barrier | None,
     started: asyncio.Event,
+    start_timeout_s: float = STARTUP_TIMEOUT_S,
 ) -> None:
     """One session's synthetic driver: connect, wait until every session drives (``barrier``; None for the
     late session of ``--churn``), then drive for ``seconds``."""
@@ -235,9 +239,9 @@ async def _drive(
         read_task = asyncio.create_task(reader())
         try:
             # A worker process may take seconds to start: the timed part begins when all sessions drive.
-            await asyncio.wait_for(driving.wait(), timeout=STARTUP_TIMEOUT_S)
+            await asyncio.wait_for(driving.wait(), timeout=start_timeout_s)
             if barrier is not None:
-                await asyncio.wait_for(barrier.wait(), timeout=STARTUP_TIMEOUT_S)
+                await asyncio.wait_for(barrier.wait(), timeout=start_timeout_s)
                 counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
                 started.set()
             t_end = time.monotonic() + seconds
@@ -429,16 +433,18 @@ def bench_one(
                 tokens.append(r.json()["token"])
                 answer_until_drive(base, tokens[-1])
 
+            start_s = STARTUP_TIMEOUT_S + START_PER_SESSION_S * n_sessions
+
             async def drive_all() -> None:
                 barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
                 url = f"ws://127.0.0.1:{port}/ws/p/{{}}"
                 drivers = [
-                    _drive(url.format(t), seconds, seed=i, counters=counters, barrier=barrier, started=started)
+                    _drive(url.format(t), seconds, i, counters, barrier, started, start_timeout_s=start_s)
                     for i, t in enumerate(tokens[:n_sessions])
                 ]
                 if churn:
                     drivers.append(_drive_late(url.format(tokens[-1]), seconds, n_sessions, counters, started))
-                await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * STARTUP_TIMEOUT_S + 30.0)
+                await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * start_s + 30.0)
 
             asyncio.run(drive_all())
             memory = _tree_memory(proc.pid)

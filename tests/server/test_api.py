@@ -97,12 +97,16 @@ def test_an_abandoned_drive_is_interrupted_by_the_reaper(client: TestClient) -> 
     clock.advance(0.1)
     assert manager.retire_idle(clock.now(), idle_after_s=1.0, abandon_after_s=120.0) == [made["session_id"]]
     assert manager.get(token, wait=False) is None, "its runtime (a worker in process mode) is released"
-    with Session(create_engine(client.app.state.tgld.settings.database_url)) as db:  # what is on disk, no flush
-        trial = db.scalars(select(Trial)).one()
-        assert trial.status == "interrupted" and trial.end_reason == "abandoned: no page for 120 s"
-        assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
-        row = db.get(SessionRow, made["session_id"])
-        assert (row.phase, row.current_step) == ("ready", 3), "the protocol repeats the drive"
+    eng = create_engine(client.app.state.tgld.settings.database_url)
+    try:
+        with Session(eng) as db:  # what is on disk, without a flush by the test
+            trial = db.scalars(select(Trial)).one()
+            assert trial.status == "interrupted" and trial.end_reason == "abandoned: no page for 120 s"
+            assert db.scalar(select(Sample).where(Sample.trial_id == trial.id, Sample.tick == trial.ticks)) is not None
+            row = db.get(SessionRow, made["session_id"])
+            assert (row.phase, row.current_step) == ("ready", 3), "the protocol repeats the drive"
+    finally:
+        eng.dispose()
     # The participant comes back later: the drive waits to start again, nothing is lost.
     with client.websocket_connect(f"/ws/p/{token}") as ws:
         state = [m for m in until_pong(ws) if m["type"] == "state"][-1]
