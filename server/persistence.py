@@ -43,11 +43,11 @@ MAX_PENDING_ROWS = 2_000_000
 
 WRITER_NICE = 0
 """Nice increment of the writer thread. It was 10 ("a flush is batch work"), but at nice +10 a thread
-gets about a tenth of a nice-0 thread's CPU share: with two busy processes beside the server on two
-cores, a kill -9 lost 2.0 s of a session's rows (issue 15), against the README's "under 1 s". At 0 the
-writer competes on equal terms, and a flush takes a few ms every quarter second, so the session loops
-lose nothing measurable (``tgld bench server``). ``_lower_thread_priority`` stays for a deployment
-that wants it otherwise; raising one's own nice needs no privilege."""
+gets about a tenth of a nice-0 thread's CPU share: with busy processes beside the server, a kill -9
+lost 2.0 s of a session's rows (issue 15; 1.89 s with six CPU hogs on this 2-core machine), against the
+"under 1 s" above. At 0 the writer competes on equal terms and the same test loses 0.2 s
+(``tests/server/test_workers.py``, slow); a flush is a few ms every quarter second, small beside the
+session loops' work. ``_lower_thread_priority`` stays for a deployment that sets it otherwise."""
 
 
 def _lower_thread_priority(nice: int) -> None:

@@ -345,6 +345,22 @@ class _Worker:
         self.conn = conn
         self.ready = False
         """Its ``ready`` message has been read."""
+        self._proc_lock = threading.Lock()
+        """One thread at a time asks after the process: a forkserver child's exit status is read from a pipe,
+        and two threads reading it at once would get it and 255."""
+
+    def join(self, timeout_s: float) -> None:
+        with self._proc_lock:
+            self.proc.join(timeout_s)
+
+    def is_alive(self) -> bool:
+        with self._proc_lock:
+            return self.proc.is_alive()
+
+    @property
+    def exitcode(self) -> int | None:
+        with self._proc_lock:
+            return self.proc.exitcode
 
     def wait_ready(self, timeout_s: float) -> None:
         """Block until the worker has imported and warmed up; ``WorkerError`` when it failed or took too long."""
@@ -356,18 +372,18 @@ class _Worker:
         try:
             msg = self.conn.recv()
         except (EOFError, OSError):
-            self.proc.join(1.0)
-            raise WorkerError(f"a session worker exited while starting (exit code {self.proc.exitcode})") from None
+            self.join(1.0)
+            raise WorkerError(f"a session worker exited while starting (exit code {self.exitcode})") from None
         if msg[0] != "ready":
-            self.proc.join(STOP_TIMEOUT_S)
+            self.join(STOP_TIMEOUT_S)
             raise WorkerError(f"a session worker could not start: {msg[1]}")
         self.ready = True
 
     def kill(self) -> None:
         """End the process now (it did not answer)."""
-        if self.proc.is_alive():
+        if self.is_alive():
             self.proc.kill()
-        self.proc.join(STOP_TIMEOUT_S)
+        self.join(STOP_TIMEOUT_S)
 
 
 class ProcessRuntime:
@@ -462,7 +478,7 @@ class ProcessRuntime:
         return WorkerHealth(
             session_id=self.session_id,
             pid=self.pid,
-            alive=self._dead is None and self._worker.proc.is_alive(),
+            alive=self._dead is None,  # the pipe is open: only the process's exit closes its end
             writer=self._health,
             health_age_s=None if at is None else time.monotonic() - at,
         )
@@ -513,8 +529,8 @@ class ProcessRuntime:
             session_logger(logger, self.session_id).error(
                 "worker %s did not stop within %g s; killing it", self._worker.proc.pid, STOP_TIMEOUT_S
             )
-        self._worker.proc.join(STOP_TIMEOUT_S)
-        if self._worker.proc.is_alive():
+        self._worker.join(STOP_TIMEOUT_S)
+        if self._worker.is_alive():
             self._worker.kill()
         # The reader ends on the pipe's EOF once the process is gone; close our end only after it.
         self._reader.join(STOP_TIMEOUT_S)
@@ -601,8 +617,8 @@ class ProcessRuntime:
             elif kind == "stopped":
                 self.rows_written = msg[1]
                 self._stopped.set()
-        self._worker.proc.join(1.0)  # the exit code, when the EOF came from the process's end
-        self._dead = f"session {self.session_id}: its worker process exited (code {self._worker.proc.exitcode})"
+        self._worker.join(1.0)  # the exit code, when the EOF came from the process's end
+        self._dead = f"session {self.session_id}: its worker process exited (code {self._worker.exitcode})"
         crashed = not self._stopping
         if crashed:
             self._crashed = self._dead
@@ -686,8 +702,8 @@ class WorkerPool:
         with self._lock:
             if self._closed:
                 raise WorkerError("the server is shutting down")
-            for dead in [w for w in self._spare if not w.proc.is_alive()]:  # died while waiting (OOM killer, ...)
-                logger.error("a spare worker exited (code %s); starting another", dead.proc.exitcode)
+            for dead in [w for w in self._spare if not w.is_alive()]:  # died while waiting (OOM killer, ...)
+                logger.error("a spare worker exited (code %s); starting another", dead.exitcode)
                 self._spare.remove(dead)
                 dead.conn.close()
             worker = self._spare.pop(0) if self._spare else self._spawn()
@@ -735,7 +751,7 @@ class WorkerPool:
             except (OSError, ValueError):
                 pass
         for w in spares:
-            w.proc.join(STOP_TIMEOUT_S)
-            if w.proc.is_alive():
+            w.join(STOP_TIMEOUT_S)
+            if w.is_alive():
                 w.kill()
             w.conn.close()
