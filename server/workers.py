@@ -223,8 +223,6 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
             return None
         if name == "flush":
             return writer.flush()
-        if name == "writer_health":
-            return writer.health()
         if name not in calls:
             raise ValueError(f"no session runtime method {name!r} here")
         return calls[name](*args, **kwargs)
