@@ -133,6 +133,7 @@ def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
         "page_ready": rt.page_ready,
         "request_next": rt.request_next,
         "advance_to": rt.advance_to,
+        "steer": rt.steer,
         "disconnect": rt.disconnect,
     }
 
@@ -222,7 +223,9 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
             calls = runtime_calls(rt)
             return None
         if name == "flush":
-            return writer.flush()
+            rows = writer.flush()
+            send(("health", writer.health()))  # before the reply: the caller's next health read sees this flush
+            return rows
         if name not in calls:
             raise ValueError(f"no session runtime method {name!r} here")
         return calls[name](*args, **kwargs)
@@ -499,6 +502,9 @@ class ProcessRuntime:
 
     def advance_to(self, index: int, *, gamma: float, gamma_source: str) -> None:
         self._call("advance_to", index, gamma=gamma, gamma_source=gamma_source)
+
+    def steer(self, action: str, notice: str | None = None) -> str:
+        return str(self._call("steer", action, notice))
 
     def flush(self) -> int:
         """Write the worker's buffered rows now (an export wants everything up to this moment); rows written."""

@@ -19,7 +19,7 @@ from fastapi import APIRouter, Response
 from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
-from server.deps import StateDep
+from server.deps import AppState, StateDep
 from server.persistence import WriterHealth
 from server.schemas import Health, HealthStatus, WorkerDeathOut, WorkerOut, WriterHealthOut
 from server.workers import ProcessRuntime, WorkerHealth
@@ -41,6 +41,16 @@ STATUS_ORDER: tuple[HealthStatus, ...] = (
 class Problem(NamedTuple):
     status: HealthStatus
     message: str
+
+
+def writer_healths(state: AppState) -> list[WriterHealth]:
+    """Every writer's health: the web process's and each active worker's last report (an export's guard and
+    the study monitor's alert read these; ``ProcessRuntime.flush`` refreshes a worker's report)."""
+    out = [state.writer.health()]
+    for rt in state.manager.active():
+        if isinstance(rt, ProcessRuntime) and (w := rt.worker_health().writer) is not None:
+            out.append(w)
+    return out
 
 
 def _writer_out(h: WriterHealth, *, source: str, session_id: int | None, pid: int | None) -> WriterHealthOut:

@@ -68,6 +68,9 @@ def test_healthz_is_503_and_names_the_problem_when_the_writer_fails(client: Test
     writer = client.app.state.tgld.writer
     body = client.get("/healthz").json()
     assert [w["source"] for w in body["writers"]] == ["web"] and body["writers"][0]["ok"] is True
+    from server.persistence import WriterHealth
+
+    assert set(WriterHealth.__dataclass_fields__) <= set(body["writers"][0]), "every WriterHealth field is shown"
     # A row the database cannot take (no such column): the flush fails and the writer keeps or quarantines it.
     writer.insert("events", {"no_such_column": 1})
     writer.flush()

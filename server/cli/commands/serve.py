@@ -95,7 +95,8 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
                 select(SessionRow)
                 .join(Participant, Participant.id == SessionRow.participant_id)
                 .join(Study, Study.id == SessionRow.study_id)
-                .where(Study.name == DEMO_STUDY, Participant.code == DEMO_PARTICIPANT, SessionRow.phase != "done")
+                # Any open demo session: a code has one session per study, so a fresh demo is demo-2, demo-3, ...
+                .where(Study.name == DEMO_STUDY, SessionRow.phase.not_in(("done", "closed")))
                 .order_by(SessionRow.id.desc())
             )
             if demo is None:
@@ -110,6 +111,13 @@ def prepare(settings: Settings, *, reset_admin_password: bool = False) -> tuple[
     finally:
         engine.dispose()
     return generated, link
+
+
+def masked_url(url: str) -> str:
+    """``url`` with its password shown as ``***``: what ``tgld serve`` prints (its output lands in logs)."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,11 +142,13 @@ def run(args: argparse.Namespace) -> int:
             "(`tgld serve --reset-admin-password` makes a new one)"
         )
     print(f"  demo participant link: {base}{demo_link}")
-    print(f"  database: {settings.database_url}")
+    print(f"  database: {masked_url(settings.database_url)}")
     print(f"  protocol: {settings.protocol_path or 'data/protocols/default.yaml'}")
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
     sys.setswitchinterval(settings.gil_switch_interval_s)
+    from server.api.participant import WS_MAX_FRAME_BYTES
+
     app = create_app(settings)
     # No per-message deflate: the messages are a few hundred bytes, and compressing them only costs CPU.
     uvicorn.run(
@@ -148,5 +158,6 @@ def run(args: argparse.Namespace) -> int:
         log_config=None,
         ws="websockets-sansio",
         ws_per_message_deflate=False,
+        ws_max_size=WS_MAX_FRAME_BYTES,  # a longer frame is refused as its header arrives, never read
     )
     return 0
