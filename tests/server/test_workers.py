@@ -449,6 +449,9 @@ def test_a_failing_worker_writer_makes_healthz_503(process_settings, db_url) -> 
             assert bad["source"] == "worker" and bad["session_id"] == made["session_id"]
             assert "samples" in (bad["last_error"] or "")
             assert any(f"session {made['session_id']} worker" in p for p in body["problems"])
+            # An export now would miss the rows that worker keeps: it is refused, not served stale.
+            r = client.get("/api/admin/export/trials.csv", auth=AUTH)
+            assert r.status_code == 503, r.text
 
 
 def test_an_abandoned_drive_in_a_worker_is_interrupted_and_its_worker_released(worker_manager, session_db) -> None:
