@@ -69,9 +69,13 @@ MAX_ERROR_CHARS = 500
 STOP_DRAIN_S = 10.0
 """``stop()`` keeps retrying a failing flush for up to this long before it gives up on the rows [s]."""
 
-WRITER_NICE = 10
-"""Nice increment of the writer thread: a flush is batch work, and a session loop waking for its tick
-(in the same process or another) should get the CPU first. Raising one's own nice needs no privilege."""
+WRITER_NICE = 0
+"""Nice increment of the writer thread. It was 10 ("a flush is batch work"), but at nice +10 a thread
+gets about a tenth of a nice-0 thread's CPU share: with busy processes beside the server, a kill -9
+lost 2.0 s of a session's rows (issue 15; 1.89 s with six CPU hogs on this 2-core machine), against the
+"under 1 s" above. At 0 the writer competes on equal terms and the same test loses 0.2 s
+(``tests/server/test_workers.py``, slow); a flush is a few ms every quarter second, small beside the
+session loops' work. ``_lower_thread_priority`` stays for a deployment that sets it otherwise."""
 
 TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
     OperationalError,
@@ -592,7 +596,8 @@ class BatchWriter:
         self._thread.start()
 
     def _run(self) -> None:
-        _lower_thread_priority(WRITER_NICE)
+        if WRITER_NICE:
+            _lower_thread_priority(WRITER_NICE)
         wake_s = self.batch_age_s / 5.0
         while not self._stop.wait(wake_s):
             try:

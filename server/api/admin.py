@@ -14,6 +14,7 @@ from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
 from server import crud, export, study
+from server.api.health import writer_healths
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, require_admin
 from server.models import Study, Trial
 from server.schemas import (
@@ -154,7 +155,7 @@ def export_table(
 def _export_headers(state) -> dict[str, str]:  # noqa: ANN001 - AppState
     """Refuse an export behind a failed flush (503); warn of quarantined rows (``server.export.guard``)."""
     try:
-        return export.checked_headers(state.engine, [state.writer.health()])
+        return export.checked_headers(state.engine, writer_healths(state))  # every worker's writer too
     except export.UnwrittenRowsError as err:
         raise HTTPException(status_code=503, detail=str(err), headers={"Retry-After": "5"}) from None
 

@@ -19,6 +19,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server import crud, monitor, steering, studies, study
+from server.api.health import writer_healths
 from server.api.study_schemas import (
     AuditPublic,
     BulkCreate,
@@ -289,7 +290,7 @@ def study_monitor(study_id: int, db: SessionDep, state: StateDep, manager: Manag
         study_id=study_id,
         at=now,
         sessions=out,
-        alerts=[a for a in (writer_alert([state.writer.health()]),) if a is not None],
+        alerts=[a for a in (writer_alert(writer_healths(state)),) if a is not None],  # every worker's writer too
         tallies=tallies,
         target_n=row.target_n,
         completed=sum(t.completed for t in tallies),
