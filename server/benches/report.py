@@ -94,7 +94,7 @@ class Section:
     detail: str = ""
     """Extra markdown under the figures (a table of every server run, the confusion matrix)."""
     error: str = ""
-    """Why the section failed (its figures are then empty)."""
+    """Why the section, or part of it, failed (the figures it did measure are kept)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +119,28 @@ class Report:
 
 
 # --- the sections ---------------------------------------------------------------------------------------
+
+
+class SectionFailed(RuntimeError):
+    """A section measured nothing; the message says why."""
+
+
+class PartlyFailed(RuntimeError):
+    """A section measured some of its figures: they are kept, beside why the rest failed."""
+
+    def __init__(self, figures: tuple[Figure, ...], detail: str, why: str) -> None:
+        super().__init__(why)
+        self.figures, self.detail = figures, detail
+
+
+def describe_error(e: BaseException) -> str:
+    """The exception and the innermost frame it was raised in (a bare ``TimeoutError`` says too little)."""
+    text = traceback.format_exception_only(type(e), e)[-1].strip()
+    frames = traceback.extract_tb(e.__traceback__)
+    if frames:
+        f = frames[-1]
+        text += f" (at {Path(f.filename).name}:{f.lineno} in {f.name})"
+    return text
 
 
 def _sim(sizes: ReportSizes) -> tuple[tuple[Figure, ...], str]:
@@ -154,8 +176,19 @@ def _trust(sizes: ReportSizes) -> tuple[tuple[Figure, ...], str]:
 def _server(sizes: ReportSizes) -> tuple[tuple[Figure, ...], str]:
     from server.benches.server import run_bench
 
-    with contextlib.redirect_stdout(io.StringIO()):  # run_bench prints its own table; the report has its own
-        rows = run_bench(sizes.server_sessions, seconds=sizes.server_seconds, session_workers=sizes.server_workers)
+    # One run_bench per (N, workers), so that a run that fails (a bounded wait ran out on a busy machine)
+    # costs only its own figures; the section then reports the failures beside the runs that completed.
+    rows = []
+    failures: list[str] = []
+    for n in sizes.server_sessions:
+        for workers in sizes.server_workers:
+            try:
+                with contextlib.redirect_stdout(io.StringIO()):  # run_bench prints its own table
+                    rows += run_bench((n,), seconds=sizes.server_seconds, session_workers=(workers,))
+            except Exception as e:  # noqa: BLE001 - recorded, and the next run goes on
+                failures.append(f"{workers}, N={n}: {describe_error(e)}")
+    if failures and not rows:
+        raise SectionFailed("; ".join(failures))
     figures: list[Figure] = []
     for r in rows:
         label = f"{r.session_workers}, N={r.n_sessions}"
@@ -194,6 +227,8 @@ def _server(sizes: ReportSizes) -> tuple[tuple[Figure, ...], str]:
         f"Every run: {sizes.server_seconds:g} s of synthetic driving over real websockets at 60 Hz, headless, "
         "a fresh `tgld serve` child on SQLite.\n\n" + "\n".join(lines)
     )
+    if failures:
+        raise PartlyFailed(tuple(figures), detail, "; ".join(failures))
     return tuple(figures), detail
 
 
@@ -293,15 +328,18 @@ def _run_sections(
         try:
             figures, detail = RUNNERS[name](sizes)
             section = Section(name, figures, 0.0, load0, 0.0, detail=detail)
+        except PartlyFailed as e:
+            section = Section(name, e.figures, 0.0, load0, 0.0, detail=e.detail, error=str(e))
+        except SectionFailed as e:
+            section = Section(name, (), 0.0, load0, 0.0, error=str(e))
         except Exception as e:  # noqa: BLE001 - one failing bench must not lose the others' figures
-            tb = traceback.format_exception_only(type(e), e)[-1].strip()
-            section = Section(name, (), 0.0, load0, 0.0, error=tb)
+            section = Section(name, (), 0.0, load0, 0.0, error=describe_error(e))
         finally:
             if affinity is not None:
                 os.sched_setaffinity(0, affinity)  # sim and controller pin to one core
         section = replace(section, wall_s=time.perf_counter() - t0, load_after=os.getloadavg()[0])
         done.append(section)
-        verdict = "FAILED: " + section.error if section.error else _tally(section.figures)
+        verdict = _tally(section.figures) + (f"; FAILED: {section.error}" if section.error else "")
         progress(f"{name}: {section.wall_s:.0f} s, {verdict}")
 
 
@@ -351,6 +389,7 @@ def render(report: Report) -> str:
         ]
         if s.error:
             lines += [f"**FAILED**: `{_cell(s.error)}`", ""]
+        if not s.figures:
             continue
         lines += ["| figure | value | unit | target | verdict | note |", "|---|---:|---|---|---|---|"]
         for f in s.figures:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from server.benches import Figure, at_least, at_most
-from server.benches.report import SECTIONS, ReportSizes, Section, render, run_report
+from server.benches.report import SECTIONS, ReportSizes, render, run_report
 from server.cli import main
 
 
@@ -52,16 +52,10 @@ def test_a_failing_section_is_reported_and_the_others_still_run(monkeypatch) -> 
     monkeypatch.setitem(rep.RUNNERS, "controller", boom)
     report = run_report(ReportSizes(sim_seconds=0.05), ("controller", "sim"))
     assert report.failed
-    assert report.sections[0] == Section(
-        "controller",
-        (),
-        report.sections[0].wall_s,
-        report.sections[0].load_before,
-        report.sections[0].load_after,
-        error="RuntimeError: the bench broke",
-    )
+    assert report.sections[0].name == "controller" and report.sections[0].figures == ()
     assert report.sections[1].figures, "sim still measured"
-    assert "**FAILED**: `RuntimeError: the bench broke`" in render(report)
+    assert report.sections[0].error.startswith("RuntimeError: the bench broke (at test_bench_report.py:")
+    assert "**FAILED**: `RuntimeError: the bench broke (at test_bench_report.py:" in render(report)
 
 
 def test_unknown_sections_are_refused() -> None:
@@ -105,3 +99,18 @@ def test_the_whole_report_on_tiny_sizes_has_every_section_and_no_request_logs(tm
     assert "HTTP Request" not in printed.out + printed.err, "no per-request log lines"
     assert "Warning" not in printed.err, "warnings go into the report, not the console"
     assert len(printed.out.splitlines()) == 2 * len(SECTIONS) + 1
+
+
+def test_a_partly_failed_section_keeps_what_it_measured(monkeypatch) -> None:
+    from server.benches import report as rep
+
+    def half(_sizes):
+        raise rep.PartlyFailed((Figure("lateness p99 (thread, N=1)", 1.0, "ms"),), "the table", "process, N=8: boom")
+
+    monkeypatch.setitem(rep.RUNNERS, "server", half)
+    report = run_report(ReportSizes(), ("server",))
+    (section,) = report.sections
+    assert report.failed and section.error == "process, N=8: boom"
+    assert [f.name for f in section.figures] == ["lateness p99 (thread, N=1)"]
+    md = render(report)
+    assert "**FAILED**: `process, N=8: boom`" in md and "| lateness p99 (thread, N=1) |" in md and "the table" in md
