@@ -282,6 +282,7 @@ def run_report(
     if unknown:
         raise ValueError(f"unknown section(s) {unknown}; choose from {list(SECTIONS)}")
     started = dt.datetime.now(dt.UTC)
+    commit = _commit()  # the code measured: read before, not after, the run
     affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     # Only warnings and errors reach the console while the report runs: the benches' own INFO lines
     # (a request, a session created, a migration) are not figures, and the report carries the figures.
@@ -309,7 +310,7 @@ def run_report(
         sections=tuple(done),
         cpu_count=os.cpu_count() or 0,
         machine=f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
-        commit=_commit(),
+        commit=commit,
         notes=tuple(seen),
     )
 
