@@ -187,6 +187,7 @@ def test_masked_url_hides_only_the_password() -> None:
     assert masked_url("sqlite:////app/data/db/tgld.db") == "sqlite:////app/data/db/tgld.db"
 
 
+@pytest.mark.slow
 def test_serve_does_not_print_the_database_password(pg_url: str, tmp_path: Path) -> None:
     """The real ``tgld serve`` on PostgreSQL (a URL with a password), stopped by SIGINT once it is up."""
     from sqlalchemy.engine import make_url
