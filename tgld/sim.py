@@ -8,6 +8,14 @@ up (``tgld.episode``). Given the same inputs it returns the same world.
 Order within a step, as in HighwayEnv: commands are decided first on the old
 snapshot, then every vehicle is integrated with them, then collisions are
 detected on the new snapshot.
+
+A crash is a crash (issue 14; the paper is silent, these are our choices):
+vehicles that touch become wrecks (``World.wrecked``). Each touching pair is
+put back in contact (the contact resolution below: nobody drives through
+anybody), both take their common speed (a perfectly inelastic impact of equal
+masses), and from then on a wreck ignores its commands and slides to rest at
+``WRECK_DECEL_MPS2``. Wrecks in contact slide alike, so they stop in contact.
+A vehicle at the hard ramp end stops there.
 """
 
 from __future__ import annotations
@@ -38,6 +46,13 @@ _NO_COMMAND = Command()
 STOP_JERK_SHARE = 0.8
 """A comfort-limited vehicle comes to rest with a jerk of this share of its comfort jerk [-]
 (2 m/s^3 for the AVs' 2.5): below the comfort limiter, and the last step's jump stays under 5 m/s^3."""
+
+
+WRECK_DECEL_MPS2 = 7.0
+"""Deceleration of a wreck sliding to rest [m/s^2]: a locked-wheel stop on dry asphalt, friction about 0.7
+(our choice; the paper is silent on what happens after a collision)."""
+CONTACT_TOLERANCE_M = 0.01
+"""Largest overlap of two vehicles that the contact resolution leaves [m]: rounding only."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +89,8 @@ class World:
     """Parameters the step uses."""
     collisions: tuple[tuple[float, str, str], ...] = ()
     """Every collision so far as (t_s, vid_a, vid_b); vid_b may be ``RAMP_END_ID``."""
+    wrecked: frozenset[str] = frozenset()
+    """Ids of the vehicles that have collided: they ignore commands and slide to rest."""
 
     def vehicle(self, vid: str) -> Vehicle:
         """The vehicle with id ``vid``; KeyError if there is none."""
@@ -287,42 +304,153 @@ def detect_collisions(vehicles: tuple[Vehicle, ...], road: Road) -> list[tuple[s
     return hits
 
 
+def _wreck_slide(v: Vehicle, dt_s: float) -> Vehicle:
+    """A wreck's step: no commands, no lane change, braking at ``WRECK_DECEL_MPS2`` to rest."""
+    speed = max(0.0, v.speed_mps - WRECK_DECEL_MPS2 * dt_s)
+    a = (speed - v.speed_mps) / dt_s
+    x = v.x_m + 0.5 * (v.speed_mps + speed) * dt_s
+    return v._replace(x_m=x, speed_mps=speed, accel_mps2=a, jerk_mps3=(a - v.accel_mps2) / dt_s, plan=None)
+
+
+def _half_extent_x_m(v: Vehicle) -> float:
+    return 0.5 * (abs(math.cos(v.heading_rad)) * v.length_m + abs(math.sin(v.heading_rad)) * v.width_m)
+
+
+def _half_extent_y_m(v: Vehicle) -> float:
+    return 0.5 * (abs(math.sin(v.heading_rad)) * v.length_m + abs(math.cos(v.heading_rad)) * v.width_m)
+
+
+def _as_wreck(v: Vehicle, speed_mps: float, road: Road, **moved: float) -> Vehicle:
+    """``v`` after an impact: its new speed, no lane change, its lane where its centre now is.
+
+    The acceleration and jerk records keep the sliding deceleration, not the impulse of the impact
+    (one step's speed jump is not a driving acceleration; the collision event marks the impact).
+    """
+    y = moved.get("y_m", v.y_m)
+    lane = road.lane_of_y(y) if v.plan is not None or "y_m" in moved else v.lane
+    return v._replace(
+        x_m=moved.get("x_m", v.x_m),
+        y_m=y,
+        speed_mps=speed_mps,
+        accel_mps2=-WRECK_DECEL_MPS2 if speed_mps > 0.0 else 0.0,
+        jerk_mps3=0.0,
+        lane=lane,
+        target_lane=lane,
+        plan=None,
+    )
+
+
+def resolve_contacts(vehicles: list[Vehicle], hits: list[tuple[str, str]], road: Road) -> set[str]:
+    """Put every touching pair of ``hits`` back in contact, in place; the ids of the vehicles hit.
+
+    A pair is separated along the axis it overlaps least (an axis-aligned
+    estimate of the bodies): along the road the rear vehicle moves back to
+    bumper contact (a rear-end impact), across it the vehicle changing lanes
+    (else the second) moves back sideways (a side swipe). Both take their mean
+    speed (equal masses, perfectly inelastic). A vehicle at the ramp end is
+    put with its front at the end and stops. Chains (a car pushed back into
+    the one behind it) are resolved by passes from the front, at most one per
+    vehicle.
+    """
+    index = {v.vid: i for i, v in enumerate(vehicles)}
+    wrecked: set[str] = set()
+    pending = list(hits)
+    for _ in range(len(vehicles) + 1):
+        if not pending:
+            break
+        # From the front of the road backwards, so a push propagates to the vehicles behind.
+        pending.sort(key=lambda h: -vehicles[index[h[0]]].x_m)
+        for a_id, b_id in pending:
+            a = vehicles[index[a_id]]
+            if b_id == RAMP_END_ID:
+                vehicles[index[a_id]] = _as_wreck(a, 0.0, road, x_m=min(a.x_m, road.ramp_end_m - _half_extent_x_m(a)))
+                wrecked.add(a_id)
+                continue
+            b = vehicles[index[b_id]]
+            rear, front = (a, b) if a.x_m <= b.x_m else (b, a)
+            pen_x = rear.x_m + _half_extent_x_m(rear) - (front.x_m - _half_extent_x_m(front))
+            dy = a.y_m - b.y_m
+            pen_y = _half_extent_y_m(a) + _half_extent_y_m(b) - abs(dy)
+            speed = 0.5 * (a.speed_mps + b.speed_mps)
+            if pen_x <= pen_y:
+                new_rear = _as_wreck(rear, speed, road, x_m=rear.x_m - max(pen_x, 0.0))
+                new_front = _as_wreck(front, speed, road)
+            else:
+                side, other = (a, b) if a.plan is not None or b.plan is None else (b, a)
+                away = 1.0 if side.y_m >= other.y_m else -1.0
+                new_side = _as_wreck(side, speed, road, y_m=side.y_m + away * max(pen_y, 0.0))
+                new_other = _as_wreck(other, speed, road)
+                new_rear, new_front = (new_side, new_other) if side is rear else (new_other, new_side)
+            vehicles[index[rear.vid]] = new_rear
+            vehicles[index[front.vid]] = new_front
+            wrecked.update((a_id, b_id))
+        # A push may have closed on the vehicle behind: look again (new contacts only count once).
+        pending = [h for h in detect_collisions(tuple(vehicles), road) if _overlap_m(vehicles, index, h, road) > 0.0]
+    return wrecked
+
+
+def _overlap_m(vehicles: list[Vehicle], index: dict[str, int], hit: tuple[str, str], road: Road) -> float:
+    """How deep the pair of ``hit`` still overlaps [m] (the lesser axis); 0 when within the contact tolerance."""
+    a = vehicles[index[hit[0]]]
+    if hit[1] == RAMP_END_ID:
+        depth = a.x_m + _half_extent_x_m(a) - road.ramp_end_m
+    else:
+        b = vehicles[index[hit[1]]]
+        rear, front = (a, b) if a.x_m <= b.x_m else (b, a)
+        pen_x = rear.x_m + _half_extent_x_m(rear) - (front.x_m - _half_extent_x_m(front))
+        pen_y = _half_extent_y_m(a) + _half_extent_y_m(b) - abs(a.y_m - b.y_m)
+        depth = min(pen_x, pen_y)
+    return depth if depth > CONTACT_TOLERANCE_M else 0.0
+
+
 def step(world: World, commands: Mapping[str, Command], dt_s: float) -> World:
     """Advance ``world`` by ``dt_s`` seconds under ``commands`` (keyed by vehicle id).
 
-    A vehicle without an acceleration command follows IDM (``params.av_idm``).
-    Returns the new world; the input is not modified.
+    A vehicle without an acceleration command follows IDM (``params.av_idm``);
+    a wreck ignores its command and slides to rest. Touching vehicles are put
+    back in contact (``resolve_contacts``). Returns the new world; the input
+    is not modified.
     """
     p = world.params
     road = p.road
     vehicles = world.vehicles
+    wrecked = world.wrecked
     av_lim, hv_lim, t_s = p.av_limits, p.hv_limits, world.t_s
     new: list[Vehicle] = []
     for v in vehicles:
+        if wrecked and v.vid in wrecked:
+            new.append(_wreck_slide(v, dt_s))
+            continue
         cmd = commands.get(v.vid, _NO_COMMAND)
         target = cmd.accel_mps2
         if target is None:
             target = idm_for(vehicles, v, p.av_idm, road)
         new.append(_integrate(v, cmd, target, hv_lim if v.role == ROLE_HV else av_lim, road, t_s, dt_s))
-    new_t = tuple(new)
     t_next = world.t_s + dt_s
     collisions = world.collisions
-    hits = detect_collisions(new_t, road)
+    hits = detect_collisions(tuple(new), road)
     if hits:
         known = {(a, b) for _, a, b in collisions}
         fresh = tuple((t_next, a, b) for a, b in hits if (a, b) not in known)
         collisions = collisions + fresh
-    return World(t_next, world.tick + 1, new_t, p, collisions)
+        index = {v.vid: i for i, v in enumerate(new)}
+        # A new contact makes wrecks; a known one is resolved again only if it overlaps past the tolerance.
+        touching = [h for h in hits if h not in known or _overlap_m(new, index, h, road) > 0.0]
+        if touching:
+            wrecked = wrecked | resolve_contacts(new, touching, road)
+    return World(t_next, world.tick + 1, tuple(new), p, collisions, wrecked)
 
 
 def with_vehicle(world: World, vehicle: Vehicle) -> World:
     """``world`` with the vehicle of the same id replaced by ``vehicle``."""
     vs = tuple(vehicle if v.vid == vehicle.vid else v for v in world.vehicles)
-    return World(world.t_s, world.tick, vs, world.params, world.collisions)
+    return World(world.t_s, world.tick, vs, world.params, world.collisions, world.wrecked)
 
 
 __all__ = [
+    "CONTACT_TOLERANCE_M",
     "RAMP_END_ID",
+    "WRECK_DECEL_MPS2",
     "LateralPlan",
     "SimParams",
     "World",
@@ -333,6 +461,7 @@ __all__ = [
     "leader_in_lane",
     "occupies",
     "rectangles_overlap",
+    "resolve_contacts",
     "share_lane",
     "step",
     "with_vehicle",

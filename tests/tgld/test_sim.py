@@ -9,7 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tgld.road import Road
-from tgld.sim import RAMP_END_ID, SimParams, World, rectangles_overlap, step
+from tgld.sim import (
+    CONTACT_TOLERANCE_M,
+    RAMP_END_ID,
+    WRECK_DECEL_MPS2,
+    SimParams,
+    World,
+    bumper_gap_m,
+    rectangles_overlap,
+    step,
+)
 from tgld.vehicle import ROLE_AV, ROLE_SV, Command, Vehicle, VehicleLimits
 
 
@@ -114,3 +123,93 @@ def test_a_comfort_limited_stop_is_jerk_limited(v0, a0, cmd):
             break
     assert w.vehicles[0].speed_mps == 0.0
     assert max_jerk <= 5.0
+
+
+# -- a crash is a crash: contact, wrecks, rest (issue 14) ---------------------------------------------
+
+
+def _max_overlap_m(a: Vehicle, b: Vehicle) -> float:
+    """Overlap depth of two unrotated bodies along the lesser axis [m]; <= 0 when apart."""
+    pen_x = 0.5 * (a.length_m + b.length_m) - abs(a.x_m - b.x_m)
+    pen_y = 0.5 * (a.width_m + b.width_m) - abs(a.y_m - b.y_m)
+    return min(pen_x, pen_y)
+
+
+def test_a_rear_end_crash_stops_both_cars_in_contact():
+    lead = _car("L", 200.0, v=10.0)
+    foll = _car("F", 190.0, v=25.0)
+    w = World(0.0, 0, (foll, lead), SimParams())
+    # The follower keeps its throttle on after the impact (a pull-over would brake softer than the lead):
+    # neither may pass through the other, and both come to rest touching.
+    cmds = {"F": Command(accel_mps2=2.0), "L": Command(accel_mps2=0.0)}
+    hit_tick = None
+    for i in range(60 * 10):
+        w = step(w, cmds, 1 / 60)
+        f, ld = w.vehicle("F"), w.vehicle("L")
+        if w.collisions and hit_tick is None:
+            hit_tick = i
+            # The impact: both take the mean speed and become wrecks.
+            assert f.speed_mps == ld.speed_mps
+            assert w.wrecked == {"F", "L"}
+        if hit_tick is not None:
+            assert f.x_m < ld.x_m  # nobody drives through anybody
+            assert _max_overlap_m(f, ld) <= CONTACT_TOLERANCE_M
+    assert hit_tick is not None
+    f, ld = w.vehicle("F"), w.vehicle("L")
+    assert f.speed_mps == ld.speed_mps == 0.0
+    assert abs(bumper_gap_m(f, ld)) <= CONTACT_TOLERANCE_M  # at rest, in contact
+    assert [(a, b) for _, a, b in w.collisions] == [("F", "L")]
+
+
+def test_a_wreck_ignores_its_commands_and_slides_to_rest():
+    lead = _car("L", 200.0, v=20.0)
+    foll = _car("F", 195.4, v=20.0)  # already overlapping: a crash at the first step
+    w = step(World(0.0, 0, (foll, lead), SimParams()), {}, 1 / 60)
+    assert w.wrecked == {"F", "L"}
+    v0 = w.vehicle("F").speed_mps
+    w = step(w, {"F": Command(accel_mps2=3.0, lane_change_to=2)}, 1 / 60)
+    f = w.vehicle("F")
+    assert math.isclose(f.speed_mps, v0 - WRECK_DECEL_MPS2 / 60, rel_tol=1e-9)
+    assert f.plan is None and f.lane == 1
+
+
+def test_a_car_at_the_ramp_end_stops_there():
+    road = Road(ramp_end_m=350.0)
+    sv = _car("SV", 340.0, y=0.0, v=10.0, role=ROLE_SV, lane=0)
+    w = World(0.0, 0, (sv,), SimParams(road=road))
+    for _ in range(120):
+        w = step(w, {"SV": Command(accel_mps2=1.0)}, 1 / 60)
+    v = w.vehicle("SV")
+    assert v.speed_mps == 0.0
+    assert v.x_m + 0.5 * v.length_m <= road.ramp_end_m + 1e-9
+
+
+def test_a_side_swipe_is_resolved_sideways():
+    a = _car("A", 100.0, y=3.5, v=20.0)
+    b = _car("B", 101.0, y=3.5 + 1.7, v=22.0, lane=2)  # 20 cm deep, side by side
+    w = step(World(0.0, 0, (a, b), SimParams()), {}, 1 / 60)
+    na, nb = w.vehicle("A"), w.vehicle("B")
+    assert w.wrecked == {"A", "B"}
+    assert _max_overlap_m(na, nb) <= CONTACT_TOLERANCE_M
+    assert abs(na.x_m - 100.0) < 1.0 and abs(nb.x_m - 101.0) < 1.0  # not thrown a car length along the road
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(2.0, 30.0),  # lead speed
+    st.floats(0.0, 20.0),  # closing speed
+    st.floats(0.5, 15.0),  # initial bumper gap
+    st.floats(-8.0, 3.0),  # follower's command after the impact (a pull-over brakes; a foot may stay on)
+    st.floats(-8.0, 3.0),  # lead's command
+    st.floats(-0.8, 0.8),  # lateral offset of the follower [m]
+)
+def test_after_any_collision_the_cars_never_overlap_past_the_tolerance(v_lead, closing, gap, a_f, a_l, dy):
+    lead = _car("L", 200.0, v=v_lead)
+    foll = _car("F", 200.0 - 4.8 - gap, y=3.5 + dy, v=v_lead + closing)
+    w = World(0.0, 0, (foll, lead), SimParams())
+    cmds = {"F": Command(accel_mps2=a_f), "L": Command(accel_mps2=a_l)}
+    for _ in range(60 * 8):
+        w = step(w, cmds, 1 / 60)
+        if w.collisions:
+            assert _max_overlap_m(w.vehicle("F"), w.vehicle("L")) <= CONTACT_TOLERANCE_M
+            assert w.vehicle("F").x_m < w.vehicle("L").x_m
