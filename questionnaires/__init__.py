@@ -27,6 +27,7 @@ Protocol (``data/protocols/default.yaml``)::
     gamma_from_scale(p, s.normalised)            # 0.3 | 0.5 | 0.7 (default bands)
     style_from_scale(p, s.normalised)            # 'defensive' | 'normal' | 'aggressive'
     step_after_interruption(p, step, attempts)   # index to run next after a disconnect
+    step_after_collision(p, step, attempts)      # index to run next after a collision
 
 ``participant_index`` is the 0-based position of the participant in the study
 (for example the number of sessions created before theirs); AB/BA alternates on it.
@@ -56,6 +57,7 @@ from questionnaires.protocol import (
     gamma_from_scale,
     load_protocol,
     resume_step,
+    step_after_collision,
     step_after_interruption,
     style_from_scale,
     tertile_cut_points,
@@ -86,6 +88,7 @@ __all__ = [
     "load_protocol",
     "resume_step",
     "score",
+    "step_after_collision",
     "step_after_interruption",
     "style_from_scale",
     "tertile_cut_points",

@@ -164,6 +164,21 @@ class InterruptedTrialSpec(BaseModel):
     max_attempts: int = Field(default=3, ge=1, le=10)
 
 
+class CollidedTrialSpec(BaseModel):
+    """What happens after a drive that ended in a collision (the trial's status is ``collision``).
+
+    ``continue`` (the default): the session goes on as after any finished
+    drive (the trial's questionnaire, if any, then the next drive); the
+    collision is a result the analysis counts. ``repeat``: the same drive step
+    runs again after the break screen, up to ``max_attempts`` attempts in all
+    (interrupted ones included), then the session continues.
+    """
+
+    model_config = _STRICT
+    policy: Literal["repeat", "continue"] = "continue"
+    max_attempts: int = Field(default=3, ge=1, le=10)
+
+
 class Protocol(BaseModel):
     """A validated protocol."""
 
@@ -177,6 +192,7 @@ class Protocol(BaseModel):
     trust: TrustSpec
     style: StyleSpec
     interrupted_trial: InterruptedTrialSpec
+    collided_trial: CollidedTrialSpec = Field(default_factory=CollidedTrialSpec)
 
     @model_validator(mode="after")
     def _shape(self) -> Protocol:
@@ -362,6 +378,19 @@ def step_after_interruption(protocol: Protocol, step: Step, attempts: int) -> in
     if attempts < 1:
         raise ProtocolError(f"attempts must be >= 1, got {attempts}")
     spec = protocol.interrupted_trial
+    if spec.policy == "repeat" and attempts < spec.max_attempts:
+        return step.index
+    return step.index + 1
+
+
+def step_after_collision(protocol: Protocol, step: Step, attempts: int) -> int:
+    """Index of the step to run after ``step`` (a trial or practice drive) ended in a collision on
+    its ``attempts``-th attempt (1-based): the same step under ``repeat`` while attempts remain."""
+    if step.kind not in ("trial", "practice"):
+        raise ProtocolError(f"only a drive can end in a collision, got a {step.kind} step")
+    if attempts < 1:
+        raise ProtocolError(f"attempts must be >= 1, got {attempts}")
+    spec = protocol.collided_trial
     if spec.policy == "repeat" and attempts < spec.max_attempts:
         return step.index
     return step.index + 1

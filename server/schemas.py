@@ -116,6 +116,14 @@ class ParticipantState(BaseModel):
     version: int
     sim_hz: float
     message: str = ""
+    collision: bool = False
+    """The drive has just ended in a collision (the cars come to rest)."""
+    ended_label: str | None = None
+    """On the break screen: the drive that has just ended ("Practice drive", "Drive 2 of 6")."""
+    ended_outcome: str | None = None
+    """How it ended: ``completed``, ``timeout``, ``collision`` or ``interrupted``."""
+    repeat: bool = False
+    """The next drive runs the drive that just ended again (the protocol's policy)."""
 
 
 class StepPublic(BaseModel):

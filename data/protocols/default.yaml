@@ -56,3 +56,11 @@ interrupted_trial:
   # repeat: run the interrupted trial again, at most max_attempts attempts in all.
   policy: repeat
   max_attempts: 3
+
+collided_trial:
+  # continue: a drive that ends in a collision counts as driven (status `collision`);
+  # the session goes on with its questionnaire, as after any drive. A collision is
+  # one of the outcomes the paper reports, so repeating it would hide it. Use
+  # repeat (at most max_attempts attempts in all) to run such a drive again.
+  policy: continue
+  max_attempts: 3

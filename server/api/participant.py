@@ -28,6 +28,7 @@ from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.logs import session_logger
 from server.manager import PHASE_MESSAGES
+from server.participant_text import COLLISION_MESSAGE
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import Runtime
 from server.schemas import (
@@ -74,7 +75,12 @@ MAX_ANSWERS_BYTES = 65536
 def _state(rt: Runtime) -> dict[str, Any]:
     snap = rt.snapshot()
     snap["sim_hz"] = rt.scenario.rates.sim_hz
-    snap["message"] = PHASE_MESSAGES[snap["phase"]]
+    phase = snap["phase"]
+    snap["message"] = PHASE_MESSAGES[phase]
+    if phase == "pull_over" and snap.get("collision"):
+        snap["message"] = COLLISION_MESSAGE
+    elif phase == "trial_end" and snap.get("break_message"):
+        snap["message"] = snap["break_message"]
     return snap
 
 

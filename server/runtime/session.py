@@ -53,11 +53,12 @@ from typing import Any
 import numpy as np
 
 from questionnaires import Protocol as StudyProtocolModel
-from questionnaires import Step, step_after_interruption
+from questionnaires import Step, step_after_collision, step_after_interruption
 from server import trial_metrics
 from server.clock import Clock
 from server.errors import RuntimeStoppedError
 from server.logs import session_logger
+from server.participant_text import COLLISION_MESSAGE, EndedDrive, break_message
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg, InputState
 from server.runtime.pacer import TickPacer, TickTiming
@@ -170,6 +171,8 @@ class SessionRuntime:
         self.step_index = start_step
         self.connections = 0
         self.trial: TrialState | None = None
+        self._ended: EndedDrive | None = None
+        """The drive that ended last, for the break screen (None once the next one starts)."""
         self.version = 0
         """Bumped on every phase change, so pushers know when to send a new state."""
         self._published: dict[str, Any] = {}
@@ -350,6 +353,8 @@ class SessionRuntime:
         tr = self.trial
         hv = hv_of(tr.world) if tr is not None else None
         cur = self.current_step
+        collided = tr is not None and tr.status == "collision"
+        ended = self._ended
         # Blinding: nothing here names the condition (tgld/baseline) of a drive.
         self._published = {
             "phase": self.phase,
@@ -366,6 +371,13 @@ class SessionRuntime:
             "viser_port": self.view.port if self.view is not None else None,
             "connections": self.connections,
             "version": self.version,
+            "collision": collided,
+            "ended_label": ended.label if ended is not None else None,
+            "ended_outcome": ended.outcome if ended is not None else None,
+            "repeat": ended.repeat if ended is not None else False,
+            "break_message": (
+                break_message(ended, drive_label(self.steps, self.step_index)) if self.phase == "trial_end" else None
+            ),
         }
         if self._on_publish is not None:
             self._on_publish(self._published)
@@ -421,6 +433,7 @@ class SessionRuntime:
             sim_hz=self.scenario.rates.sim_hz,
         )
         self.input = InputState()
+        self._ended = None
         for e in start_events(ep):
             self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
         self._resync = True
@@ -470,6 +483,7 @@ class SessionRuntime:
         self.trial = None
         nxt = step_after_interruption(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
         self.log.info("step %d interrupted (%s); next step %d", tr.step.index, reason, nxt)
+        self._ended = EndedDrive(drive_label(self.steps, tr.step.index) or "", "interrupted", nxt == tr.step.index)
         if nxt == tr.step.index:
             self._move_to(nxt, "trial_end" if break_screen else "ready")
         else:
@@ -490,6 +504,16 @@ class SessionRuntime:
         """The drive of the current step is over (the HV has stopped): refine gamma after practice, move on."""
         tr = self.trial
         assert tr is not None
+        label = drive_label(self.steps, tr.step.index) or ""
+        if tr.status == "collision":
+            # The protocol's collided_trial policy: continue (the default) or repeat the drive.
+            nxt = step_after_collision(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
+            if nxt == tr.step.index:
+                self.log.info("step %d ended in a collision; it runs again", tr.step.index)
+                self._ended = EndedDrive(label, tr.status, True)
+                self._move_to(nxt, "trial_end")
+                return
+        self._ended = EndedDrive(label, tr.status, False)
         extra: dict[str, Any] = {}
         if tr.step.kind == "practice" and tr.status != "interrupted":
             extra = self._refine_gamma(tr)
@@ -583,4 +607,6 @@ class SessionRuntime:
             "throttle": self.input.pedals.throttle,
             "brake": self.input.pedals.brake,
         }
+        if self.trial.status == "collision" and self.phase == "pull_over":
+            hud["message"] = COLLISION_MESSAGE
         self._pump.post(self.trial.world, hud)
