@@ -1,9 +1,13 @@
 """From a participant's keys or pedals to an HV command.
 
-Keyboard pedals ramp instead of jumping (docs/protocol_server.md, "Driving
-controls"): a held key moves its pedal towards 1 at ``press_rate_per_s``,
-a released one falls back at ``release_rate_per_s``. Analog pedals
-(gamepad triggers, wheel pedals) are used as they are. Lane changes are
+Pedals ramp instead of jumping (docs/protocol_server.md, "The participant's
+drive"). Every pedal has a target: 1 while its key is held and 0 otherwise,
+or the position of an analog pedal (gamepad trigger, wheel pedal). The pedal
+moves towards its target at most at its press rate when rising and at
+``release_rate_per_s`` when falling, so a short tap is gentle, a long press
+is firm and a full stop needs a deliberate hold, and no input device brakes
+harder or sooner than another: the same ramp and the same position-to-
+acceleration map apply to keys and axes alike. Lane changes are
 edge-triggered: a newly pressed left or right key asks for one change.
 """
 
@@ -23,16 +27,24 @@ DRIVING_KEYS = THROTTLE_KEYS | BRAKE_KEYS | LEFT_KEYS | RIGHT_KEYS
 
 @dataclass(frozen=True, slots=True)
 class PedalParams:
-    """How pedals map to acceleration and how keyboard pedals ramp."""
+    """How pedals map to acceleration and how fast they may move (keys and analog axes alike).
 
-    press_rate_per_s: float = 1.5
-    """Rise rate of a held keyboard pedal [1/s] (full travel in 0.67 s)."""
-    release_rate_per_s: float = 3.0
-    """Fall rate of a released keyboard pedal [1/s]."""
+    The rates are our choice (the paper's participants had a real pedal
+    box); the accelerations they reach are from the literature, see
+    docs/protocol_server.md, "Pedals".
+    """
+
+    throttle_press_rate_per_s: float = 0.5
+    """Rise rate of the throttle [1/s]: full throttle after a 2 s hold (the jerk is 1.5 m/s^3)."""
+    brake_press_rate_per_s: float = 0.425
+    """Rise rate of the brake [1/s]: a 1 s hold reaches 3.4 m/s^2, the deceleration AASHTO's stopping sight
+    distance takes as comfortable for most drivers; full braking after 2.35 s (the jerk is 3.4 m/s^3)."""
+    release_rate_per_s: float = 2.0
+    """Fall rate of a released pedal [1/s]: a foot lifts off a fully pressed pedal in 0.5 s."""
     full_throttle_accel_mps2: float = 3.0
-    """Acceleration at full throttle [m/s^2]."""
+    """Acceleration at full throttle [m/s^2]: the paper's IDM comfortable acceleration a."""
     full_brake_decel_mps2: float = 8.0
-    """Deceleration at full brake [m/s^2]."""
+    """Deceleration at full brake [m/s^2]: an emergency stop on dry asphalt (about 0.8 g)."""
     coast_decel_mps2: float = 0.3
     """Rolling and air drag with no pedal [m/s^2]."""
 
@@ -47,10 +59,18 @@ class PedalState:
     """Brake position [-]."""
 
 
-def _ramp(value: float, held: bool, dt_s: float, p: PedalParams) -> float:
-    if held:
-        return min(1.0, value + p.press_rate_per_s * dt_s)
-    return max(0.0, value - p.release_rate_per_s * dt_s)
+def _toward(value: float, target: float, rise_per_s: float, fall_per_s: float, dt_s: float) -> float:
+    """``value`` moved towards ``target`` (both in [0, 1]) by at most one step of the rates."""
+    if target > value:
+        return min(target, value + rise_per_s * dt_s)
+    return max(target, value - fall_per_s * dt_s)
+
+
+def pedal_target(key_held: bool, analog: float | None) -> float:
+    """Where a pedal is heading: the analog position when there is one, else 1 for a held key, 0 otherwise."""
+    if analog is not None:
+        return min(max(float(analog), 0.0), 1.0)
+    return 1.0 if key_held else 0.0
 
 
 def update_pedals(
@@ -63,14 +83,23 @@ def update_pedals(
 ) -> PedalState:
     """Pedal positions after ``dt_s`` with these keys held and these analog values.
 
-    An analog value, when given, overrides the keyboard ramp for its pedal.
+    An analog value, when given, is its pedal's target instead of the key;
+    either way the pedal moves at the same rates.
     """
-    throttle = _ramp(state.throttle, bool(held & THROTTLE_KEYS), dt_s, params)
-    brake = _ramp(state.brake, bool(held & BRAKE_KEYS), dt_s, params)
-    if analog_throttle is not None:
-        throttle = min(max(float(analog_throttle), 0.0), 1.0)
-    if analog_brake is not None:
-        brake = min(max(float(analog_brake), 0.0), 1.0)
+    throttle = _toward(
+        state.throttle,
+        pedal_target(bool(held & THROTTLE_KEYS), analog_throttle),
+        params.throttle_press_rate_per_s,
+        params.release_rate_per_s,
+        dt_s,
+    )
+    brake = _toward(
+        state.brake,
+        pedal_target(bool(held & BRAKE_KEYS), analog_brake),
+        params.brake_press_rate_per_s,
+        params.release_rate_per_s,
+        dt_s,
+    )
     return PedalState(throttle, brake)
 
 

@@ -53,12 +53,12 @@ def _runtime(
 
 def _hold_until(rt: SessionRuntime, clock: FakeClock, held: tuple[str, ...], phase_left: str, limit_s: float) -> None:
     """Hold ``held`` with a 10 Hz heartbeat until the session leaves ``phase_left`` (at most ``limit_s``)."""
-    seq = 0
-    end_s = clock.now() + limit_s
-    while rt.phase == phase_left and clock.now() < end_s:
-        seq += 1
+    base_s = clock.now()
+    for seq in range(1, round(limit_s / 0.1) + 1):
+        if rt.phase != phase_left:
+            return
         rt.submit_input(InputMsg(frozenset(held), None, None, 1000.0 + seq, seq, "{}"))
-        rt.run(until_s=clock.now() + 0.1)
+        rt.run(until_s=base_s + seq * 0.1)
 
 
 def _crash(rt: SessionRuntime, clock: FakeClock) -> None:
@@ -146,3 +146,60 @@ def test_the_break_screen_names_the_drive_that_ended_and_the_next_one(engine) ->
         "Practice drive is finished. Next: Drive 1 of 1. Take a short break if you like, then press Continue."
     )
     assert state["collision"] is False
+
+
+# -- fair pedals: keys and axes ramp alike (tgld.hv_input) -------------------------------------------
+
+
+def _press(rt: SessionRuntime, clock: FakeClock, seconds: float, held=(), brake=None, throttle=None) -> float:
+    """Send the input at 10 Hz for ``seconds``; the largest brake position reached."""
+    peak = 0.0
+    base_s = rt.pacer.next_deadline_s
+    for k in range(1, round(seconds / 0.1) + 1):
+        rt.submit_input(InputMsg(frozenset(held), throttle, brake, None, None, "{}"))
+        rt.run(until_s=base_s + k * 0.1)  # six ticks of 1/60 s
+        peak = max(peak, rt.input.pedals.brake)
+    return peak
+
+
+def _hv_decel_mps2(rt: SessionRuntime) -> float:
+    return -next(v for v in rt.trial.world.vehicles if v.role == "hv").accel_mps2
+
+
+def test_a_tap_brakes_gently_a_hold_firmly_and_a_full_brake_needs_a_deliberate_hold(engine) -> None:
+    clock = FakeClock()
+    rt, _ = _runtime(engine, clock)
+    rt.connect()
+    rt.page_ready()
+    p = rt.params.pedals
+    # A 0.2 s tap: under 1 m/s^2.
+    peak = _press(rt, clock, 0.2, held=("ArrowDown",))
+    assert 0.05 < peak < 0.1
+    assert peak * p.full_brake_decel_mps2 < 1.0
+    _press(rt, clock, 1.0)  # released: the pedal is back up within 0.5 s
+    assert rt.input.pedals.brake == 0.0
+    # A 1 s hold: the comfortable 3.4 m/s^2 (AASHTO), not yet an emergency stop.
+    _press(rt, clock, 1.0, held=("ArrowDown",))
+    assert abs(rt.input.pedals.brake * p.full_brake_decel_mps2 - 3.4) < 0.2
+    assert abs(_hv_decel_mps2(rt) - 3.4) < 0.3
+    # Full braking only after about 2.35 s of holding.
+    _press(rt, clock, 1.0, held=("ArrowDown",))
+    assert rt.input.pedals.brake < 1.0
+    _press(rt, clock, 0.5, held=("ArrowDown",))
+    assert rt.input.pedals.brake == 1.0
+
+
+def test_an_analog_brake_slammed_to_full_ramps_like_the_key(engine) -> None:
+    clock = FakeClock()
+    rt, _ = _runtime(engine, clock)
+    rt.connect()
+    rt.page_ready()
+    peak = _press(rt, clock, 0.2, brake=1.0)
+    assert 0.05 < peak < 0.1, "a trigger pulled all the way brakes no harder at first than a key"
+    _press(rt, clock, 2.5, brake=0.5)
+    assert rt.input.pedals.brake == 0.5, "an analog pedal holds the position it is at"
+    _press(rt, clock, 0.1, brake=0.0)
+    assert abs(rt.input.pedals.brake - (0.5 - 0.2)) < 0.05, "and releases at the key's rate"
+    # Throttle alike: rise 0.5/s.
+    _press(rt, clock, 1.0, brake=0.0, throttle=1.0)
+    assert abs(rt.input.pedals.throttle - 0.5) < 0.05
