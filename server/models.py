@@ -200,6 +200,8 @@ class InputMessage(Base):
     trial_id: Mapped[str | None] = mapped_column(ForeignKey("trials.id"), nullable=True, index=True)
     recv_unix_ms: Mapped[float] = mapped_column(Float)
     client_ts_ms: Mapped[float | None] = mapped_column(Float, nullable=True)
+    connection_id: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    """The page load that sent it (migration 0006); ``seq`` is unique within it."""
     seq: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
     held: Mapped[list[str]] = mapped_column(JSON)
     throttle: Mapped[float | None] = mapped_column(Float, nullable=True)

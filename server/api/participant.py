@@ -24,6 +24,7 @@ from pydantic import ValidationError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
+from server.api.takeover import CONNECTION_ID_PARAM, SEATS, Seat, connection_id_from, hand_over
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep
 from server.errors import RuntimeStoppedError, SessionStateError, UnknownSessionError
 from server.logs import session_logger
@@ -278,18 +279,29 @@ def parse_message(text: str) -> ClientMessage:
         raise RefusedMessage(reason, f"bad {kind} message: {detail}") from None
 
 
-def input_msg(m: InputMessage, raw: str) -> InputMsg:
+def input_msg(m: InputMessage, raw: str, connection_id: str | None = None) -> InputMsg:
     """The runtime's record of a parsed input message (stamped at receipt by ``Runtime.submit_input``)."""
     return InputMsg(
-        held=frozenset(m.held), throttle=m.throttle, brake=m.brake, client_ts_ms=m.client_ts_ms, seq=m.seq, raw=raw
+        held=frozenset(m.held),
+        throttle=m.throttle,
+        brake=m.brake,
+        client_ts_ms=m.client_ts_ms,
+        seq=m.seq,
+        raw=raw,
+        connection_id=connection_id,
     )
 
 
 @router.websocket("/ws/p/{token}")
 async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, state: StateDep) -> None:
     """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping`` (``server.schemas.ClientMessage``);
-    out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted)."""
+    out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted), and
+    ``superseded`` before a close with 4409 when a newer tab takes over (``server.api.takeover``).
+
+    ``?page=<id>`` names the page load (16-64 hex digits); its inputs are stored with it.
+    """
     refused = state.refused_messages
+    seat = Seat(connection_id_from(websocket.query_params.get(CONNECTION_ID_PARAM)), websocket)
     await websocket.accept()
     try:
         rt = await asyncio.to_thread(manager.load, token)
@@ -311,10 +323,17 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         session_logger(logger, rt.session_id).error("cannot start its trial: %s", err)
         await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the drive: {err}"))
         return
+    # The newest connection drives: an older tab of this session is told so and closed.
+    prev = SEATS.claim(token, seat)
+    if prev is not None:
+        session_logger(logger, rt.session_id).info("a newer tab took over the drive")
+        await hand_over(prev)
     pusher = asyncio.create_task(_push_state(websocket, rt))
     try:
         while True:
-            text = await websocket.receive_text()
+            text = await seat.receive()
+            if text is None or seat.superseded:
+                break  # taken over: this tab's keys and heartbeats no longer count
             try:
                 msg = parse_message(text)
             except RefusedMessage as err:
@@ -323,7 +342,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
                 await websocket.send_json({"type": "error", "message": err.message})
                 continue
             if isinstance(msg, InputMessage):
-                rt.submit_input(input_msg(msg, text))
+                rt.submit_input(input_msg(msg, text, seat.connection_id))
             elif isinstance(msg, ReadyMessage):
                 await asyncio.to_thread(rt.page_ready)
             elif isinstance(msg, NextMessage):
@@ -341,6 +360,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
     finally:
         pusher.cancel()
+        SEATS.release(token, seat)
         # Called directly, not in a worker thread: a cancelled handler could not await it. It only
         # waits for the session lock, which a tick holds for about a millisecond.
         rt.disconnect()

@@ -265,6 +265,7 @@ def _inputs_q() -> AnySelect:
         Participant.code,
         SessionRow.id,
         InputMessage.trial_id,
+        InputMessage.connection_id,
         InputMessage.seq,
         InputMessage.client_ts_ms,
         InputMessage.recv_unix_ms,
@@ -279,7 +280,7 @@ def _inputs_q() -> AnySelect:
 
 def _inputs_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     *head, held, throttle, brake = r
-    client, applied = head[5], head[8]
+    client, applied = head[6], head[9]
     latency = applied - client if client is not None and applied is not None else None
     yield (*head, " ".join(held), throttle, brake, latency)
 

@@ -308,7 +308,8 @@ TABLES: dict[str, Table] = {
             (
                 *_KEY,
                 Column("trial_id", "trial running when it arrived (empty between trials)"),
-                Column("seq", "the page's sequence number", "int"),
+                Column("connection_id", "the page load that sent it (empty for rows stored before migration 0006)"),
+                Column("seq", "the page's sequence number, unique within connection_id", "int"),
                 Column("client_ts_ms", "the page's timestamp [ms since 1970-01-01 UTC, browser clock]", "float"),
                 Column("recv_unix_ms", "server receive time [ms since 1970-01-01 UTC]", "float"),
                 Column(

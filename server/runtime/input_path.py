@@ -28,13 +28,15 @@ class InputMsg:
     client_ts_ms: float | None
     """The page's timestamp (epoch ms)."""
     seq: int | None
-    """The page's sequence number."""
+    """The page's sequence number (unique within ``connection_id``)."""
     raw: str
     """The message text."""
     recv_clock_s: float = 0.0
     """Receive time on the runtime clock [s]."""
     recv_unix_ms: float = 0.0
     """Receive time (epoch ms)."""
+    connection_id: str | None = None
+    """The page load that sent it (the page draws it once per load; reconnects keep it)."""
 
 
 @dataclass(frozen=True, slots=True)

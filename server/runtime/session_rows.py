@@ -122,6 +122,7 @@ class SessionRows:
                     "trial_id": trial_id,
                     "recv_unix_ms": m.recv_unix_ms,
                     "client_ts_ms": m.client_ts_ms,
+                    "connection_id": m.connection_id,
                     "seq": m.seq,
                     "held": sorted(m.held),
                     "throttle": m.throttle,
