@@ -39,7 +39,7 @@ LOAD_WAIT_S = 1.0
 PHASE_MESSAGES = {
     "questionnaire": "Please answer the questions on this page.",
     "ready": "Getting your car ready…",
-    "driving": "Drive as you normally would. Up/W: throttle, Down/S: brake, Left/Right or A/D: change lane.",
+    "driving": "Drive as you normally would. The drive ends by itself after the orange car has merged.",
     "paused": "Paused: the connection was lost. The drive resumes when you reconnect.",
     "pull_over": "This drive is over. Your car pulls over and stops.",
     "trial_end": "This drive is over. Take a short break if you like, then continue to the next drive.",

@@ -87,6 +87,11 @@ from tgld.vehicle import Command
 
 logger = logging.getLogger(__name__)
 
+HUD_TASK = "Drive as you normally would."
+"""The HUD's line under the speed (in place of the key list, which the page's footer shows)."""
+PULL_OVER_MESSAGE = "This drive is over: your car pulls over and stops."
+"""The HUD's notice while the HV pulls over after a drive that did not end in a collision."""
+
 IDLE_WAKE_S = 0.05
 """How often an idle (not stepping) loop looks for work [s]."""
 
@@ -599,14 +604,15 @@ class SessionRuntime:
         if self._pump is None or self.trial is None:
             return
         hv = hv_of(self.trial.world)
-        hud = {
-            "phase": self.phase,
+        # The page's top bar shows the drive and its phase, and its footer the keys: the HUD in the view
+        # shows the speed and the notices of the drive, so no status and no key list shows twice.
+        hud: dict[str, object] = {
             "speed_mps": hv.speed_mps,
             "t_s": self.trial.world.t_s,
-            "trial": drive_label(self.steps, self.trial.step.index),
             "throttle": self.input.pedals.throttle,
             "brake": self.input.pedals.brake,
+            "instructions": HUD_TASK,
         }
-        if self.trial.status == "collision" and self.phase == "pull_over":
-            hud["message"] = COLLISION_MESSAGE
+        if self.phase == "pull_over":
+            hud["message"] = COLLISION_MESSAGE if self.trial.status == "collision" else PULL_OVER_MESSAGE
         self._pump.post(self.trial.world, hud)

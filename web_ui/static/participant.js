@@ -77,7 +77,18 @@
     pageSubmit: $("page-submit"),
     end: $("end"),
     endText: $("end-text"),
+    trialEndTitle: $("trial-end-title"),
+    help: $("help"),
+    brief: $("brief"),
+    takenOver: $("taken-over"),
+    takenOverText: $("taken-over-text"),
+    takeBack: $("take-back"),
   };
+  // This page load's connection id: sent with the websocket, stored with every input, so the inputs
+  // order by (connection id, seq) without the receive times. Reconnects of this page keep it.
+  const PAGE_ID = [...crypto.getRandomValues(new Uint8Array(16))]
+    .map((b) => b.toString(16).padStart(2, "0")).join("");
+  const WS_CLOSE_SUPERSEDED = 4409; // a newer tab of this session has taken over the drive
   const READY_RESEND_MS = 1000; // while a drive waits, the page repeats "ready" at most this often
   const FORM_KINDS = new Set(["consent", "questionnaire"]);
   const DRIVE_KINDS = new Set(["practice", "trial"]);
@@ -87,9 +98,9 @@
     driving: "Drive",
     pull_over: "Pulling over",
     paused: "Paused",
-    trial_end: "Drive finished",
+    trial_end: "Break",
     questionnaire: "Questions",
-    done: "All done — thank you!",
+    done: "All done",
   };
 
   const keysHeld = new Set();
@@ -110,11 +121,12 @@
   let formActive = false;
   let submitting = false;
   let lastReadyMs = 0;
+  let takenOver = false; // another tab drives this session now
 
   // Exposed for the browser tests and for debugging in the console.
   const debug = {
     sent: 0, lastInput: null, state: null, wsOpen: false, iframeHooked: false,
-    step: null, readySent: 0, formErrors: null,
+    step: null, readySent: 0, formErrors: null, pageId: PAGE_ID, takenOver: false, viserChromeHidden: false,
   };
   window.tgldParticipant = debug;
 
@@ -141,24 +153,47 @@
     const phase = s.phase ?? "";
     ui.phase.textContent = PHASE_LABELS[phase] ?? phase.replace(/_/g, " ");
     // "Practice drive" or "Drive k of N"; the participant never sees the condition (blinding).
-    ui.trial.textContent = s.drive_label ?? "";
+    // On the break screen the session is already at the next drive: say so.
+    ui.trial.textContent = phase === "trial_end" && s.drive_label ? `Next: ${s.drive_label}` : (s.drive_label ?? "");
     // The server moved on (a drive ended, a reload elsewhere): show the page it is at now.
     if (!step || s.step_index !== step.index) loadStep();
     if (phase === "ready") sendReady();
     // The speed is on the viser HUD (60 Hz); the 5 Hz state is not repeated here.
     const msg = s.message ?? "";
     ui.message.textContent = msg;
-    ui.message.hidden = msg === "" || phase === "trial_end";
+    ui.message.hidden = msg === "" || phase === "trial_end" || phase === "done" || phase === "questionnaire";
+    ui.message.classList.toggle("message-collision", Boolean(s.collision) && phase === "pull_over");
     const ended = phase === "trial_end";
     ui.trialEnd.hidden = !ended;
+    showDriveHelp();
     if (ended) {
-      ui.trialEndText.textContent = msg || "Thank you. Take a short break if you like, then continue.";
+      // Which drive just ended (and how), and what comes next: the server's text names both.
+      const label = s.ended_label || "";
+      ui.trialEndTitle.textContent = !label ? "Break"
+        : s.ended_outcome === "collision" ? `${label}: collision` : `${label} finished`;
+      ui.trialEndText.textContent = msg || "Take a short break if you like, then press Continue.";
       if (!continuePending) ui.continueBtn.disabled = false;
     } else {
       continuePending = false;
       ui.continueError.hidden = true;
     }
     setViserPort(Number.isInteger(s.viser_port) ? s.viser_port : null);
+  }
+
+  // The controls are listed once: in the practice drive's card, else in the footer, on drive pages only.
+  function showDriveHelp() {
+    const phase = state ? state.phase : "";
+    const onDrive = step && DRIVE_KINDS.has(step.kind) && !formActive
+      && ["ready", "driving", "paused", "pull_over"].includes(phase);
+    const practice = onDrive && step.kind === "practice";
+    ui.brief.hidden = !practice;
+    ui.help.hidden = !onDrive || practice;
+  }
+
+  // Instrument texts come from YAML block scalars, whose line breaks fall mid-sentence: a blank line
+  // separates paragraphs, a single line break is a space.
+  function paragraphs(text) {
+    return (text || "").split(/\n\s*\n/).map((p) => p.replace(/\s*\n\s*/g, " ").trim()).filter(Boolean);
   }
 
   // A waiting drive starts once the page says its driving view has loaded (the server also
@@ -209,12 +244,14 @@
       return;
     }
     hideForm();
+    showDriveHelp();
     if (state && state.phase === "ready") sendReady();
   }
 
   function hideForm() {
     formActive = false;
     ui.page.hidden = true;
+    showDriveHelp();
   }
 
   function el(tag, attrs, text) {
@@ -232,7 +269,7 @@
     formActive = true;
     ui.pageProgress.textContent = `Page ${st.index + 1} of ${st.n_steps}`;
     ui.pageTitle.textContent = ins.title;
-    ui.pageInstructions.textContent = ins.instructions || "";
+    ui.pageInstructions.replaceChildren(...paragraphs(ins.instructions).map((p) => el("p", {}, p)));
     ui.pageItems.replaceChildren(...ins.items.map((item) => renderItem(ins, item)));
     ui.pageFormError.hidden = true;
     ui.pageSubmit.disabled = false;
@@ -404,9 +441,9 @@
   // ---- websocket -----------------------------------------------------------
 
   function connect() {
-    if (refused) return;
+    if (refused || takenOver) return;
     const scheme = location.protocol === "https:" ? "wss" : "ws";
-    const sock = new WebSocket(`${scheme}://${location.host}/ws/p/${encodeURIComponent(token)}`);
+    const sock = new WebSocket(`${scheme}://${location.host}/ws/p/${encodeURIComponent(token)}?page=${PAGE_ID}`);
     ws = sock;
     setConn("connecting", wsOpen ? "Reconnecting…" : "Connecting…");
     sock.onopen = () => {
@@ -426,6 +463,7 @@
         return;
       }
       if (msg.type === "state") applyState(msg);
+      else if (msg.type === "superseded") showTakenOver(msg.message);
       else if (msg.type === "error" && msg.refused) refuse(msg.message);
     };
     sock.onclose = (ev) => {
@@ -437,7 +475,11 @@
         refuse(ev.reason || null);
         return;
       }
-      if (refused) return;
+      if (ev.code === WS_CLOSE_SUPERSEDED) {
+        showTakenOver(ev.reason || null);
+        return;
+      }
+      if (refused || takenOver) return;
       setConn("lost", "Connection lost — reconnecting…");
       setTimeout(async () => {
         // A fresh GET tells a refused token apart from a network blip.
@@ -447,6 +489,19 @@
       reconnectMs = Math.min(RECONNECT_MAX_MS, reconnectMs * 2);
     };
   }
+
+  // One driver: the newest tab of a session drives; this one stops sending and says where it went.
+  function showTakenOver(text) {
+    takenOver = true;
+    debug.takenOver = true;
+    keysHeld.clear();
+    if (text) ui.takenOverText.textContent = text;
+    ui.takenOver.hidden = false;
+    setConn("lost", "Driving in another tab");
+    if (ws) ws.close();
+  }
+
+  ui.takeBack.addEventListener("click", () => location.reload());
 
   // ---- input ---------------------------------------------------------------
 
@@ -466,7 +521,7 @@
     const key = JSON.stringify([held, throttle, brake]);
     if (!force && key === lastSentKey) return;
     lastSentKey = key;
-    if (!ws || ws.readyState !== WebSocket.OPEN) return;
+    if (takenOver || !ws || ws.readyState !== WebSocket.OPEN) return;
     const msg = {
       type: "input",
       held,
@@ -528,6 +583,7 @@
     try {
       hookWindow(win);
       win.addEventListener("blur", clearIfUnfocused);
+      hideViserChrome(win.document);
       debug.iframeHooked = true;
       if (state && state.phase === "ready") sendReady();
     } catch (err) {
@@ -535,6 +591,36 @@
       console.error("tgld: cannot catch keys in the driving view (not same-origin)", err);
     }
   });
+
+  // viser's own controls are not the participant's: its toasts ("Software WebGL rendering detected"),
+  // the share and settings buttons of its panel and the panel's "Connected" title (our top bar shows the
+  // connection) are hidden. The iframe is same-origin, so a style sheet goes into its document.
+  const VISER_CHROME_CSS = `
+    .mantine-Notifications-root { display: none !important; }
+    .mantine-ActionIcon-root { display: none !important; }
+    [data-tgld-hidden] { visibility: hidden !important; }
+  `;
+
+  let chromeTimer = null;
+
+  function hideViserChrome(doc) {
+    const style = doc.createElement("style");
+    style.textContent = VISER_CHROME_CSS;
+    doc.head.append(style);
+    const hideTitle = () => {
+      for (const e of doc.querySelectorAll("div")) {
+        if (e.children.length === 0 && e.textContent.trim() === "Connected" && !e.dataset.tgldHidden) {
+          e.dataset.tgldHidden = "1";
+        }
+      }
+    };
+    // viser renders the panel after its websocket opens, and again on reconnects: look once a second
+    // (a MutationObserver would rescan on every HUD update).
+    hideTitle();
+    if (chromeTimer !== null) clearInterval(chromeTimer);
+    chromeTimer = setInterval(hideTitle, 1000);
+    debug.viserChromeHidden = true;
+  }
 
   // ---- gamepad -------------------------------------------------------------
 
