@@ -58,7 +58,7 @@ from server import trial_metrics
 from server.clock import Clock
 from server.errors import RuntimeStoppedError
 from server.logs import session_logger
-from server.participant_text import COLLISION_MESSAGE, EndedDrive, break_message
+from server.participant_text import EndedDrive, break_message
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg, InputState
 from server.runtime.pacer import TickPacer, TickTiming
@@ -87,10 +87,9 @@ from tgld.vehicle import Command
 
 logger = logging.getLogger(__name__)
 
-HUD_TASK = "Drive as you normally would."
-"""The HUD's line under the speed (in place of the key list, which the page's footer shows)."""
-PULL_OVER_MESSAGE = "This drive is over: your car pulls over and stops."
-"""The HUD's notice while the HV pulls over after a drive that did not end in a collision."""
+HUD_LEGEND = "Blue car: yours · orange car: the automated car that merges"
+"""The HUD's line under the speed, in place of viser's key list (the page's footer or practice card lists
+the keys, and its notice box the task and the end of a drive: each shows once)."""
 
 IDLE_WAKE_S = 0.05
 """How often an idle (not stepping) loop looks for work [s]."""
@@ -604,15 +603,14 @@ class SessionRuntime:
         if self._pump is None or self.trial is None:
             return
         hv = hv_of(self.trial.world)
-        # The page's top bar shows the drive and its phase, and its footer the keys: the HUD in the view
-        # shows the speed and the notices of the drive, so no status and no key list shows twice.
+        # The page's top bar shows the drive and its phase, its notice box the phase's message (the
+        # collision notice too) and its footer the keys: the HUD in the view shows the speed, the SV's
+        # blinker notice and which car is which, so no status and no key list shows twice.
         hud: dict[str, object] = {
             "speed_mps": hv.speed_mps,
             "t_s": self.trial.world.t_s,
             "throttle": self.input.pedals.throttle,
             "brake": self.input.pedals.brake,
-            "instructions": HUD_TASK,
+            "instructions": HUD_LEGEND,
         }
-        if self.phase == "pull_over":
-            hud["message"] = COLLISION_MESSAGE if self.trial.status == "collision" else PULL_OVER_MESSAGE
         self._pump.post(self.trial.world, hud)
