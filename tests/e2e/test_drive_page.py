@@ -14,7 +14,8 @@ from tgld.sim import CONTACT_TOLERANCE_M
 
 pytestmark = pytest.mark.e2e
 
-PAGE_READY_TIMEOUT_MS = 30_000
+PAGE_READY_TIMEOUT_MS = 90_000
+"""Generous: the machine that runs the browser tests is shared, and a session worker can take long to start."""
 CRASH_TIMEOUT_MS = 30_000
 """Full throttle reaches the lead car within about 6 s of the start (the default scenario)."""
 TRIAL_END_TIMEOUT_MS = 30_000
@@ -32,11 +33,15 @@ def _poll(fetch: Callable[[], Any], timeout_s: float, what: str) -> Any:
 
 
 def _wait_driving(page) -> None:
-    page.wait_for_function(
-        "() => { const d = window.tgldParticipant; return d && d.wsOpen && d.iframeHooked"
-        " && d.state && d.state.phase === 'driving'; }",
-        timeout=PAGE_READY_TIMEOUT_MS,
-    )
+    try:
+        page.wait_for_function(
+            "() => { const d = window.tgldParticipant; return d && d.wsOpen && d.iframeHooked"
+            " && d.state && d.state.phase === 'driving'; }",
+            timeout=PAGE_READY_TIMEOUT_MS,
+        )
+    except Exception:
+        print("page debug:", page.evaluate("() => JSON.stringify(window.tgldParticipant)"))
+        raise
 
 
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(
