@@ -171,8 +171,9 @@ def test_ws_input_is_stored_with_the_tick_that_applied_it(client: TestClient) ->
         hv = db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.tick)).all()
         assert hv[-1].tick == 60
         assert hv[30].speed_mps < hv[0].speed_mps, "without input the HV coasts"
-        assert hv[-1].speed_mps > hv[30].speed_mps + 0.2, "holding ArrowUp speeds the HV up"
-        assert hv[-1].accel_mps2 > 1.0
+        # The throttle ramps in at 0.5/s (tgld.hv_input): after 0.5 s it pulls 0.45 m/s^2 net of the coast.
+        assert hv[-1].speed_mps > hv[30].speed_mps, "holding ArrowUp speeds the HV up"
+        assert hv[-1].accel_mps2 > 0.3
 
 
 def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:

@@ -277,7 +277,8 @@ def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -
     rt._render()
     rt._pump.close()  # draws the frame still pending, then stops its thread
     assert view.closed and view.frames, "frames reached the view"
-    assert view.frames[-1][0] == t_last and view.frames[-1][1]["phase"] == "driving"
+    assert view.frames[-1][0] == t_last and view.frames[-1][1]["t_s"] == t_last
+    assert "phase" not in view.frames[-1][1], "the page's top bar shows the phase; the HUD does not repeat it"
     times = [t for t, _ in view.frames]
     assert times == sorted(times), "frames in order; stale ones skipped"
 
