@@ -455,6 +455,9 @@
       sendInput(true);
     };
     sock.onmessage = (ev) => {
+      // A socket this page has replaced (a reconnect) may still speak, even to say it was taken over
+      // (by this very page): only the current socket counts.
+      if (ws !== sock) return;
       let msg;
       try {
         msg = JSON.parse(ev.data);
