@@ -77,11 +77,14 @@ def _state(rt: Runtime) -> dict[str, Any]:
     snap = rt.snapshot()
     snap["sim_hz"] = rt.scenario.rates.sim_hz
     phase = snap["phase"]
+    # The phase's message; after a collision the collision notice, on the break screen the text that
+    # names the drive that ended and the next one (``server.participant_text``).
+    break_text = snap.pop("break_message", None)
     snap["message"] = PHASE_MESSAGES[phase]
     if phase == "pull_over" and snap.get("collision"):
         snap["message"] = COLLISION_MESSAGE
-    elif phase == "trial_end" and snap.get("break_message"):
-        snap["message"] = snap["break_message"]
+    elif phase == "trial_end" and break_text:
+        snap["message"] = break_text
     return snap
 
 
