@@ -18,7 +18,7 @@ sequence:
   - {kind: practice, drives: 1, condition: baseline}
   - {kind: blocks}
   - kind: end
-    message: Thank you for taking part. You may close this page now.
+    message: Thank you. The study is complete; you may close this page.
 
 blocks:
   conditions: [tgld, baseline]
