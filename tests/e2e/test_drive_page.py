@@ -12,7 +12,7 @@ from sqlalchemy import create_engine, text
 from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE
 from tgld.sim import CONTACT_TOLERANCE_M
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # each drives a live session for about a minute
 
 PAGE_READY_TIMEOUT_MS = 90_000
 """Generous: the machine that runs the browser tests is shared, and a session worker can take long to start."""
