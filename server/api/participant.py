@@ -25,10 +25,12 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
+from server.api.takeover import CONNECTION_ID_PARAM, SEATS, Seat, connection_id_from, hand_over
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, db_unavailable
 from server.errors import RuntimeStoppedError, SessionClosedError, SessionStateError, UnknownSessionError
 from server.logs import session_logger
 from server.manager import PHASE_MESSAGES
+from server.participant_text import COLLISION_MESSAGE
 from server.persistence import is_transient
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import Runtime
@@ -95,8 +97,19 @@ def _state(rt: Runtime) -> dict[str, Any]:
     for key in MONITOR_ONLY_KEYS:
         snap.pop(key, None)
     snap["sim_hz"] = rt.scenario.rates.sim_hz
-    # A researcher's notice (a replaced link, a removed session) replaces the phase's own message.
-    snap["message"] = snap.pop("notice", None) or PHASE_MESSAGES[snap["phase"]]
+    phase = snap["phase"]
+    # A researcher's notice (a replaced link, a removed session) replaces the phase's own message; after a
+    # collision the collision notice, on the break screen the text that names the drive that ended and the
+    # next one (``server.participant_text``).
+    notice = snap.pop("notice", None)
+    break_text = snap.pop("break_message", None)
+    snap["message"] = PHASE_MESSAGES[phase]
+    if notice:
+        snap["message"] = notice
+    elif phase == "pull_over" and snap.get("collision"):
+        snap["message"] = COLLISION_MESSAGE
+    elif phase == "trial_end" and break_text:
+        snap["message"] = break_text
     return snap
 
 
@@ -331,17 +344,27 @@ def parse_message(text: str) -> ClientMessage:
         raise RefusedMessage(reason, f"bad {kind} message: {detail}") from None
 
 
-def input_msg(m: InputMessage, raw: str) -> InputMsg:
+def input_msg(m: InputMessage, raw: str, connection_id: str | None = None) -> InputMsg:
     """The runtime's record of a parsed input message (stamped at receipt by ``Runtime.submit_input``)."""
     return InputMsg(
-        held=frozenset(m.held), throttle=m.throttle, brake=m.brake, client_ts_ms=m.client_ts_ms, seq=m.seq, raw=raw
+        held=frozenset(m.held),
+        throttle=m.throttle,
+        brake=m.brake,
+        client_ts_ms=m.client_ts_ms,
+        seq=m.seq,
+        raw=raw,
+        connection_id=connection_id,
     )
 
 
 @router.websocket("/ws/p/{token}")
 async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, state: StateDep) -> None:
     """In ``input``, ``ready`` (the page's view has loaded), ``next``, ``ping`` (``server.schemas.ClientMessage``);
-    out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted)."""
+    out ``state`` (on every change and at 5 Hz), ``pong``, ``error`` (a refused message, counted), and
+    ``superseded`` before a close with 4409 when a newer tab takes over (``server.api.takeover``).
+
+    ``?page=<id>`` names the page load (16-64 hex digits); its inputs are stored with it.
+    """
     refused = state.refused_messages
     origin = websocket.headers.get("origin")
     if not origin_allowed(origin, websocket, state.settings):
@@ -350,6 +373,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         logger.warning("websocket refused: origin %r is not this server's", origin)
         await websocket.close(code=WS_CLOSE_POLICY)
         return
+    seat = Seat(connection_id_from(websocket.query_params.get(CONNECTION_ID_PARAM)), websocket)
     await websocket.accept()
     try:
         rt = await asyncio.to_thread(manager.load, token)
@@ -374,10 +398,17 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         session_logger(logger, rt.session_id).error("cannot start its trial: %s", err)
         await websocket.close(code=WS_CLOSE_CANNOT_START, reason=_close_reason(f"cannot start the drive: {err}"))
         return
+    # The newest connection drives: an older tab of this session is told so and closed.
+    prev = SEATS.claim(token, seat)
+    if prev is not None:
+        session_logger(logger, rt.session_id).info("a newer tab took over the drive")
+        await hand_over(prev)
     pusher = asyncio.create_task(_push_state(websocket, rt))
     try:
         while True:
-            frame = await websocket.receive()
+            frame = await seat.receive()
+            if frame is None or seat.superseded:
+                break  # taken over: this tab's keys and heartbeats no longer count
             if frame["type"] == "websocket.disconnect":
                 if frame.get("code") == WS_CLOSE_TOO_BIG:  # over WS_MAX_FRAME_BYTES: refused by the server unread
                     refused["too_large"] += 1
@@ -393,7 +424,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
                 await websocket.send_json({"type": "error", "message": err.message})
                 continue
             if isinstance(msg, InputMessage):
-                rt.submit_input(input_msg(msg, text))
+                rt.submit_input(input_msg(msg, text, seat.connection_id))
             elif isinstance(msg, ReadyMessage):
                 await asyncio.to_thread(rt.page_ready)
             elif isinstance(msg, NextMessage):
@@ -411,6 +442,7 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
         await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
     finally:
         pusher.cancel()
+        SEATS.release(token, seat)
         # Called directly, not in a worker thread: a cancelled handler could not await it. It only
         # waits for the session lock, which a tick holds for about a millisecond.
         rt.disconnect()

@@ -53,11 +53,12 @@ from typing import Any
 import numpy as np
 
 from questionnaires import Protocol as StudyProtocolModel
-from questionnaires import Step, step_after_interruption
+from questionnaires import Step, step_after_collision, step_after_interruption
 from server import trial_metrics
 from server.clock import Clock
 from server.errors import RuntimeStoppedError, SessionStateError
 from server.logs import session_logger
+from server.participant_text import EndedDrive, break_message
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg, InputState
 from server.runtime.pacer import TickPacer, TickTiming
@@ -85,6 +86,10 @@ from tgld.trust.features import world_features
 from tgld.vehicle import Command
 
 logger = logging.getLogger(__name__)
+
+HUD_LEGEND = "Blue car: yours · orange car: the automated car that merges"
+"""The HUD's line under the speed, in place of viser's key list (the page's footer or practice card lists
+the keys, and its notice box the task and the end of a drive: each shows once)."""
 
 IDLE_WAKE_S = 0.05
 """How often an idle (not stepping) loop looks for work [s]."""
@@ -174,6 +179,8 @@ class SessionRuntime:
         self.step_index = start_step
         self.connections = 0
         self.trial: TrialState | None = None
+        self._ended: EndedDrive | None = None
+        """The drive that ended last, for the break screen (None once the next one starts)."""
         self.version = 0
         """Bumped on every phase change, so pushers know when to send a new state."""
         self._notice: str | None = None
@@ -422,6 +429,8 @@ class SessionRuntime:
         tr = self.trial
         hv = hv_of(tr.world) if tr is not None else None
         cur = self.current_step
+        collided = tr is not None and tr.status == "collision"
+        ended = self._ended
         # Blinding: nothing here names the condition (tgld/baseline) of a drive.
         self._published = {
             "phase": self.phase,
@@ -444,6 +453,13 @@ class SessionRuntime:
             "lateness_ms": self._lateness_ms if tr is not None else None,
             "p_j": self._p_j if tr is not None else None,
             "last_input_unix_ms": self._last_input_unix_ms,
+            "collision": collided,
+            "ended_label": ended.label if ended is not None else None,
+            "ended_outcome": ended.outcome if ended is not None else None,
+            "repeat": ended.repeat if ended is not None else False,
+            "break_message": (
+                break_message(ended, drive_label(self.steps, self.step_index)) if self.phase == "trial_end" else None
+            ),
         }
         if self._on_publish is not None:
             self._on_publish(self._published)
@@ -501,6 +517,7 @@ class SessionRuntime:
             sim_hz=self.scenario.rates.sim_hz,
         )
         self.input = InputState()
+        self._ended = None
         for e in start_events(ep):
             self._event(e.kind, vid=e.vid, detail=e.detail, t_s=e.t_s)
         self._resync = True
@@ -550,6 +567,7 @@ class SessionRuntime:
         self.trial = None
         nxt = step_after_interruption(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
         self.log.info("step %d interrupted (%s); next step %d", tr.step.index, reason, nxt)
+        self._ended = EndedDrive(drive_label(self.steps, tr.step.index) or "", "interrupted", nxt == tr.step.index)
         if nxt == tr.step.index:
             self._move_to(nxt, "trial_end" if break_screen else "ready")
         else:
@@ -570,6 +588,16 @@ class SessionRuntime:
         """The drive of the current step is over (the HV has stopped): refine gamma after practice, move on."""
         tr = self.trial
         assert tr is not None
+        label = drive_label(self.steps, tr.step.index) or ""
+        if tr.status == "collision":
+            # The protocol's collided_trial policy: continue (the default) or repeat the drive.
+            nxt = step_after_collision(self.protocol, tr.step, self.attempts.get(tr.step.index, 1))
+            if nxt == tr.step.index:
+                self.log.info("step %d ended in a collision; it runs again", tr.step.index)
+                self._ended = EndedDrive(label, tr.status, True)
+                self._move_to(nxt, "trial_end")
+                return
+        self._ended = EndedDrive(label, tr.status, False)
         extra: dict[str, Any] = {}
         if tr.step.kind == "practice" and tr.status != "interrupted":
             extra = self._refine_gamma(tr)
@@ -658,12 +686,14 @@ class SessionRuntime:
         if self._pump is None or self.trial is None:
             return
         hv = hv_of(self.trial.world)
-        hud = {
-            "phase": self.phase,
+        # The page's top bar shows the drive and its phase, its notice box the phase's message (the
+        # collision notice too) and its footer the keys: the HUD in the view shows the speed, the SV's
+        # blinker notice and which car is which, so no status and no key list shows twice.
+        hud: dict[str, object] = {
             "speed_mps": hv.speed_mps,
             "t_s": self.trial.world.t_s,
-            "trial": drive_label(self.steps, self.trial.step.index),
             "throttle": self.input.pedals.throttle,
             "brake": self.input.pedals.brake,
+            "instructions": HUD_LEGEND,
         }
         self._pump.post(self.trial.world, hud)
