@@ -21,7 +21,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import crud
-from server.api import admin, analysis, health, participant
+from server.api import admin, analysis, health, participant, view_proxy
 from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
@@ -55,12 +55,12 @@ def _replay_view_maker(settings: Settings, view_factory: ViewFactory | None | _S
     if not isinstance(view_factory, _SettingsViews):
         injected = view_factory
         return None if injected is None else (lambda scenario, _port: injected(scenario))
-    if not settings.enable_view or make_view_factory(settings.host, 0) is None:
+    if not settings.enable_view or make_view_factory(0) is None:
         return None
 
     def on_port(scenario: Scenario, port: int) -> View:
         # The workers' way to put a view on a given port: a factory whose first view takes ``port``.
-        factory = make_view_factory(settings.host, port)
+        factory = make_view_factory(port)
         assert factory is not None  # web_ui imported above
         return factory(scenario)
 
@@ -123,7 +123,7 @@ def create_app(
         else:
             env.warm_up()
         if isinstance(view_factory, _SettingsViews):
-            views = make_view_factory(settings.host, settings.viser_port_base) if settings.enable_view else None
+            views = make_view_factory(settings.viser_port_base) if settings.enable_view else None
         else:
             views = view_factory
         manager = RuntimeManager(
@@ -188,6 +188,7 @@ def create_app(
     app.include_router(admin.router)
     app.include_router(analysis.router)
     app.include_router(participant.router)
+    app.include_router(view_proxy.router)
 
     @app.exception_handler(UnknownSessionError)
     async def _unknown_session(_req: Request, err: UnknownSessionError) -> JSONResponse:

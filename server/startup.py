@@ -115,8 +115,9 @@ def make_style_refiner(scenario: Scenario) -> StyleRefiner:
     return refine
 
 
-def make_view_factory(host: str, port_base: int) -> ViewFactory | None:
-    """A factory of ``web_ui.view.SessionView`` on ``host``, or None when ``web_ui`` has none.
+def make_view_factory(port_base: int) -> ViewFactory | None:
+    """A factory of ``web_ui.view.SessionView`` (on 127.0.0.1 only: browsers reach it through the app's
+    proxy, ``server.api.view_proxy``), or None when ``web_ui`` has none.
 
     The n-th view made tries ``port_base + n`` first; a busy port moves on to the next free one inside
     viser, and the view reports the real one.
@@ -133,7 +134,7 @@ def make_view_factory(host: str, port_base: int) -> ViewFactory | None:
         with lock:
             offset = counter[0]
             counter[0] += 1
-        return SessionView(road=scenario.road, host=host, port=port_base + offset)
+        return SessionView(road=scenario.road, port=port_base + offset)
 
     return factory
 

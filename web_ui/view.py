@@ -1,10 +1,20 @@
 """The viser driving view of one participant session.
 
-``SessionView`` owns one ``viser.ViserServer`` on the host it is given and draws the
+``SessionView`` owns one ``viser.ViserServer`` on the loopback interface and draws the
 road, the vehicles (one batched mesh for all of them), the blinking
-indicators, a chase camera behind the HV per client and a HUD. The session
+indicators, one camera per client by the client's role, and a HUD. The session
 runtime calls ``update(world, hud)`` from its own loop thread; viser runs
 its own thread, so our state is guarded by a lock.
+
+Roles (issue 14.1, 15.2): browsers never reach the viser port; they reach the
+app's same-origin proxy (``server.api.view_proxy``), which checks the token
+(or the admin) and opens the upstream connection on the path
+``/tgld-view/{role}``. The role picks the client's camera: ``main`` is the
+participant's chase camera, ``rear``/``left``/``right`` are the mirrors,
+``spectator`` is a researcher watching. Only ``main`` clients count toward
+starting or resuming a drive (``main_client_count``). A client that names no
+role (a local process on the loopback port) gets the scene but no camera and
+counts for nothing.
 
 The scene geometry is built by pure functions (``road_meshes``,
 ``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
@@ -283,6 +293,120 @@ def chase_camera(hv: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     return position, look_at
 
 
+MAIN_ROLE = "main"
+"""The participant's own driving view: the one that counts toward starting or resuming a drive."""
+SPECTATOR_ROLE = "spectator"
+"""A researcher watching the session (the admin's proxy route); sees the main view, counts for nothing."""
+MIRROR_ROLES = ("rear", "left", "right")
+"""The participant's mirrors (issue 14.1)."""
+PARTICIPANT_ROLES = (MAIN_ROLE, *MIRROR_ROLES)
+"""Roles the participant's token opens."""
+VIEW_ROLES = (*PARTICIPANT_ROLES, SPECTATOR_ROLE)
+"""Every role a view client can have."""
+ROLE_PATH_PREFIX = "/tgld-view/"
+"""The proxy opens its upstream connection on ``ROLE_PATH_PREFIX + role``; the view reads the role from it."""
+VIEW_HOST = "127.0.0.1"
+"""Views bind the loopback interface only: the app's proxy is the only way in."""
+
+
+@dataclass(frozen=True, slots=True)
+class CameraPose:
+    """One client's camera: where it is, where it looks, and its vertical field of view."""
+
+    position_m: np.ndarray
+    look_at_m: np.ndarray
+    fov_v_rad: float
+    """Vertical field of view [rad]."""
+
+
+@dataclass(frozen=True, slots=True)
+class RoleSpec:
+    """How a role's view is framed: its vertical field of view and the aspect its iframe is drawn at.
+
+    The aspect is the CSS ``aspect-ratio`` of the role's iframe in
+    ``web_ui/static/participant.css`` (``#view-rear`` and so on); the
+    geometry check ``in_view`` uses it.
+    """
+
+    fov_v_deg: float
+    aspect: float
+    """Width / height of the drawn image [-]; the main view's depends on the window (16:9 assumed)."""
+
+
+MAIN_FOV_V_DEG = 75.0
+"""The chase camera's vertical field of view [deg]: viser's default, set explicitly so the geometry is known."""
+MIRROR_EYE_HEIGHT_M = 1.2
+"""Height of the mirrors' eye point [m] (a driver's eye in a saloon car)."""
+REAR_LOOK_BACK_M = 60.0
+"""The rear-view mirror looks at a point this far behind the HV [m], straight back along the road."""
+SIDE_MIRROR_YAW_DEG = 14.0
+"""The side mirrors look back and outward by this angle from the road's direction [deg]
+(a side mirror is set so the own car's flank just leaves the image)."""
+ROLE_SPECS: dict[str, RoleSpec] = {
+    MAIN_ROLE: RoleSpec(fov_v_deg=MAIN_FOV_V_DEG, aspect=16 / 9),
+    SPECTATOR_ROLE: RoleSpec(fov_v_deg=MAIN_FOV_V_DEG, aspect=16 / 9),
+    # Our choice (the paper drove a 360-degree simulator and has no mirrors): a wide, flat
+    # interior mirror and two side mirrors; the image is flipped left-right by the page's CSS,
+    # as a real mirror shows it.
+    "rear": RoleSpec(fov_v_deg=16.0, aspect=3.6),
+    "left": RoleSpec(fov_v_deg=32.0, aspect=1.5),
+    "right": RoleSpec(fov_v_deg=32.0, aspect=1.5),
+}
+"""Field of view and drawn aspect of each role."""
+
+
+def role_camera(role: str, hv: Vehicle) -> CameraPose:
+    """The camera of a client of ``role`` for the HV ``hv`` (mirrors look backward from the HV).
+
+    Like the chase camera, the mirrors follow the road's direction rather
+    than the HV's heading (the heading changes by a few degrees in a lane
+    change; a mirror that swings with it would lose the car it shows).
+    """
+    spec = ROLE_SPECS[role]
+    fov = math.radians(spec.fov_v_deg)
+    if role in (MAIN_ROLE, SPECTATOR_ROLE):
+        position, look_at = chase_camera(hv)
+        return CameraPose(position, look_at, fov)
+    if role == "rear":
+        eye = np.array([hv.x_m, hv.y_m, MIRROR_EYE_HEIGHT_M + 0.1])
+        return CameraPose(eye, np.array([hv.x_m - REAR_LOOK_BACK_M, hv.y_m, 1.0]), fov)
+    side = 1.0 if role == "left" else -1.0  # tgld y is +left
+    eye = np.array([hv.x_m + 0.25 * hv.length_m, hv.y_m + side * (0.5 * hv.width_m + 0.15), MIRROR_EYE_HEIGHT_M])
+    yaw = math.radians(SIDE_MIRROR_YAW_DEG)
+    back = np.array([-math.cos(yaw), side * math.sin(yaw), 0.0])
+    look_at = eye + 40.0 * back
+    look_at[2] = 0.9
+    return CameraPose(eye, look_at, fov)
+
+
+def in_view(pose: CameraPose, aspect: float, point_m: np.ndarray, near_m: float = CAMERA_NEAR_M) -> bool:
+    """Whether ``point_m`` projects inside the image of a camera at ``pose`` drawn at ``aspect``.
+
+    A pinhole camera with +z up: the point must be in front of the near
+    plane and within half the vertical and horizontal fields of view.
+    Occlusion by other cars is not checked.
+    """
+    forward = pose.look_at_m - pose.position_m
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, np.array([0.0, 0.0, 1.0]))
+    right = right / np.linalg.norm(right)
+    up = np.cross(right, forward)
+    d = np.asarray(point_m, dtype=np.float64) - pose.position_m
+    z = float(d @ forward)
+    if z <= near_m:
+        return False
+    tan_v = math.tan(0.5 * pose.fov_v_rad)
+    return abs(float(d @ up)) / z <= tan_v and abs(float(d @ right)) / z <= tan_v * aspect
+
+
+def role_of_path(path: str) -> str | None:
+    """The role an upstream connection's request path names (``/tgld-view/main``); None for any other path."""
+    if not path.startswith(ROLE_PATH_PREFIX):
+        return None
+    role = path[len(ROLE_PATH_PREFIX) :].partition("?")[0].strip("/")
+    return role if role in VIEW_ROLES else None
+
+
 def find_role(vehicles: Sequence[Vehicle], role: str) -> Vehicle | None:
     """The first vehicle of ``role``, or None."""
     for v in vehicles:
@@ -360,18 +484,28 @@ _UNIT_CUBE_FACES = _boxes_mesh([(0, 1, 0, 1, 0, 1)], (0, 0, 0)).faces
 class SessionView:
     """One viser scene for one participant session.
 
-    Starts its own ``viser.ViserServer`` on ``host`` (127.0.0.1 by default;
-    viser itself would bind 0.0.0.0). ``port`` 0 takes a free port; a busy
-    port silently moves to the next one, so always read ``.port``.
+    Starts its own ``viser.ViserServer`` on the loopback interface
+    (``VIEW_HOST``; viser itself would bind 0.0.0.0). ``port`` 0 takes a free
+    port; a busy port silently moves to the next one, so always read
+    ``.port``. Each client's camera and HUD follow its role, which the app's
+    proxy names in the upstream path (``role_of_path``).
     """
 
-    def __init__(self, road: Road, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, road: Road, host: str = VIEW_HOST, port: int = 0) -> None:
+        if host not in ("127.0.0.1", "::1", "localhost"):
+            raise ValueError(f"a session view binds the loopback interface only, not {host!r} (the app proxies it)")
         self._road = road
         self._lock = threading.Lock()
         self._closed = False
         self._world: World | None = None
         self._hud_content = ""
         self._n_vehicles = -1
+        self._roles: dict[int, str | None] = {}
+        """Role of each connected client (None: the connection named no role)."""
+        self._huds: dict[int, viser.GuiHtmlHandle] = {}
+        """The HUD of each client that shows one (main and spectator clients)."""
+        self.main_connects = 0
+        """Main-role clients connected so far (a monotone count)."""
         self.vehicle_mesh: viser.BatchedMeshHandle | None = None
         """The batched mesh of all vehicle bodies and cabins (None before the first update)."""
         self.indicator_mesh: viser.BatchedMeshHandle | None = None
@@ -411,8 +545,8 @@ class SessionView:
                 cast_shadow=False,
                 receive_shadow=False,
             )
-        self.gui_hud = self._server.gui.add_html(hud_html((), {}))
         self._server.on_client_connect(self._on_client_connect)
+        self._server.on_client_disconnect(self._on_client_disconnect)
         logger.info("session view listening on %s:%d", host, self.port)
 
     @property
@@ -426,27 +560,59 @@ class SessionView:
         return self._hud_content
 
     def client_count(self) -> int:
-        """Number of browsers connected to this view."""
+        """Number of browsers connected to this view, whatever their role."""
         return len(self._server.get_clients())
+
+    def main_client_count(self) -> int:
+        """Clients of the participant's main view: the only ones that start or resume a drive."""
+        with self._lock:
+            return sum(1 for r in self._roles.values() if r == MAIN_ROLE)
+
+    def role_count(self, role: str | None) -> int:
+        """Connected clients of ``role`` (None: clients that named no role)."""
+        with self._lock:
+            return sum(1 for r in self._roles.values() if r == role)
+
+    def _request_path(self, client_id: int) -> str:
+        # viser 1.1.1 (pinned) hands connect callbacks a client handle without its request; the
+        # websocket server keeps the live connection, whose handshake request carries the path.
+        conn = self._server._websock_server._live_connections.get(client_id)
+        return conn.request.path if conn is not None and conn.request is not None else ""
 
     def _on_client_connect(self, client: viser.ClientHandle) -> None:
         # Runs on viser's thread pool: read the world under the lock.
+        role = role_of_path(self._request_path(client.client_id))
         with self._lock:
             if self._closed:
                 return
+            self._roles[client.client_id] = role
+            if role is None:
+                return  # no camera, no HUD: only the proxy's connections name a role
+            if role == MAIN_ROLE:
+                self.main_connects += 1
             client.camera.near = CAMERA_NEAR_M
             client.camera.far = CAMERA_FAR_M
+            if role in (MAIN_ROLE, SPECTATOR_ROLE):
+                self._huds[client.client_id] = client.gui.add_html(self._hud_content or hud_html((), {}))
             hv = find_role(self._world.vehicles, ROLE_HV) if self._world is not None else None
             if hv is not None:
-                self._set_camera(client, hv)
+                self._set_camera(client, role, hv)
+            else:
+                client.camera.fov = math.radians(ROLE_SPECS[role].fov_v_deg)
+
+    def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._roles.pop(client.client_id, None)
+            self._huds.pop(client.client_id, None)
 
     @staticmethod
-    def _set_camera(client: viser.ClientHandle, hv: Vehicle) -> None:
-        position, look_at = chase_camera(hv)
+    def _set_camera(client: viser.ClientHandle, role: str, hv: Vehicle) -> None:
+        pose = role_camera(role, hv)
         client.camera.up_direction = (0.0, 0.0, 1.0)
-        client.camera.position = position
+        client.camera.fov = pose.fov_v_rad  # sent only when it changes
+        client.camera.position = pose.position_m
         # look_at last: setting position shifts look_at along with it.
-        client.camera.look_at = look_at
+        client.camera.look_at = pose.look_at_m
 
     def update(self, world: World, hud: Mapping[str, object] | None = None) -> None:
         """Draw ``world`` and the HUD. Thread-safe; call at up to the render rate."""
@@ -479,11 +645,15 @@ class SessionView:
                     if not np.array_equal(im.batched_colors, lamps.colors_rgb):
                         im.batched_colors = lamps.colors_rgb
                 if content != self._hud_content:
-                    self.gui_hud.content = content
+                    for handle in self._huds.values():
+                        handle.content = content
                     self._hud_content = content
                 if hv is not None:
-                    for client in server.get_clients().values():
-                        self._set_camera(client, hv)
+                    clients = server.get_clients()
+                    for cid, role in self._roles.items():
+                        client = clients.get(cid)
+                        if client is not None and role is not None:
+                            self._set_camera(client, role, hv)
 
     def _create_vehicle_meshes(self, bodies: Instances, lamps: Instances) -> None:
         # A changed vehicle count needs new instance buffers: replace the nodes.

@@ -16,7 +16,10 @@ class View(Protocol):
     port: int
 
     def client_count(self) -> int:
-        """Browsers connected to the view."""
+        """Browsers connected to the view, whatever their role."""
+
+    def main_client_count(self) -> int:
+        """Clients of the participant's own main view: the only ones that start or resume a drive."""
 
     def update(self, world: World, hud: dict[str, Any]) -> None:
         """Show ``world`` and the HUD values."""

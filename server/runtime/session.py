@@ -15,17 +15,28 @@ The phases a session goes through are in ``server.runtime.phases``.
 
 Start of a drive: a drive step's trial starts only when the participant's
 page has reported ``ready`` (``page_ready``: its driving view has loaded) and,
-when the session has a view, the view has a browser client. Before, the
+when the session has a view, the participant's own main view has a client
+(``main_client_count``: spectators and mirrors do not count, and the view's
+port is reachable only through the app's token-checked proxy). Before, the
 world does not exist and no clock runs, so a page still loading (viser's
 software rendering delayed its first heartbeats by seconds) cannot lose
 keys to the dead-man or miss the start of the drive.
+
+Resume like a start (issue 14.3): a reconnect to a paused trial does not
+resume it. The world stays frozen until the new page has sent ``ready``
+after its connect and its main view has a client, the same condition as a
+start. A new connection while the drive steps (a reload whose new page
+arrived before the old one closed) pauses it the same way, so the world
+never runs on under a page that cannot show it. The page closes its
+websocket on ``pagehide`` (``web_ui/static/participant.js``), so a reload
+pauses the old world at once.
 
 Disconnects: when the last connection of a session closes during
 ``driving`` or ``pull_over``, the phase becomes ``paused`` and the loop stops
 stepping: the world is frozen, no ticks and no samples are made, and the
 trial's status is ``paused``. Reconnecting within ``interrupt_after_s``
-resumes the same trial from the frozen world (a network blip or a reload);
-the schedule is re-based so the pause is not "caught up". A longer
+resumes the same trial from the frozen world (a network blip or a reload)
+once the new page is ready (above); the schedule is re-based so the pause is not "caught up". A longer
 disconnect, a server shutdown or a crash marks the trial ``interrupted``,
 and the protocol's ``interrupted_trial`` policy
 (``questionnaires.step_after_interruption``) says what runs next: the same
@@ -207,13 +218,15 @@ class SessionRuntime:
                 if self.view is None and self._view_factory is not None:
                     self.view = self._view_factory(self.scenario)
                     self._pump = RenderPump(self.view, f"tgld-render-{self.session_id}")
-                if self.phase == "paused":
+                # Only a ready sent by this connection's page counts from here on (resume like a start).
+                self._page_ready = False
+                if self.phase in STEPPING_PHASES:
+                    self._pause(f"a new page connected during {self.phase}")
+                elif self.phase == "paused":
                     assert self._paused_at_s is not None
                     away_s = self.clock.now() - self._paused_at_s
                     if away_s > self.interrupt_after_s and self.trial is not None and self.trial.status == "paused":
                         self._interrupt(f"participant away {away_s:.1f} s (> {self.interrupt_after_s:g} s)")
-                    else:
-                        self._resume()
                 self._maybe_start()
             except BaseException:
                 self.connections -= 1  # the caller refuses this connection
@@ -232,7 +245,7 @@ class SessionRuntime:
             self._publish()
 
     def page_ready(self) -> None:
-        """The participant's page has loaded its driving view: a waiting drive may start."""
+        """The participant's page has loaded its driving view: a waiting drive may start, a paused one resume."""
         with self._lock:
             self._page_ready = True
             self._maybe_start()
@@ -319,7 +332,7 @@ class SessionRuntime:
         """
         while not self._stop.is_set():
             with self._lock:
-                if self.phase == "ready":
+                if self.phase in ("ready", "paused"):
                     self._maybe_start()  # the view's client may have connected since the page said ready
                 stepping = self.phase in STEPPING_PHASES
                 if not stepping:
@@ -390,12 +403,16 @@ class SessionRuntime:
         self._set_phase(phase)
 
     def _maybe_start(self) -> None:
-        if self.phase != "ready" or self.connections == 0 or not self._page_ready:
+        """Start a waiting drive, or resume a paused one, when its page is ready and its main view has a client."""
+        if self.phase not in ("ready", "paused") or self.connections == 0 or not self._page_ready:
             return
-        if self.view is not None and self.view.client_count() == 0:
-            return  # the view's browser client is not connected yet; the idle loop looks again
+        if self.view is not None and self.view.main_client_count() == 0:
+            return  # the participant's main view is not connected yet; the idle loop looks again
         self._page_ready = False
-        self._start_trial()
+        if self.phase == "ready":
+            self._start_trial()
+        elif self.trial is not None:
+            self._resume()
 
     def _start_trial(self) -> None:
         step_ = self.current_step
@@ -427,7 +444,7 @@ class SessionRuntime:
         self._set_phase("driving")
         self.log.info("step %d (%s, attempt %d) started", index, step_.key, attempt)
 
-    def _pause(self) -> None:
+    def _pause(self, why: str | None = None) -> None:
         tr = self.trial
         assert tr is not None
         self._paused_from = self.phase
@@ -435,7 +452,7 @@ class SessionRuntime:
         self.input.release_all()
         if tr.status == "running":  # a trial that has ended keeps its final status through a pause
             self.rows.trial_status(tr, "paused")
-        self._event("pause", detail=f"participant disconnected during {self.phase}")
+        self._event("pause", detail=why or f"participant disconnected during {self.phase}")
         self._paused_at_s = self.clock.now()
         self._set_phase("paused")
 
@@ -444,7 +461,8 @@ class SessionRuntime:
         assert tr is not None
         if tr.status == "paused":
             self.rows.trial_status(tr, "running")
-        self._event("resume")
+        n_main = self.view.main_client_count() if self.view is not None else 0
+        self._event("resume", detail=f"page ready; main view clients={n_main}")
         self._resync = True
         self._set_phase(self._paused_from)
 

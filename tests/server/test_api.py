@@ -191,7 +191,11 @@ def test_disconnect_pauses_and_reconnect_resumes(client: TestClient) -> None:
     assert rt.trial.world.tick == 60, "a paused trial does not step"
     assert client.get(f"/api/p/{s['token']}/state").json()["phase"] == "paused"
     with client.websocket_connect(f"/ws/p/{s['token']}") as ws:
-        assert ws.receive_json()["phase"] == "driving"
+        assert ws.receive_json()["phase"] == "paused", "resume like a start: frozen until the new page is ready"
+        rt.run(until_s=rt.clock.now() + 1.0)
+        assert rt.trial.world.tick == 60
+        _ready(ws)
+        assert rt.phase == "driving"
         t = rt.clock.now()
         rt.run(until_s=t + 0.5)
         assert rt.trial.world.tick == 90, "resumed from the same world; the 5 s pause is not caught up"

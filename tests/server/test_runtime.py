@@ -246,6 +246,9 @@ class _RecordingView:
     def client_count(self) -> int:
         return self.clients
 
+    def main_client_count(self) -> int:
+        return self.clients
+
     def update(self, world, hud) -> None:
         self.frames.append((world.t_s, hud))
 
@@ -374,6 +377,8 @@ def test_a_short_disconnect_resumes_the_same_trial(engine) -> None:
     rt.disconnect()
     clock.advance(rt.interrupt_after_s - 1.0)  # a reload or a network blip
     rt.connect()
+    assert rt.phase == "paused", "frozen until the new page is ready (resume like a start)"
+    rt.page_ready()
     assert rt.phase == "driving" and rt.trial.trial_id == tid and rt.trial.attempt == 1
 
 

@@ -1,0 +1,190 @@
+"""The same-origin proxy of the viser views: the only way a browser reaches a session's view (issue 15.2).
+
+Every session view (``web_ui.view.SessionView``) listens on 127.0.0.1 only,
+in whatever process runs the session. A browser reaches it through this app:
+
+- ``/view/{token}/{role}/ws`` for the participant's own views (``main`` and
+  the mirrors ``rear``/``left``/``right``), with the session's token;
+- ``/admin/view/{token}/ws`` for a researcher watching (role ``spectator``),
+  with the admin's credentials.
+
+The proxy checks the token (or the admin) before it opens anything, looks
+up the live session's view port (``Runtime.snapshot()["viser_port"]``, never
+loading a session: a made-up token touches no worker), and then opens one
+upstream websocket to ``ws://127.0.0.1:PORT/tgld-view/{role}``. The view
+reads the role from that path; only ``main`` clients count toward starting
+or resuming a drive. Frames are relayed unchanged in both directions.
+
+Refusals are made after the handshake (a browser cannot read the body of a
+refused one): close code 4404 (no live view for the token), 4400 (no such
+role), 4401 (not an admin), 4403 (a foreign Origin), 1011 (the view did not
+answer).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import binascii
+import logging
+from urllib.parse import urlsplit
+
+import websockets
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from websockets.asyncio.client import ClientConnection
+from websockets.typing import Subprotocol
+
+from server import crud
+from server.deps import AppState, ManagerDep, StateDep
+from server.runtime.interface import Runtime
+
+logger = logging.getLogger(__name__)
+router = APIRouter(tags=["view"])
+
+# The role names and the upstream path are the view's (web_ui.view); repeated here so the shell
+# does not import the view's viser stack just to route. tests/web_ui/test_view.py checks they agree.
+MAIN_ROLE = "main"
+PARTICIPANT_ROLES = ("main", "rear", "left", "right")
+SPECTATOR_ROLE = "spectator"
+ROLE_PATH_PREFIX = "/tgld-view/"
+VIEW_HOST = "127.0.0.1"
+
+WS_CLOSE_BAD_ROLE = 4400
+WS_CLOSE_NOT_ADMIN = 4401
+WS_CLOSE_BAD_ORIGIN = 4403
+WS_CLOSE_NO_VIEW = 4404
+WS_CLOSE_UPSTREAM = 1011
+UPSTREAM_OPEN_TIMEOUT_S = 5.0
+"""Longest wait for the view's own handshake [s]."""
+MAX_CLIENT_FRAME_BYTES = 1 << 20
+"""A viser client sends camera and GUI messages of a few hundred bytes; a larger frame closes the proxy."""
+
+
+def participant_view_path(token: str, role: str) -> str:
+    """The proxy path of a participant's view of ``role``."""
+    return f"/view/{token}/{role}/ws"
+
+
+def spectator_view_path(token: str) -> str:
+    """The proxy path of a researcher's view of the session."""
+    return f"/admin/view/{token}/ws"
+
+
+def _origin_ok(websocket: WebSocket) -> bool:
+    """A browser's handshake must come from this app's own origin; a client without Origin is not a browser."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    host = websocket.headers.get("host", "")
+    parts = urlsplit(origin)
+    return parts.scheme in ("http", "https") and parts.netloc == host
+
+
+def _admin_ok(state: AppState, authorization: str | None) -> bool:
+    """Whether the handshake carries valid admin HTTP Basic credentials (the browser sends them same-origin)."""
+    if authorization is None or not authorization.lower().startswith("basic "):
+        return False
+    try:
+        user, sep, password = base64.b64decode(authorization[6:].strip(), validate=True).decode().partition(":")
+    except (binascii.Error, UnicodeDecodeError):
+        return False
+    if not sep:
+        return False
+    with state.sessions() as db:
+        return crud.check_admin(db=db, username=user, password=password)
+
+
+async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
+    await websocket.accept()
+    await websocket.close(code=code, reason=reason)
+
+
+@router.websocket("/view/{token}/{role}/ws")
+async def participant_view(websocket: WebSocket, token: str, role: str, manager: ManagerDep) -> None:
+    """The participant's view of ``role`` (``main``, ``rear``, ``left``, ``right``), with the session's token."""
+    if not _origin_ok(websocket):
+        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
+        return
+    if role not in PARTICIPANT_ROLES:
+        await _refuse(websocket, WS_CLOSE_BAD_ROLE, f"no view role {role[:32]!r}")
+        return
+    await _proxy(websocket, await asyncio.to_thread(manager.get, token), role)
+
+
+@router.websocket("/admin/view/{token}/ws")
+async def spectator_view(websocket: WebSocket, token: str, manager: ManagerDep, state: StateDep) -> None:
+    """A researcher's view of a live session, with the admin's credentials; it never counts for the drive."""
+    if not _origin_ok(websocket):
+        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
+        return
+    if not await asyncio.to_thread(_admin_ok, state, websocket.headers.get("authorization")):
+        await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
+        return
+    await _proxy(websocket, await asyncio.to_thread(manager.get, token), SPECTATOR_ROLE)
+
+
+async def _proxy(websocket: WebSocket, rt: Runtime | None, role: str) -> None:
+    """Relay ``websocket`` to the live view of ``rt`` as a client of ``role``; refuse when there is none."""
+    port = rt.snapshot().get("viser_port") if rt is not None else None
+    if not isinstance(port, int):
+        # An unknown token and a session without a live view look the same: nothing to watch.
+        await _refuse(websocket, WS_CLOSE_NO_VIEW, "no live view for this link")
+        return
+    offered = [Subprotocol(p) for p in websocket.scope.get("subprotocols", [])]
+    try:
+        upstream = await websockets.connect(
+            f"ws://{VIEW_HOST}:{port}{ROLE_PATH_PREFIX}{role}",
+            subprotocols=offered or None,
+            open_timeout=UPSTREAM_OPEN_TIMEOUT_S,
+            max_size=None,  # scene messages (the road's meshes) are large; they come from our own view
+            max_queue=None,
+            compression=None,  # loopback: deflate would only cost CPU
+        )
+    except (OSError, TimeoutError, websockets.exceptions.WebSocketException) as err:
+        logger.warning("view on port %d did not answer the proxy (%s)", port, err)
+        await _refuse(websocket, WS_CLOSE_UPSTREAM, "the view is not available")
+        return
+    try:
+        await websocket.accept(subprotocol=upstream.subprotocol)
+        down = asyncio.create_task(_to_browser(upstream, websocket))
+        up = asyncio.create_task(_to_view(websocket, upstream))
+        done, pending = await asyncio.wait((down, up), return_when=asyncio.FIRST_COMPLETED)
+        for task in pending:
+            task.cancel()
+        await asyncio.gather(*pending, return_exceptions=True)
+        for task in done:
+            if (exc := task.exception()) is not None and not isinstance(exc, _EXPECTED_CLOSE):
+                logger.warning("view proxy (%s, port %d) ended: %r", role, port, exc)
+    finally:
+        await upstream.close()
+        try:
+            await websocket.close()
+        except RuntimeError:
+            pass  # already closed by the browser
+
+
+_EXPECTED_CLOSE = (WebSocketDisconnect, websockets.exceptions.ConnectionClosed)
+
+
+async def _to_browser(upstream: ClientConnection, websocket: WebSocket) -> None:
+    async for frame in upstream:
+        if isinstance(frame, bytes):
+            await websocket.send_bytes(frame)
+        else:
+            await websocket.send_text(frame)
+
+
+async def _to_view(websocket: WebSocket, upstream: ClientConnection) -> None:
+    while True:
+        msg = await websocket.receive()
+        if msg["type"] == "websocket.disconnect":
+            return
+        data = msg.get("bytes")
+        if data is None:
+            data = msg.get("text")
+        if data is None:
+            continue
+        if len(data) > MAX_CLIENT_FRAME_BYTES:
+            logger.warning("view proxy: a %d-byte frame from the browser; closing", len(data))
+            return
+        await upstream.send(data)

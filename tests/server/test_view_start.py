@@ -1,0 +1,157 @@
+"""Start and resume of a drive wait for the participant's own main view (issues 14.3 and 15.2), on a fake clock."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from questionnaires import Step, load_protocol
+from server.clock import FakeClock
+from server.models import EventRow, Sample
+from server.persistence import BatchWriter
+from server.runtime.params import RuntimeParams
+from server.runtime.session import SessionRuntime
+from tgld.scenario import load_scenario
+
+ONE_DRIVE = [
+    Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
+    Step(1, "end", "end"),
+]
+
+
+class _RoleView:
+    """A view whose clients have roles, as ``web_ui.view.SessionView`` counts them."""
+
+    port = 8123
+
+    def __init__(self) -> None:
+        self.roles: list[str] = []
+
+    def client_count(self) -> int:
+        return len(self.roles)
+
+    def main_client_count(self) -> int:
+        return self.roles.count("main")
+
+    def update(self, world, hud) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _runtime(engine, clock: FakeClock, view: _RoleView) -> tuple[SessionRuntime, BatchWriter]:
+    from server import study
+    from server.db import make_sessionmaker, session_scope
+
+    with session_scope(make_sessionmaker(engine)) as db:
+        sid = study.create_session(
+            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
+        ).id
+    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    rt = SessionRuntime(
+        session_id=sid,
+        token="tok",
+        scenario=load_scenario(),
+        steps=ONE_DRIVE,
+        protocol=load_protocol(),
+        gamma=0.5,
+        writer=writer,
+        clock=clock,
+        params=RuntimeParams(),
+        view_factory=lambda scenario: view,
+    )
+    return rt, writer
+
+
+def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:
+    clock = FakeClock()
+    view = _RoleView()
+    rt, _ = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        view.roles = ["spectator", "rear", "left", "right", "other"]
+        rt.page_ready()
+        rt.run(until_s=clock.now() + 1.0)
+        assert rt.phase == "ready" and rt.trial is None, "only the participant's main view counts"
+        view.roles.append("main")
+        rt.run(until_s=clock.now() + 0.1)  # the idle loop sees the main client
+        assert rt.phase == "driving"
+    finally:
+        rt.stop()
+
+
+def test_a_reconnect_stays_frozen_until_the_new_page_is_ready_and_its_main_view_connects(engine) -> None:
+    clock = FakeClock()
+    view = _RoleView()
+    view.roles = ["main"]
+    rt, writer = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        rt.page_ready()
+        rt.run(until_s=1.0)
+        tick_at_pause = rt.trial.world.tick
+        # A reload: the old page goes (its view with it), the new one connects.
+        view.roles = []
+        rt.disconnect()
+        assert rt.phase == "paused"
+        clock.advance(2.0)
+        rt.connect()
+        rt.run(until_s=clock.now() + 1.0)
+        assert rt.phase == "paused" and rt.trial.world.tick == tick_at_pause, "not before the page says ready"
+        rt.page_ready()
+        rt.run(until_s=clock.now() + 1.0)
+        assert rt.phase == "paused" and rt.trial.world.tick == tick_at_pause, "not before its main view connects"
+        view.roles = ["spectator", "rear"]
+        rt.run(until_s=clock.now() + 1.0)
+        assert rt.phase == "paused", "a mirror or a spectator is not the main view"
+        view.roles.append("main")
+        rt.run(until_s=clock.now() + 0.5)
+        assert rt.phase == "driving" and rt.trial.world.tick == tick_at_pause + 30
+        writer.flush()
+        with Session(engine) as db:
+            events = db.scalars(select(EventRow).where(EventRow.kind.in_(("pause", "resume"))).order_by(EventRow.id))
+            assert [(e.kind, e.tick) for e in events] == [("pause", tick_at_pause), ("resume", tick_at_pause)]
+            ticks = [r.tick for r in db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.id))]
+            assert ticks == list(range(tick_at_pause + 31)), "no tick while frozen, none lost"
+    finally:
+        rt.stop()
+
+
+def test_a_ready_from_before_the_reconnect_does_not_resume(engine) -> None:
+    clock = FakeClock()
+    view = _RoleView()
+    view.roles = ["main"]
+    rt, _ = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        rt.page_ready()
+        rt.run(until_s=0.5)
+        rt.disconnect()
+        rt.page_ready()  # a late message of the old page
+        rt.connect()
+        rt.run(until_s=clock.now() + 0.5)
+        assert rt.phase == "paused"
+    finally:
+        rt.stop()
+
+
+def test_a_second_page_connecting_mid_drive_freezes_the_world_until_it_is_ready(engine) -> None:
+    clock = FakeClock()
+    view = _RoleView()
+    view.roles = ["main"]
+    rt, _ = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        rt.page_ready()
+        rt.run(until_s=0.5)
+        tick = rt.trial.world.tick
+        rt.connect()  # the reloaded page connected before the old one had closed
+        assert rt.phase == "paused"
+        rt.disconnect()  # the old page closes
+        rt.run(until_s=clock.now() + 0.5)
+        assert rt.phase == "paused" and rt.trial.world.tick == tick
+        rt.page_ready()
+        assert rt.phase == "driving"
+    finally:
+        rt.stop()
