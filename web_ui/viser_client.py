@@ -2,8 +2,10 @@
 
 Driving keys must be caught on a page of our own origin before viser's
 camera controls see them (``web_ui/static/participant.js`` swallows them), so the server mounts this directory at
-``/viser-client/`` and the participant page embeds it in an iframe:
-``/viser-client/?websocket=ws://HOST:VISER_PORT``. The client reads the
+``/viser-client/`` and the participant page embeds it in iframes, one per
+view role: ``/viser-client/?websocket=ws://HOST/view/TOKEN/ROLE/ws``. That
+websocket is the app's own token-checked proxy (``server.api.view_proxy``);
+the viser port itself listens on 127.0.0.1 only. The client reads the
 ``websocket`` search parameter (``client/src/SearchParamsUtils.ts``,
 ``searchParamKey``); without it, it would connect to the page's own origin.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from urllib.parse import quote
 
 import viser
 
@@ -36,9 +39,9 @@ def viser_client_dir() -> Path:
     return build
 
 
-def viser_client_url(viser_port: int, host: str = "127.0.0.1") -> str:
-    """Same-origin iframe URL of the viser client connecting to ``ws://host:viser_port``."""
-    return f"{VISER_CLIENT_MOUNT}/?{WEBSOCKET_PARAM}=ws://{host}:{viser_port}"
+def viser_client_url(websocket_url: str) -> str:
+    """Same-origin iframe URL of the viser client connecting to ``websocket_url`` (a proxy route of the app)."""
+    return f"{VISER_CLIENT_MOUNT}/?{WEBSOCKET_PARAM}={quote(websocket_url, safe='')}"
 
 
 def participant_html_path() -> Path:

@@ -10,7 +10,7 @@ import pytest
 from tgld.scenario import initial_world, load_scenario
 from tgld.sim import World, with_vehicle
 from tgld.vehicle import BLINKER_LEFT
-from web_ui.view import SessionView, chase_camera
+from web_ui.view import MAIN_ROLE, ROLE_PATH_PREFIX, SessionView, chase_camera
 
 pytestmark = pytest.mark.e2e
 
@@ -33,8 +33,10 @@ def test_browser_gets_the_chase_camera_and_sees_the_vehicles(page, artifacts_dir
     view = SessionView(scenario.road)
     try:
         view.update(world, {"trial_index": 0, "n_trials": 4, "phase": "driving"})
-        page.goto(f"http://127.0.0.1:{view.port}/")
-        _wait_for(lambda: view.client_count() == 1, CONNECT_TIMEOUT_S, "the browser to connect to viser")
+        # As the app's proxy does (server.api.view_proxy), the client names its role in the path.
+        upstream = f"ws://127.0.0.1:{view.port}{ROLE_PATH_PREFIX}{MAIN_ROLE}"
+        page.goto(f"http://127.0.0.1:{view.port}/?websocket={upstream}")
+        _wait_for(lambda: view.main_client_count() == 1, CONNECT_TIMEOUT_S, "the browser to connect to viser")
         # Drive the view for a while as the runtime would, so the client gets per-client camera updates.
         for i in range(30):
             view.update(World(0.1 + i / 60.0, i, world.vehicles, world.params), {"phase": "driving"})

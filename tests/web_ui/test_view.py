@@ -17,10 +17,19 @@ from web_ui.view import (
     BLINK_HZ,
     LAMP_LIT_RGB,
     LAMP_OFF_RGB,
+    MAIN_ROLE,
+    PARTICIPANT_ROLES,
     ROLE_COLORS_RGB,
+    ROLE_PATH_PREFIX,
+    ROLE_SPECS,
+    SPECTATOR_ROLE,
+    VIEW_HOST,
     SessionView,
     blink_on,
     chase_camera,
+    in_view,
+    role_camera,
+    role_of_path,
     hud_html,
     indicator_instances,
     road_meshes,
@@ -241,4 +250,117 @@ def test_viser_client_dir_has_the_offline_client() -> None:
     d = viser_client_dir()
     text = (d / "index.html").read_text(encoding="utf-8", errors="replace")[:5000].lower()
     assert "<html" in text
-    assert viser_client_url(8123, "localhost") == "/viser-client/?websocket=ws://localhost:8123"
+    assert (
+        viser_client_url("ws://h:8000/view/tok/main/ws")
+        == "/viser-client/?websocket=ws%3A%2F%2Fh%3A8000%2Fview%2Ftok%2Fmain%2Fws"
+    )
+
+
+# ---- roles, mirrors and the proxy's side (issues 14.1, 15.2) ----------------------------
+
+
+def _sv_point(world: World, dx_m: float, dy_m: float) -> np.ndarray:
+    hv = world.vehicle("HV1")
+    return np.array([hv.x_m + dx_m, hv.y_m + dy_m, 0.75])
+
+
+def _views_seeing(world: World, dx_m: float, dy_m: float) -> list[str]:
+    hv = world.vehicle("HV1")
+    p = _sv_point(world, dx_m, dy_m)
+    return [r for r in PARTICIPANT_ROLES if in_view(role_camera(r, hv), ROLE_SPECS[r].aspect, p)]
+
+
+def test_each_mirror_looks_back_on_its_side(world: World) -> None:
+    lane_m = world.params.road.lane_width_m
+    assert _views_seeing(world, 30.0, 0.0) == [MAIN_ROLE], "a car ahead: only the main view"
+    assert "rear" in _views_seeing(world, -25.0, 0.0), "a car behind in the lane: the rear-view mirror"
+    right = _views_seeing(world, -12.0, -lane_m)
+    assert "right" in right and "left" not in right, "behind on the ramp (to the right): the right mirror"
+    left = _views_seeing(world, -12.0, lane_m)
+    assert "left" in left and "right" not in left
+
+
+def test_in_view_is_a_pinhole_frustum() -> None:
+    from web_ui.view import CameraPose
+
+    pose = CameraPose(np.zeros(3), np.array([10.0, 0.0, 0.0]), fov_rad := np.radians(60.0))
+    half = np.tan(fov_rad / 2)
+    assert in_view(pose, 1.0, np.array([10.0, 0.0, 0.0]))
+    assert not in_view(pose, 1.0, np.array([-10.0, 0.0, 0.0])), "behind the camera"
+    assert in_view(pose, 1.0, np.array([10.0, 0.99 * 10 * half, 0.0]))
+    assert not in_view(pose, 1.0, np.array([10.0, 1.01 * 10 * half, 0.0]))
+    assert in_view(pose, 2.0, np.array([10.0, 1.5 * 10 * half, 0.0])), "a wider image sees further aside"
+    assert not in_view(pose, 2.0, np.array([10.0, 0.0, 1.01 * 10 * half])), "the vertical half-angle"
+
+
+def test_role_of_path_reads_only_the_proxys_paths() -> None:
+    assert role_of_path(ROLE_PATH_PREFIX + "main") == MAIN_ROLE
+    assert role_of_path(ROLE_PATH_PREFIX + "rear?x=1") == "rear"
+    assert role_of_path(ROLE_PATH_PREFIX + SPECTATOR_ROLE) == SPECTATOR_ROLE
+    assert role_of_path("/") is None and role_of_path(ROLE_PATH_PREFIX + "boss") is None
+
+
+def test_the_proxy_names_the_views_roles_and_path() -> None:
+    from server.api import view_proxy
+
+    assert view_proxy.PARTICIPANT_ROLES == PARTICIPANT_ROLES
+    assert view_proxy.MAIN_ROLE == MAIN_ROLE and view_proxy.SPECTATOR_ROLE == SPECTATOR_ROLE
+    assert view_proxy.ROLE_PATH_PREFIX == ROLE_PATH_PREFIX and view_proxy.VIEW_HOST == VIEW_HOST
+
+
+def test_a_view_refuses_to_bind_beyond_loopback(world: World) -> None:
+    with pytest.raises(ValueError, match="loopback"):
+        SessionView(world.params.road, host="0.0.0.0")
+
+
+def test_clients_get_their_roles_camera_and_only_main_counts(view: SessionView, world: World) -> None:
+    import asyncio
+
+    import msgspec
+    import viser
+    import websockets
+    from viser._messages import ViewerCameraMessage
+    from websockets.typing import Subprotocol
+
+    view.update(world, {"phase": "driving"})
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1, far=1000.0,
+        image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    first = msgspec.msgpack.encode(camera.as_serializable_dict())
+
+    async def connect(path: str):
+        ws = await websockets.connect(
+            f"ws://127.0.0.1:{view.port}{path}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+            max_size=None,
+        )  # fmt: skip
+        await ws.send(first)
+        return ws
+
+    async def scenario() -> None:
+        socks = [await connect(p) for p in ("/", ROLE_PATH_PREFIX + "rear", ROLE_PATH_PREFIX + SPECTATOR_ROLE)]
+        deadline = asyncio.get_running_loop().time() + 10.0
+        while view.client_count() < 3:
+            assert asyncio.get_running_loop().time() < deadline, "clients did not connect"
+            await asyncio.sleep(0.05)
+        assert view.main_client_count() == 0, "no role, a mirror and a spectator are not the main view"
+        assert view.role_count(None) == 1 and view.role_count("rear") == 1
+        main = await connect(ROLE_PATH_PREFIX + MAIN_ROLE)
+        while view.main_client_count() < 1:
+            assert asyncio.get_running_loop().time() < deadline, "the main client did not connect"
+            await asyncio.sleep(0.05)
+        assert view.main_connects == 1
+        view.update(world, {"phase": "driving"})
+        clients = view.server.get_clients()
+        hv = world.vehicle("HV1")
+        rear = next(c for cid, c in clients.items() if view._roles.get(cid) == "rear")
+        assert np.allclose(rear.camera.position, role_camera("rear", hv).position_m)
+        assert rear.camera.fov == pytest.approx(np.radians(ROLE_SPECS["rear"].fov_v_deg))
+        await main.close()
+        while view.main_client_count() > 0:
+            assert asyncio.get_running_loop().time() < deadline, "the main client did not leave"
+            await asyncio.sleep(0.05)
+        for s in socks:
+            await s.close()
+
+    asyncio.run(scenario())

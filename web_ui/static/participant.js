@@ -55,6 +55,8 @@
   const $ = (id) => document.getElementById(id);
   const ui = {
     view: $("view"),
+    mirrors: $("mirrors"),
+    mirrorFrames: [$("view-rear"), $("view-left"), $("view-right")],
     placeholder: $("view-placeholder"),
     conn: $("conn"),
     trial: $("trial"),
@@ -144,7 +146,8 @@
     ui.trial.textContent = s.drive_label ?? "";
     // The server moved on (a drive ended, a reload elsewhere): show the page it is at now.
     if (!step || s.step_index !== step.index) loadStep();
-    if (phase === "ready") sendReady();
+    // A paused drive resumes like a start: once this page is ready and its main view has a client.
+    if (phase === "ready" || phase === "paused") sendReady();
     // The speed is on the viser HUD (60 Hz); the 5 Hz state is not repeated here.
     const msg = s.message ?? "";
     ui.message.textContent = msg;
@@ -355,19 +358,31 @@
     }
   });
 
+  // The views are reached through the app's own proxy with this page's token (the viser ports
+  // listen on the server's loopback only); the role picks the camera (main view or a mirror).
+  function viewUrl(role) {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const upstream = `${scheme}://${location.host}/view/${encodeURIComponent(token)}/${role}/ws`;
+    // The viser client takes its server from the `websocket` search parameter.
+    return `/viser-client/?websocket=${encodeURIComponent(upstream)}`;
+  }
+
   function setViserPort(port) {
     if (port === viserPort) return;
     viserPort = port;
     if (port === null) {
       ui.view.hidden = true;
+      ui.mirrors.hidden = true;
       ui.placeholder.hidden = false;
       ui.view.removeAttribute("src");
+      for (const m of ui.mirrorFrames) m.removeAttribute("src");
       debug.iframeHooked = false;
       return;
     }
-    // The viser client takes its server from the `websocket` search parameter.
-    ui.view.src = `/viser-client/?websocket=ws://${location.hostname}:${port}`;
+    ui.view.src = viewUrl("main");
+    for (const m of ui.mirrorFrames) m.src = viewUrl(m.dataset.role);
     ui.view.hidden = false;
+    ui.mirrors.hidden = false;
     ui.placeholder.hidden = true;
   }
 
@@ -529,11 +544,44 @@
       hookWindow(win);
       win.addEventListener("blur", clearIfUnfocused);
       debug.iframeHooked = true;
-      if (state && state.phase === "ready") sendReady();
+      if (state && (state.phase === "ready" || state.phase === "paused")) sendReady();
     } catch (err) {
       // Cross-origin: the server must serve the viser client itself.
       console.error("tgld: cannot catch keys in the driving view (not same-origin)", err);
     }
+  });
+
+  // A mirror shows only the picture: viser's panels and toasts are hidden in it. Keys that reach
+  // it (it takes no focus, but a script may) are caught as in the main view.
+  const MIRROR_STYLE = "body * { visibility: hidden !important; } canvas { visibility: visible !important; }";
+  for (const m of ui.mirrorFrames) {
+    m.addEventListener("load", () => {
+      const win = m.contentWindow;
+      if (!win || !m.getAttribute("src")) return;
+      try {
+        hookWindow(win);
+        const style = win.document.createElement("style");
+        style.textContent = MIRROR_STYLE;
+        win.document.head.appendChild(style);
+      } catch (err) {
+        console.error("tgld: cannot prepare a mirror (not same-origin)", err);
+      }
+    });
+  }
+
+  // Leaving the page (a reload, a closed tab, a link): close the socket now, so the server pauses
+  // the world at once rather than when the browser gets round to it. A page restored from the
+  // back-forward cache connects again and resumes like a start.
+  window.addEventListener("pagehide", () => {
+    debug.pagehide = true;
+    if (ws) {
+      const sock = ws;
+      ws = null;
+      sock.close(1000, "pagehide");
+    }
+  });
+  window.addEventListener("pageshow", (ev) => {
+    if (ev.persisted && !ws && !refused) connect();
   });
 
   // ---- gamepad -------------------------------------------------------------
