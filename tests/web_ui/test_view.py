@@ -27,12 +27,12 @@ from web_ui.view import (
     SessionView,
     blink_on,
     chase_camera,
-    in_view,
-    role_camera,
-    role_of_path,
     hud_html,
+    in_view,
     indicator_instances,
     road_meshes,
+    role_camera,
+    role_of_path,
     vehicle_instances,
 )
 from web_ui.viser_client import viser_client_dir, viser_client_url
