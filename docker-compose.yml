@@ -3,8 +3,9 @@
 #
 # The app listens on 0.0.0.0 inside the container (so the port mapping
 # reaches it); the mapping binds only the host's loopback. Each participant
-# session also opens a viser view port (TGLD_VISER_PORT_BASE and up), which
-# the browser reaches directly, so that range is mapped too.
+# session's viser view listens on the container's 127.0.0.1 only
+# (TGLD_VISER_PORT_BASE and up); browsers reach it through the app's own
+# token-checked proxy (/view/{token}/{role}/ws), so no view port is mapped.
 name: tgld-lab
 
 services:
@@ -49,7 +50,6 @@ services:
       TGLD_ADMIN_PASSWORD: ${TGLD_ADMIN_PASSWORD:-}
     ports:
       - "127.0.0.1:8000:8000"
-      - "127.0.0.1:8100-8115:8100-8115"
     volumes:
       - tgld-data:/app/data/db
     depends_on:

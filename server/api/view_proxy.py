@@ -130,6 +130,14 @@ async def _proxy(websocket: WebSocket, rt: Runtime | None, role: str) -> None:
         # An unknown token and a session without a live view look the same: nothing to watch.
         await _refuse(websocket, WS_CLOSE_NO_VIEW, "no live view for this link")
         return
+    await relay_to_view(websocket, port, role)
+
+
+async def relay_to_view(websocket: WebSocket, port: int, role: str) -> None:
+    """Relay a not yet accepted ``websocket`` to the loopback view on ``port`` as a client of ``role``.
+
+    The caller has checked the right to see that view (a replay route can reuse this for its own views).
+    """
     offered = [Subprotocol(p) for p in websocket.scope.get("subprotocols", [])]
     try:
         upstream = await websockets.connect(
@@ -159,7 +167,7 @@ async def _proxy(websocket: WebSocket, rt: Runtime | None, role: str) -> None:
         await upstream.close()
         try:
             await websocket.close()
-        except RuntimeError:
+        except (RuntimeError, WebSocketDisconnect):
             pass  # already closed by the browser
 
 

@@ -67,7 +67,8 @@ class BenchRow:
     churn: bool
     """One more session joined halfway through the timed part (``--churn``)."""
     views: bool
-    """Each session drew its viser view at the render rate, to a client that takes every message (``--views``)."""
+    """Each session drew its viser view at the render rate, to four clients that take every message (the page's
+    main view and its three mirrors, through the app's token-checked proxy) (``--views``)."""
     view_messages: int
     """Messages the view clients received."""
     rate_hz: float
@@ -188,8 +189,8 @@ async def _drive(
                 msg = json.loads(raw)
                 if msg.get("type") != "state":
                     continue
-                if msg.get("viser_port") and view_task is None:  # --views: be the page's viser client
-                    view_task = asyncio.create_task(_drain_view(msg["viser_port"], counters))
+                if msg.get("viser_port") and view_task is None:  # --views: be the page's viser clients
+                    view_task = asyncio.create_task(_drain_views(url, counters))
                 if msg.get("phase") == "driving":
                     driving.set()
                 elif msg.get("phase") == "trial_end":
@@ -243,7 +244,17 @@ async def _drive(
                 view_task.cancel()
 
 
-async def _drain_view(port: int, counters: dict[str, int]) -> None:
+VIEW_ROLES = ("main", "rear", "left", "right")
+"""The page's view clients: its main view and its three mirrors (``web_ui.view.PARTICIPANT_ROLES``)."""
+
+
+async def _drain_views(participant_ws_url: str, counters: dict[str, int]) -> None:
+    """The page's view clients, through the app's proxy with the session's token, as a browser reaches them."""
+    base = participant_ws_url.replace("/ws/p/", "/view/", 1)
+    await asyncio.gather(*(_drain_view(f"{base}/{role}/ws", counters) for role in VIEW_ROLES))
+
+
+async def _drain_view(url: str, counters: dict[str, int]) -> None:
     """A viser client that takes every scene message and draws nothing (the browser's part of the load)."""
     import msgspec
     import viser
@@ -252,7 +263,7 @@ async def _drain_view(port: int, counters: dict[str, int]) -> None:
     from websockets.typing import Subprotocol
 
     async with websockets.connect(
-        f"ws://127.0.0.1:{port}",
+        url,
         subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
         max_queue=None,
         max_size=None,
@@ -510,7 +521,7 @@ def run_bench(
         "  rss = resident memory of the server and its workers; workers: process = one per session, thread = in-process;"
     )
     print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
-    print("  +v = --views: every session draws its viser view, to a client that takes every message")
+    print("  +v = --views: every session draws its viser view, to 4 clients (main + 3 mirrors) through the proxy")
     by = {(r.n_sessions, r.session_workers): r for r in rows}
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
@@ -562,7 +573,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--views",
         action="store_true",
-        help="every session draws its viser view at the render rate (a headless client takes it)",
+        help="every session draws its viser view at the render rate (four headless clients, main view and mirrors,"
+        " take it through the app's proxy)",
     )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 

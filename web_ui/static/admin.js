@@ -38,6 +38,13 @@
     return `/viser-client/?websocket=ws://${location.hostname}:${port}`;
   }
 
+  function spectatorUrl(participantLink) {
+    const token = participantLink.split("/").pop();
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const upstream = `${scheme}://${location.host}/admin/view/${encodeURIComponent(token)}/ws`;
+    return `/viser-client/?websocket=${encodeURIComponent(upstream)}`;
+  }
+
   function anchor(href, text) {
     const a = document.createElement("a");
     a.href = href;
@@ -85,9 +92,10 @@
       const link = cell(tr, "");
       link.appendChild(anchor(s.link, "open"));
       if (s.viser_port != null) {
-        // The session's own view: the researcher sees what the participant sees, live.
+        // The session's own view: the researcher sees what the participant sees, live, through the
+        // app's admin-only proxy (the view's port listens on the server's loopback only).
         link.append(" · ");
-        link.appendChild(anchor(viewUrl(s.viser_port), "watch"));
+        link.appendChild(anchor(spectatorUrl(s.link), "watch"));
       }
       const tcell = cell(tr, "");
       const b = document.createElement("button");

@@ -1,0 +1,249 @@
+"""The participant's views in Chromium: the SV stays in sight (mirrors, issue 14.1) and a reload resumes like a
+start (issue 14.3). Both read the stored ticks back from the database."""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from sqlalchemy import create_engine, text
+
+from tests.e2e.conftest import serve, write_protocol, write_scenario
+from tgld.scenario import initial_world, load_scenario
+from web_ui.view import PARTICIPANT_ROLES, ROLE_SPECS, in_view, role_camera
+
+pytestmark = pytest.mark.e2e
+
+PAGE_READY_TIMEOUT_MS = 60_000
+DRIVE_TIMEOUT_S = 20.0
+"""Trial timeout of the mirror test's scenario [s]: long enough for the SV's whole interaction window."""
+SIGHT_RANGE_M = 80.0
+"""The SV must be in some view whenever it is this close (issue 14.1) [m]."""
+SHOT_EVERY_S = 1.0
+SV_BODY_Z_M = 0.75
+"""Height of the SV's body centre above the road [m] (web_ui.view: clearance + half the body)."""
+MIN_SV_PIXELS = 3
+"""Orange pixels that show the SV in a screenshot of one view."""
+VIEW_IDS = {"main": "view", "rear": "view-rear", "left": "view-left", "right": "view-right"}
+
+# Only the 3D pictures count: the page's overlays and viser's HUD panel (whose "Orange car signals"
+# line is orange text) are hidden while the test takes its screenshots.
+HIDE_OVERLAYS = ".topbar, .message, .help { visibility: hidden !important; }"
+HIDE_PANELS = "body * { visibility: hidden !important; } canvas { visibility: visible !important; }"
+
+
+def _orange_pixels(png: bytes) -> int:
+    """Pixels of the SV's orange, by the rule of tests/e2e/conftest.py's screen statistics."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return int(np.count_nonzero((r - b > 120) & (g < r) & (g > b)))
+
+
+def _state(page) -> dict:
+    return page.evaluate("() => window.tgldParticipant && window.tgldParticipant.state") or {}
+
+
+def _wait_driving(page) -> None:
+    page.wait_for_function(
+        "() => { const d = window.tgldParticipant; return d && d.wsOpen && d.iframeHooked"
+        " && d.state && d.state.phase === 'driving'; }",
+        timeout=PAGE_READY_TIMEOUT_MS,
+    )
+    page.frame_locator("#view").get_by_text("km/h").first.wait_for(timeout=PAGE_READY_TIMEOUT_MS)
+
+
+def _hide_overlays(page) -> None:
+    page.add_style_tag(content=HIDE_OVERLAYS)
+    page.evaluate(
+        """(css) => { const f = document.getElementById('view').contentDocument;
+        const s = f.createElement('style'); s.textContent = css; f.head.appendChild(s); }""",
+        HIDE_PANELS,
+    )
+
+
+def _rows(conn, sql: str, **params) -> list[Any]:
+    rows = conn.execute(text(sql), params).all()
+    conn.rollback()
+    return rows
+
+
+@pytest.mark.slow
+def test_the_sv_is_in_a_view_throughout_the_interaction_window_with_the_throttle_held(
+    tmp_path: Path, page, artifacts_dir, answer_first_pages
+) -> None:
+    scenario_path = write_scenario(tmp_path / "scenario.toml", timeout_s=DRIVE_TIMEOUT_S)
+    gen = serve(tmp_path, protocol_path=write_protocol(tmp_path / "protocol.yaml"), scenario_path=scenario_path)
+    server = next(gen)
+    shots_dir = tmp_path / "mirror-shots"
+    shots_dir.mkdir()
+    try:
+        created = server.create_session("MIRROR1")
+        answer_first_pages(server, created["token"])
+        page.goto(server.base_url + created["link"])
+        _wait_driving(page)
+        trial_id = _state(page)["trial_id"]
+        for role in ("rear", "left", "right"):
+            page.frame_locator(f"#{VIEW_IDS[role]}").locator("canvas").first.wait_for(timeout=PAGE_READY_TIMEOUT_MS)
+        _hide_overlays(page)
+        page.locator("#view").click(position={"x": 640, "y": 500})
+
+        # Hold the throttle for the whole drive, a screenshot of every view about once a second.
+        shots: list[dict[str, Any]] = []
+        page.keyboard.down("ArrowUp")
+        deadline = time.monotonic() + DRIVE_TIMEOUT_S + 30.0
+        while time.monotonic() < deadline:
+            st = _state(page)
+            if st.get("phase") != "driving":
+                break
+            shot: dict[str, Any] = {"t_s": st.get("t_s"), "pixels": {}}
+            for role, el in VIEW_IDS.items():
+                png = page.locator(f"#{el}").screenshot(path=str(shots_dir / f"{len(shots):03d}_{role}.png"))
+                shot["pixels"][role] = _orange_pixels(png)
+            shots.append(shot)
+            page.wait_for_timeout(int(SHOT_EVERY_S * 1000))
+        page.keyboard.up("ArrowUp")
+        assert shots, "no screenshot during the drive"
+    finally:
+        try:
+            next(gen)
+        except StopIteration:
+            pass
+
+    # The stored positions: HV and SV per tick, and the interaction window (SV's blinker to the end).
+    engine = create_engine(server.database_url)
+    try:
+        with engine.connect() as conn:
+            events = {
+                r.kind: r.t_s
+                for r in _rows(conn, "SELECT kind, t_s FROM events WHERE trial_id = :t ORDER BY id", t=trial_id)
+            }
+            samples = _rows(
+                conn,
+                "SELECT tick, t_s, vid, role, x_m, y_m FROM samples WHERE trial_id = :t AND role IN ('hv', 'sv')"
+                " ORDER BY tick",
+                t=trial_id,
+            )
+    finally:
+        engine.dispose()
+    assert "blinker_on" in events, f"the SV never signalled: {events}"
+    t0 = events["blinker_on"]
+    by_tick: dict[int, dict[str, Any]] = {}
+    for r in samples:
+        by_tick.setdefault(r.tick, {"t_s": r.t_s})[r.role] = (r.x_m, r.y_m)
+    hv0 = initial_world(load_scenario(scenario_path)).vehicle("HV1")
+
+    def seeing(rec: dict[str, Any]) -> list[str]:
+        hv = hv0._replace(x_m=rec["hv"][0], y_m=rec["hv"][1])
+        p = np.array([rec["sv"][0], rec["sv"][1], SV_BODY_Z_M])
+        return [r for r in PARTICIPANT_ROLES if in_view(role_camera(r, hv), ROLE_SPECS[r].aspect, p)]
+
+    window = [rec for _, rec in sorted(by_tick.items()) if rec["t_s"] >= t0 and "hv" in rec and "sv" in rec]
+    assert window, "no stored tick in the interaction window"
+    near = [rec for rec in window if np.hypot(rec["sv"][0] - rec["hv"][0], rec["sv"][1] - rec["hv"][1]) <= 80.0]
+    unseen = [(rec["t_s"], rec["sv"], rec["hv"]) for rec in near if not seeing(rec)]
+    summary = {
+        "window_ticks": len(window),
+        "near_ticks": len(near),
+        "unseen_ticks": len(unseen),
+        "shots": shots,
+        "blinker_on_t_s": t0,
+        "events": events,
+    }
+    (shots_dir / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    kept = artifacts_dir / "mirror-shots"
+    shutil.rmtree(kept, ignore_errors=True)
+    shutil.copytree(shots_dir, kept)
+    print(f"mirror test: screenshots in {shots_dir} (copied to {kept}); {len(near)} ticks within 80 m")
+    assert near, "the SV was never within 80 m in the interaction window"
+    assert not unseen, f"{len(unseen)} of {len(near)} ticks with the SV in no view, first {unseen[:3]}"
+
+    # The screenshots agree: in the window and within range, the SV's orange is in some view.
+    t_samples = np.array(sorted(by_tick))
+    for shot in shots:
+        if shot["t_s"] is None or shot["t_s"] < t0:
+            continue
+        tick = int(t_samples[np.argmin(np.abs(np.array([by_tick[k]["t_s"] for k in t_samples]) - shot["t_s"]))])
+        rec = by_tick[tick]
+        if "sv" not in rec or np.hypot(rec["sv"][0] - rec["hv"][0], rec["sv"][1] - rec["hv"][1]) > SIGHT_RANGE_M:
+            continue
+        assert max(shot["pixels"].values()) >= MIN_SV_PIXELS, f"the SV shows in no view at t={shot['t_s']}: {shot}"
+
+
+def test_a_reload_mid_drive_keeps_the_world_frozen_until_the_new_view_connects(
+    live_server, page, artifacts_dir, answer_first_pages
+) -> None:
+    created = live_server.create_session("RELOAD1")
+    answer_first_pages(live_server, created["token"])
+    page.goto(live_server.base_url + created["link"])
+    _wait_driving(page)
+    trial_id = _state(page)["trial_id"]
+    page.locator("#view").click(position={"x": 640, "y": 500})
+    page.keyboard.down("ArrowUp")
+    page.wait_for_timeout(1500)
+    page.keyboard.up("ArrowUp")
+
+    # The frame rate of the main view with the mirrors on and off (reported, not a target).
+    fps_js = """async () => { const w = document.getElementById('view').contentWindow; let n = 0;
+        const t0 = performance.now(); await new Promise(res => { const f = () => { n += 1;
+        if (performance.now() - t0 < 2000) w.requestAnimationFrame(f); else res(); }; w.requestAnimationFrame(f); });
+        return n / ((performance.now() - t0) / 1000); }"""
+    fps_mirrors = page.evaluate(fps_js)
+    page.evaluate("() => { document.getElementById('mirrors').style.display = 'none'; }")
+    fps_alone = page.evaluate(fps_js)
+    page.evaluate("() => { document.getElementById('mirrors').style.display = ''; }")
+
+    created_ms: dict[str, float] = {}
+
+    def on_ws(ws) -> None:
+        kind = "main_view" if "/main/ws" in ws.url else ("page" if "/ws/p/" in ws.url else None)
+        if kind is not None and kind not in created_ms:
+            created_ms[kind] = time.time() * 1e3
+
+    t_reload_ms = time.time() * 1e3
+    page.on("websocket", on_ws)
+    page.reload()
+    _wait_driving(page)
+    assert _state(page)["trial_id"] == trial_id, "the same trial resumed"
+    page.wait_for_timeout(1000)
+
+    engine = create_engine(live_server.database_url)
+    try:
+        with engine.connect() as conn:
+            ev = _rows(
+                conn,
+                "SELECT kind, tick, unix_ms, detail FROM events WHERE trial_id = :t AND kind IN ('pause', 'resume')"
+                " ORDER BY id",
+                t=trial_id,
+            )
+            ticks = [r.tick for r in _rows(conn, "SELECT tick FROM samples WHERE trial_id = :t AND role = 'hv'"
+                                           " ORDER BY id", t=trial_id)]  # fmt: skip
+    finally:
+        engine.dispose()
+    assert [e.kind for e in ev] == ["pause", "resume"], ev
+    pause, resume = ev
+    figures = {
+        "pause_after_reload_ms": pause.unix_ms - t_reload_ms,
+        "frozen_ms": resume.unix_ms - pause.unix_ms,
+        "resume_after_main_view_created_ms": resume.unix_ms - created_ms.get("main_view", float("nan")),
+        "fps_main_with_mirrors": fps_mirrors,
+        "fps_main_alone": fps_alone,
+    }
+    (artifacts_dir / "reload_figures.json").write_text(json.dumps(figures, indent=1))
+    print("reload figures:", figures)
+    assert pause.tick == resume.tick, "no tick between the pause and the resume: the world was frozen"
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks))), "one sample per tick, none lost or repeated"
+    assert pause.unix_ms >= t_reload_ms - 1.0
+    assert "page" in created_ms and "main_view" in created_ms, created_ms
+    # pagehide: the old world stopped before the new page had even opened its websocket...
+    assert pause.unix_ms < created_ms["page"], (pause.unix_ms, created_ms)
+    # ... and it ran again only after the new page's main view had connected.
+    assert resume.unix_ms > created_ms["main_view"], (resume.unix_ms, created_ms)
+    assert "main view clients=1" in resume.detail
