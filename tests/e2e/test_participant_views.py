@@ -38,13 +38,25 @@ HIDE_OVERLAYS = ".topbar, .message, .help { visibility: hidden !important; }"
 HIDE_PANELS = "body * { visibility: hidden !important; } canvas { visibility: visible !important; }"
 
 
-def _orange_pixels(png: bytes) -> int:
-    """Pixels of the SV's orange, by the rule of tests/e2e/conftest.py's screen statistics."""
+def _pixels_by_view(png: bytes, boxes: dict[str, Any]) -> dict[str, int]:
+    """Pixels of the SV's orange (the rule of tests/e2e/conftest.py's screen statistics) in each view.
+
+    ``boxes`` are the mirrors' page boxes; the main view is the rest of the page.
+    """
     from PIL import Image
 
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    return int(np.count_nonzero((r - b > 120) & (g < r) & (g > b)))
+    orange = (r - b > 120) & (g < r) & (g > b)
+    out: dict[str, int] = {}
+    rest = orange.copy()
+    for role, box in boxes.items():
+        x0, y0 = int(box["x"]), int(box["y"])
+        x1, y1 = int(box["x"] + box["width"]) + 1, int(box["y"] + box["height"]) + 1
+        out[role] = int(np.count_nonzero(orange[y0:y1, x0:x1]))
+        rest[y0:y1, x0:x1] = False
+    out["main"] = int(np.count_nonzero(rest))
+    return out
 
 
 def _state(page) -> dict:
@@ -61,11 +73,16 @@ def _wait_driving(page) -> None:
 
 
 def _hide_overlays(page) -> None:
-    page.add_style_tag(content=HIDE_OVERLAYS)
-    page.evaluate(
-        """(css) => { const f = document.getElementById('view').contentDocument;
-        const s = f.createElement('style'); s.textContent = css; f.head.appendChild(s); }""",
-        HIDE_PANELS,
+    """From the first moment of every frame: the page's overlays and the main view's HUD panel hidden."""
+    css = json.dumps({"top": HIDE_OVERLAYS, "main": HIDE_PANELS})
+    page.add_init_script(
+        "(() => { const css = " + css + ";"
+        " const main = decodeURIComponent(location.search).includes('/main/ws');"
+        " const text = window.top === window ? css.top : (main ? css.main : '');"
+        " if (!text) return;"
+        " const add = () => { const s = document.createElement('style'); s.textContent = text;"
+        " document.head.appendChild(s); };"
+        " if (document.head) add(); else document.addEventListener('DOMContentLoaded', add); })();"
     )
 
 
@@ -87,29 +104,39 @@ def test_the_sv_is_in_a_view_throughout_the_interaction_window_with_the_throttle
     try:
         created = server.create_session("MIRROR1")
         answer_first_pages(server, created["token"])
-        page.goto(server.base_url + created["link"])
-        _wait_driving(page)
-        trial_id = _state(page)["trial_id"]
-        for role in ("rear", "left", "right"):
-            page.frame_locator(f"#{VIEW_IDS[role]}").locator("canvas").first.wait_for(timeout=PAGE_READY_TIMEOUT_MS)
         _hide_overlays(page)
-        page.locator("#view").click(position={"x": 640, "y": 500})
-
-        # Hold the throttle for the whole drive, a screenshot of every view about once a second.
-        shots: list[dict[str, Any]] = []
+        page.goto(server.base_url + created["link"])
+        page.wait_for_function(
+            "() => { const s = window.tgldParticipant && window.tgldParticipant.state; return s && s.phase === 'driving'; }",
+            timeout=PAGE_READY_TIMEOUT_MS,
+        )
+        # Hold the throttle for the whole drive, from its first moment (the page has the focus).
         page.keyboard.down("ArrowUp")
+        t_start = time.monotonic()
+        trial_id = _state(page)["trial_id"]
+        assert page.evaluate("() => window.tgldParticipant.mirrorsLoaded") == 3, "the drive starts with the mirrors"
+
+        # A screenshot of every view about once a second.
+        t_prep = time.monotonic()
+        boxes = {role: page.locator(f"#{el}").bounding_box() for role, el in VIEW_IDS.items() if role != "main"}
+        print(
+            f"mirror test: ready to shoot {t_prep - t_start:.1f} s after the start, boxes {time.monotonic() - t_prep:.1f} s"
+        )
+        shots: list[dict[str, Any]] = []
         deadline = time.monotonic() + DRIVE_TIMEOUT_S + 30.0
         while time.monotonic() < deadline:
             st = _state(page)
             if st.get("phase") != "driving":
                 break
-            shot: dict[str, Any] = {"t_s": st.get("t_s"), "pixels": {}}
-            for role, el in VIEW_IDS.items():
-                png = page.locator(f"#{el}").screenshot(path=str(shots_dir / f"{len(shots):03d}_{role}.png"))
-                shot["pixels"][role] = _orange_pixels(png)
-            shots.append(shot)
+            # One capture of the whole page (the main view fills it, the mirrors sit on top), split by the
+            # mirrors' boxes: a capture waits for a frame of every canvas, which software WebGL makes slow.
+            t_shot = time.monotonic()
+            png = page.screenshot(path=str(shots_dir / f"{len(shots):03d}.png"))
+            shots.append({"t_s": st.get("t_s"), "pixels": _pixels_by_view(png, boxes),
+                          "capture_s": time.monotonic() - t_shot})  # fmt: skip
             page.wait_for_timeout(int(SHOT_EVERY_S * 1000))
         page.keyboard.up("ArrowUp")
+        print(f"mirror test: {len(shots)} screenshots in {time.monotonic() - t_start:.1f} s of driving")
         assert shots, "no screenshot during the drive"
     finally:
         try:

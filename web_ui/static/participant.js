@@ -81,6 +81,7 @@
     endText: $("end-text"),
   };
   const READY_RESEND_MS = 1000; // while a drive waits, the page repeats "ready" at most this often
+  const MIRROR_WAIT_MS = 30000; // "ready" waits this long at most for the mirrors to load
   const FORM_KINDS = new Set(["consent", "questionnaire"]);
   const DRIVE_KINDS = new Set(["practice", "trial"]);
 
@@ -112,11 +113,12 @@
   let formActive = false;
   let submitting = false;
   let lastReadyMs = 0;
+  let mirrorsSetMs = 0;
 
   // Exposed for the browser tests and for debugging in the console.
   const debug = {
     sent: 0, lastInput: null, state: null, wsOpen: false, iframeHooked: false,
-    step: null, readySent: 0, formErrors: null,
+    step: null, readySent: 0, formErrors: null, mirrorsLoaded: 0, pagehide: false,
   };
   window.tgldParticipant = debug;
 
@@ -168,6 +170,9 @@
   // waits for the view's own browser client), so no clock runs while the page is still loading.
   function sendReady() {
     if (!debug.iframeHooked || !ws || ws.readyState !== WebSocket.OPEN) return;
+    // The mirrors belong to the driver's view too: a drive starts with them loaded (the server itself
+    // waits only for the main view's client, so a mirror can never hold a drive up for good).
+    if (debug.mirrorsLoaded < ui.mirrorFrames.length && performance.now() - mirrorsSetMs < MIRROR_WAIT_MS) return;
     if (!step || !DRIVE_KINDS.has(step.kind)) return;
     const now = performance.now();
     if (now - lastReadyMs < READY_RESEND_MS) return;
@@ -380,6 +385,8 @@
       return;
     }
     ui.view.src = viewUrl("main");
+    debug.mirrorsLoaded = 0;
+    mirrorsSetMs = performance.now();
     for (const m of ui.mirrorFrames) m.src = viewUrl(m.dataset.role);
     ui.view.hidden = false;
     ui.mirrors.hidden = false;
@@ -563,6 +570,8 @@
         const style = win.document.createElement("style");
         style.textContent = MIRROR_STYLE;
         win.document.head.appendChild(style);
+        debug.mirrorsLoaded += 1;
+        if (state && (state.phase === "ready" || state.phase === "paused")) sendReady();
       } catch (err) {
         console.error("tgld: cannot prepare a mirror (not same-origin)", err);
       }
