@@ -92,10 +92,22 @@ def _rows(conn, sql: str, **params) -> list[Any]:
     return rows
 
 
+SMALL_VIEWPORT = {"width": 800, "height": 450}
+"""16:9 as the main view's geometry assumes, and small: software WebGL draws four canvases on this machine."""
+
+
 @pytest.mark.slow
 def test_the_sv_is_in_a_view_throughout_the_interaction_window_with_the_throttle_held(
-    tmp_path: Path, page, artifacts_dir, answer_first_pages
+    tmp_path: Path, browser, artifacts_dir, answer_first_pages
 ) -> None:
+    context = browser.new_context(viewport=SMALL_VIEWPORT)
+    try:
+        _mirror_drive(tmp_path, context.new_page(), artifacts_dir, answer_first_pages)
+    finally:
+        context.close()
+
+
+def _mirror_drive(tmp_path: Path, page, artifacts_dir: Path, answer_first_pages) -> None:
     scenario_path = write_scenario(tmp_path / "scenario.toml", timeout_s=DRIVE_TIMEOUT_S)
     gen = serve(tmp_path, protocol_path=write_protocol(tmp_path / "protocol.yaml"), scenario_path=scenario_path)
     server = next(gen)
