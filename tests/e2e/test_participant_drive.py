@@ -12,7 +12,8 @@ from sqlalchemy import create_engine, text
 
 pytestmark = pytest.mark.e2e
 
-PAGE_READY_TIMEOUT_MS = 30_000
+PAGE_READY_TIMEOUT_MS = 60_000
+"""The page loads four viser clients (main view and three mirrors) before it says ready; software WebGL."""
 HOLD_MS = 2000
 CRUISE_SPEED_MPS = 13.5
 """Speed the test driver brakes back to after the throttle, a little below the traffic's 15 m/s."""

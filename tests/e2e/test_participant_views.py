@@ -286,3 +286,67 @@ def test_a_reload_mid_drive_keeps_the_world_frozen_until_the_new_view_connects(
     # ... and it ran again only after the new page's main view had connected.
     assert resume.unix_ms > created_ms["main_view"], (resume.unix_ms, created_ms)
     assert "main view clients=1" in resume.detail
+
+
+def test_an_admin_watches_through_the_spectator_proxy_and_an_outsider_cannot(
+    live_server, browser, answer_first_pages
+) -> None:
+    import asyncio
+    import threading
+    import urllib.parse
+
+    import websockets
+
+    from tests.e2e.conftest import ADMIN_PASSWORD, ADMIN_USER
+
+    created = live_server.create_session("WATCH1")
+    token = created["token"]
+    answer_first_pages(live_server, token)
+    ws_base = live_server.base_url.replace("http", "ws", 1)
+
+    # A headless participant page holds the session live (its view open; the drive waits for its ready).
+    stop, opened = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        async def run() -> None:
+            async with websockets.connect(f"{ws_base}/ws/p/{token}"):
+                opened.set()
+                while not stop.is_set():
+                    await asyncio.sleep(0.1)
+
+        asyncio.run(run())
+
+    holder = threading.Thread(target=hold, daemon=True)
+    holder.start()
+    try:
+        assert opened.wait(30.0)
+        deadline = time.monotonic() + 30.0
+        while live_server.get(f"/api/p/{token}/state")[1].get("viser_port") is None:
+            assert time.monotonic() < deadline, "the session's view did not open"
+            time.sleep(0.2)
+        seen: dict[str, Any] = {}
+        upstream = urllib.parse.quote(f"{ws_base}/admin/view/{token}/ws", safe="")
+        for who, creds in (("admin", {"username": ADMIN_USER, "password": ADMIN_PASSWORD}), ("outsider", None)):
+            ctx = browser.new_context(http_credentials=creds) if creds else browser.new_context()
+            try:
+                pg = ctx.new_page()
+                if creds:
+                    pg.goto(live_server.base_url + "/admin")  # the researcher's login on the admin page
+                counts = {"closed": 0, "frames": 0}
+
+                def on_ws(ws, c=counts) -> None:
+                    ws.on("close", lambda _w: c.__setitem__("closed", c["closed"] + 1))
+                    ws.on("framereceived", lambda _f: c.__setitem__("frames", c["frames"] + 1))
+
+                pg.on("websocket", on_ws)
+                pg.goto(f"{live_server.base_url}/viser-client/?websocket={upstream}")
+                pg.wait_for_timeout(8000)
+                seen[who] = dict(counts)
+            finally:
+                ctx.close()
+        print("spectator websockets closed:", seen)
+        assert seen["admin"]["closed"] == 0 and seen["admin"]["frames"] > 0, "the admin watches the scene"
+        assert seen["outsider"]["closed"] > 0 and seen["outsider"]["frames"] == 0, "the outsider gets nothing"
+    finally:
+        stop.set()
+        holder.join(10.0)
