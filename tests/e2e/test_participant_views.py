@@ -309,21 +309,21 @@ def test_an_admin_watches_through_the_spectator_proxy_and_an_outsider_cannot(
 
     def hold() -> None:
         async def run() -> None:
-            async with websockets.connect(f"{ws_base}/ws/p/{token}"):
-                opened.set()
+            async with websockets.connect(f"{ws_base}/ws/p/{token}") as ws:
                 while not stop.is_set():
-                    await asyncio.sleep(0.1)
+                    try:
+                        msg = json.loads(await asyncio.wait_for(ws.recv(), 0.2))
+                    except TimeoutError:
+                        continue
+                    if msg.get("type") == "state" and msg.get("viser_port") is not None:
+                        opened.set()
 
         asyncio.run(run())
 
     holder = threading.Thread(target=hold, daemon=True)
     holder.start()
     try:
-        assert opened.wait(30.0)
-        deadline = time.monotonic() + 30.0
-        while live_server.get(f"/api/p/{token}/state")[1].get("viser_port") is None:
-            assert time.monotonic() < deadline, "the session's view did not open"
-            time.sleep(0.2)
+        assert opened.wait(60.0), "the session's view did not open"
         seen: dict[str, Any] = {}
         upstream = urllib.parse.quote(f"{ws_base}/admin/view/{token}/ws", safe="")
         for who, creds in (("admin", {"username": ADMIN_USER, "password": ADMIN_PASSWORD}), ("outsider", None)):
