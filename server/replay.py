@@ -196,6 +196,12 @@ class ReplayRegistry:
         )
         return replay
 
+    def port_of(self, trial_id: str) -> int | None:
+        """The view port of the open replay of ``trial_id`` (the newest), or None (the admin's view proxy asks)."""
+        with self._lock:
+            ports = [r.port for r in self._open if r.trial_id == trial_id]
+        return ports[-1] if ports else None
+
     def close_all(self) -> None:
         with self._lock:
             replays, self._open = self._open, []

@@ -6,7 +6,9 @@ in whatever process runs the session. A browser reaches it through this app:
 - ``/view/{token}/{role}/ws`` for the participant's own views (``main`` and
   the mirrors ``rear``/``left``/``right``), with the session's token;
 - ``/admin/view/{token}/ws`` for a researcher watching (role ``spectator``),
-  with the admin's credentials.
+  with the admin's credentials;
+- ``/admin/replay/{trial_id}/ws`` for a researcher's replay of a stored trial
+  (``server.replay``; role ``spectator``), with the admin's credentials.
 
 The proxy checks the token (or the admin) before it opens anything, looks
 up the live session's view port (``Runtime.snapshot()["viser_port"]``, never
@@ -121,6 +123,22 @@ async def spectator_view(websocket: WebSocket, token: str, manager: ManagerDep, 
         await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
         return
     await _proxy(websocket, await asyncio.to_thread(manager.get, token), SPECTATOR_ROLE)
+
+
+@router.websocket("/admin/replay/{trial_id}/ws")
+async def replay_view(websocket: WebSocket, trial_id: str, state: StateDep) -> None:
+    """A researcher's view of an open replay of ``trial_id`` (``server.replay``), with the admin's credentials."""
+    if not _origin_ok(websocket):
+        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
+        return
+    if not await asyncio.to_thread(_admin_ok, state, websocket.headers.get("authorization")):
+        await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
+        return
+    port = state.replays.port_of(trial_id)
+    if port is None:
+        await _refuse(websocket, WS_CLOSE_NO_VIEW, "no open replay of this trial")
+        return
+    await relay_to_view(websocket, port, SPECTATOR_ROLE)
 
 
 async def _proxy(websocket: WebSocket, rt: Runtime | None, role: str) -> None:

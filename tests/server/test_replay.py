@@ -28,6 +28,9 @@ class _ClockedView:
     def client_count(self) -> int:
         return 1
 
+    def main_client_count(self) -> int:
+        return 1
+
     def update(self, world, hud) -> None:
         self.frames.append((self.clock.now(), world.t_s, hud))
 

@@ -173,6 +173,11 @@ def test_views_are_reached_only_through_the_token_checked_proxy(live: Live) -> N
             assert await _refused(
                 f"{live.ws_base}/view/{token}/main/ws", additional_headers={"Origin": "http://evil.example"}
             ) == (4403, 0)
+            assert await _refused(f"{live.ws_base}/admin/replay/t1/ws") == (4401, 0)
+            good = base64.b64encode(f"admin:{ADMIN_PASSWORD}".encode()).decode()
+            assert await _refused(
+                f"{live.ws_base}/admin/replay/no-such-trial/ws", additional_headers={"Authorization": f"Basic {good}"}
+            ) == (4404, 0)
             assert rt.view.client_count() == 0
 
             # A spectator with the admin's right watches; it does not count toward the start.

@@ -34,8 +34,11 @@
     return td;
   }
 
-  function viewUrl(port) {
-    return `/viser-client/?websocket=ws://${location.hostname}:${port}`;
+  // Replays too are reached through the app's admin-only proxy, by trial id.
+  function replayUrl(trialId) {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const upstream = `${scheme}://${location.host}/admin/replay/${encodeURIComponent(trialId)}/ws`;
+    return `/viser-client/?websocket=${encodeURIComponent(upstream)}`;
   }
 
   function spectatorUrl(participantLink) {
@@ -59,7 +62,7 @@
     try {
       const r = await api(`/api/admin/trials/${encodeURIComponent(trialId)}/replay`, { method: "POST" });
       debug.lastReplay = r;
-      window.open(viewUrl(r.viser_port), "_blank", "noopener");
+      window.open(replayUrl(trialId), "_blank", "noopener");
     } catch (err) {
       alert(`Could not replay the trial: ${err.message}`);
     } finally {
