@@ -25,6 +25,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
+from server.api.origins import origin_allowed
 from server.api.takeover import CONNECTION_ID_PARAM, SEATS, Seat, connection_id_from, hand_over
 from server.deps import AdminDep, ManagerDep, SessionDep, StateDep, db_unavailable
 from server.errors import RuntimeStoppedError, SessionClosedError, SessionStateError, UnknownSessionError
@@ -50,7 +51,6 @@ from server.schemas import (
     StepPublic,
     error_responses,
 )
-from server.settings import Settings
 from tgld.errors import TgldError
 
 logger = logging.getLogger(__name__)
@@ -462,23 +462,6 @@ def _kind(text: str) -> object:
     except ValueError:
         return None
     return data.get("type") if isinstance(data, dict) else None
-
-
-def origin_allowed(origin: str | None, websocket: WebSocket, settings: Settings) -> bool:
-    """Whether a websocket from ``origin`` may connect: this server's own origin (the Host it was reached
-    at, or ``base_url``) or one of ``settings.allowed_origins``. ``null`` (a sandboxed or file page) is
-    refused. No Origin at all is a client that is not a browser (a script, the bench), which a foreign
-    page cannot make a browser be: allowed, as the token still decides what it reaches."""
-    if origin is None:
-        return True
-    origin = origin.strip().rstrip("/").lower()
-    if origin == "null" or not origin:
-        return False
-    host = websocket.headers.get("host", "").lower()
-    scheme = "https" if websocket.url.scheme == "wss" else "http"
-    own = {f"{scheme}://{host}", settings.base_url.rstrip("/").lower()}
-    extra = {o.strip().rstrip("/").lower() for o in settings.allowed_origins}
-    return origin in own | extra
 
 
 async def _serve_closed(websocket: WebSocket, token: str, state) -> None:

@@ -94,8 +94,18 @@
     return td;
   }
 
-  function viewUrl(port) {
-    return `/viser-client/?websocket=ws://${location.hostname}:${port}`;
+  // Replays too are reached through the app's admin-only proxy, by trial id.
+  function replayUrl(trialId) {
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const upstream = `${scheme}://${location.host}/admin/replay/${encodeURIComponent(trialId)}/ws`;
+    return `/viser-client/?websocket=${encodeURIComponent(upstream)}`;
+  }
+
+  function spectatorUrl(participantLink) {
+    const token = participantLink.split("/").pop();
+    const scheme = location.protocol === "https:" ? "wss" : "ws";
+    const upstream = `${scheme}://${location.host}/admin/view/${encodeURIComponent(token)}/ws`;
+    return `/viser-client/?websocket=${encodeURIComponent(upstream)}`;
   }
 
   function anchor(href, text) {
@@ -112,7 +122,7 @@
     try {
       const r = await api(`/api/admin/trials/${encodeURIComponent(trialId)}/replay`, { method: "POST" });
       debug.lastReplay = r;
-      window.open(viewUrl(r.viser_port), "_blank", "noopener");
+      window.open(replayUrl(trialId), "_blank", "noopener");
     } catch (err) {
       alert(`Could not replay the trial: ${err.message}`);
     } finally {
@@ -156,9 +166,10 @@
       // A read-only preview: it never connects as the participant (no drive websocket, no view).
       link.appendChild(anchor(`${s.link}?preview=1`, "preview"));
       if (s.viser_port != null) {
-        // The session's own view: the researcher sees what the participant sees, live.
+        // The session's own view: the researcher sees what the participant sees, live, through the
+        // app's admin-only proxy (the view's port listens on the server's loopback only).
         link.append(" · ");
-        link.appendChild(anchor(viewUrl(s.viser_port), "watch"));
+        link.appendChild(anchor(spectatorUrl(s.link), "watch"));
       }
       const tcell = cell(tr, "");
       const b = document.createElement("button");
