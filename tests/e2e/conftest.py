@@ -121,7 +121,7 @@ class LiveServer:
         return body
 
 
-def admin_api_token(base_url: str) -> str:
+def admin_api_token(base_url: str, password: str = ADMIN_PASSWORD) -> str:
     """A new bearer token of the admin: log in, ``POST /api/admin/tokens`` with the session's CSRF token, log out."""
 
     def call(method: str, path: str, body: dict | None, headers: dict[str, str]) -> tuple[Any, Any]:
@@ -132,7 +132,7 @@ def admin_api_token(base_url: str) -> str:
         with urllib.request.urlopen(req, timeout=10) as r:
             return r.headers, json.loads(r.read() or b"null")
 
-    got, session = call("POST", "/api/auth/login", {"username": ADMIN_USER, "password": ADMIN_PASSWORD}, {})
+    got, session = call("POST", "/api/auth/login", {"username": ADMIN_USER, "password": password}, {})
     cookie = next(c.split(";")[0] for c in got.get_all("Set-Cookie") if c.startswith("tgld_admin="))
     headers = {"Cookie": cookie, "X-CSRF-Token": session["csrf_token"]}
     _h, made = call("POST", "/api/admin/tokens", {"name": "e2e"}, headers)

@@ -27,6 +27,7 @@ from viser._messages import ViewerCameraMessage
 from websockets.typing import Subprotocol
 
 from server.settings import Settings
+from tests.e2e.conftest import admin_api_token
 from tests.server.conftest import ADMIN_PASSWORD
 
 CONSENT = {"agree": True}
@@ -85,8 +86,16 @@ def live(db_url: str, protocol_path: Path) -> Iterator[Live]:
         sock.close()
 
 
+def _bearer(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
 def _session_at_its_drive(live: Live) -> str:
-    r = httpx.post(f"{live.base}/api/admin/sessions", json={"participant_code": "V1"}, auth=("admin", ADMIN_PASSWORD))
+    r = httpx.post(
+        f"{live.base}/api/admin/sessions",
+        json={"participant_code": "V1"},
+        headers=_bearer(admin_api_token(live.base, ADMIN_PASSWORD)),
+    )
     assert r.status_code in (200, 201), r.text
     token = r.json()["token"]
     for i, answers in enumerate((CONSENT, DEMOGRAPHICS, DBQ)):
@@ -166,26 +175,30 @@ def test_views_are_reached_only_through_the_token_checked_proxy(live: Live) -> N
             assert await _refused(f"{live.ws_base}/view/not-a-token/main/ws") == (4404, 0)
             assert await _refused(f"{live.ws_base}/view/{token}/driver/ws") == (4400, 0)
             assert await _refused(f"{live.ws_base}/admin/view/{token}/ws") == (4401, 0)
-            bad = base64.b64encode(b"admin:wrong").decode()
             assert await _refused(
-                f"{live.ws_base}/admin/view/{token}/ws", additional_headers={"Authorization": f"Basic {bad}"}
+                f"{live.ws_base}/admin/view/{token}/ws", additional_headers=_bearer("tgld_not-a-real-token")
+            ) == (4401, 0)
+            # HTTP Basic is no login any more, even with the right password.
+            basic = base64.b64encode(f"admin:{ADMIN_PASSWORD}".encode()).decode()
+            assert await _refused(
+                f"{live.ws_base}/admin/view/{token}/ws", additional_headers={"Authorization": f"Basic {basic}"}
             ) == (4401, 0)
             assert await _refused(
                 f"{live.ws_base}/view/{token}/main/ws", additional_headers={"Origin": "http://evil.example"}
             ) == (4403, 0)
             assert await _refused(f"{live.ws_base}/admin/replay/t1/ws") == (4401, 0)
-            good = base64.b64encode(f"admin:{ADMIN_PASSWORD}".encode()).decode()
-            assert await _refused(
-                f"{live.ws_base}/admin/replay/no-such-trial/ws", additional_headers={"Authorization": f"Basic {good}"}
-            ) == (4404, 0)
+            admin = _bearer(admin_api_token(live.base, ADMIN_PASSWORD))
+            assert await _refused(f"{live.ws_base}/admin/replay/no-such-trial/ws", additional_headers=admin) == (
+                4404,
+                0,
+            )
             assert rt.view.client_count() == 0
 
             # A spectator with the admin's right watches; it does not count toward the start.
-            cred = base64.b64encode(f"admin:{ADMIN_PASSWORD}".encode()).decode()
             async with websockets.connect(
                 f"{live.ws_base}/admin/view/{token}/ws",
                 subprotocols=[VISER_SUBPROTOCOL],
-                additional_headers={"Authorization": f"Basic {cred}", "Origin": live.base},
+                additional_headers={**admin, "Origin": live.base},
                 max_size=None,
             ) as spectator:
                 assert spectator.subprotocol == VISER_SUBPROTOCOL
