@@ -204,8 +204,10 @@ def test_stackelberg_subgame_weighs_the_hv_by_trust(scenario, rng):
     # can be feasible with high trust, never fewer in this state.
     assert tg_lo and set(tg_lo) <= set(tg_hi)
     assert set(bl_lo) == set(bl_hi)
-    # The HV's predicted response varies with what the SV does (it is a Stackelberg follower).
-    assert len({round(v["fv_response_mps2"], 6) for v in tg_lo.values()}) > 1
+    # A trusting HV's predicted response varies with what the SV does (the cooperative component
+    # answers the SV's action); the baseline's non-participating HV answers its own leader only.
+    assert len({round(v["fv_response_mps2"], 6) for v in tg_hi.values()}) > 1
+    assert len({round(v["fv_response_mps2"], 6) for v in bl_lo.values()}) == 1
     # p_j weighs the HV's payoff into v(Omega) in TGLD; the baseline ignores it.
     assert any(abs(tg_lo[a]["value"] - tg_hi[a]["value"]) > 1e-9 for a in tg_lo if np.isfinite(tg_lo[a]["value"]))
     # With high trust the predicted HV response is more cooperative, so the SV expects more in this gap.

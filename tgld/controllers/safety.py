@@ -12,6 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numpy as np
+import numpy.typing as npt
+
 from tgld.idm import IdmParams, idm_accel_mps2
 from tgld.road import MAIN_RIGHT_LANE, RAMP_LANE
 from tgld.sim import World, bumper_gap_m, follower_in_lane, idm_for, leader_in_lane
@@ -87,8 +90,39 @@ def required_gaps_m(sv: Vehicle, gap: GapView, p: SafetyParams) -> tuple[float, 
     return need_lead, need_lag
 
 
-def lane_change_check(world: World, sv: Vehicle, duration_s: float, p: SafetyParams) -> tuple[bool, str, GapView]:
-    """Whether the SV may start its lane change now: (ok, reason if not, the gap)."""
+def lag_margin_m(
+    lag_gap_m: float,
+    sv_speed_mps: float,
+    t_s: npt.NDArray[np.float64],
+    lag_travel_m: npt.NDArray[np.float64],
+    lag_speed_mps: npt.NDArray[np.float64],
+    p: SafetyParams,
+) -> npt.NDArray[np.float64]:
+    """Margin [m] of the critical lag gap when the lag vehicle follows given profiles.
+
+    ``required_gaps_m`` asks ``gap - max(0, closing) T_c >= min_gap + h v_lag``: the gap left
+    after the closing horizon T_c, if the lag keeps its speed and the SV its own, must still hold
+    the lag's headway. Here the lag follows a profile instead (its travel and speed at the
+    instants ``t_s``, time last, ``t_s`` from 0 to T_c): the margin is
+    ``min_t [gap(t) - h v_lag(t)] - min_gap`` with ``gap(t) = gap0 + v_sv t - travel(t)``.
+    For a lag at constant speed it equals ``gap0 - need_lag`` of ``required_gaps_m`` exactly
+    (the expression is linear in t, so its minimum is at t = 0 or T_c). Shape: the profiles'
+    without the time axis.
+    """
+    gap_t = lag_gap_m + sv_speed_mps * t_s - lag_travel_m
+    return np.asarray(np.min(gap_t - p.lag_headway_s * lag_speed_mps, axis=-1) - p.min_gap_m, dtype=np.float64)
+
+
+def lane_change_check(
+    world: World, sv: Vehicle, duration_s: float, p: SafetyParams, *, lag_margin: float | None = None
+) -> tuple[bool, str, GapView]:
+    """Whether the SV may start its lane change now: (ok, reason if not, the gap).
+
+    ``lag_margin`` [m], when given, replaces the fixed critical lag gap: the caller's margin of
+    the lag gap under its prediction of the lag vehicle (``lag_margin_m``, e.g. TGLD's expected
+    margin under the HV's predicted response) must be >= 0. Without it, the lag is taken to keep
+    its speed (``required_gaps_m``).
+    """
     road = world.params.road
     gap = gap_beside(world, sv)
     if sv.lane != RAMP_LANE or sv.plan is not None:
@@ -104,7 +138,10 @@ def lane_change_check(world: World, sv: Vehicle, duration_s: float, p: SafetyPar
     need_lead, need_lag = required_gaps_m(sv, gap, p)
     if gap.lead_gap_m < need_lead:
         return False, f"lead gap {gap.lead_gap_m:.1f} m < {need_lead:.1f} m", gap
-    if gap.lag_gap_m < need_lag:
+    if lag_margin is not None:
+        if gap.lag is not None and lag_margin < 0.0:
+            return False, f"lag gap {gap.lag_gap_m:.1f} m: predicted margin {lag_margin:.1f} m < 0", gap
+    elif gap.lag_gap_m < need_lag:
         return False, f"lag gap {gap.lag_gap_m:.1f} m < {need_lag:.1f} m", gap
     return True, "", gap
 

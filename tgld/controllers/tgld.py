@@ -13,14 +13,15 @@ docs/controller.md and a method of ``TgldController``:
    are planned the same way from its own state. Every (gap, action, response) is evaluated at
    ``horizon_samples`` instants up to ``horizon_s``; lead vehicles keep their speed.
 3. **Payoffs** (``_payoffs``): eqs. (4) and (8), comfort scored on the planned profile's jerk.
-4. **The HV's predicted response** (``_response``): a trust-weighted mixture of a cooperative
-   and a selfish follower (``tgld.game.trust_weighted_response``).
+4. **The HV's predicted response** (``_response``): a trust-weighted mixture of a cooperating
+   HV and one that takes no part in the merge (a non-participant).
 5. **Feasibility** (``_feasibility``): predicted collisions under plausible responses.
 6. **Trust reward** (``_trust_reward``): eqs. (5)-(7).
 7. **Sub-games and choice** (``_solve``): the coalition value eq. (1) of every (gap, action);
    the highest is chosen. Only the plan's first decision interval is executed (receding horizon).
-8. **Safety layer** (``tgld.controllers.safety``): critical-gap check, blinker lead time, abort
-   rule, and an IDM bound on the executed acceleration (stop line before the ramp end).
+8. **Safety layer** (``tgld.controllers.safety``): critical-gap check (against the HV, its lag
+   gap under the predicted response, ``_lag_margin``), blinker lead time, abort rule, and an IDM
+   bound on the executed acceleration (stop line before the ramp end).
 
 Arms (``TGLD_VARIANTS``), all the same game and safety layer:
 
@@ -47,6 +48,7 @@ from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
     gap_beside,
+    lag_margin_m,
     lane_accel_mps2,
     lane_change_check,
     ramp_end_accel_mps2,
@@ -180,6 +182,16 @@ class TgldParams:
     """v_desired of the SV [m/s]."""
     fv_desired_speed_mps: float = 15.0
     """v_desired the SV assumes for followers [m/s] (the mainline speed)."""
+    hv_noncoop: Literal["non_participant", "selfish_follower"] = "non_participant"
+    """The non-cooperative component of the HV's predicted response (weight 1 - p_j): an HV that
+    takes no part in the SV's merge and answers its own leader as if the SV stayed out
+    (``"non_participant"``), or the self-interested Stackelberg follower of eq. (6) that
+    anticipates the SV (``"selfish_follower"``, the model registered 2026-12-16)."""
+    predicted_lag_check: bool = True
+    """True: against the HV, the safety layer's critical lag gap is checked under the HV's
+    predicted response (the trust-weighted mixture, in expectation) instead of a lag that keeps
+    its speed; False: the fixed rule for every lag (docs/controller.md, "The critical gap
+    against the HV")."""
 
     @property
     def trust_aware(self) -> bool:
@@ -261,6 +273,18 @@ class Payoffs:
     """A predicted bumper gap below ``min_predicted_gap_m``; (G, A, F)."""
 
 
+class HvResponse(NamedTuple):
+    """Step 4: the HV's predicted response distributions over the response grid; each (G, A, F)."""
+
+    mixture: FloatArray
+    """The trust-weighted mixture p_j coop + (1 - p_j) noncoop: the prediction the game uses."""
+    noncooperative: FloatArray
+    """The non-cooperative component: a non-participant (``TgldParams.hv_noncoop``, default) or
+    the self-interested logit follower of eq. (6)."""
+    cooperative: FloatArray
+    """The coalition member's response, a logit of U_FV + U_SV."""
+
+
 class CoopInfo(NamedTuple):
     """What the decision record keeps of a cooperative sub-game."""
 
@@ -318,6 +342,9 @@ class SubGameEvaluation:
     """Largest |jerk| of the SV's plan per action [m/s^3]; (A,)."""
     sv_plan: PlannedProfiles
     """The SV's planned profiles (per acceleration)."""
+    lag_margin_m: FloatArray
+    """Expected margin of the critical lag gap under the HV's predicted response (the mixture;
+    NaN where the follower is not the HV) [m]; (G, A)."""
 
 
 class TgldController:
@@ -451,19 +478,27 @@ class TgldController:
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
         return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
 
-    def _response(self, pay: Payoffs, p_resp: float) -> tuple[FloatArray, FloatArray]:
-        """Step 4: the HV's predicted response, the trust-weighted mixture, and its selfish component.
+    def _response(self, pay: Payoffs, p_resp: float) -> HvResponse:
+        """Step 4: the HV's predicted response, the trust-weighted mixture, and its two components.
 
         Meaningful where kind == HV. The cooperative component maximises the pair's value
         U_FV + U_SV, with the SV's payoff without its trust reward (the reward itself depends on
-        this response: no recursion). The selfish component is eq. (6) alone.
+        this response: no recursion). The non-cooperative component is, by default
+        (``hv_noncoop = "non_participant"``), an HV that takes no part in the SV's merge: the
+        logit (eq. 6) of its payoff with the SV out of its gap, U_FV^0 (the "payoff if V_i does
+        not participate in the coalition" of eq. 2); with ``"selfish_follower"`` it is the
+        self-interested Stackelberg follower of eq. (6), which anticipates the SV's action.
         """
-        beta = self.params.beta_fv
-        selfish = logit_probs(pay.u_hv, beta, axis=-1)
-        if p_resp == 0.0:
-            return selfish, selfish
+        p = self.params
+        beta = p.beta_fv
+        if p.hv_noncoop == "non_participant":
+            noncoop = np.broadcast_to(logit_probs(pay.u_hv0, beta, axis=-1)[:, None, :], pay.u_hv.shape)
+        else:
+            noncoop = logit_probs(pay.u_hv, beta, axis=-1)
         coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
-        return p_resp * coop + (1.0 - p_resp) * selfish, selfish
+        if p_resp == 0.0:
+            return HvResponse(np.array(noncoop), np.array(noncoop), coop)
+        return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, np.array(noncoop), coop)
 
     def _feasibility(self, sc: Scene, pay: Payoffs, probs: FloatArray, change_ok: BoolArray) -> BoolArray:
         """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
@@ -511,7 +546,7 @@ class TgldController:
         u_sv: FloatArray,
         feasible: BoolArray,
         probs: FloatArray,
-        selfish: FloatArray,
+        noncoop: FloatArray,
         p_coal: float,
     ) -> tuple[FloatArray, FloatArray, FloatArray, IntArray, BoolArray, dict[int, CoopInfo]]:
         """Step 7: every sub-game's value (eq. 1) per action, the followers' responses and agreements."""
@@ -528,11 +563,11 @@ class TgldController:
             k = sc.kinds[gi]
             if k == KIND_HV:
                 # Eq. (1) with the HV measured from its disagreement point: its expected payoff
-                # if it answered the same SV action as the selfish follower of eq. (6) (what it
+                # if it answered the same SV action as the non-cooperative component (what it
                 # gets "if it does not participate in the coalition", as for eq. 2). The HV's
                 # term is then the cost of its cooperation, and with the SV's gain from that
                 # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
-                ref = np.sum(selfish[gi] * pay.u_hv[gi], axis=-1)  # (A,)
+                ref = np.sum(noncoop[gi] * pay.u_hv[gi], axis=-1)  # (A,)
                 sol = stackelberg(u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, probs=probs[gi])
                 value[gi] = sol.value
                 e_u_fv[gi] = sol.e_u_fv
@@ -572,7 +607,8 @@ class TgldController:
         sc = self._scene(gaps)
         pr = self._predict(sv, sc)
         pay = self._payoffs(ctx, sv, sc, pr)
-        probs, selfish = self._response(pay, p_j)
+        resp = self._response(pay, p_j)
+        probs, noncoop = resp.mixture, resp.noncooperative
         feasible = self._feasibility(sc, pay, probs, change_ok)
         hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
         p0_hv: FloatArray | None
@@ -582,11 +618,12 @@ class TgldController:
             p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
         else:
             p0_hv = None
+        lag_margin = self._lag_margin(sv, sc, pr, probs)
         u1, u2 = self._trust_reward(sc, pay, probs, feasible, p0_hv)
         sv_w = p.weights.sv
         ut = trust_reward(u1, u2[None, :], sv_w)  # eq. (5), (G, A)
         u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
-        value, e_u_sv, e_u_fv, resp_idx, agreed, coop = self._solve(sc, pr, pay, u_sv, feasible, probs, selfish, p_j)
+        value, e_u_sv, e_u_fv, resp_idx, agreed, coop = self._solve(sc, pr, pay, u_sv, feasible, probs, noncoop, p_j)
         return SubGameEvaluation(
             kinds=sc.kinds,
             value=value,
@@ -608,7 +645,35 @@ class TgldController:
             p_j_coalition=p_j,
             plan_max_jerk_mps3=np.tile(pr.sv_plan.max_abs_jerk_mps3, 2),
             sv_plan=pr.sv_plan,
+            lag_margin_m=lag_margin,
         )
+
+    def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray) -> FloatArray:
+        """The critical lag gap against the HV under its predicted response: E_P[margin] per (gap, action).
+
+        The safety layer's rule takes the lag to keep its speed over the closing horizon. Against
+        the HV the game predicts how it answers each SV action (the trust-weighted mixture of a
+        cooperating and a non-participating HV), so the check uses that prediction: the margin of
+        ``safety.lag_margin_m`` under each planned response, weighted by its probability. With
+        a non-participant that keeps its speed it is the rule exactly. NaN where the follower is
+        not the HV. docs/controller.md, "The critical gap against the HV".
+        """
+        p = self.params
+        out = np.full(probs.shape[:2], np.nan)
+        hv_gaps = np.flatnonzero(sc.kinds == KIND_HV)
+        if hv_gaps.size == 0:
+            return out
+        keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
+        t = np.concatenate([[0.0], self._t[keep_t]])
+        rear0 = sv.x_m - 0.5 * sv.length_m
+        n_f = self._resp.size
+        for gi in hv_gaps:
+            x0, v0 = sc.lag_x0_m[gi], sc.lag_v_mps[gi]
+            travel = np.concatenate([np.zeros((n_f, 1)), pr.fv_plan.x_m[gi][:, keep_t] - x0], axis=1)
+            speed = np.concatenate([np.full((n_f, 1), v0), pr.fv_plan.speed_mps[gi][:, keep_t]], axis=1)
+            margin = lag_margin_m(rear0 - x0, sv.speed_mps, t, travel, speed, p.safety)  # (F,)
+            out[gi] = probs[gi] @ margin
+        return out
 
     def _hv_status_quo(self, hv: Vehicle, hv_leader: Vehicle | None, gamma: float) -> FloatArray:
         """The HV's response distribution (eq. 6) to its own lane leader, the SV staying out."""
@@ -726,7 +791,11 @@ class TgldController:
         override = ""
         lane_change = False
         if self._change[ai]:
-            ok, why, _ = lane_change_check(world, sv, ctx.lane_change_duration_s, p.safety)
+            margin = float(ev.lag_margin_m[gi, ai])
+            use_margin = p.predicted_lag_check and ev.kinds[gi] == KIND_HV and np.isfinite(margin)
+            ok, why, _ = lane_change_check(
+                world, sv, ctx.lane_change_duration_s, p.safety, lag_margin=margin if use_margin else None
+            )
             if not ok:
                 override = f"lane change refused: {why}"
             elif blinker_t is None or t - blinker_t < p.signal_lead_s - 1e-9:

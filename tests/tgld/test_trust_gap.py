@@ -1,0 +1,134 @@
+"""Trust in the gap in front of the HV: the non-participating HV and the predicted critical lag gap.
+
+docs/controller.md, "The HV who does not take part" and "The critical gap against the HV".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tgld.controllers import DecisionContext
+from tgld.controllers.gap_acceptance import mainline_gaps
+from tgld.controllers.safety import SafetyParams, lag_margin_m
+from tgld.controllers.tgld import (
+    KIND_HV,
+    Gap,
+    SubGameEvaluation,
+    TgldController,
+    TgldParams,
+    TgldState,
+    _hv_in_range,
+    make_tgld_arm,
+    make_tgld_controller,
+)
+from tgld.scenario import Scenario, initial_world, load_scenario
+from tgld.sim import World, with_vehicle
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario()
+
+
+def _ctx(world: World, scenario: Scenario, trust: float) -> DecisionContext:
+    return DecisionContext(
+        world=world,
+        sv_vid="SV",
+        hv_trust=trust,
+        hv_gamma=0.3,
+        perception_range_m=scenario.perception_range_m,
+        lane_change_duration_s=scenario.sv_lane_change_duration_s,
+        decision_dt_s=0.1,
+    )
+
+
+def _moved(world: World, vid: str, **kw: float) -> World:
+    return with_vehicle(world, world.vehicle(vid)._replace(**kw))
+
+
+def _hv_closing_in(scenario: Scenario) -> World:
+    """SV in the acceleration lane at 12 m/s, the HV 22 m behind it at 14 m/s, AV2 well ahead.
+
+    The fixed rule asks for a lag gap of 4 + 0.8 * 14 + 2 * 2.5 = 20.2 m; the bumper gap is 17.2 m.
+    """
+    w = initial_world(scenario)
+    w = _moved(w, "SV", x_m=160.0, speed_mps=12.0)
+    w = _moved(w, "HV1", x_m=138.0, speed_mps=14.0)
+    w = _moved(w, "AV2", x_m=200.0)
+    return _moved(w, "AV3", x_m=100.0)
+
+
+def _evaluate(ctrl: TgldController, world: World, scenario: Scenario, trust: float) -> tuple[int, SubGameEvaluation]:
+    sv = world.vehicle("SV")
+    gaps = [Gap(*g) for g in mainline_gaps(world, sv, scenario.perception_range_m)]
+    hv = _hv_in_range(world, sv, scenario.perception_range_m)
+    leader = next((g.lead for g in gaps if g.lag is hv), None)
+    change_ok = np.array([g.lag is hv for g in gaps], dtype=bool)
+    ev = ctrl._evaluate(_ctx(world, scenario, trust), sv, gaps, change_ok, hv, leader)
+    (gi,) = np.flatnonzero(ev.kinds == KIND_HV)
+    return int(gi), ev
+
+
+@pytest.mark.parametrize("v_sv, v_lag", [(12.0, 14.0), (14.0, 12.0), (13.0, 13.0), (0.0, 15.0)])
+def test_lag_margin_of_a_lag_at_constant_speed_is_the_fixed_rule(v_sv, v_lag):
+    p = SafetyParams()
+    gap0 = 17.5
+    t = np.linspace(0.0, p.closing_horizon_s, 6)
+    margin = float(lag_margin_m(gap0, v_sv, t, v_lag * t, np.full(t.size, v_lag), p))
+    need = p.min_gap_m + p.lag_headway_s * v_lag + max(0.0, v_lag - v_sv) * p.closing_horizon_s
+    assert margin == pytest.approx(gap0 - need)
+
+
+def test_a_yielding_lag_leaves_more_margin_than_one_that_keeps_its_speed():
+    p = SafetyParams()
+    t = np.linspace(0.0, p.closing_horizon_s, 6)
+    keep = lag_margin_m(15.0, 12.0, t, 14.0 * t, np.full(t.size, 14.0), p)
+    v_brake = np.maximum(14.0 - 2.0 * t, 0.0)
+    brake = lag_margin_m(15.0, 12.0, t, 14.0 * t - t**2, v_brake, p)
+    assert float(brake) > float(keep)
+
+
+def test_the_noncooperating_hv_takes_no_part_in_the_merge(scenario):
+    # Without trust (the baseline, p_j = 0) the HV is predicted as a non-participant: it answers
+    # its own leader as if the SV stayed out, whatever the SV does.
+    world = _hv_closing_in(scenario)
+    gi, ev = _evaluate(make_tgld_controller(False), world, scenario, 0.9)
+    assert ev.p_j_response == 0.0
+    assert np.allclose(ev.probs[gi], ev.probs[gi, :1])
+    # The registered model of 2026-12-16 (a selfish Stackelberg follower) anticipates the SV instead.
+    old = TgldController(dataclasses.replace(TgldParams(), trust_source="none", hv_noncoop="selfish_follower"))
+    gi_old, ev_old = _evaluate(old, world, scenario, 0.9)
+    assert not np.allclose(ev_old.probs[gi_old], ev_old.probs[gi_old, :1])
+
+
+def test_trust_raises_the_predicted_lag_margin(scenario):
+    world = _hv_closing_in(scenario)
+    ctrl = make_tgld_arm("tgld")
+    margins = []
+    for trust in (0.0, 0.25, 0.5, 0.75, 1.0):
+        gi, ev = _evaluate(ctrl, world, scenario, trust)
+        margins.append(ev.lag_margin_m[gi, ctrl._change])
+    for lo, hi in zip(margins, margins[1:], strict=False):
+        assert np.all(hi >= lo - 1e-9)
+    assert np.all(margins[-1] > margins[0] + 1.0)
+
+
+def test_high_trust_accepts_a_gap_in_front_of_the_hv_that_low_trust_refuses(scenario, rng):
+    world = _hv_closing_in(scenario)
+    state = TgldState(blinker_on_t_s=-5.0)
+
+    def decide(params: TgldParams, trust: float):
+        ctrl = make_tgld_arm("tgld", params)
+        return ctrl.decide(_ctx(world, scenario, trust), state, rng)[0].record
+
+    lo, hi = decide(TgldParams(), 0.1), decide(TgldParams(), 0.9)
+    assert hi.lane_change and hi.chosen_gap == "AV2|HV1"
+    assert not lo.lane_change and "predicted margin" in lo.override
+    # The fixed rule (a lag that keeps its speed) refuses the same gap at both trust levels.
+    fixed = TgldParams(predicted_lag_check=False)
+    for trust in (0.1, 0.9):
+        rec = decide(fixed, trust)
+        assert not rec.lane_change and "lag gap 17.2 m < 20.2 m" in rec.override
