@@ -6,6 +6,7 @@ docs/controller.md, "The HV who does not take part" and "The critical gap agains
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def _ctx(world: World, scenario: Scenario, trust: float) -> DecisionContext:
     )
 
 
-def _moved(world: World, vid: str, **kw: float) -> World:
+def _moved(world: World, vid: str, **kw: Any) -> World:
     return with_vehicle(world, world.vehicle(vid)._replace(**kw))
 
 

@@ -1,8 +1,10 @@
 """Trust steers the merge: a 36-participant study with p_j held at 0.1 and at 0.9 (slow).
 
 Issue 10, "Done means": the gap taken differs in >= 20 % of the TGLD trials, the SV is faster
-with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Development seed 0 (never
-an evaluation seed); the figures are printed for the report whatever they are.
+with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 7331 is the
+evaluation seed of registration 2 (docs/preregistration.md): this test is that registered study
+(`docs/scripts/registered_sensitivity.py` reads the same study from `tgld simulate` folders).
+The figures are printed for the report whatever they are.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from tgld.study import run_study_trial, study_design
 
 PARTICIPANTS = 36
 TRIALS_PER_CONDITION = 2
-STUDY_SEED = 0
+STUDY_SEED = 7331
 
 
 def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
