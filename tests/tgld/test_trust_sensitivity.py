@@ -36,12 +36,13 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met (2026-12-16, issue-11 drivers, seed 0): gap differs in 2.8 % of 72 "
-    "trials, SV speed 12.28 vs 12.20 m/s (mean diff +0.02), one-sided p = 0.90, 0 collisions. Cause "
-    "(measured): the shared safety layer's trust-independent critical-gap check decides the gap; at the "
-    "one decision per trial where it admits the HV's gap, the game merges at p_j 0.1 and 0.9 alike; "
-    "feasibility is the same at both. docs/controller.md 'What decides the gap'. Strict: remove this "
-    "marker once the test passes.",
+    reason="issue 10 target not met in registration 2's evaluation (2026-12-17, seed 7331, docs/analysis.md): "
+    "gap differs in 4.2 % of 72 trials, SV speed 12.16 (p_j 0.1) vs 11.96 m/s (0.9), mean diff -0.18, "
+    "one-sided p = 1 (two-sided 6e-5: high trust is slower), 0 collisions. Cause (measured): the gap is set "
+    "by the start beside AV2 (half of all on-ramp decisions aim ahead of AV2, where p_j does not enter) and "
+    "the lead gap to AV2; in the HV's gap, trust makes the SV keep and wait (game chose 'left' in 515 "
+    "decisions at 0.9 against 1111 at 0.1). docs/controller.md 'Round 3'. Strict: remove this marker "
+    "once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
     n = PARTICIPANTS * TRIALS_PER_CONDITION
