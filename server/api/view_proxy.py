@@ -73,9 +73,15 @@ def spectator_view_path(token: str) -> str:
 def _admin_ok(state: AppState, websocket: WebSocket) -> bool:
     """Whether the handshake carries the admin's login (``server.auth``: the session cookie, which the browser
     sends same-origin with its Fetch-Metadata headers, or a bearer API token), as every admin route checks it."""
+    headers = dict(websocket.headers)  # lower-cased keys
+    if headers.get("origin") is not None:
+        # A browser always sends Origin on a websocket, and the caller has checked it is this site's
+        # (``origin_allowed``); Chromium sends no Fetch-Metadata headers on the handshake, so this is what
+        # stands for ``Sec-Fetch-Site: same-origin`` (a websocket cannot carry our CSRF header).
+        headers.setdefault("sec-fetch-site", "same-origin")
     facts = RequestFacts(
         method="GET",
-        headers=websocket.headers,
+        headers=headers,
         cookies=websocket.cookies,
         client=websocket.client.host if websocket.client is not None else "unknown",
         scheme="https" if websocket.url.scheme == "wss" else "http",
@@ -90,7 +96,10 @@ def _admin_ok(state: AppState, websocket: WebSocket) -> bool:
 
 
 async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
-    await websocket.accept()
+    # Accept with the protocol the client offered (viser's), or a browser fails the handshake ("no
+    # Sec-WebSocket-Protocol in the response") and sees 1006 instead of the refusal's code.
+    offered = websocket.scope.get("subprotocols") or []
+    await websocket.accept(subprotocol=offered[0] if offered else None)
     await websocket.close(code=code, reason=reason)
 
 

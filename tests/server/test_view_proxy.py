@@ -230,3 +230,32 @@ def test_views_are_reached_only_through_the_token_checked_proxy(live: Live) -> N
             await _until(lambda: rt.view.client_count() == 0, "the proxied clients to leave the view")
 
     asyncio.run(scenario())
+
+
+def test_a_browsers_admin_cookie_opens_the_spectator_routes_and_refusals_keep_the_viser_protocol(settings) -> None:
+    """A browser's websocket carries the login cookie and an Origin, but neither our CSRF header nor (in
+    Chromium) Fetch-Metadata: the checked Origin stands for them. A refusal is accepted with the offered
+    protocol, so the browser sees its close code (4401, 4404), not a failed handshake (1006)."""
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+    from server.clock import FakeClock
+
+    app = create_app(
+        settings.model_copy(update={"session_workers": "thread"}), clock_factory=FakeClock, autostart_runtimes=False
+    )
+    with TestClient(app) as client:
+        replay = "/admin/replay/no-such-trial/ws"
+        with client.websocket_connect(replay, subprotocols=[VISER_SUBPROTOCOL]) as ws:
+            assert ws.accepted_subprotocol == VISER_SUBPROTOCOL
+            assert ws.receive()["code"] == 4401  # no login
+        r = client.post("/api/auth/login", json={"username": "admin", "password": ADMIN_PASSWORD})
+        assert r.status_code == 200, r.text
+        browser = {"origin": "http://testserver"}
+        with client.websocket_connect(replay, subprotocols=[VISER_SUBPROTOCOL], headers=browser) as ws:
+            assert ws.receive() == {"type": "websocket.close", "code": 4404, "reason": "no open replay of this trial"}
+        # The cookie without any Origin is not a browser's page: refused like a GET without the CSRF token.
+        with client.websocket_connect(replay, subprotocols=[VISER_SUBPROTOCOL]) as ws:
+            assert ws.receive()["code"] == 4401
+        with client.websocket_connect(replay, headers={"origin": "http://evil.example"}) as ws:
+            assert ws.receive()["code"] == 4403
