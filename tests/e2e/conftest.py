@@ -316,3 +316,17 @@ def _screen_stats(png: bytes) -> dict[str, float]:
 def screen_stats():
     """``stats(png_bytes) -> dict``: grey-level std and role-colour pixel shares of a screenshot."""
     return _screen_stats
+
+
+def canvas_colours(page, selector: str) -> int:
+    """How many distinct colours a canvas shows (a blank canvas has one or two)."""
+    return page.evaluate(
+        """(sel) => {
+            const c = document.querySelector(sel);
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            const seen = new Set();
+            for (let i = 0; i < d.length; i += 4 * 7) seen.add((d[i] << 16) | (d[i + 1] << 8) | d[i + 2]);
+            return seen.size;
+        }""",
+        selector,
+    )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.e2e.conftest import ADMIN_USER, admin_context, csrf_header
+from tests.e2e.conftest import ADMIN_USER, admin_context, canvas_colours, csrf_header
 
 pytestmark = pytest.mark.e2e
 
@@ -205,12 +205,30 @@ def test_a_researcher_runs_a_study_live(live_server, browser, answer_first_pages
             == 1
         )
         preview.close()
-
         admin.screenshot(path=str(artifacts_dir / "study_page.png"), full_page=True)
         participant.screenshot(path=str(artifacts_dir / "participant_interrupted.png"))
+
+        # The researcher replays the interrupted drive: the plots are drawn, and a seek moves the replay.
+        status, trials = server.get("/api/admin/sessions/1/trials", admin=True)
+        assert status == 200 and trials[0]["status"] == "interrupted"
+        assert trials[0]["end_reason"] == "interrupted by the researcher"
+        replay = admin_ctx.new_page()
+        replay.goto(f"{server.base_url}/admin/replay?trial={trials[0]['trial_id']}")
+        replay.wait_for_selector("body[data-loaded='true']", timeout=TIMEOUT_MS)
+        duration_s = replay.evaluate("() => window.tgldReplay.state.tl.duration_s")
+        for sel in ("#road", "#plot-speed", "#plot-pj", "#plot-decision", "#plot-inputs"):
+            assert canvas_colours(replay, sel) > 8, sel
+        replay.eval_on_selector(
+            "#seek", "(el, t) => { el.value = String(t); el.dispatchEvent(new Event('input')); }", duration_s * 0.5
+        )
+        assert replay.evaluate("() => window.tgldReplay.state.t") == pytest.approx(duration_s * 0.5, abs=1e-3)
+
+        # Logging out ends the login: the next request is refused.
+        headers = csrf_header(admin_ctx)
+        with replay.expect_navigation(url=f"{server.base_url}/login", timeout=TIMEOUT_MS):
+            replay.click("#logout-btn")
+        refused = admin_ctx.request.get(f"{server.base_url}/api/admin/studies", headers=headers)
+        assert refused.status == 401
     finally:
         participant_ctx.close()
         admin_ctx.close()
-    status, trials = server.get("/api/admin/sessions/1/trials", admin=True)
-    assert status == 200 and trials[0]["status"] == "interrupted"
-    assert trials[0]["end_reason"] == "interrupted by the researcher"

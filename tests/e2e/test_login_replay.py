@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tests.e2e.conftest import csrf_header, serve, write_protocol
+from tests.e2e.conftest import canvas_colours, csrf_header, serve, write_protocol
 
 pytestmark = pytest.mark.e2e
 
@@ -53,20 +53,6 @@ def _drive(server, token: str) -> None:
                 pass
 
 
-def _canvas_colours(page, selector: str) -> int:
-    """How many distinct colours a canvas shows (a blank canvas has one or two)."""
-    return page.evaluate(
-        """(sel) => {
-            const c = document.querySelector(sel);
-            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-            const seen = new Set();
-            for (let i = 0; i < d.length; i += 4 * 7) seen.add((d[i] << 16) | (d[i + 1] << 8) | d[i + 2]);
-            return seen.size;
-        }""",
-        selector,
-    )
-
-
 def _two_frames(page) -> None:
     page.evaluate("() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
@@ -105,7 +91,7 @@ def test_admin_logs_in_replays_a_trial_seeks_sees_the_plots_and_logs_out(
 
         # The plots: each canvas draws lines or bands (many colours), the decision legend names actions and gaps.
         for sel in ("#road", "#plot-speed", "#plot-pj", "#plot-decision", "#plot-inputs"):
-            assert _canvas_colours(page, sel) > 8, sel
+            assert canvas_colours(page, sel) > 8, sel
         legend = page.locator("#decision-legend").inner_text()
         assert "action:" in legend and "gap:" in legend
         assert "HV" in page.locator("#readout").inner_text()
