@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from dataclasses import asdict
 from typing import Annotated, Any, Literal, get_args
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
@@ -283,14 +284,9 @@ HealthStatus = Literal[
 """``/healthz``'s ``status``: ``ok``, or the most serious problem (in this order; ``problems`` lists them all)."""
 
 
-class WriterHealthOut(BaseModel):
-    """One batched writer (``server.persistence.WriterHealth``): the web process's or a session worker's."""
+class WriterHealthPublic(BaseModel):
+    """One batched writer's health (``server.persistence.WriterHealth``), as ``/healthz`` lists it per process."""
 
-    source: Literal["web", "worker"]
-    session_id: int | None
-    """The session whose worker owns this writer; None for the web process's."""
-    pid: int | None
-    ok: bool
     alive: bool
     pending_rows: int
     oldest_pending_age_s: float | None
@@ -299,10 +295,26 @@ class WriterHealthOut(BaseModel):
     failed_flushes: int
     consecutive_failures: int
     quarantined_batches: int
-    last_error: str | None
-    last_error_unix_s: float | None
     quarantined_rows: int = 0
     """Rows moved to ``writer_quarantine`` because they could never be written."""
+    last_error: str | None
+    last_error_unix_s: float | None
+    ok: bool
+    """Alive, its last flush passed, nothing quarantined."""
+
+    @classmethod
+    def of(cls, h: WriterHealth) -> WriterHealthPublic:
+        """The public form of ``h``."""
+        return cls(ok=h.ok, **asdict(h))
+
+
+class WriterHealthOut(WriterHealthPublic):
+    """One batched writer and whose it is: the web process's or a session worker's."""
+
+    source: Literal["web", "worker"]
+    session_id: int | None
+    """The session whose worker owns this writer; None for the web process's."""
+    pid: int | None
 
 
 class WorkerOut(BaseModel):
@@ -344,39 +356,3 @@ class Health(BaseModel):
     """The web process's writer."""
     refused_messages: int
     """Participant websocket messages refused since the start (malformed, unknown type, a key not allowed)."""
-
-
-class WriterHealthPublic(BaseModel):
-    """One batched writer's health (``server.persistence.WriterHealth``), as ``/healthz`` lists it per process."""
-
-    alive: bool
-    pending_rows: int
-    oldest_pending_age_s: float | None
-    rows_written: int
-    flushes: int
-    failed_flushes: int
-    consecutive_failures: int
-    quarantined_batches: int
-    quarantined_rows: int
-    last_error: str | None
-    last_error_unix_s: float | None
-    ok: bool
-    """Alive, its last flush passed, nothing quarantined."""
-
-    @classmethod
-    def of(cls, h: WriterHealth) -> WriterHealthPublic:
-        """The public form of ``h``."""
-        return cls(
-            alive=h.alive,
-            pending_rows=h.pending_rows,
-            oldest_pending_age_s=h.oldest_pending_age_s,
-            rows_written=h.rows_written,
-            flushes=h.flushes,
-            failed_flushes=h.failed_flushes,
-            consecutive_failures=h.consecutive_failures,
-            quarantined_batches=h.quarantined_batches,
-            quarantined_rows=h.quarantined_rows,
-            last_error=h.last_error,
-            last_error_unix_s=h.last_error_unix_s,
-            ok=h.ok,
-        )

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import datetime as dt
+from dataclasses import dataclass
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.monitor import MonitorRecord
 from server.schemas import NAME_PATTERN
 
 
@@ -107,28 +109,13 @@ class Deleted(BaseModel):
     participant_code: str
 
 
-class MonitorSession(BaseModel):
-    """One session's line of the live monitor (``server.monitor.MonitorRecord``)."""
+@dataclass(frozen=True, slots=True)
+class MonitorSession(MonitorRecord):
+    """One session's line of the live monitor: ``server.monitor.MonitorRecord`` and where to open it.
 
-    session_id: int
-    participant_code: str
-    is_test: bool
-    active: bool
-    phase: str
-    step_index: int
-    n_steps: int
-    step_kind: str
-    step_key: str
-    drive_label: str | None
-    condition_order: list[str]
-    time_on_step_s: float | None
-    connections: int
-    since_last_input_s: float | None
-    speed_mps: float | None
-    p_j: float | None
-    missed_deadlines: int | None
-    lateness_ms: float | None
-    alerts: list[str]
+    A dataclass extending the record rather than a model repeating its fields: pydantic validates and
+    serialises it as a field of ``Monitor`` like a model."""
+
     link: str
     preview: str
     """The participant page in read-only preview (it never connects as the participant)."""

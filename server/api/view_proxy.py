@@ -94,11 +94,28 @@ async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
     await websocket.close(code=code, reason=reason)
 
 
+async def _origin_allowed(websocket: WebSocket, state: AppState) -> bool:
+    """The handshake's Origin is ours; else the socket is refused (closed) and this is False."""
+    if origin_allowed(websocket.headers.get("origin"), websocket, state.settings):
+        return True
+    await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
+    return False
+
+
+async def _admin_allowed(websocket: WebSocket, state: AppState) -> bool:
+    """Our Origin and the admin's credentials; else the socket is refused (closed) and this is False."""
+    if not await _origin_allowed(websocket, state):
+        return False
+    if await asyncio.to_thread(_admin_ok, state, websocket):
+        return True
+    await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
+    return False
+
+
 @router.websocket("/view/{token}/{role}/ws")
 async def participant_view(websocket: WebSocket, token: str, role: str, manager: ManagerDep, state: StateDep) -> None:
     """The participant's view of ``role`` (``main``, ``rear``, ``left``, ``right``), with the session's token."""
-    if not origin_allowed(websocket.headers.get("origin"), websocket, state.settings):
-        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
+    if not await _origin_allowed(websocket, state):
         return
     if role not in PARTICIPANT_ROLES:
         await _refuse(websocket, WS_CLOSE_BAD_ROLE, f"no view role {role[:32]!r}")
@@ -109,11 +126,7 @@ async def participant_view(websocket: WebSocket, token: str, role: str, manager:
 @router.websocket("/admin/view/{token}/ws")
 async def spectator_view(websocket: WebSocket, token: str, manager: ManagerDep, state: StateDep) -> None:
     """A researcher's view of a live session, with the admin's credentials; it never counts for the drive."""
-    if not origin_allowed(websocket.headers.get("origin"), websocket, state.settings):
-        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
-        return
-    if not await asyncio.to_thread(_admin_ok, state, websocket):
-        await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
+    if not await _admin_allowed(websocket, state):
         return
     await _proxy(websocket, await asyncio.to_thread(manager.get, token), SPECTATOR_ROLE)
 
@@ -121,11 +134,7 @@ async def spectator_view(websocket: WebSocket, token: str, manager: ManagerDep, 
 @router.websocket("/admin/replay/{trial_id}/ws")
 async def replay_view(websocket: WebSocket, trial_id: str, state: StateDep) -> None:
     """A researcher's view of an open replay of ``trial_id`` (``server.replay``), with the admin's credentials."""
-    if not origin_allowed(websocket.headers.get("origin"), websocket, state.settings):
-        await _refuse(websocket, WS_CLOSE_BAD_ORIGIN, "foreign origin")
-        return
-    if not await asyncio.to_thread(_admin_ok, state, websocket):
-        await _refuse(websocket, WS_CLOSE_NOT_ADMIN, "admin credentials required")
+    if not await _admin_allowed(websocket, state):
         return
     port = state.replays.port_of(trial_id)
     if port is None:

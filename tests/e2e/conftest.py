@@ -11,9 +11,10 @@ import importlib
 import json
 import socket
 import threading
+import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,18 @@ def artifacts_dir() -> Path:
     """``test-artifacts/``, created on demand."""
     ARTIFACTS_DIR.mkdir(parents=True, exist_ok=True)
     return ARTIFACTS_DIR
+
+
+def poll(fetch: Callable[[], Any], timeout_s: float, what: str) -> Any:
+    """Call ``fetch`` until it returns something truthy, and return that; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = fetch()
+        if got:
+            return got
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.25)
 
 
 def _free_port() -> int:

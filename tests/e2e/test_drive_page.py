@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 from sqlalchemy import create_engine, text
 
-from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE
+from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE, poll
 from tgld.sim import CONTACT_TOLERANCE_M
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # each drives a live session for about a minute
@@ -19,17 +17,6 @@ PAGE_READY_TIMEOUT_MS = 90_000
 CRASH_TIMEOUT_MS = 30_000
 """Full throttle reaches the lead car within about 6 s of the start (the default scenario)."""
 TRIAL_END_TIMEOUT_MS = 30_000
-
-
-def _poll(fetch: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        got = fetch()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.25)
 
 
 def _wait_driving(page) -> None:
@@ -127,7 +114,7 @@ def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_
                 conn.rollback()
                 return (status, hit) if status == "collision" and hit is not None and stopped else None
 
-            status, hit = _poll(stored, 10.0, "the collision and the stop to be stored")
+            status, hit = poll(stored, 10.0, "the collision and the stop to be stored")
             rows = conn.execute(
                 text("SELECT tick, vid, x_m, y_m, speed_mps FROM samples WHERE trial_id = :t AND tick >= :k"),
                 {"t": trial_id, "k": hit.tick},

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 from sqlalchemy import create_engine, text
+
+from tests.e2e.conftest import poll
 
 pytestmark = pytest.mark.e2e
 
@@ -21,18 +21,6 @@ MERGE_TIMEOUT_S = 75.0
 """Bound on the wait for the SV's merge: the scenario's trial timeout (60 s) plus slack."""
 TRIAL_END_TIMEOUT_MS = 45_000
 """Settling after the merge (4 s) plus the longest pull-over (15 s) plus slack."""
-
-
-def _poll(fetch: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    """Call ``fetch`` until it returns something truthy; fail after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        got = fetch()
-        if got:
-            return got
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.25)
 
 
 def _page_state(page) -> dict:
@@ -95,7 +83,7 @@ def test_participant_drives_and_the_sv_merges(
                     return []
                 return [rows[pressed[0]], rows[released[0]], rows]
 
-            press, release, rows = _poll(inputs, 5.0, "the press and release of ArrowUp to be stored")
+            press, release, rows = poll(inputs, 5.0, "the press and release of ArrowUp to be stored")
             # Every message carries the page's timestamp and sequence number.
             assert all(r.client_ts_ms is not None and r.client_ts_ms > 1.0e12 for r in rows)
             seqs = [r.seq for r in rows]
@@ -126,7 +114,7 @@ def test_participant_drives_and_the_sv_merges(
                 assert ended in (None, "merged"), f"the trial ended by {ended}, events {kinds}"
                 return kinds if {"blinker_on", "merge_done"} <= set(kinds) else {}
 
-            events = _poll(sv_events, MERGE_TIMEOUT_S, "the SV's blinker_on and merge_done events")
+            events = poll(sv_events, MERGE_TIMEOUT_S, "the SV's blinker_on and merge_done events")
             assert events["blinker_on"] < events["merge_done"]
             # The SV shows its left blinker in the stored samples before it merges.
             n_blink = conn.execute(

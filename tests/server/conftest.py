@@ -95,3 +95,14 @@ def admin_auth():
     from tests.server.helpers import admin_auth as login
 
     return login("admin", ADMIN_PASSWORD)
+
+
+@pytest.fixture
+def client(settings: Settings):
+    """The app on the test settings and a fake clock, its session loops stepped by the test (not autostarted)."""
+    from fastapi.testclient import TestClient
+
+    from server.app import create_app
+
+    with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
+        yield c

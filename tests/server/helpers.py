@@ -1,4 +1,5 @@
-"""Helpers shared by the server's API tests (not fixtures: plain functions on a TestClient or a websocket)."""
+"""Helpers shared by the server's tests (not fixtures: plain functions on a TestClient, a websocket, or an
+engine and a fake clock for a session runtime)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,16 @@ from collections.abc import Generator
 
 import httpx
 from fastapi.testclient import TestClient
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session
+
+from questionnaires import Protocol, Step, load_protocol
+from server.clock import FakeClock
+from server.persistence import BatchWriter
+from server.runtime.params import RuntimeParams
+from server.runtime.render_pump import ViewFactory
+from server.runtime.session import SessionRuntime
+from tgld.scenario import Scenario, load_scenario
 
 
 def db_session(client: TestClient) -> Session:
@@ -15,6 +25,44 @@ def db_session(client: TestClient) -> Session:
     state = client.app.state.tgld
     state.writer.flush()
     return state.sessions()
+
+
+def seed_session(engine: Engine) -> int:
+    """A new session (participant P1 of study ``s``, the default protocol) in the database; its id."""
+    from server import study
+    from server.db import make_sessionmaker, session_scope
+
+    with session_scope(make_sessionmaker(engine)) as db:
+        return study.create_session(
+            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
+        ).id
+
+
+def session_runtime(
+    engine: Engine,
+    clock: FakeClock,
+    *,
+    steps: list[Step],
+    scenario: Scenario | None = None,
+    protocol: Protocol | None = None,
+    params: RuntimeParams | None = None,
+    view_factory: ViewFactory | None = None,
+) -> tuple[SessionRuntime, BatchWriter]:
+    """A runtime of a new session (``seed_session``) over ``steps`` on ``clock``, and its writer (not started)."""
+    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
+    rt = SessionRuntime(
+        session_id=seed_session(engine),
+        token="tok",
+        scenario=scenario or load_scenario(),
+        steps=steps,
+        protocol=protocol or load_protocol(),
+        gamma=0.5,
+        writer=writer,
+        clock=clock,
+        params=params or RuntimeParams(),
+        view_factory=view_factory,
+    )
+    return rt, writer
 
 
 def until_pong(ws, data: str = "x") -> list[dict]:

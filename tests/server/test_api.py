@@ -13,17 +13,10 @@ from starlette.websockets import WebSocketDisconnect
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import EventRow, InputMessage, Sample, SessionRow, Trial
+from tests.server.conftest import ADMIN_PASSWORD
 from tests.server.helpers import admin_auth, db_session, until_pong
 
-ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 AUTH = admin_auth("admin", ADMIN_PASSWORD)
-
-
-@pytest.fixture
-def client(settings):
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
 
 
 def _new_session(client: TestClient, code: str = "P001") -> dict:

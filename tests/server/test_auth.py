@@ -15,15 +15,9 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.auth import AdminAuth, AuthParams, LoginThrottle, ThrottleParams
 from server.clock import FakeClock
+from tests.server.conftest import ADMIN_PASSWORD
 
-ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
-
-
-@pytest.fixture
-def client(settings):
-    with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
-        yield c
 
 
 def _login(client: TestClient, password: str = ADMIN_PASSWORD, username: str = "admin", **headers: str):

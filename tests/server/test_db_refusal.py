@@ -13,10 +13,10 @@ from sqlalchemy.exc import OperationalError
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import SessionRow
+from tests.server.conftest import ADMIN_PASSWORD
 from tests.server.helpers import admin_auth
 from tests.server.test_persistence import refused_writes
 
-ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 AUTH = admin_auth("admin", ADMIN_PASSWORD)
 
 

@@ -7,7 +7,6 @@ import csv
 import io
 import json
 
-import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from starlette.websockets import WebSocketDisconnect
@@ -16,18 +15,6 @@ from server.api.takeover import TAKEN_OVER_MESSAGE, WS_CLOSE_SUPERSEDED
 from server.models import InputMessage
 from tests.server.helpers import db_session, until_pong
 from tests.server.test_api import AUTH, _new_session, _ready, _to_first_drive
-
-
-@pytest.fixture
-def client(settings):
-    """The app on a fake clock with loops that tests step by hand (as in test_api)."""
-    from server.app import create_app
-    from server.clock import FakeClock
-
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
-
 
 PAGE_A = "a" * 32
 PAGE_B = "b" * 32

@@ -14,8 +14,8 @@ from server.models import EventRow, Sample, Trial
 from server.participant_text import COLLISION_MESSAGE
 from server.persistence import BatchWriter
 from server.runtime.input_path import InputMsg
-from server.runtime.params import RuntimeParams
 from server.runtime.session import SessionRuntime
+from tests.server.helpers import session_runtime
 from tgld.scenario import load_scenario
 from tgld.sim import CONTACT_TOLERANCE_M
 
@@ -29,26 +29,7 @@ PRACTICE_THEN_TRIAL = [
 def _runtime(
     engine, clock, steps=PRACTICE_THEN_TRIAL, protocol=None, scenario=None
 ) -> tuple[SessionRuntime, BatchWriter]:
-    from server import study
-    from server.db import make_sessionmaker, session_scope
-
-    with session_scope(make_sessionmaker(engine)) as db:
-        sid = study.create_session(
-            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
-        ).id
-    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
-    rt = SessionRuntime(
-        session_id=sid,
-        token="tok",
-        scenario=scenario or load_scenario(),
-        steps=steps,
-        protocol=protocol or load_protocol(),
-        gamma=0.5,
-        writer=writer,
-        clock=clock,
-        params=RuntimeParams(),
-    )
-    return rt, writer
+    return session_runtime(engine, clock, steps=steps, protocol=protocol, scenario=scenario)
 
 
 def _hold_until(rt: SessionRuntime, clock: FakeClock, held: tuple[str, ...], phase_left: str, limit_s: float) -> None:

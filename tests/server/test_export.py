@@ -212,18 +212,6 @@ def _csv(engine: Engine, name: str, f: export.ExportFilter | None = None) -> lis
     return list(csv.DictReader(io.StringIO("".join(export.iter_csv(engine, name, f or export.ExportFilter())))))
 
 
-@pytest.fixture
-def client(settings):
-    """The app on the test settings, runtimes stepped by hand."""
-    from fastapi.testclient import TestClient
-
-    from server.app import create_app
-    from server.clock import FakeClock
-
-    with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
-        yield c
-
-
 def _is_number(s: str) -> bool:
     try:
         float(s)

@@ -10,7 +10,6 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from server import export
-from server.app import create_app
 from server.cli import main
 from server.clock import FakeClock
 from server.db import make_engine
@@ -20,13 +19,6 @@ from tests.server.helpers import admin_auth
 from tests.server.test_persistence import refused_writes
 
 AUTH = admin_auth()  # the admin of conftest.settings
-
-
-@pytest.fixture
-def client(settings):
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
 
 
 def _session_id(client: TestClient) -> int:

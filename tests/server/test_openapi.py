@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-import pytest
 from fastapi.testclient import TestClient
 
-from server.app import create_app
-from server.clock import FakeClock
 from server.persistence import WriterHealth, writer_alert
 from server.schemas import WriterHealthPublic
 from tests.server.helpers import admin_auth
 
 AUTH = admin_auth()  # the admin of conftest.settings
-
-
-@pytest.fixture
-def client(settings):
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
 
 
 def _operations(spec: dict):

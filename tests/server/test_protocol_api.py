@@ -14,9 +14,9 @@ from sqlalchemy import func, select
 from server.app import create_app
 from server.clock import FakeClock
 from server.models import Response, SessionRow, Trial
+from tests.server.conftest import ADMIN_PASSWORD
 from tests.server.helpers import admin_auth, db_session, until_pong
 
-ADMIN_PASSWORD = "test-admin-pw-7f3a9c"  # conftest.ADMIN_PASSWORD
 AUTH = admin_auth("admin", ADMIN_PASSWORD)
 CONSENT = {"agree": True}
 DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
@@ -25,13 +25,6 @@ DBQ_HIGH = {"horn_annoyance": 5, "anger_chase": 4, "anger_hostility": 6}
 # The worked example of docs/questionnaires.md: items 1-5 reverse-scored.
 JIAN_PATTERN = dict(zip([f"q{i:02d}" for i in range(1, 13)], [2, 1, 3, 2, 1, 6, 5, 6, 7, 6, 5, 4], strict=True))
 JIAN_LOW = {f"q{i:02d}": (6 if i <= 5 else 2) for i in range(1, 13)}
-
-
-@pytest.fixture
-def client(settings):
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
 
 
 def _new(client: TestClient, code: str = "P001", study: str = "pilot") -> str:

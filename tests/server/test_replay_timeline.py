@@ -8,20 +8,12 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from server.app import create_app
-from server.clock import FakeClock
 from server.models import Decision, Sample, Trial
 from server.replay_timeline import TIMELINE_HZ
 from tests.server.helpers import admin_auth, db_session, until_pong
 from tests.server.test_api import _new_session, _ready, _to_first_drive
 
 AUTH = admin_auth()
-
-
-@pytest.fixture
-def client(settings):
-    with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
-        yield c
 
 
 def _drive_with_throttle(client: TestClient) -> str:

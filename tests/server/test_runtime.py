@@ -17,6 +17,7 @@ from server.runtime.input_path import InputMsg
 from server.runtime.pacer import TickPacer
 from server.runtime.params import RuntimeParams
 from server.runtime.session import SessionRuntime
+from tests.server.helpers import seed_session, session_runtime
 from tgld.scenario import load_scenario
 
 DT_S = 1.0 / 60.0
@@ -30,31 +31,11 @@ TWO_DRIVES = [
 """Two drives and the end page: the runtime's part of a protocol."""
 
 
-def _seed_session(engine) -> int:
-    from server import study
-    from server.db import make_sessionmaker, session_scope
-
-    with session_scope(make_sessionmaker(engine)) as db:
-        return study.create_session(
-            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
-        ).id
+_seed_session = seed_session  # other test modules import it from here
 
 
 def _runtime(engine, clock, *, scenario=None, steps=TWO_DRIVES, **params) -> tuple[SessionRuntime, BatchWriter]:
-    sid = _seed_session(engine)
-    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
-    rt = SessionRuntime(
-        session_id=sid,
-        token="tok",
-        scenario=scenario or load_scenario(),
-        steps=steps,
-        protocol=load_protocol(),
-        gamma=0.5,
-        writer=writer,
-        clock=clock,
-        params=RuntimeParams(**params),
-    )
-    return rt, writer
+    return session_runtime(engine, clock, steps=steps, scenario=scenario, params=RuntimeParams(**params))
 
 
 def _ticks_run(engine, writer: BatchWriter) -> int:
@@ -258,21 +239,8 @@ class _RecordingView:
 
 def test_the_view_gets_frames_off_the_tick_and_closes_with_the_session(engine) -> None:
     clock = FakeClock()
-    sid = _seed_session(engine)
     view = _RecordingView()
-    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
-    rt = SessionRuntime(
-        session_id=sid,
-        token="tok",
-        scenario=load_scenario(),
-        steps=TWO_DRIVES,
-        protocol=load_protocol(),
-        gamma=0.5,
-        writer=writer,
-        clock=clock,
-        params=RuntimeParams(),
-        view_factory=lambda scenario: view,
-    )
+    rt, writer = session_runtime(engine, clock, steps=TWO_DRIVES, view_factory=lambda scenario: view)
     _start(rt)
     assert rt.snapshot()["viser_port"] == 8123
     rt.run(until_s=1.0)

@@ -14,7 +14,6 @@ from sqlalchemy import select, text
 from sqlalchemy.exc import IntegrityError
 
 from server.app import create_app
-from server.clock import FakeClock
 from server.models import AuditEntry, EventRow, InputMessage, Participant, Sample, SessionRow, Study, Trial
 from tests.server.helpers import admin_auth, db_session, until_pong
 
@@ -22,13 +21,6 @@ AUTH = admin_auth()
 CONSENT = {"agree": True}
 DEMOGRAPHICS = {"age_years": 34, "gender": "female", "years_licensed": "12.5", "annual_mileage_km": 15000}
 DBQ_LOW = {"horn_annoyance": 1, "anger_chase": 2, "anger_hostility": 1}
-
-
-@pytest.fixture
-def client(settings):
-    app = create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)
-    with TestClient(app) as c:
-        yield c
 
 
 def _study(client: TestClient, name: str = "pilot", **kw) -> dict:

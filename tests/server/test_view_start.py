@@ -5,13 +5,12 @@ from __future__ import annotations
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from questionnaires import Step, load_protocol
+from questionnaires import Step
 from server.clock import FakeClock
 from server.models import EventRow, Sample
 from server.persistence import BatchWriter
-from server.runtime.params import RuntimeParams
 from server.runtime.session import SessionRuntime
-from tgld.scenario import load_scenario
+from tests.server.helpers import session_runtime
 
 ONE_DRIVE = [
     Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
@@ -41,27 +40,7 @@ class _RoleView:
 
 
 def _runtime(engine, clock: FakeClock, view: _RoleView) -> tuple[SessionRuntime, BatchWriter]:
-    from server import study
-    from server.db import make_sessionmaker, session_scope
-
-    with session_scope(make_sessionmaker(engine)) as db:
-        sid = study.create_session(
-            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
-        ).id
-    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
-    rt = SessionRuntime(
-        session_id=sid,
-        token="tok",
-        scenario=load_scenario(),
-        steps=ONE_DRIVE,
-        protocol=load_protocol(),
-        gamma=0.5,
-        writer=writer,
-        clock=clock,
-        params=RuntimeParams(),
-        view_factory=lambda scenario: view,
-    )
-    return rt, writer
+    return session_runtime(engine, clock, steps=ONE_DRIVE, view_factory=lambda scenario: view)
 
 
 def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:

@@ -16,24 +16,7 @@
   const debug = { refreshes: 0, lastError: null };
   window.tgldAdmin = debug;
 
-  async function api(path, options) {
-    const r = await fetch(path, { cache: "no-store", credentials: "same-origin", ...options });
-    const body = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
-    if (!r.ok) throw new Error(readable(body, r.status));
-    return body;
-  }
-
-  // A readable message from an error body: the detail text, or each validation error as "field: message"
-  // (never the raw validation JSON).
-  function readable(body, status) {
-    const detail = body && body.detail;
-    if (typeof detail === "string") return detail;
-    if (Array.isArray(detail)) {
-      return detail.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".") || "request"}: ${e.msg}`)
-        .join("; ");
-    }
-    return `the server answered ${status}`;
-  }
+  const { call: api, cell } = window.tgldPage; // auth.js
 
   // ---- studies ----------------------------------------------------------------------
 
@@ -85,14 +68,6 @@
       err.hidden = false;
     }
   });
-
-  function cell(row, text, cls) {
-    const td = document.createElement("td");
-    td.textContent = text ?? "";
-    if (cls) td.className = cls;
-    row.appendChild(td);
-    return td;
-  }
 
   // Replays too are reached through the app's admin-only proxy, by trial id.
   function replayUrl(trialId) {

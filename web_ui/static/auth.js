@@ -1,4 +1,5 @@
-// Shared by the admin pages (load it before the page's own script): the CSRF token and the logout button.
+// Shared by the admin pages (load it before the page's own script): the CSRF token and the logout button,
+// and the small helpers every admin page uses (window.tgldPage: a JSON call with readable errors, a table cell).
 //
 // It wraps window.fetch so every same-origin request of the page carries X-CSRF-Token (the session's token,
 // from the tgld_csrf cookie the login set), and a 401 from an admin route sends the browser to the login.
@@ -54,7 +55,36 @@
     slot.appendChild(b);
   }
 
+  // A readable message from an error body: the detail text, or each validation error as "field: message"
+  // (never the raw validation JSON).
+  function readable(body, status) {
+    const detail = body && body.detail;
+    if (typeof detail === "string") return detail;
+    if (Array.isArray(detail)) {
+      return detail.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".") || "request"}: ${e.msg}`)
+        .join("; ");
+    }
+    return `the server answered ${status}`;
+  }
+
+  // A same-origin call: the JSON (or text) body, or an Error with the readable message of a refusal.
+  async function call(path, options) {
+    const r = await window.fetch(path, { cache: "no-store", credentials: "same-origin", ...options });
+    const body = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
+    if (!r.ok) throw new Error(readable(body, r.status));
+    return body;
+  }
+
+  function cell(row, text, cls) {
+    const td = document.createElement("td");
+    td.textContent = text ?? "";
+    if (cls) td.className = cls;
+    row.appendChild(td);
+    return td;
+  }
+
   window.tgldAuth = { csrfToken, logout };
+  window.tgldPage = { call, readable, cell };
   if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", addLogoutButton);
   else addLogoutButton();
 })();

@@ -13,31 +13,7 @@
   window.tgldStudy = debug;
   let healthAlerts = [];
 
-  // A readable message from an error body: the detail text, or each validation error as "field: message".
-  function readable(body, status) {
-    const detail = body && body.detail;
-    if (typeof detail === "string") return detail;
-    if (Array.isArray(detail)) {
-      return detail.map((e) => `${(e.loc || []).filter((x) => x !== "body").join(".") || "request"}: ${e.msg}`)
-        .join("; ");
-    }
-    return `the server answered ${status}`;
-  }
-
-  async function call(path, options) {
-    const r = await fetch(path, { cache: "no-store", credentials: "same-origin", ...options });
-    const body = r.headers.get("content-type")?.includes("json") ? await r.json() : await r.text();
-    if (!r.ok) throw new Error(readable(body, r.status));
-    return body;
-  }
-
-  function cell(row, text, cls) {
-    const td = document.createElement("td");
-    td.textContent = text ?? "";
-    if (cls) td.className = cls;
-    row.appendChild(td);
-    return td;
-  }
+  const { call, cell } = window.tgldPage; // auth.js
 
   function anchor(href, text, cls) {
     const a = document.createElement("a");
