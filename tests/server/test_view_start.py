@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -43,6 +46,22 @@ def _runtime(engine, clock: FakeClock, view: _RoleView) -> tuple[SessionRuntime,
     return session_runtime(engine, clock, steps=ONE_DRIVE, view_factory=lambda scenario: view)
 
 
+@contextmanager
+def _driving(engine, until_s: float) -> Iterator[tuple[FakeClock, _RoleView, SessionRuntime, BatchWriter]]:
+    """A runtime whose page is ready and whose main view is connected, run until ``until_s``; stopped after."""
+    clock = FakeClock()
+    view = _RoleView()
+    view.roles = ["main"]
+    rt, writer = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        rt.page_ready()
+        rt.run(until_s=until_s)
+        yield clock, view, rt, writer
+    finally:
+        rt.stop()
+
+
 def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:
     clock = FakeClock()
     view = _RoleView()
@@ -61,14 +80,7 @@ def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:
 
 
 def test_a_reconnect_stays_frozen_until_the_new_page_is_ready_and_its_main_view_connects(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, writer = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=1.0)
+    with _driving(engine, until_s=1.0) as (clock, view, rt, writer):
         tick_at_pause = rt.trial.world.tick
         # A reload: the old page goes (its view with it), the new one connects.
         view.roles = []
@@ -93,37 +105,19 @@ def test_a_reconnect_stays_frozen_until_the_new_page_is_ready_and_its_main_view_
             assert [(e.kind, e.tick) for e in events] == [("pause", tick_at_pause), ("resume", tick_at_pause)]
             ticks = [r.tick for r in db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.id))]
             assert ticks == list(range(tick_at_pause + 31)), "no tick while frozen, none lost"
-    finally:
-        rt.stop()
 
 
 def test_a_ready_from_before_the_reconnect_does_not_resume(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, _ = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=0.5)
+    with _driving(engine, until_s=0.5) as (clock, view, rt, _):
         rt.disconnect()
         rt.page_ready()  # a late message of the old page
         rt.connect()
         rt.run(until_s=clock.now() + 0.5)
         assert rt.phase == "paused"
-    finally:
-        rt.stop()
 
 
 def test_a_second_page_connecting_mid_drive_freezes_the_world_until_it_is_ready(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, _ = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=0.5)
+    with _driving(engine, until_s=0.5) as (clock, view, rt, _):
         tick = rt.trial.world.tick
         rt.connect()  # the reloaded page connected before the old one had closed
         assert rt.phase == "paused"
@@ -132,5 +126,3 @@ def test_a_second_page_connecting_mid_drive_freezes_the_world_until_it_is_ready(
         assert rt.phase == "paused" and rt.trial.world.tick == tick
         rt.page_ready()
         assert rt.phase == "driving"
-    finally:
-        rt.stop()
