@@ -276,12 +276,29 @@ async def _drain_views(participant_ws_url: str, counters: dict[str, int]) -> Non
     await asyncio.gather(*(_drain_view(f"{base}/{role}/ws", counters) for role in VIEW_ROLES))
 
 
+def viser_camera_message() -> bytes:
+    """The first camera report of a viser client: what makes viser count it (as a browser's would)."""
+    import msgspec
+    from viser._messages import ViewerCameraMessage
+
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(0.0, 0.0, 10.0),
+        fov=1.0,
+        near=0.1,
+        far=1000.0,
+        image_height=720,
+        image_width=1280,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    )
+    return msgspec.msgpack.encode(camera.as_serializable_dict())
+
+
 async def _drain_view(url: str, counters: dict[str, int]) -> None:
     """A viser client that takes every scene message and draws nothing (the browser's part of the load)."""
-    import msgspec
     import viser
     import websockets
-    from viser._messages import ViewerCameraMessage
     from websockets.typing import Subprotocol
 
     async with websockets.connect(
@@ -291,18 +308,7 @@ async def _drain_view(url: str, counters: dict[str, int]) -> None:
         max_size=None,
     ) as view:
         # The browser's first camera report is what makes viser count a client (as a page's view would).
-        camera = ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(0.0, 0.0, 10.0),
-            fov=1.0,
-            near=0.1,
-            far=1000.0,
-            image_height=720,
-            image_width=1280,
-            look_at=(0.0, 0.0, 0.0),
-            up_direction=(0.0, 0.0, 1.0),
-        )
-        await view.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        await view.send(viser_camera_message())
         async for _frame in view:
             counters["view_messages"] = counters.get("view_messages", 0) + 1
 

@@ -19,13 +19,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
-import msgspec
 import pytest
 import viser
 import websockets
-from viser._messages import ViewerCameraMessage
 from websockets.typing import Subprotocol
 
+from server.benches.server import viser_camera_message
 from server.settings import Settings
 from tests.e2e.conftest import admin_api_token
 from tests.server.conftest import ADMIN_PASSWORD
@@ -102,22 +101,6 @@ def _session_at_its_drive(live: Live) -> str:
         r = httpx.post(f"{live.base}/api/p/{token}/steps/{i}/answers", json={"answers": answers})
         assert r.status_code == 200, r.text
     return token
-
-
-def _camera_message() -> bytes:
-    """The first camera report of a viser client: what makes viser count it (as a browser's would)."""
-    camera = ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, 0.0, 10.0),
-        fov=1.0,
-        near=0.1,
-        far=1000.0,
-        image_height=720,
-        image_width=1280,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    )
-    return msgspec.msgpack.encode(camera.as_serializable_dict())
 
 
 async def _until(predicate, what: str) -> None:
@@ -202,13 +185,13 @@ def test_views_are_reached_only_through_the_token_checked_proxy(live: Live) -> N
                 max_size=None,
             ) as spectator:
                 assert spectator.subprotocol == VISER_SUBPROTOCOL
-                await spectator.send(_camera_message())
+                await spectator.send(viser_camera_message())
                 await _until(lambda: rt.view.role_count("spectator") == 1, "the spectator to connect")
                 await page.send(json.dumps({"type": "ready"}))
                 async with websockets.connect(
                     f"{live.ws_base}/view/{token}/rear/ws", subprotocols=[VISER_SUBPROTOCOL], max_size=None
                 ) as mirror:
-                    await mirror.send(_camera_message())
+                    await mirror.send(viser_camera_message())
                     await _until(lambda: rt.view.role_count("rear") == 1, "the mirror to connect")
                     await asyncio.sleep(0.3)  # the idle loop looks at 20 Hz
                     assert rt.phase == "ready", "a spectator and a mirror do not start the drive"
@@ -221,7 +204,7 @@ def test_views_are_reached_only_through_the_token_checked_proxy(live: Live) -> N
                         additional_headers={"Origin": live.base},
                         max_size=None,
                     ) as main:
-                        await main.send(_camera_message())
+                        await main.send(viser_camera_message())
                         got = await asyncio.wait_for(main.recv(), 10)
                         assert isinstance(got, bytes) and got, "viser's scene reaches the browser"
                         await _until(lambda: rt.view.main_client_count() == 1, "the main view to connect")
