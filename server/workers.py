@@ -1,5 +1,9 @@
 """Session runtimes in worker processes: no tick ever holds the GIL the websockets need.
 
+Over 400 lines on purpose: it is one concern, the web process's end of the workers' pipes
+(``ProcessRuntime`` and the ``WorkerPool`` that starts and hands out the workers), and a third of
+it is this description of the pipe's contract; the worker's end is ``server.worker_process``.
+
 Why: with every session loop a thread of the web process, a websocket
 message waited for the GIL behind 8 session threads and the batched writer;
 ``tgld bench server`` measured a client-to-receipt p99 of 31 to 64 ms at 8
@@ -52,38 +56,32 @@ worker costs about 330 MB of memory with torch loaded (``tgld bench server``
 measures it). One stays with its
 session until the server stops.
 
-Over 400 lines on purpose: both ends of the pipe (the worker's loop and the
-web process's ``ProcessRuntime``) are here, so a message kind changes in one file.
+The worker's end of the pipe (its main loop) is ``server.worker_process``; this module is the web
+process's end (``ProcessRuntime``, ``WorkerPool``). The message kinds above are their contract.
 """
 
 from __future__ import annotations
 
-import gc
 import itertools
 import logging
 import multiprocessing
-import os
 import queue
 import select
-import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from multiprocessing.connection import Connection
-from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from server.clock import RealClock
-from server.errors import RuntimeStoppedError, SettingsError
-from server.logs import LogConfig, configure_logging, current_log_config, session_logger
+from server.errors import SettingsError
+from server.logs import current_log_config, session_logger
 from server.persistence import WriterHealth
 from server.runtime.input_path import InputMsg
 from server.runtime.interface import SessionSpec
-from server.runtime.session import SessionRuntime
 from server.settings import Settings
+from server.worker_process import SHUTDOWN_REASON, STOP_TIMEOUT_S, WorkerError, worker_main
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
@@ -92,21 +90,14 @@ START_TIMEOUT_S = 180.0
 """Longest wait for a worker's imports and warm-up (a loaded 2-core machine) [s]."""
 CALL_TIMEOUT_S = 60.0
 """Longest wait for a call's reply (``connect`` builds the viser view) [s]."""
-STOP_TIMEOUT_S = 30.0
-"""Longest wait for a worker to flush and exit [s]."""
-HEALTH_PUSH_S = 1.0
-"""How often a worker sends its writer's health to the web process [s]."""
 HEALTH_STALE_S = 10.0
 """A worker whose last health report is older than this counts as unresponsive on ``/healthz`` [s]
 (ten missed pushes: a busy machine delays one, never ten)."""
-PARENT_CHECK_S = 1.0
-"""How often a worker with nothing to read looks whether its parent is still the web process [s]."""
-SHUTDOWN_REASON = "server shutdown"
-PARENT_GONE_REASON = "web process gone"
 
 
 FORKSERVER_PRELOAD = (
     "server.workers",
+    "server.worker_process",
     "server.startup",
     "server.db",
     "server.persistence",
@@ -123,19 +114,6 @@ FORKSERVER_PRELOAD = (
 with the style classifier, viser with the view); ``server.worker_preload`` last, which freezes them for the
 collector. A module that cannot import (web_ui absent) is skipped by multiprocessing; the worker then
 imports what it needs itself."""
-
-
-def runtime_calls(rt: SessionRuntime) -> dict[str, Callable[..., object]]:
-    """The runtime methods the web process may call in a worker, by the name it sends."""
-    return {
-        "start": rt.start,
-        "connect": rt.connect,
-        "page_ready": rt.page_ready,
-        "request_next": rt.request_next,
-        "advance_to": rt.advance_to,
-        "steer": rt.steer,
-        "disconnect": rt.disconnect,
-    }
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,181 +133,6 @@ class WorkerHealth:
     def responsive(self) -> bool:
         """A report came within ``HEALTH_STALE_S`` (or the worker is too new to have sent one)."""
         return self.health_age_s is None or self.health_age_s <= HEALTH_STALE_S
-
-
-class WorkerError(RuntimeStoppedError):
-    """A session worker could not start, or died (or was stopped)."""
-
-
-# -- the worker process -------------------------------------------------------------------------
-
-
-def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> None:
-    """A worker process: build the session surroundings, then serve one session until told to stop."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the web process stops us in order
-    # SIGTERM comes from multiprocessing when the web process exits without stopping us (a crash):
-    # leave the loop below through its finally, so the session is stopped and its rows flushed.
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    configure_logging(replace(log_config, process="worker"))
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    sys.setswitchinterval(settings.gil_switch_interval_s)
-    parent_pid = os.getppid()
-    try:
-        from server.db import make_engine
-        from server.persistence import BatchWriter
-        from server.runtime.gc_monitor import install_gc_monitor
-        from server.startup import make_view_factory, runtime_env
-
-        env = runtime_env(settings)
-        env.warm_up()
-        engine = make_engine(settings.database_url)
-        writer = BatchWriter(engine, flush_interval_s=settings.flush_interval_s)
-        writer.start()
-    except BaseException as err:  # noqa: BLE001 - reported to the web process, which refuses the session
-        conn.send(("failed", f"{type(err).__name__}: {err}"))
-        conn.close()
-        return
-    gc.collect()
-    gc.freeze()  # as in the web process: long-lived objects out of the collector's scans
-    install_gc_monitor()
-    pipe = _WorkerPipe(conn)
-    send = pipe.send
-    send(("ready", os.getpid()))
-    done = threading.Event()
-    pusher = threading.Thread(target=_push_health, args=(send, writer, done), name="tgld-worker-health", daemon=True)
-    pusher.start()
-    rt: SessionRuntime | None = None
-    calls: dict[str, Callable[..., object]] = {}
-
-    def handle(name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
-        """One call from the web process: build the runtime (``init``), flush the writer, or a runtime method."""
-        nonlocal rt, calls
-        if name == "init":
-            spec, view_port = args
-            views = make_view_factory(view_port) if settings.enable_view else None
-            rt = SessionRuntime(
-                **spec,
-                scenario=env.scenario,
-                writer=writer,
-                clock=RealClock(),
-                params=env.params,
-                view_factory=views,
-                trust_factory=env.trust_factory,
-                style_refiner=env.style_refiner,
-                gamma_policy=settings.gamma_source,
-                interrupt_after_s=settings.interrupt_after_s,
-                on_publish=lambda snap: send(("pub", snap)),
-            )
-            calls = runtime_calls(rt)
-            return None
-        if name == "flush":
-            rows = writer.flush()
-            send(("health", writer.health()))  # before the reply: the caller's next health read sees this flush
-            return rows
-        if name not in calls:
-            raise ValueError(f"no session runtime method {name!r} here")
-        return calls[name](*args, **kwargs)
-
-    reason = SHUTDOWN_REASON
-    try:
-        while True:
-            try:
-                if not conn.poll(PARENT_CHECK_S):
-                    if os.getppid() != parent_pid:  # reparented: the web process died without closing the pipe
-                        raise EOFError
-                    continue
-                msg = conn.recv()
-            except (EOFError, OSError):
-                logger.warning("the web process is gone; stopping the session")
-                reason = PARENT_GONE_REASON
-                pipe.broken = True
-                break
-            kind = msg[0]
-            if kind == "input":
-                if rt is not None:
-                    rt.queue_input(msg[1])
-            elif kind in ("call", "cast"):
-                cid, name, args, kwargs = msg[1:5] if kind == "call" else (None, msg[1], msg[2], {})
-                try:
-                    value = handle(name, args, kwargs)
-                except Exception as err:  # noqa: BLE001 - becomes the caller's exception
-                    if cid is None:
-                        logger.exception("session worker: %s failed", name)
-                    else:
-                        _reply(send, cid, False, err)
-                else:
-                    if cid is not None:
-                        _reply(send, cid, True, value)
-            elif kind == "stop":
-                if len(msg) > 1:
-                    reason = msg[1]
-                break
-    finally:
-        # Each step on its own: one that fails must not skip the flush or the engine's disposal.
-        done.set()
-        if rt is not None:
-            _guarded("stopping the session", partial(rt.stop, reason))
-        _guarded("stopping the writer", writer.stop)
-        _guarded("closing the database engine", engine.dispose)
-        pusher.join(STOP_TIMEOUT_S)
-        rows = writer.stats.rows_written
-        left = writer.pending_rows
-        logger.info("worker stopped (%s): %d rows written, %d left unwritten", reason, rows, left)
-        send(("stopped", rows))
-        try:
-            conn.close()
-        except OSError:
-            pass
-
-
-class _WorkerPipe:
-    """The worker's end of the pipe for sending: one lock, and every message dropped once the web process is gone.
-
-    The session's last publishes (its trial interrupted at a stop) go through here after the pipe may
-    have broken; raising then would leave ``worker_main``'s ``finally`` before the writer is stopped.
-    """
-
-    def __init__(self, conn: Connection) -> None:
-        self._conn = conn
-        self._lock = threading.Lock()
-        self.broken = False
-
-    def send(self, msg: tuple) -> None:
-        buf = ForkingPickler.dumps(msg)  # outside the guard: an object that does not pickle is the caller's error
-        with self._lock:
-            if self.broken:
-                return
-            try:
-                self._conn.send_bytes(buf)
-            except (OSError, ValueError, EOFError):
-                self.broken = True  # the web process is gone; the main loop sees the EOF and stops
-
-
-def _push_health(send: Callable[[tuple], None], writer: Any, done: threading.Event) -> None:
-    """Send the writer's health every ``HEALTH_PUSH_S`` until the worker stops."""
-    while not done.wait(HEALTH_PUSH_S):
-        send(("health", writer.health()))
-
-
-def _guarded(what: str, fn: Callable[[], object]) -> None:
-    try:
-        fn()
-    except Exception:  # noqa: BLE001 - logged; the shutdown goes on to flush and close
-        logger.exception("session worker: %s failed", what)
-
-
-def _exit_on_sigterm(_signum: int, _frame: Any) -> None:
-    raise SystemExit(0)
-
-
-def _reply(send: Any, cid: int, ok: bool, value: Any) -> None:
-    try:
-        send(("reply", cid, ok, value))
-    except Exception as err:  # noqa: BLE001 - an exception that does not pickle still reaches the caller
-        send(("reply", cid, False, WorkerError(f"{type(value).__name__}: {value} ({err})")))
-
-
-# -- the web side -------------------------------------------------------------------------------
 
 
 def _writable(conn: Connection) -> bool:
