@@ -25,32 +25,45 @@ batch is bisected, every row that fails on its own goes to the
 ``writer_quarantine`` table (kept there as JSON with its error), and the rest
 is written. The first failure of a streak logs its traceback, then at most
 one line every ``LOG_SUMMARY_EVERY_S``, and one line when it recovers.
+
+The queue's records and how a batch is written are ``server.writer_batch``; what a failure means and
+its log, ``server.writer_failures``; the health record ``/healthz`` reads, ``server.writer_health``.
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import json
 import logging
 import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from collections.abc import Callable, Mapping
+from typing import Any
 
-from sqlalchemy import Connection, Engine, insert, update
-from sqlalchemy.exc import DBAPIError, DisconnectionError, InterfaceError, OperationalError
-from sqlalchemy.exc import TimeoutError as PoolTimeoutError
+from sqlalchemy import Engine, insert
 
 from server.clock import Clock, RealClock
 from server.models import Base, WriterQuarantineRow
+from server.writer_batch import (
+    PARENT_TABLES,
+    Deferred,
+    Op,
+    Pending,
+    Quarantined,
+    Update,
+    quarantine_record,
+    resolve,
+    update_row,
+    write_ops,
+)
+from server.writer_failures import LOG_SUMMARY_EVERY_S, FailureLog, error_text, is_transient
+from server.writer_health import WriterHealth, WriterStats, writer_alert
+
+__all__ = ["QUARANTINE_AFTER_FAILURES", "RETRY_MAX_S", "BatchWriter", "Deferred", "WriterHealth", "WriterStats"]
+__all__ += ["error_text", "is_transient", "writer_alert"]  # their import path from before the split
 
 logger = logging.getLogger(__name__)
-
-PARENT_TABLES = ("trials",)
-"""Tables whose rows other queued rows refer to; inserted first."""
 
 MAX_PENDING_ROWS = 2_000_000
 """Refuse to grow past this many unflushed rows (about 15 min of 8 sessions with the DB down)."""
@@ -62,10 +75,6 @@ RETRY_MAX_S = 5.0
 QUARANTINE_AFTER_FAILURES = 3
 """Non-transient failures in a row before the batch is bisected and its unwritable rows quarantined.
 Not 1: the same error twice more (about 0.15 s of backoff) rules out a one-off race."""
-LOG_SUMMARY_EVERY_S = 5.0
-"""During a streak of failed flushes, one summary line at most this often [s] (the first gets a traceback)."""
-MAX_ERROR_CHARS = 500
-"""``last_error`` and a quarantined row's error are cut to this many characters."""
 STOP_DRAIN_S = 10.0
 """``stop()`` keeps retrying a failing flush for up to this long before it gives up on the rows [s]."""
 
@@ -77,40 +86,6 @@ lost 2.0 s of a session's rows (issue 15; 1.89 s with six CPU hogs on this 2-cor
 (``tests/server/test_workers.py``, slow); a flush is a few ms every quarter second, small beside the
 session loops' work. ``_lower_thread_priority`` stays for a deployment that sets it otherwise."""
 
-TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
-    OperationalError,
-    InterfaceError,
-    DisconnectionError,
-    PoolTimeoutError,
-    OSError,
-)
-"""Errors of the database rather than of a row: unreachable, locked, read-only, full, a dropped connection."""
-
-
-TRANSIENT_SQLSTATES = ("08", "25006", "40", "53", "57", "58")
-"""PostgreSQL SQLSTATEs (or their classes) of a database that cannot write now: connection exceptions,
-a read-only transaction (a hot standby after a failover), a rollback (serialization, deadlock),
-insufficient resources (disk full, out of memory), operator intervention (shutdown) and system errors.
-psycopg maps some of them (25006) to ``InternalError``, not ``OperationalError``."""
-
-
-def is_transient(err: BaseException) -> bool:
-    """Whether ``err`` says the database cannot write now (retry) rather than that a row can never be written."""
-    if isinstance(err, DBAPIError):
-        if err.connection_invalidated:
-            return True
-        sqlstate = getattr(err.orig, "sqlstate", None)  # psycopg's errors carry it; sqlite3's do not
-        if isinstance(sqlstate, str) and sqlstate.startswith(TRANSIENT_SQLSTATES):
-            return True
-    return isinstance(err, TRANSIENT_ERRORS)
-
-
-def error_text(err: BaseException) -> str:
-    """One line naming ``err``: its type and the first line of its message, cut to ``MAX_ERROR_CHARS``."""
-    first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-    text = f"{type(err).__name__}: {first}" if first else type(err).__name__
-    return text[:MAX_ERROR_CHARS]
-
 
 def _lower_thread_priority(nice: int) -> None:
     """Raise the calling thread's nice value by ``nice`` (Linux: a thread is a task with its own priority)."""
@@ -119,212 +94,6 @@ def _lower_thread_priority(nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
     except (AttributeError, OSError) as err:  # another OS, or a sandbox that forbids it
         logger.info("writer thread keeps its priority (%s)", err)
-
-
-class Deferred:
-    """A column value computed by the writer thread at flush time, off the tick's critical path.
-
-    ``fn`` must be pure and must only read immutable data (e.g. turn a frozen
-    decision record into its long-format rows).
-    """
-
-    __slots__ = ("fn",)
-
-    def __init__(self, fn: Callable[[], Any]) -> None:
-        self.fn = fn
-
-    def __repr__(self) -> str:
-        return f"Deferred({self.fn!r})"
-
-
-def _resolve_row(row: Mapping[str, Any]) -> Mapping[str, Any]:
-    if not any(isinstance(v, Deferred) for v in row.values()):
-        return row
-    return {k: (v.fn() if isinstance(v, Deferred) else v) for k, v in row.items()}
-
-
-def _resolve(rows: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
-    if not rows or not any(isinstance(v, Deferred) for v in rows[0].values()):
-        return rows
-    return [_resolve_row(r) for r in rows]
-
-
-@dataclass(slots=True)
-class WriterStats:
-    """Counters of the writer, for ``/healthz`` and the bench."""
-
-    rows_written: int = 0
-    flushes: int = 0
-    failed_flushes: int = 0
-    max_flush_ms: float = 0.0
-    max_age_at_flush_ms: float = 0.0
-    last_error: str | None = None
-    quarantined_batches: int = 0
-    quarantined_rows: int = 0
-
-
-@dataclass(frozen=True, slots=True)
-class WriterHealth:
-    """One writer's health, as ``/healthz`` aggregates it over the web process and every worker.
-
-    This record is the contract between the writer (``server/persistence.py``), the workers that
-    report it over their pipe (``server/workers.py``) and ``/healthz``. ``ok`` is False when the
-    writer thread is dead, or its last flush failed, or a batch was quarantined.
-    """
-
-    alive: bool
-    pending_rows: int
-    oldest_pending_age_s: float | None
-    rows_written: int
-    flushes: int
-    failed_flushes: int
-    consecutive_failures: int
-    quarantined_batches: int
-    last_error: str | None
-    last_error_unix_s: float | None
-    quarantined_rows: int = 0
-    """Rows moved to ``writer_quarantine`` because they could never be written."""
-
-    @property
-    def ok(self) -> bool:
-        return self.alive and self.consecutive_failures == 0 and self.quarantined_batches == 0
-
-    @property
-    def flush_failing(self) -> bool:
-        """Rows are waiting behind a failed flush (an export now would miss them)."""
-        return self.consecutive_failures > 0 and self.pending_rows > 0
-
-
-def writer_alert(healths: Iterable[WriterHealth]) -> str | None:
-    """The admin page's one-line alert for these writers (the web process's and each worker's), or None
-    when every one is ok: a dead writer, writes refused by the database, or quarantined rows."""
-    hs = list(healths)
-    dead = sum(1 for h in hs if not h.alive)
-    failing = [h for h in hs if h.consecutive_failures > 0]
-    quarantined = sum(h.quarantined_rows for h in hs)
-    parts = []
-    if failing:
-        rows = sum(h.pending_rows for h in failing)
-        parts.append(
-            f"the database is refusing writes ({failing[0].last_error}): {rows} rows are kept in memory and "
-            "will be written when it accepts them again"
-        )
-    if dead:
-        parts.append(f"{dead} writer thread(s) not running")
-    if quarantined:
-        parts.append(f"{quarantined} rows could not be stored and are kept in writer_quarantine")
-    return "; ".join(parts).capitalize() if parts else None
-
-
-@dataclass(frozen=True, slots=True)
-class _Op:
-    """One queued write: an insert of ``row`` into ``table``, or an update of row ``pk`` to ``row``."""
-
-    kind: Literal["insert", "update"]
-    table: str
-    row: Mapping[str, Any]
-    pk: Any = None
-    where: Mapping[str, Any] | None = None
-    """An update's guard: it applies only where these columns hold these values."""
-
-
-@dataclass(frozen=True, slots=True)
-class _Quarantined:
-    op: _Op
-    error: str
-
-
-@dataclass(frozen=True, slots=True)
-class _Update:
-    table: str
-    pk: Any
-    values: Mapping[str, Any]
-    where: Mapping[str, Any] | None
-
-
-@dataclass(slots=True)
-class _Pending:
-    inserts: dict[str, list[Mapping[str, Any]]] = field(default_factory=dict)
-    updates: list[_Update] = field(default_factory=list)
-    callbacks: list[Callable[[Engine], None]] = field(default_factory=list)
-    n_rows: int = 0
-    oldest_s: float | None = None
-
-    def ops(self) -> list[_Op]:
-        """Every write in flush order: parent inserts, the other inserts, then the updates."""
-        order = [t for t in PARENT_TABLES if t in self.inserts] + [t for t in self.inserts if t not in PARENT_TABLES]
-        out = [_Op("insert", name, row) for name in order for row in self.inserts[name]]
-        out.extend(_Op("update", u.table, u.values, u.pk, u.where) for u in self.updates)
-        return out
-
-    @classmethod
-    def of_ops(cls, ops: Iterable[_Op], callbacks: list[Callable[[Engine], None]], oldest_s: float | None) -> _Pending:
-        p = cls(callbacks=list(callbacks), oldest_s=oldest_s)
-        for op in ops:
-            if op.kind == "insert":
-                p.inserts.setdefault(op.table, []).append(op.row)
-            else:
-                p.updates.append(_Update(op.table, op.pk, op.row, op.where))
-            p.n_rows += 1
-        p.n_rows += len(p.callbacks)
-        return p
-
-
-class _FailureLog:
-    """Rate-limited logging of a streak of failed flushes: one traceback, then a summary line at most every
-    ``LOG_SUMMARY_EVERY_S``, then one line when a flush passes again."""
-
-    def __init__(self, clock: Clock) -> None:
-        self._clock = clock
-        self.streak = 0
-        self._since_s = 0.0
-        self._last_log_s = 0.0
-        self._suppressed = 0
-
-    def failed(self, err: BaseException, n_rows: int, retry_in_s: float) -> None:
-        now = self._clock.now()
-        self.streak += 1
-        if self.streak == 1:
-            self._since_s = self._last_log_s = now
-            self._suppressed = 0
-            logger.error("flush of %d rows failed; keeping them, retrying in %.2f s", n_rows, retry_in_s, exc_info=err)
-        elif now - self._last_log_s >= LOG_SUMMARY_EVERY_S:
-            self._last_log_s = now
-            logger.error(
-                "flush still failing: %d attempts in %.1f s (%d not logged), %d rows kept; last error %s",
-                self.streak,
-                now - self._since_s,
-                self._suppressed,
-                n_rows,
-                error_text(err),
-            )
-            self._suppressed = 0
-        else:
-            self._suppressed += 1
-
-    def recovered(self, n_rows: int) -> None:
-        if self.streak:
-            logger.warning(
-                "flush recovered after %d failed attempts in %.1f s; wrote %d rows",
-                self.streak,
-                self._clock.now() - self._since_s,
-                n_rows,
-            )
-        self.streak = 0
-
-
-def _quarantine_record(q: _Quarantined, now: dt.datetime) -> dict[str, Any]:
-    op = q.op
-    payload = {k: (repr(v) if isinstance(v, Deferred) else v) for k, v in op.row.items()}
-    return {
-        "created_at": now,
-        "table_name": op.table,
-        "operation": op.kind,
-        "row_pk": None if op.pk is None else str(op.pk),
-        # default=repr: whatever the row held (a datetime, an int too large for SQL) is kept readably.
-        "row_json": json.dumps(payload, default=repr, sort_keys=True),
-        "error": q.error,
-    }
 
 
 class BatchWriter:
@@ -337,7 +106,7 @@ class BatchWriter:
         self._clock = clock or RealClock()
         self.flush_interval_s = flush_interval_s
         self.batch_age_s = 0.5 * flush_interval_s
-        self._pending = _Pending()
+        self._pending = Pending()
         self._lock = threading.Lock()
         self._flush_lock = threading.Lock()
         self._stop = threading.Event()
@@ -348,9 +117,9 @@ class BatchWriter:
         """Non-transient failures in a row (a bad row); at ``QUARANTINE_AFTER_FAILURES`` the batch is bisected."""
         self._retry_at_s = float("-inf")
         self._last_error_unix_s: float | None = None
-        self._unstored: list[_Quarantined] = []
+        self._unstored: list[Quarantined] = []
         """Quarantined rows not yet in ``writer_quarantine`` (its insert failed); kept and retried."""
-        self._log = _FailureLog(self._clock)
+        self._log = FailureLog(self._clock)
         self._quarantine_logged_s = float("-inf")
 
     # -- producers (any thread) --------------------------------------------------
@@ -381,7 +150,7 @@ class BatchWriter:
         now = self._clock.now()
         with self._lock:
             p = self._pending
-            p.updates.append(_Update(table, pk, dict(values), None if where is None else dict(where)))
+            p.updates.append(Update(table, pk, dict(values), None if where is None else dict(where)))
             p.n_rows += 1
             if p.oldest_s is None:
                 p.oldest_s = now
@@ -454,7 +223,7 @@ class BatchWriter:
         with self._flush_lock:
             self._store_quarantine()
             with self._lock:
-                batch, self._pending = self._pending, _Pending()
+                batch, self._pending = self._pending, Pending()
             if batch.n_rows == 0:
                 return 0
             age_ms = 0.0 if batch.oldest_s is None else (self._clock.now() - batch.oldest_s) * 1e3
@@ -484,7 +253,7 @@ class BatchWriter:
                     logger.exception("after-commit callback %r failed", fn)
             return written + len(batch.callbacks)
 
-    def _failed(self, batch: _Pending, err: BaseException) -> None:
+    def _failed(self, batch: Pending, err: BaseException) -> None:
         self._requeue(batch)
         s = self.stats
         s.failed_flushes += 1
@@ -499,26 +268,26 @@ class BatchWriter:
         self._retry_at_s = self._clock.now() + delay
         self._log.failed(err, self.pending_rows, delay)
 
-    def _write(self, batch: _Pending) -> None:
+    def _write(self, batch: Pending) -> None:
         tables = Base.metadata.tables
         order = [t for t in PARENT_TABLES if t in batch.inserts] + [t for t in batch.inserts if t not in PARENT_TABLES]
         with self._engine.begin() as conn:
             for name in order:
-                conn.execute(insert(tables[name]), _resolve(batch.inserts[name]))
+                conn.execute(insert(tables[name]), resolve(batch.inserts[name]))
             for u in batch.updates:
-                _update(conn, u.table, u.pk, u.values, u.where)
+                update_row(conn, u.table, u.pk, u.values, u.where)
 
-    def _bisect(self, batch: _Pending) -> int:
+    def _bisect(self, batch: Pending) -> int:
         """Write ``batch`` in halves until each failing row stands alone; quarantine those. Returns the rows
         written. A transient error midway requeues what is left (what was committed stays) and raises."""
-        chunks: deque[list[_Op]] = deque([batch.ops()])
+        chunks: deque[list[Op]] = deque([batch.ops()])
         written = 0
-        bad: list[_Quarantined] = []
+        bad: list[Quarantined] = []
         while chunks:
             chunk = chunks.popleft()
             try:
                 with self._engine.begin() as conn:
-                    _write_ops(conn, chunk)
+                    write_ops(conn, chunk)
                 written += len(chunk)
             except Exception as err:  # noqa: BLE001 - a row that cannot be written, or the database
                 if is_transient(err):
@@ -527,12 +296,12 @@ class BatchWriter:
                         self._unstored.extend(bad)
                     # What is left is requeued by flush's handler; what was written is not written again.
                     batch.inserts, batch.updates = {}, []
-                    rest = _Pending.of_ops(left, batch.callbacks, batch.oldest_s)
+                    rest = Pending.of_ops(left, batch.callbacks, batch.oldest_s)
                     batch.inserts, batch.updates, batch.n_rows = rest.inserts, rest.updates, rest.n_rows
                     self.stats.rows_written += written
                     raise
                 if len(chunk) == 1:
-                    bad.append(_Quarantined(chunk[0], error_text(err)))
+                    bad.append(Quarantined(chunk[0], error_text(err)))
                 else:
                     mid = len(chunk) // 2
                     chunks.appendleft(chunk[mid:])
@@ -564,7 +333,7 @@ class BatchWriter:
         stamp = dt.datetime.now(dt.UTC)
         try:
             with self._engine.begin() as conn:
-                conn.execute(insert(WriterQuarantineRow), [_quarantine_record(q, stamp) for q in todo])
+                conn.execute(insert(WriterQuarantineRow), [quarantine_record(q, stamp) for q in todo])
         except Exception as err:  # noqa: BLE001 - kept in memory and retried; the failure shows in health
             with self._lock:
                 self._unstored = todo + self._unstored
@@ -574,7 +343,7 @@ class BatchWriter:
                 self._quarantine_logged_s = now
                 logger.error("could not store %d quarantined rows yet (kept, retried): %s", len(todo), error_text(err))
 
-    def _requeue(self, batch: _Pending) -> None:
+    def _requeue(self, batch: Pending) -> None:
         with self._lock:
             cur = self._pending
             for name, rows in cur.inserts.items():
@@ -619,29 +388,3 @@ class BatchWriter:
         left = self.pending_rows
         if left:
             logger.error("writer stopped with %d rows it could not write: %s", left, self.stats.last_error)
-
-
-def _update(conn: Connection, name: str, pk: Any, values: Mapping[str, Any], where: Mapping[str, Any] | None) -> None:
-    tbl = Base.metadata.tables[name]
-    (pk_col,) = tbl.primary_key.columns
-    stmt = update(tbl).where(pk_col == pk)
-    for col, value in (where or {}).items():
-        stmt = stmt.where(tbl.c[col] == value)
-    conn.execute(stmt.values(**values))
-
-
-def _write_ops(conn: Connection, ops: list[_Op]) -> None:
-    """Write ``ops`` in order, consecutive inserts into one table as one executemany."""
-    tables = Base.metadata.tables
-    i = 0
-    while i < len(ops):
-        op = ops[i]
-        if op.kind == "update":
-            _update(conn, op.table, op.pk, op.row, op.where)
-            i += 1
-            continue
-        j = i
-        while j < len(ops) and ops[j].kind == "insert" and ops[j].table == op.table:
-            j += 1
-        conn.execute(insert(tables[op.table]), [_resolve_row(o.row) for o in ops[i:j]])
-        i = j
