@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
     print("  stop with Ctrl-C (every buffered row is written before exit)", flush=True)
     # A waking session loop waits for the GIL at most this long (default 5 ms is a whole lateness budget).
     sys.setswitchinterval(settings.gil_switch_interval_s)
-    from server.api.participant import WS_MAX_FRAME_BYTES
+    from server.api.participant_ws import WS_MAX_FRAME_BYTES
 
     app = create_app(settings)
     # No per-message deflate: the messages are a few hundred bytes, and compressing them only costs CPU.
