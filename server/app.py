@@ -28,8 +28,9 @@ from server.clock import Clock, RealClock
 from server.db import make_engine, make_sessionmaker, session_scope, upgrade_head
 from server.deps import AppState
 from server.errors import SessionStateError, SettingsError, UnknownSessionError
-from server.manager import RuntimeManager, recover_interrupted
+from server.manager import RuntimeManager
 from server.persistence import BatchWriter
+from server.recovery import recover_interrupted
 from server.replay import REPLAY_PORT_OFFSETS, ReplayRegistry
 from server.runtime.gc_monitor import install_gc_monitor
 from server.runtime.render_pump import View, ViewFactory

@@ -12,20 +12,20 @@ from functools import partial
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
-from questionnaires import step_after_interruption
 from server import crud
 from server.clock import Clock
 from server.errors import RuntimeStoppedError, SessionClosedError
 from server.logs import session_logger
-from server.models import EventRow, SessionRow, Trial, utcnow
+from server.models import Trial
 from server.persistence import BatchWriter
+from server.recovery import recover_interrupted
 from server.runtime.interface import Runtime, SessionSpec
 from server.runtime.params import RuntimeParams, StyleRefiner, TrustFactory
 from server.runtime.phases import PHASES
 from server.runtime.render_pump import ViewFactory
 from server.runtime.session import SessionRuntime
 from server.settings import GammaPolicy
-from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session_protocol
+from server.study import StudyProtocol, ensure_snapshot, session_protocol
 from tgld.scenario import Scenario
 
 logger = logging.getLogger(__name__)
@@ -59,62 +59,6 @@ PHASE_MESSAGES = {
 }
 """Short instruction shown for each phase."""
 assert set(PHASE_MESSAGES) == set(PHASES)
-
-
-def recover_interrupted(
-    *, db: Session, study: StudyProtocol, session_id: int | None = None, reason: str = "server stopped without shutdown"
-) -> int:
-    """After a crash: trials left running or paused become interrupted, and their sessions move on as
-    the protocol's interruption policy says; a drive that had ended (pull-over) counts as complete.
-
-    ``session_id`` limits this to one session (its worker process died while the server runs on).
-    Returns the number of trials marked. A clean shutdown has already done this.
-    """
-    trials = select(Trial).where(Trial.status.in_(("running", "paused")))
-    sessions = select(SessionRow).where(SessionRow.phase.in_(("driving", "paused", "pull_over")))
-    if session_id is not None:
-        trials = trials.where(Trial.session_id == session_id)
-        sessions = sessions.where(SessionRow.id == session_id)
-    stale = db.scalars(trials).all()
-    for tr in stale:
-        tr.status = "interrupted"
-        tr.end_reason = reason[:64]
-        tr.ended_at = utcnow()
-        db.add(
-            EventRow(
-                trial_id=tr.id,
-                tick=tr.ticks,
-                t_s=0.0,
-                kind="interrupt",
-                detail=reason,
-                unix_ms=utcnow().timestamp() * 1e3,
-            )
-        )
-    db.flush()
-    rows = db.scalars(sessions).all()
-    for row in rows:
-        ensure_snapshot(db=db, row=row, protocol=study.protocol)
-        protocol, steps = session_protocol(row)
-        if row.current_step >= len(steps):
-            row.phase = "done"
-            continue
-        step = steps[row.current_step]
-        last = db.scalar(
-            select(Trial)
-            .where(Trial.session_id == row.id, Trial.step_index == step.index)
-            .order_by(Trial.attempt.desc())
-            .limit(1)
-        )
-        if row.phase == "pull_over" and last is not None and last.status != "interrupted":
-            nxt = row.current_step + 1  # the drive had ended; only the stop was cut off
-        elif last is not None:
-            nxt = step_after_interruption(protocol, step, last.attempt)
-        else:
-            nxt = row.current_step
-        row.current_step = nxt
-        phase = phase_for_step(steps, nxt)
-        row.phase = "trial_end" if phase == "ready" and nxt != step.index else phase
-    return len(stale)
 
 
 @dataclass(frozen=True, slots=True)
