@@ -1,5 +1,8 @@
 """``tgld bench`` with no name: every benchmark, one after another, into ONE markdown report.
 
+Over 400 lines on purpose: it is one concern, the report (its sections run in turn, their figures
+beside their targets, the markdown), and its records and its rendering change together with each section.
+
 Sections: ``sim`` (beside highway-env merge-v0), ``controller``, ``trust``, ``server`` and
 ``export``, each measured through its module's typed ``measure`` (``run_bench`` for the server),
 never by parsing printed output. Every figure stands beside its target and a verdict. The

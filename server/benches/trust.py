@@ -1,5 +1,8 @@
 """``tgld bench trust``: latency of one trust update, whether p_j tracks latent trust, predictor and style accuracy.
 
+Over 400 lines on purpose: it is one benchmark, the trust stack's, and its four measurements share the
+estimator, the seed ranges and the result record; each is a function of its own below.
+
 Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
 
 - p50 / p99 of one ``OnlineTrustEstimator.update`` (Z = 100, H = 2 s) on
