@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from questionnaires import Step, load_protocol
+from questionnaires import Step
 from server.clock import FakeClock
 from server.models import EventRow, Sample
 from server.persistence import BatchWriter
-from server.runtime.params import RuntimeParams
 from server.runtime.session import SessionRuntime
-from tgld.scenario import load_scenario
+from tests.server.helpers import session_runtime
 
 ONE_DRIVE = [
     Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1),
@@ -41,27 +43,23 @@ class _RoleView:
 
 
 def _runtime(engine, clock: FakeClock, view: _RoleView) -> tuple[SessionRuntime, BatchWriter]:
-    from server import study
-    from server.db import make_sessionmaker, session_scope
+    return session_runtime(engine, clock, steps=ONE_DRIVE, view_factory=lambda scenario: view)
 
-    with session_scope(make_sessionmaker(engine)) as db:
-        sid = study.create_session(
-            db=db, participant_code="P1", study_name="s", protocol=load_protocol(), default_gamma=0.5
-        ).id
-    writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
-    rt = SessionRuntime(
-        session_id=sid,
-        token="tok",
-        scenario=load_scenario(),
-        steps=ONE_DRIVE,
-        protocol=load_protocol(),
-        gamma=0.5,
-        writer=writer,
-        clock=clock,
-        params=RuntimeParams(),
-        view_factory=lambda scenario: view,
-    )
-    return rt, writer
+
+@contextmanager
+def _driving(engine, until_s: float) -> Iterator[tuple[FakeClock, _RoleView, SessionRuntime, BatchWriter]]:
+    """A runtime whose page is ready and whose main view is connected, run until ``until_s``; stopped after."""
+    clock = FakeClock()
+    view = _RoleView()
+    view.roles = ["main"]
+    rt, writer = _runtime(engine, clock, view)
+    try:
+        rt.connect()
+        rt.page_ready()
+        rt.run(until_s=until_s)
+        yield clock, view, rt, writer
+    finally:
+        rt.stop()
 
 
 def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:
@@ -82,14 +80,7 @@ def test_spectators_and_mirrors_do_not_start_a_drive(engine) -> None:
 
 
 def test_a_reconnect_stays_frozen_until_the_new_page_is_ready_and_its_main_view_connects(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, writer = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=1.0)
+    with _driving(engine, until_s=1.0) as (clock, view, rt, writer):
         tick_at_pause = rt.trial.world.tick
         # A reload: the old page goes (its view with it), the new one connects.
         view.roles = []
@@ -114,37 +105,19 @@ def test_a_reconnect_stays_frozen_until_the_new_page_is_ready_and_its_main_view_
             assert [(e.kind, e.tick) for e in events] == [("pause", tick_at_pause), ("resume", tick_at_pause)]
             ticks = [r.tick for r in db.scalars(select(Sample).where(Sample.role == "hv").order_by(Sample.id))]
             assert ticks == list(range(tick_at_pause + 31)), "no tick while frozen, none lost"
-    finally:
-        rt.stop()
 
 
 def test_a_ready_from_before_the_reconnect_does_not_resume(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, _ = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=0.5)
+    with _driving(engine, until_s=0.5) as (clock, view, rt, _):
         rt.disconnect()
         rt.page_ready()  # a late message of the old page
         rt.connect()
         rt.run(until_s=clock.now() + 0.5)
         assert rt.phase == "paused"
-    finally:
-        rt.stop()
 
 
 def test_a_second_page_connecting_mid_drive_freezes_the_world_until_it_is_ready(engine) -> None:
-    clock = FakeClock()
-    view = _RoleView()
-    view.roles = ["main"]
-    rt, _ = _runtime(engine, clock, view)
-    try:
-        rt.connect()
-        rt.page_ready()
-        rt.run(until_s=0.5)
+    with _driving(engine, until_s=0.5) as (clock, view, rt, _):
         tick = rt.trial.world.tick
         rt.connect()  # the reloaded page connected before the old one had closed
         assert rt.phase == "paused"
@@ -153,5 +126,3 @@ def test_a_second_page_connecting_mid_drive_freezes_the_world_until_it_is_ready(
         assert rt.phase == "paused" and rt.trial.world.tick == tick
         rt.page_ready()
         assert rt.phase == "driving"
-    finally:
-        rt.stop()
