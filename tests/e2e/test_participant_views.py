@@ -297,7 +297,7 @@ def test_an_admin_watches_through_the_spectator_proxy_and_an_outsider_cannot(
 
     import websockets
 
-    from tests.e2e.conftest import ADMIN_PASSWORD, ADMIN_USER
+    from tests.e2e.conftest import admin_context
 
     created = live_server.create_session("WATCH1")
     token = created["token"]
@@ -326,12 +326,11 @@ def test_an_admin_watches_through_the_spectator_proxy_and_an_outsider_cannot(
         assert opened.wait(60.0), "the session's view did not open"
         seen: dict[str, Any] = {}
         upstream = urllib.parse.quote(f"{ws_base}/admin/view/{token}/ws", safe="")
-        for who, creds in (("admin", {"username": ADMIN_USER, "password": ADMIN_PASSWORD}), ("outsider", None)):
-            ctx = browser.new_context(http_credentials=creds) if creds else browser.new_context()
+        for who in ("admin", "outsider"):
+            # The researcher logs in on the login page (the cookie then rides the websocket's handshake).
+            ctx = admin_context(browser, live_server) if who == "admin" else browser.new_context()
             try:
                 pg = ctx.new_page()
-                if creds:
-                    pg.goto(live_server.base_url + "/admin")  # the researcher's login on the admin page
                 counts = {"closed": 0, "frames": 0}
 
                 def on_ws(ws, c=counts) -> None:

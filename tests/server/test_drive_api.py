@@ -84,11 +84,14 @@ def test_a_second_tab_takes_over_and_the_first_tabs_heartbeats_no_longer_count(c
                 code = closed.code
             assert code == WS_CLOSE_SUPERSEDED
             assert {"type": "superseded", "message": TAKEN_OVER_MESSAGE} in seen
+            # The new tab resumes the drive like a start (issue 14.3): frozen until its page is ready.
+            assert rt.phase == "paused" and rt.connections == 1
+            _ready(new)
             _input(new, ["ArrowUp"], 1)
             until_pong(new)
             rt.run(until_s=0.3)
             assert rt.input.held == frozenset({"ArrowUp"})
-            assert rt.phase == "driving" and rt.connections == 1, "the hand-over does not pause the drive"
+            assert rt.phase == "driving" and rt.connections == 1, "the new tab drives once its page is ready"
             # The old page's heartbeat (nothing held) would release the key; its socket is closed, so it cannot.
             _input(old, [], 99)
             rt.run(until_s=0.45)
