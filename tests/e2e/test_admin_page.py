@@ -193,7 +193,9 @@ def test_a_researcher_runs_a_study_live(live_server, browser, answer_first_pages
         with admin_ctx.expect_page(timeout=TIMEOUT_MS) as opened:
             row.locator("a.preview").click()
         preview = opened.value
-        preview.wait_for_function("() => window.tgldParticipant.state !== null", timeout=TIMEOUT_MS)
+        preview.wait_for_function(
+            "() => window.tgldParticipant && window.tgldParticipant.state !== null", timeout=TIMEOUT_MS
+        )
         assert preview.evaluate("() => window.tgldParticipant.wsOpen") is False
         assert preview.locator("#phase").inner_text() == "Stopped by the researcher"
         seen = admin.evaluate("() => window.tgldStudy.refreshes")
