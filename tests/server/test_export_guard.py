@@ -46,7 +46,9 @@ def test_an_export_behind_a_failed_flush_is_refused_then_served_once_the_rows_ar
         r = client.get(path, auth=AUTH)
         assert r.status_code == 503, r.text
         detail = r.json()["detail"]
-        assert "not yet in the database" in detail and "readonly" in detail and "/healthz" in detail
+        # The cause is named: SQLite's "readonly database", PostgreSQL's ReadOnlySqlTransaction.
+        cause_named = "readonly" in detail or "ReadOnlySqlTransaction" in detail
+        assert "not yet in the database" in detail and cause_named and "/healthz" in detail
         db["on"] = False
         r = client.get(path, auth=AUTH)
     assert r.status_code == 200 and export.WARNING_HEADER.lower() not in r.headers

@@ -164,11 +164,13 @@ def test_an_unbindable_value_is_quarantined_and_its_trial_and_siblings_are_writt
         assert sorted(c.execute(select(InputMessage.seq)).scalars()) == [1, 3]
         (q,) = c.execute(select(WriterQuarantineRow)).all()
     assert _count(engine, EventRow) == 4
-    assert q.table_name == "inputs" and q.operation == "insert" and "OverflowError" in q.error
+    # SQLite's driver refuses the value (OverflowError); PostgreSQL refuses it as out of the bigint range.
+    unbindable = ("OverflowError", "out of range")
+    assert q.table_name == "inputs" and q.operation == "insert" and any(e in q.error for e in unbindable)
     assert json.loads(q.row_json)["seq"] == 10**20, "the quarantined row is kept whole"
     h = w.health()
     assert h.quarantined_batches == 1 and h.quarantined_rows == 1 and not h.ok
-    assert h.last_error is not None and "OverflowError" in h.last_error
+    assert h.last_error is not None and any(e in h.last_error for e in unbindable)
 
 
 def test_any_exception_keeps_the_rows_and_the_thread_alive(engine) -> None:
@@ -214,13 +216,23 @@ def test_the_writer_thread_survives_a_row_it_cannot_write(engine) -> None:
 
 @contextmanager
 def refused_writes(engine: Engine, how: str) -> Iterator[dict]:
-    """While ``state["on"]``, every connection checked out of ``engine`` refuses writes: SQLite's own
-    read-only mode (``query_only``) or a full database (``max_page_count`` at its current size)."""
+    """While ``state["on"]``, every connection checked out of ``engine`` refuses writes.
+
+    SQLite: its own read-only mode (``query_only``), or a full database (``max_page_count`` at its current
+    size). PostgreSQL: read-only transactions (``default_transaction_read_only``, SQLSTATE 25006); a full
+    disk cannot be made for one database there, so ``full`` skips on PostgreSQL.
+    """
     state = {"on": True}
+    postgres = engine.dialect.name == "postgresql"
+    if postgres and how == "full":
+        pytest.skip("a full disk cannot be simulated for one PostgreSQL database (read_only runs there)")
 
     def on_checkout(dbapi_conn, _record, _proxy) -> None:  # noqa: ANN001 - DB-API objects
         cur = dbapi_conn.cursor()
-        if how == "read_only":
+        if postgres:
+            cur.execute(f"SET default_transaction_read_only = {'on' if state['on'] else 'off'}")
+            dbapi_conn.commit()
+        elif how == "read_only":
             cur.execute(f"PRAGMA query_only = {1 if state['on'] else 0}")
         else:
             pages = cur.execute("PRAGMA page_count").fetchone()[0]
@@ -253,7 +265,9 @@ def test_a_read_only_or_full_database_loses_nothing_and_everything_is_written_wh
         h = w.health()
         # (a full database may take the first batches into its free pages; then it refuses)
         assert h.consecutive_failures > 0 and h.pending_rows > 500 and not h.ok
-        assert h.flush_failing and h.last_error is not None and "OperationalError" in h.last_error
+        # SQLite: OperationalError (readonly / full); PostgreSQL: ReadOnlySqlTransaction (SQLSTATE 25006).
+        refusals = ("OperationalError", "ReadOnlySqlTransaction")
+        assert h.flush_failing and h.last_error is not None and any(e in h.last_error for e in refusals)
         assert h.quarantined_batches == 0, "a database that refuses writes is waited for, never quarantined"
         db["on"] = False
         clock.advance(RETRY_MAX_S)
