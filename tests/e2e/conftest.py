@@ -37,9 +37,13 @@ ARTIFACTS_DIR = Path(__file__).resolve().parents[2] / "test-artifacts"
 """Screenshots kept by the browser tests (git-ignored)."""
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    """A headless Debian Chromium."""
+    """A headless Debian Chromium, one per test module.
+
+    Not per session: Playwright's sync API keeps an event loop running in the main thread while it is
+    open, so a later test in the same run that calls ``asyncio.run`` (the server benchmarks) would fail
+    with "cannot be called from a running event loop"."""
     from playwright.sync_api import sync_playwright
 
     if not Path(CHROMIUM_PATH).exists():

@@ -14,8 +14,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # each drives a live session f
 
 PAGE_READY_TIMEOUT_MS = 90_000
 """Generous: the machine that runs the browser tests is shared, and a session worker can take long to start."""
-CRASH_TIMEOUT_MS = 30_000
-"""Full throttle reaches the lead car within about 6 s of the start (the default scenario)."""
+CRASH_TIMEOUT_MS = 90_000
+"""Full throttle reaches the lead car within about 6 s of the start (the default scenario); the bound is wide
+because under software WebGL a late heartbeat can let the dead-man release the throttle for a moment."""
 TRIAL_END_TIMEOUT_MS = 30_000
 
 
@@ -31,6 +32,7 @@ def _wait_driving(page) -> None:
         raise
 
 
+@pytest.mark.flaky(reruns=1)  # timing-sensitive under software WebGL, as the second-tab test below
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(
     live_server, page, artifacts_dir
 ) -> None:
@@ -135,6 +137,9 @@ def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_
     assert last[hit.vid].speed_mps <= 0.05 and last[hit.detail].speed_mps <= 0.05
 
 
+# Timing-sensitive under software WebGL (a page with four viser clients can take many seconds to load, and the
+# practice drive may end meanwhile): rerun once before failing. Seen failing once, passing alone, in one run.
+@pytest.mark.flaky(reruns=1)
 def test_a_second_tab_takes_over_the_drive(live_server, page, answer_first_pages) -> None:
     created = live_server.create_session("E2E-TABS")
     answer_first_pages(live_server, created["token"])

@@ -158,7 +158,8 @@ def test_the_admin_analysis_routes_serve_the_same_tables(live, tmp_path) -> None
     settings = study_settings(tmp_path, db_url, timeout_s=4.0, trials_per_condition=1)
     with TestClient(create_app(settings, clock_factory=FakeClock, autostart_runtimes=False)) as c:
         assert c.get("/api/admin/analysis/studies").status_code == 401
-        assert c.get("/admin/analysis").status_code == 401
+        refused = c.get("/admin/analysis", follow_redirects=False)  # a page without a login goes to the login
+        assert refused.status_code == 303 and refused.headers["location"].startswith("/login")
         assert c.get("/admin/analysis", auth=AUTH).status_code == 200
         assert c.get("/api/admin/analysis/studies", auth=AUTH).json() == {"studies": ["pilot"]}
         body = c.get("/api/admin/analysis/studies/pilot", auth=AUTH).json()
