@@ -1,7 +1,8 @@
 """The live session runtime: one fixed-step loop per active session, one module per concern.
 
 - ``interface``: the ``Runtime`` protocol the routes and the manager use (thread and process runtimes).
-- ``session``: the session lifecycle (``SessionRuntime``): web-side calls, the loop, the trial flow.
+- ``session``: the session lifecycle (``SessionRuntime``): web-side calls and the loop, on the layers
+  ``session_state`` (fields, snapshot, HUD), ``transitions`` (phase changes) and ``tick`` (one step).
 - ``phases``: the session phases and the current trial's state.
 - ``pacer``: tick deadlines and the catch-up policy.
 - ``input_path``: input messages, the held keys and the dead-man.

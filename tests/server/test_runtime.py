@@ -407,3 +407,40 @@ def test_the_practice_drive_refines_gamma_for_the_next_drives(engine) -> None:
         assert (row.gamma, row.gamma_refined, row.gamma_source, row.style_label) == (0.7, 0.7, "practice", "aggressive")
         kinds = [t.gamma_source for t in db.scalars(select(Trial).order_by(Trial.started_at))]
         assert kinds == ["scale", "practice"]
+
+
+def _lock_takers(path) -> list[str]:
+    """The methods in ``path`` that take the session lock (``with self._lock`` or ``self._lock.acquire``)."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    out: list[str] = []
+    for fn in ast.walk(tree):
+        if not isinstance(fn, ast.FunctionDef):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Attribute) and node.attr == "_lock" and fn.name != "__init__":
+                out.append(fn.name)
+                break
+    return out
+
+
+def test_only_the_session_layer_takes_the_session_lock() -> None:
+    """The lock rule of ``server.runtime.session_state``: the state, transition and tick layers run inside
+    the lock the public calls and the loop of ``SessionRuntime`` take, and never take it themselves."""
+    from pathlib import Path
+
+    import server.runtime.session as session_mod
+
+    runtime_dir = Path(session_mod.__file__).parent
+    for layer in ("session_state.py", "transitions.py", "tick.py"):
+        assert _lock_takers(runtime_dir / layer) == [], layer
+    takers = set(_lock_takers(runtime_dir / "session.py"))
+    assert {"steer", "connect", "disconnect", "page_ready", "request_next", "advance_to", "stop", "run"} <= takers
+    # The layers stack in this order, so a lower one never reaches a method only a higher one defines.
+    assert [c.__name__ for c in SessionRuntime.__mro__[:4]] == [
+        "SessionRuntime",
+        "SessionTick",
+        "SessionTransitions",
+        "SessionState",
+    ]
