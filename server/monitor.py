@@ -14,7 +14,7 @@ from typing import Any
 
 from questionnaires import Step
 from server.models import as_utc
-from server.study import drive_label
+from server.study_steps import drive_label
 
 LATE_ALERT_FRACTION = 0.25
 """A drive's average tick lateness above this fraction of the tick period raises an alert: the loop is

@@ -11,7 +11,8 @@ from sqlalchemy.orm import Session
 
 from questionnaires import step_after_interruption
 from server.models import EventRow, SessionRow, Trial, utcnow
-from server.study import StudyProtocol, ensure_snapshot, phase_for_step, session_protocol
+from server.study import StudyProtocol, ensure_snapshot, session_protocol
+from server.study_steps import phase_for_step
 
 
 def recover_interrupted(

@@ -1,8 +1,9 @@
 """Study records and their participants: create and list studies, sessions in bulk, links, reissue, delete.
 
-A session's protocol life (its steps and answers) is ``server.study``; this module is the
-researcher's side of a study. Every function takes the request's DB session and leaves the commit
-to the caller; steering a live session (``server.steering``) calls the runtime too.
+A session's protocol life is ``server.study`` (its creation and pages), ``server.study_steps`` and
+``server.answers``; this module is the researcher's side of a study. Every function takes the
+request's DB session and leaves the commit to the caller; steering a live session
+(``server.steering``) calls the runtime too.
 """
 
 from __future__ import annotations

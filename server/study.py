@@ -6,21 +6,19 @@ Each session stores a snapshot of it, its participant index, its expanded
 steps and its counterbalanced block order, so editing the file mid-study
 does not renumber sessions already under way (``docs/protocol_server.md``).
 
-Questionnaire steps are answered through the API (``submit_answers``, one
+Questionnaire steps are answered through the API (``server.answers``, one
 transaction); drive steps are run by the session runtime. The step pointer
 ``sessions.current_step`` only moves forward: the API moves it past a
 questionnaire, the runtime past a drive.
 
-This module is over 400 lines: it is a session's whole protocol life (its creation from the
-study's snapshot, its steps, its answers) in one place. Study records, participants in bulk,
-link reissues and deletions are in ``server.studies``.
+This module holds a session's creation from its study's snapshot, that snapshot, and the page
+definition of its steps. What the steps mean (phases, labels) is ``server.study_steps``; study
+records, participants in bulk, link reissues and deletions are in ``server.studies``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
-import json
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -39,34 +37,18 @@ from questionnaires import (
     Step,
     condition_order,
     expand_steps,
-    gamma_from_scale,
     load_instrument,
     load_protocol,
-    score,
-    style_from_scale,
-    trust_group,
-    validate_answers,
 )
 from server.errors import SessionStateError, SettingsError
-from server.models import Participant, Response, SessionRow, Study, Trial, as_utc, utcnow
+from server.models import Participant, SessionRow, Study, utcnow
 from server.security import new_session_token
+from server.study_steps import FORM_KINDS, drive_label, phase_for_step, step_from_dict, step_to_dict
 
 logger = logging.getLogger(__name__)
 
-DRIVE_KINDS = frozenset({"practice", "trial"})
-"""Step kinds the session runtime drives."""
-FORM_KINDS = frozenset({"consent", "questionnaire"})
-"""Step kinds answered through the API."""
-GAMMA_LABELS = {0.3: "defensive", 0.5: "normal", 0.7: "aggressive"}
-"""Style label of the paper's gammas, for a gamma the protocol's bands do not list (a classifier reading)."""
-ANALYSIS_GROUP_STYLE = {"defensive": "D", "aggressive": "A"}
-"""Style letter of the analysis groups D-H, D-L, A-H, A-L; other styles fall outside them."""
 MAX_INDEX_RETRIES = 5
 """Attempts at taking the next participant index when two sessions are created at once."""
-
-
-class UnknownStepError(SessionStateError):
-    """The session has no step with this index."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,21 +89,9 @@ def check_conditions(protocol: Protocol, path: Path, controllers: tuple[str, ...
         )
 
 
-# -- steps ---------------------------------------------------------------------------------
-
-
-def step_to_dict(step: Step) -> dict[str, Any]:
-    """A step as stored in ``sessions.steps``."""
-    return dataclasses.asdict(step)
-
-
-def step_from_dict(d: Mapping[str, Any]) -> Step:
-    """The inverse of ``step_to_dict``."""
-    return Step(**d)
-
-
 @functools.lru_cache(maxsize=64)
-def _parse_snapshot(snapshot: str) -> Protocol:
+def parse_protocol_snapshot(snapshot: str) -> Protocol:
+    """A stored protocol snapshot (a session's or a study's), parsed once per text."""
     return Protocol.model_validate_json(snapshot)
 
 
@@ -129,7 +99,7 @@ def session_protocol(row: SessionRow) -> tuple[Protocol, list[Step]]:
     """The session's own protocol snapshot and steps."""
     if row.protocol_snapshot is None or row.steps is None:
         raise SessionStateError(f"session {row.id} has no protocol snapshot; call ensure_snapshot first")
-    return _parse_snapshot(row.protocol_snapshot), [step_from_dict(s) for s in row.steps]
+    return parse_protocol_snapshot(row.protocol_snapshot), [step_from_dict(s) for s in row.steps]
 
 
 def ensure_snapshot(*, db: Session, row: SessionRow, protocol: Protocol) -> None:
@@ -151,61 +121,11 @@ def _apply_protocol(row: SessionRow, protocol: Protocol) -> None:
     row.condition_order = list(condition_order(protocol, row.participant_index))
 
 
-def phase_for_step(steps: list[Step], index: int) -> str:
-    """The session phase on arriving at step ``index``: ready (a drive), questionnaire or done."""
-    if index >= len(steps):
-        return "done"
-    kind = steps[index].kind
-    if kind in DRIVE_KINDS:
-        return "ready"
-    return "done" if kind == "end" else "questionnaire"
-
-
-def drive_label(steps: list[Step], index: int) -> str | None:
-    """What the participant reads about a drive step: "Practice drive" or "Drive 2 of 6" (never the condition)."""
-    if index >= len(steps) or steps[index].kind not in DRIVE_KINDS:
-        return None
-    step = steps[index]
-    if step.kind == "practice":
-        n = sum(1 for s in steps if s.kind == "practice")
-        return "Practice drive" + (f" {step.trial} of {n}" if n > 1 else "")
-    trials = [s.index for s in steps if s.kind == "trial"]
-    return f"Drive {trials.index(step.index) + 1} of {len(trials)}"
-
-
-def trial_number(steps: list[Step], index: int) -> int | None:
-    """0-based number of a trial step among the trial steps (practice and pages: None)."""
-    if index >= len(steps) or steps[index].kind != "trial":
-        return None
-    return [s.index for s in steps if s.kind == "trial"].index(index)
-
-
-def label_for_gamma(protocol: Protocol, gamma: float) -> str:
-    """Style label of ``gamma``: the protocol's band with this gamma, else the paper's name for it."""
-    for g, label in zip(protocol.style.gammas, protocol.style.labels, strict=True):
-        if abs(g - gamma) < 1e-9:
-            return label
-    nearest = min(GAMMA_LABELS, key=lambda g: abs(g - gamma))
-    return GAMMA_LABELS[nearest]
-
-
-def analysis_group(style_label: str | None, group: str | None) -> str:
-    """D-H, D-L, A-H or A-L from a style label and a trust group; empty when outside those four."""
-    letter = ANALYSIS_GROUP_STYLE.get(style_label or "")
-    if letter is None or group not in ("high", "low"):
-        return ""
-    return f"{letter}-{'H' if group == 'high' else 'L'}"
-
-
 # -- sessions ------------------------------------------------------------------------------
 
 
 class DuplicateCodeError(SessionStateError):
     """A participant code that already has a session in its study (the API answers 409)."""
-
-
-class SessionClosedError(SessionStateError):
-    """The researcher has closed this session: nothing more is stored for it."""
 
 
 def study_protocol(*, db: Session, study: Study, fallback: Protocol) -> Protocol:
@@ -222,7 +142,7 @@ def study_protocol(*, db: Session, study: Study, fallback: Protocol) -> Protocol
         study.counterbalancing = fallback.blocks.order.scheme
         db.flush()
         return fallback
-    return _parse_snapshot(study.protocol_snapshot)
+    return parse_protocol_snapshot(study.protocol_snapshot)
 
 
 def _free_demo_code(db: Session, study: Study, code: str) -> str:
@@ -356,7 +276,7 @@ def step_view(steps: list[Step], index: int, protocol: Protocol, study: StudyPro
     step = steps[index]
     instrument = None
     if step.kind in FORM_KINDS:
-        instrument = _instrument(study, step.instrument_id).model_dump(mode="json")
+        instrument = instrument_for(study, step.instrument_id).model_dump(mode="json")
     return {
         "index": step.index,
         "n_steps": n,
@@ -368,116 +288,7 @@ def step_view(steps: list[Step], index: int, protocol: Protocol, study: StudyPro
     }
 
 
-def _instrument(study: StudyProtocol, iid: str | None) -> Instrument:
+def instrument_for(study: StudyProtocol, iid: str | None) -> Instrument:
+    """The instrument a consent or questionnaire step names (the study's loaded one, else from its file)."""
     assert iid is not None, "every consent and questionnaire step names its instrument"
     return study.instruments[iid] if iid in study.instruments else load_instrument(iid)
-
-
-def _same_answers(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
-    # Stored answers went through JSON: compare in that form (int 5 and float 5.0 stay distinct in type).
-    return json.loads(json.dumps(a, sort_keys=True)) == json.loads(json.dumps(b, sort_keys=True))
-
-
-def _result(resp: Response) -> dict[str, Any]:
-    return {
-        "response_id": resp.id,
-        "step_index": resp.step_index,
-        "instrument": resp.instrument,
-        "submitted_at": as_utc(resp.submitted_at).isoformat(),
-        "next_step_index": resp.step_index + 1,
-    }
-
-
-@dataclass(frozen=True, slots=True)
-class Submitted:
-    """What a questionnaire submission did."""
-
-    body: dict[str, Any]
-    """The participant-facing answer (the same for a repeated submission)."""
-    repeated: bool
-    """True when the step had been answered already with these answers."""
-    next_step: int
-    gamma: float
-    gamma_source: str
-    style_label: str | None
-
-
-def submit_answers(*, db: Session, row: SessionRow, step_index: int, answers: Any, study: StudyProtocol) -> Submitted:
-    """Validate, score and store the answers of step ``step_index``, and move the session past it.
-
-    All or nothing: ``AnswerValidationError`` (per-item messages) stores
-    nothing. A repeat of an answered step with the same answers returns the
-    stored response unchanged; different answers get ``SessionStateError``.
-    A step that is not the current one gets ``SessionStateError`` too.
-    """
-    protocol, steps = session_protocol(row)
-    if row.phase == "closed":
-        raise SessionClosedError("the researcher has closed this session; nothing more can be submitted")
-    if not 0 <= step_index < len(steps):
-        raise UnknownStepError(f"this session has no step {step_index}")
-    step = steps[step_index]
-    if step.kind not in FORM_KINDS:
-        raise SessionStateError(f"step {step_index} is a {step.kind} page, not a questionnaire")
-    ins = _instrument(study, step.instrument_id)
-    clean = validate_answers(ins, answers)  # raises AnswerValidationError: nothing is stored
-
-    def existing() -> Response | None:
-        return db.scalar(select(Response).where(Response.session_id == row.id, Response.step_index == step_index))
-
-    def repeat(resp: Response) -> Submitted:
-        if not _same_answers(resp.answers, clean):
-            raise SessionStateError("this page was already answered; its answers cannot be changed")
-        return Submitted(_result(resp), True, step_index + 1, row.gamma, row.gamma_source, row.style_label)
-
-    prior = existing()
-    if prior is not None:
-        return repeat(prior)
-    if step_index != row.current_step:
-        raise SessionStateError(
-            f"step {step_index} is not the current page (the session is at step {row.current_step})"
-        )
-    scores = score(ins, clean) if ins.is_scored else None
-    trial = None
-    if step.rates_step is not None:
-        trial = db.scalar(
-            select(Trial)
-            .where(Trial.session_id == row.id, Trial.step_index == step.rates_step)
-            .order_by(Trial.attempt.desc(), Trial.started_at.desc())
-            .limit(1)
-        )
-    resp = Response(
-        session_id=row.id,
-        trial_id=trial.id if trial is not None else None,
-        step_index=step_index,
-        instrument=ins.id,
-        instrument_version=ins.version,
-        step_key=step.key,
-        answers=clean,
-        scores=scores.as_dict() if scores is not None else {},
-    )
-    try:
-        with db.begin_nested():
-            db.add(resp)
-            db.flush()
-    except IntegrityError:
-        # The same page submitted twice at once: the other request stored it.
-        prior = existing()
-        if prior is None:
-            raise
-        return repeat(prior)
-
-    if scores is not None and ins.id == protocol.style.instrument and step.rates_step is None:
-        g = gamma_from_scale(protocol, scores.normalised)
-        row.gamma_scale = g
-        row.gamma = g
-        row.gamma_source = "scale"
-        row.style_label = style_from_scale(protocol, scores.normalised)
-        logger.info("session %d: gamma %.2f (%s) from the %s scale", row.id, g, row.style_label, ins.id)
-    if scores is not None and trial is not None and ins.id == protocol.trust.instrument:
-        trial.trust_score_normalised = scores.normalised
-        trial.trust_group = trust_group(protocol, scores.normalised)
-    row.current_step = step_index + 1
-    row.step_started_at = utcnow()
-    row.phase = phase_for_step(steps, row.current_step)
-    db.flush()
-    return Submitted(_result(resp), False, row.current_step, row.gamma, row.gamma_source, row.style_label)

@@ -24,6 +24,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from questionnaires import FORM_ERROR_KEY, AnswerValidationError
 from server import crud, study
+from server.answers import Submitted, UnknownStepError, submit_answers
 from server.api import participant_ws
 from server.api.participant_state import _row_state, _state
 from server.api.participant_ws import WS_CLOSE_TOO_BIG, WS_MAX_FRAME_BYTES, RefusedMessage, parse_message
@@ -151,7 +152,7 @@ async def participant_answers(
         result = await asyncio.to_thread(_submit, state, token, index, body.answers)
     except AnswerValidationError as err:
         return _invalid(dict(err.errors))
-    except study.UnknownStepError as err:
+    except UnknownStepError as err:
         raise HTTPException(status_code=404, detail=str(err)) from None
     except SessionStateError as err:
         raise HTTPException(status_code=409, detail=str(err)) from None
@@ -201,7 +202,7 @@ def _answer_errors(err: ValidationError) -> dict[str, str]:
     return {FORM_ERROR_KEY: 'Send the answers as {"answers": {item_id: value}}.'}
 
 
-def _submit(state, token: str, index: int, answers) -> study.Submitted:
+def _submit(state, token: str, index: int, answers) -> Submitted:
     with state.sessions() as db:
         try:
             row = crud.get_session_by_token(db=db, token=token)
@@ -209,7 +210,7 @@ def _submit(state, token: str, index: int, answers) -> study.Submitted:
             raise HTTPException(status_code=404, detail=str(err)) from None
         study.ensure_snapshot(db=db, row=row, protocol=state.study.protocol)
         try:
-            result = study.submit_answers(db=db, row=row, step_index=index, answers=answers, study=state.study)
+            result = submit_answers(db=db, row=row, step_index=index, answers=answers, study=state.study)
             db.commit()
         except BaseException:
             db.rollback()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from server import study
+from server import study, study_steps
 from server.manager import PHASE_MESSAGES
 from server.participant_text import COLLISION_MESSAGE
 from server.runtime.interface import Runtime
@@ -42,16 +42,16 @@ def _state(rt: Runtime) -> dict[str, Any]:
 def _row_state(row, state) -> dict:
     """The state of a session that has no active runtime, from its row."""
     protocol, steps = study.session_protocol(row)
-    phase = row.phase if row.phase in PHASE_MESSAGES else study.phase_for_step(steps, row.current_step)
+    phase = row.phase if row.phase in PHASE_MESSAGES else study_steps.phase_for_step(steps, row.current_step)
     cur = steps[row.current_step] if row.current_step < len(steps) else None
     return {
         "phase": phase,
         "step_index": row.current_step,
         "n_steps": len(steps),
         "step_kind": cur.kind if cur is not None else "end",
-        "drive_label": study.drive_label(steps, row.current_step),
+        "drive_label": study_steps.drive_label(steps, row.current_step),
         "n_trials": sum(1 for s in steps if s.kind == "trial"),
-        "trial_index": study.trial_number(steps, row.current_step),
+        "trial_index": study_steps.trial_number(steps, row.current_step),
         "trial_id": None,
         "attempt": None,
         "t_s": None,

@@ -336,7 +336,7 @@ def _apply_filter(q: AnySelect, f: ExportFilter) -> AnySelect:
 
 def _lookups(conn: Connection, f: ExportFilter) -> _Lookups:
     """The style score and the condition-order code of every session (small: one row per session)."""
-    from server.study import _parse_snapshot
+    from server.study import parse_protocol_snapshot
 
     lk = _Lookups()
     q = _apply_filter(
@@ -346,7 +346,7 @@ def _lookups(conn: Connection, f: ExportFilter) -> _Lookups:
     for sid, snapshot, order in conn.execute(q):
         if snapshot is None:
             continue
-        protocol = _parse_snapshot(snapshot)
+        protocol = parse_protocol_snapshot(snapshot)
         style_instrument[sid] = protocol.style.instrument
         letters = {c: chr(ord("A") + i) for i, c in enumerate(dict.fromkeys(protocol.blocks.conditions))}
         lk.condition_code[sid] = "".join(letters.get(c, "?") for c in order or ())

@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from questionnaires import Step
-from server.study import phase_for_step
+from server.study_steps import phase_for_step
 from tgld.episode import EpisodeConfig, EpisodeState
 from tgld.sim import World
 from tgld.vehicle import ROLE_HV, Vehicle

@@ -53,7 +53,7 @@ from server.runtime.input_path import InputMsg
 from server.runtime.phases import STEPPING_PHASES, arrival_phase
 from server.runtime.render_pump import RenderPump
 from server.runtime.tick import SessionTick
-from server.study import phase_for_step
+from server.study_steps import phase_for_step
 from tgld.errors import TgldError
 
 IDLE_WAKE_S = 0.05

@@ -36,7 +36,7 @@ from server.runtime.phases import TrialState, hv_of
 from server.runtime.render_pump import RenderPump, View, ViewFactory
 from server.runtime.session_rows import SessionRows
 from server.settings import GammaPolicy
-from server.study import drive_label, phase_for_step, trial_number
+from server.study_steps import drive_label, phase_for_step, trial_number
 from tgld.scenario import Scenario
 
 logger = logging.getLogger("server.runtime.session")

@@ -29,7 +29,7 @@ from server.participant_text import EndedDrive
 from server.runtime.input_path import InputState
 from server.runtime.phases import MIN_STYLE_FEATURE_ROWS, TrialState, arrival_phase
 from server.runtime.session_state import SessionState
-from server.study import DRIVE_KINDS, drive_label, label_for_gamma
+from server.study_steps import DRIVE_KINDS, drive_label, label_for_gamma
 from tgld.episode import EpisodeConfig, start_episode, start_events
 
 
