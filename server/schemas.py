@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from dataclasses import asdict
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal, Self, get_args, get_type_hints
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
 
 from server.models import as_utc
 from server.persistence import WriterHealth
@@ -284,28 +285,30 @@ HealthStatus = Literal[
 """``/healthz``'s ``status``: ``ok``, or the most serious problem (in this order; ``problems`` lists them all)."""
 
 
-class WriterHealthPublic(BaseModel):
-    """One batched writer's health (``server.persistence.WriterHealth``), as ``/healthz`` lists it per process."""
+def record_fields(record: type) -> dict[str, Any]:
+    """A dataclass record's fields as ``pydantic.create_model`` definitions: its types and defaults, in its order."""
+    hints = get_type_hints(record)
+    return {
+        f.name: (hints[f.name], ... if f.default is dataclasses.MISSING else f.default)
+        for f in dataclasses.fields(record)
+    }
 
-    alive: bool
-    pending_rows: int
-    oldest_pending_age_s: float | None
-    rows_written: int
-    flushes: int
-    failed_flushes: int
-    consecutive_failures: int
-    quarantined_batches: int
-    quarantined_rows: int = 0
-    """Rows moved to ``writer_quarantine`` because they could never be written."""
-    last_error: str | None
-    last_error_unix_s: float | None
+
+_WriterHealthFields = create_model("_WriterHealthFields", **record_fields(WriterHealth))
+"""The fields of ``WriterHealth``, read off the record: a field added to it reaches ``/healthz`` and its schema."""
+
+
+class WriterHealthPublic(_WriterHealthFields):
+    """One batched writer's health (``server.persistence.WriterHealth``), as ``/healthz`` lists it per process:
+    every field of the record (``_WriterHealthFields``) and ``ok``."""
+
     ok: bool
     """Alive, its last flush passed, nothing quarantined."""
 
     @classmethod
-    def of(cls, h: WriterHealth) -> WriterHealthPublic:
-        """The public form of ``h``."""
-        return cls(ok=h.ok, **asdict(h))
+    def of(cls, h: WriterHealth, **extra: Any) -> Self:
+        """The public form of ``h`` (with the fields a subclass adds, ``extra``)."""
+        return cls(ok=h.ok, **asdict(h), **extra)
 
 
 class WriterHealthOut(WriterHealthPublic):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict
 from typing import NamedTuple
 
 from fastapi import APIRouter, Response
@@ -54,7 +53,7 @@ def writer_healths(state: AppState) -> list[WriterHealth]:
 
 
 def _writer_out(h: WriterHealth, *, source: str, session_id: int | None, pid: int | None) -> WriterHealthOut:
-    return WriterHealthOut(source=source, session_id=session_id, pid=pid, ok=h.ok, **asdict(h))
+    return WriterHealthOut.of(h, source=source, session_id=session_id, pid=pid)
 
 
 def writer_problems(h: WriterHealth, who: str) -> list[Problem]:
@@ -104,6 +103,7 @@ def healthz(state: StateDep, response: Response) -> Health:
         db_ok = False
         problems.append(Problem("db_unreachable", f"the database does not answer: {err}"))
     web = state.writer.health()
+    healths = [web]
     writers = [_writer_out(web, source="web", session_id=None, pid=None)]
     problems += writer_problems(web, "web process")
     active = state.manager.active()
@@ -118,6 +118,7 @@ def healthz(state: StateDep, response: Response) -> Health:
             )
         )
         if w.writer is not None:
+            healths.append(w.writer)
             writers.append(_writer_out(w.writer, source="worker", session_id=w.session_id, pid=w.pid))
         problems += worker_problems(w)
     deaths = state.manager.recent_deaths(time.time())
@@ -133,8 +134,8 @@ def healthz(state: StateDep, response: Response) -> Health:
         writers=writers,
         workers=workers,
         worker_deaths=[WorkerDeathOut(session_id=d.session_id, reason=d.reason, unix_s=d.unix_s) for d in deaths],
-        writer_pending_rows=sum(w.pending_rows for w in writers),
-        writer_rows_written=sum(w.rows_written for w in writers),
+        writer_pending_rows=sum(h.pending_rows for h in healths),
+        writer_rows_written=sum(h.rows_written for h in healths),
         writer_max_flush_ms=state.writer.stats.max_flush_ms,
         refused_messages=state.refused_messages.total(),
     )
