@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
 from sqlalchemy import create_engine, text
 
-from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE, poll
+from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE, LiveServer, poll, serve, write_protocol
 from tgld.sim import CONTACT_TOLERANCE_M
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # each drives a live session for about a minute
@@ -32,7 +35,7 @@ def _wait_driving(page) -> None:
         raise
 
 
-@pytest.mark.flaky(reruns=1)  # timing-sensitive under software WebGL, as the second-tab test below
+@pytest.mark.flaky(reruns=1)  # timing-sensitive under software WebGL (a late heartbeat, see CRASH_TIMEOUT_MS)
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(
     live_server, page, artifacts_dir
 ) -> None:
@@ -137,34 +140,87 @@ def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_
     assert last[hit.vid].speed_mps <= 0.05 and last[hit.detail].speed_mps <= 0.05
 
 
-# A known failure in the slow run (after the crash test, the practice drive ends before the second tab drives):
-# its cause is open (see the closing note of 2026-12-17). The hand-over itself is tested on the server side in
-# tests/server/test_drive_api.py::test_a_second_tab_takes_over_and_the_first_tabs_heartbeats_no_longer_count.
-@pytest.mark.xfail(
-    reason="known failure: the practice drive ends before the second tab drives; cause open", strict=False
-)
-def test_a_second_tab_takes_over_the_drive(live_server, page, answer_first_pages) -> None:
-    created = live_server.create_session("E2E-TABS")
-    answer_first_pages(live_server, created["token"])
-    page.goto(live_server.base_url + created["link"])
+HAND_OVER_DRIVE_S = 600.0
+"""The hand-over test's drive: its timeout and its settling time after the merge [s]. The default practice
+drive ends about 24 s after its start (the rule-based SV merges at about 20 s, and the trial settles 4 s);
+opening a second tab, loading its view and three mirrors under software WebGL beside the first tab's, and
+acting in it took longer than that in the slow run, so the drive ended before the second tab drove. This
+drive cannot end during the hand-over (unless the cars collide, which an idle driver does not cause)."""
+
+
+def _write_long_drive_scenario(path: Path) -> Path:
+    """The shipped scenario with a trial timeout and a settling time of ``HAND_OVER_DRIVE_S``."""
+    from tgld.scenario import DEFAULT_SCENARIO_PATH
+
+    text = DEFAULT_SCENARIO_PATH.read_text()
+    for key in ("timeout_s", "settle_after_merge_s"):
+        text, n = re.subn(rf"(?m)^{key} = [0-9.]+", f"{key} = {HAND_OVER_DRIVE_S}", text)
+        assert n == 1, f"the scenario file has one {key}"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def long_drive_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """Like ``live_server``, with drives that last ``HAND_OVER_DRIVE_S``."""
+    yield from serve(
+        tmp_path,
+        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
+        scenario_path=_write_long_drive_scenario(tmp_path / "scenario.toml"),
+    )
+
+
+def test_a_second_tab_takes_over_the_drive(long_drive_server, page, answer_first_pages) -> None:
+    server = long_drive_server
+    created = server.create_session("E2E-TABS")
+    answer_first_pages(server, created["token"])
+    page.goto(server.base_url + created["link"])
     _wait_driving(page)
     trial_id = page.evaluate("() => window.tgldParticipant.state.trial_id")
 
     second = page.context.new_page()
     try:
-        second.goto(live_server.base_url + created["link"])
-        # The old tab says where the drive went and stops sending.
+        second.goto(server.base_url + created["link"])
+        # The old tab says where the drive went, stops sending and lets its views go.
         page.locator("#taken-over").wait_for(state="visible", timeout=PAGE_READY_TIMEOUT_MS)
         assert page.locator("#taken-over-text").inner_text() == "This session continues in another tab."
+        assert page.evaluate("() => window.tgldParticipant.takenOver") is True
+        assert page.evaluate("() => [...document.querySelectorAll('iframe')].every(f => !f.getAttribute('src'))"), (
+            "the old tab's views and mirrors are released"
+        )
         sent_then = page.evaluate("() => window.tgldParticipant.sent")
         _wait_driving(second)
-        assert second.evaluate("() => window.tgldParticipant.state.trial_id") == trial_id, "the same drive"
+        state = second.evaluate("() => window.tgldParticipant.state")
+        assert state["trial_id"] == trial_id, "the same drive goes on in the new tab"
+        second.bring_to_front()
         second.locator("#view").click(position={"x": 640, "y": 500})
         second.keyboard.down("ArrowUp")
-        second.wait_for_timeout(1500)
+        # The new tab drives: its throttle reaches the server (the held key is stored and applied).
+        second.wait_for_function(
+            "() => { const d = window.tgldParticipant; return d.lastInput && d.lastInput.held.includes('ArrowUp'); }",
+            timeout=10_000,
+        )
+        engine = create_engine(server.database_url)
+        try:
+            with engine.connect() as conn:
+
+                def applied() -> Any:
+                    n = conn.execute(
+                        text(
+                            "SELECT COUNT(*) FROM inputs WHERE trial_id = :t AND held LIKE '%ArrowUp%'"
+                            " AND applied_tick IS NOT NULL"
+                        ),
+                        {"t": trial_id},
+                    ).scalar_one()
+                    conn.rollback()
+                    return n
+
+                poll(applied, 30.0, "the new tab's throttle to be applied to the drive")
+        finally:
+            engine.dispose()
         assert page.evaluate("() => window.tgldParticipant.sent") == sent_then, "the old tab's heartbeat stopped"
         state = second.evaluate("() => window.tgldParticipant.state")
-        assert state["phase"] == "driving" and state["connections"] == 1
+        assert state["phase"] == "driving" and state["connections"] == 1 and state["trial_id"] == trial_id
         second.keyboard.up("ArrowUp")
         assert second.locator("#taken-over").is_hidden()
     finally:

@@ -548,6 +548,9 @@
     ui.takenOver.hidden = false;
     setConn("lost", "Driving in another tab");
     if (ws) ws.close();
+    // Let the views go: an old tab's main view would still count as the session's view (and its four
+    // software-WebGL canvases slow the tab that drives now).
+    setViserPort(null);
   }
 
   ui.takeBack.addEventListener("click", () => location.reload());
