@@ -38,6 +38,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -391,6 +392,36 @@ async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, i
     await _drive(url, seconds / 2, seed, counters, barrier=None, started=started)
 
 
+@dataclass(frozen=True, slots=True)
+class SampleCounts:
+    """Sample rows of a run: stored, and expected from the trials' own tick counts."""
+
+    stored: int
+    expected: int
+    """Per trial, (ticks + 1) x the vehicles its samples name (tick 0 is stored at the start)."""
+
+
+def sample_counts(conn: Any) -> SampleCounts:
+    """The sample accounting of the database ``conn`` reads (a SQLAlchemy connection or session).
+
+    ``trials.ticks`` is the trial's last tick, its pull-over included: a server stopped during a
+    pull-over must still store it (it once did not, and ``lost`` read negative).
+    """
+    from sqlalchemy import func, select
+
+    from server.models import Sample, Trial
+
+    per_trial = conn.execute(
+        select(Trial.ticks, func.count(Sample.id), func.count(func.distinct(Sample.vid)))
+        .join(Sample, Sample.trial_id == Trial.id)
+        .group_by(Trial.id)
+    ).all()
+    return SampleCounts(
+        stored=sum(n for _ticks, n, _v in per_trial),
+        expected=sum(((ticks or 0) + 1) * vehicles for ticks, _n, vehicles in per_trial),
+    )
+
+
 def bench_one(
     n_sessions: int,
     *,
@@ -404,9 +435,9 @@ def bench_one(
 ) -> BenchRow:
     """Run one N and read its figures from the database the server wrote."""
     import httpx
-    from sqlalchemy import create_engine, func, select
+    from sqlalchemy import create_engine, select
 
-    from server.models import InputMessage, Sample, TickTiming, Trial, as_utc
+    from server.models import InputMessage, TickTiming, Trial, as_utc
 
     port = _free_port()
     db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
@@ -493,12 +524,7 @@ def bench_one(
                     InputMessage.applied_unix_ms,
                 ).order_by(InputMessage.session_id, InputMessage.seq)
             ).all()
-            # Per trial: the sample rows stored, the ticks it ran and the vehicles its samples name.
-            per_trial = c.execute(
-                select(Trial.ticks, func.count(Sample.id), func.count(func.distinct(Sample.vid)))
-                .join(Sample, Sample.trial_id == Trial.id)
-                .group_by(Trial.id)
-            ).all()
+            samples = sample_counts(c)
     finally:
         eng.dispose()
     # Only the ticks of the timed part count: before it, other sessions' workers were still starting;
@@ -551,8 +577,8 @@ def bench_one(
         worker_rss_mb=_mean_mb([m.rss_kb for m in memory if m.pid in worker_pids]),
         worker_pss_mb=_mean_mb([m.pss_kb for m in memory if m.pid in worker_pids]),
         pss_mb=sum(m.pss_kb for m in memory) / 1024,
-        samples_stored=sum(n for _ticks, n, _v in per_trial),
-        samples_expected=sum(((ticks or 0) + 1) * vehicles for ticks, _n, vehicles in per_trial),
+        samples_stored=samples.stored,
+        samples_expected=samples.expected,
     )
 
 

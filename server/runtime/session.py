@@ -398,6 +398,7 @@ class SessionRuntime:
                     self._interrupt(reason)
                 else:  # ended, stopped during the pull-over: the drive step is complete
                     self._event("stopped", detail=f"{reason} during pull-over")
+                    self.rows.trial_counts(self.trial)  # its ticks include the pull-over's
                     self._complete_drive_step()
             if self._pump is not None:
                 self._pump.close()

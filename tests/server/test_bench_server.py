@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from server.benches.server import run_bench
+from server.benches.server import run_bench, sample_counts
 
 
 @pytest.mark.slow
@@ -54,3 +54,36 @@ def test_bench_churn_adds_a_session_halfway_and_views_draw() -> None:
     assert row.view_messages > 60, "the headless viser clients got the scene as it moved"
     # The late session's ticks land in the timed part too: more than one session's worth per second.
     assert row.ticks_per_session_per_s > 70.0, row
+
+
+def test_a_shutdown_during_the_pull_over_keeps_the_sample_accounting(engine) -> None:
+    """The bench's ``lost`` once read -208: a server stopped while a drive pulled over left the trial's
+    ``ticks`` at the drive's end, though the pull-over's samples were stored."""
+    import dataclasses
+
+    from sqlalchemy import func, select
+    from sqlalchemy.orm import Session
+
+    from questionnaires import Step
+    from server.clock import FakeClock
+    from server.models import Sample, Trial
+    from server.runtime.params import RuntimeParams
+    from tests.server.helpers import session_runtime
+    from tgld.scenario import load_scenario
+
+    steps = [Step(0, "trial", "trial:b1:t1", condition="gap_acceptance", block=1, trial=1), Step(1, "end", "end")]
+    clock = FakeClock()
+    scenario = dataclasses.replace(load_scenario(), timeout_s=2.0)
+    rt, writer = session_runtime(engine, clock, steps=steps, scenario=scenario, params=RuntimeParams())
+    rt.connect()
+    rt.page_ready()
+    rt.run(until_s=3.0)
+    assert rt.phase == "pull_over", "the drive ended at 2 s; the HV is still braking at 3 s"
+    rt.stop()
+    writer.flush()
+    with Session(engine) as db:
+        counts = sample_counts(db)
+        (trial,) = db.scalars(select(Trial)).all()
+        last_tick = db.scalar(select(func.max(Sample.tick)))
+    assert trial.ticks == last_tick > 2.0 * 60, "the trial's ticks include its pull-over"
+    assert counts.expected == counts.stored > 0, "lost = 0"
