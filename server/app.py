@@ -129,7 +129,7 @@ def create_app(
         else:
             env.warm_up()
         if isinstance(view_factory, _SettingsViews):
-            views = make_view_factory(settings.viser_port_base) if settings.enable_view else None
+            views = make_view_factory(settings.viser_port_base, settings.mirror_hz) if settings.enable_view else None
         else:
             views = view_factory
         manager = RuntimeManager(

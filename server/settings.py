@@ -61,6 +61,9 @@ class Settings(BaseSettings):
     decision_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="SV decision rate override [Hz]")
     trust_hz: float | None = Field(default=None, gt=0.0, le=1000.0, description="trust update rate override [Hz]")
     render_hz: float | None = Field(default=None, gt=0.0, le=240.0, description="view update rate; default sim rate")
+    mirror_hz: float | None = Field(
+        default=None, gt=0.0, le=240.0, description="mirrors' drawing rate [Hz]; default web_ui.view.MIRROR_HZ (10)"
+    )
     allowed_origins: list[str] = Field(
         default_factory=list,
         description="origins besides this server's own whose pages may open the participant websocket "

@@ -115,15 +115,16 @@ def make_style_refiner(scenario: Scenario) -> StyleRefiner:
     return refine
 
 
-def make_view_factory(port_base: int) -> ViewFactory | None:
+def make_view_factory(port_base: int, mirror_hz: float | None = None) -> ViewFactory | None:
     """A factory of ``web_ui.view.SessionView`` (on 127.0.0.1 only: browsers reach it through the app's
-    proxy, ``server.api.view_proxy``), or None when ``web_ui`` has none.
+    proxy, ``server.api.view_proxy``), or None when ``web_ui`` has none. ``mirror_hz``: the mirrors'
+    drawing rate (None: the view's ``MIRROR_HZ``).
 
     The n-th view made tries ``port_base + n`` first; a busy port moves on to the next free one inside
     viser, and the view reports the real one.
     """
     try:
-        from web_ui.view import SessionView
+        from web_ui.view import MIRROR_HZ, SessionView
     except ImportError as err:
         logger.warning("no driving view available (%s); sessions run headless", err)
         return None
@@ -134,7 +135,7 @@ def make_view_factory(port_base: int) -> ViewFactory | None:
         with lock:
             offset = counter[0]
             counter[0] += 1
-        return SessionView(road=scenario.road, port=port_base + offset)
+        return SessionView(road=scenario.road, port=port_base + offset, mirror_hz=mirror_hz or MIRROR_HZ)
 
     return factory
 

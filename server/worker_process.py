@@ -99,7 +99,7 @@ def worker_main(conn: Connection, settings: Settings, log_config: LogConfig) -> 
         nonlocal rt, calls
         if name == "init":
             spec, view_port = args
-            views = make_view_factory(view_port) if settings.enable_view else None
+            views = make_view_factory(view_port, settings.mirror_hz) if settings.enable_view else None
             rt = SessionRuntime(
                 **spec,
                 scenario=env.scenario,

@@ -16,6 +16,15 @@ starting or resuming a drive (``main_client_count``). A client that names no
 role (a local process on the loopback port) gets the scene but no camera and
 counts for nothing.
 
+Each client is drawn on its own (viser's per-client scene): the road is
+one shared node set, but every client has its own vehicle meshes, set
+together with its camera in one atomic message group. So a client can be
+drawn at its own rate: the main view (and a spectator) at every update (the
+render rate), the mirrors at ``mirror_hz`` (``MIRROR_HZ``, 10 Hz by default).
+At the main rate the mirrors tripled the view's cost to the session's
+process (a camera update per client per frame is most of a frame's work,
+measured with cProfile; see server/README.md, issue 14).
+
 The scene geometry is built by pure functions (``road_meshes``,
 ``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
 ``hud_html``) beside the stateful class, so it can be tested without a
@@ -31,6 +40,7 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import viser
@@ -307,6 +317,10 @@ ROLE_PATH_PREFIX = "/tgld-view/"
 """The proxy opens its upstream connection on ``ROLE_PATH_PREFIX + role``; the view reads the role from it."""
 VIEW_HOST = "127.0.0.1"
 """Views bind the loopback interface only: the app's proxy is the only way in."""
+MIRROR_HZ = 10.0
+"""Rate the mirrors are drawn at [Hz] (their cars and camera together). Our choice, the paper had no
+mirrors: 10 Hz still shows a car's approach smoothly in a small image (the SV closes at a few m/s),
+and it costs a sixth of drawing them at the 60 Hz render rate. The main view keeps the render rate."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -407,6 +421,17 @@ def role_of_path(path: str) -> str | None:
     return role if role in VIEW_ROLES else None
 
 
+def frame_due(drawn_t_s: float | None, t_s: float, rate_hz: float | None) -> bool:
+    """Whether a client drawn last at world time ``drawn_t_s`` [s] is drawn again at ``t_s``.
+
+    ``rate_hz`` None: at every update. Otherwise once ``1 / rate_hz`` of world time has passed since
+    the last drawing (a replay that seeks back is drawn at once).
+    """
+    if rate_hz is None or drawn_t_s is None:
+        return True
+    return abs(t_s - drawn_t_s) >= 1.0 / rate_hz - 1e-9
+
+
 def find_role(vehicles: Sequence[Vehicle], role: str) -> Vehicle | None:
     """The first vehicle of ``role``, or None."""
     for v in vehicles:
@@ -481,6 +506,29 @@ _UNIT_CUBE_VERTICES = np.array(
 _UNIT_CUBE_FACES = _boxes_mesh([(0, 1, 0, 1, 0, 1)], (0, 0, 0)).faces
 
 
+class VehicleMeshes(NamedTuple):
+    """One client's batched meshes: the vehicle bodies and cabins, and the indicator lamps."""
+
+    bodies: viser.BatchedMeshHandle
+    lamps: viser.BatchedMeshHandle
+
+
+@dataclass(slots=True)
+class _ClientDrawing:
+    """What the view keeps per connected client."""
+
+    role: str | None
+    """The role its connection named (None: none)."""
+    meshes: VehicleMeshes | None = None
+    """Its own vehicle meshes (None before its first drawing)."""
+    n_vehicles: int = -1
+    """Vehicles its meshes hold (a changed count makes new meshes)."""
+    drawn_t_s: float | None = None
+    """World time of its last drawing [s]."""
+    hud: viser.GuiHtmlHandle | None = None
+    """Its HUD (main and spectator clients)."""
+
+
 class SessionView:
     """One viser scene for one participant session.
 
@@ -488,28 +536,31 @@ class SessionView:
     (``VIEW_HOST``; viser itself would bind 0.0.0.0). ``port`` 0 takes a free
     port; a busy port silently moves to the next one, so always read
     ``.port``. Each client's camera and HUD follow its role, which the app's
-    proxy names in the upstream path (``role_of_path``).
+    proxy names in the upstream path (``role_of_path``); mirror clients are
+    drawn at ``mirror_hz`` (None: at every update, as the main view).
     """
 
-    def __init__(self, road: Road, host: str = VIEW_HOST, port: int = 0) -> None:
+    def __init__(self, road: Road, host: str = VIEW_HOST, port: int = 0, mirror_hz: float | None = MIRROR_HZ) -> None:
         if host not in ("127.0.0.1", "::1", "localhost"):
             raise ValueError(f"a session view binds the loopback interface only, not {host!r} (the app proxies it)")
+        if mirror_hz is not None and not (math.isfinite(mirror_hz) and mirror_hz > 0.0):
+            raise ValueError(f"mirror_hz must be a positive rate [Hz] or None, got {mirror_hz!r}")
         self._road = road
+        self.mirror_hz = mirror_hz
+        """Rate the mirror clients are drawn at [Hz] (None: every update)."""
         self._lock = threading.Lock()
         self._closed = False
         self._world: World | None = None
+        self._instances: tuple[Instances, Instances] | None = None
+        """Bodies and lamps of ``_world``, for a client that connects between updates."""
         self._hud_content = ""
         self._n_vehicles = -1
-        self._roles: dict[int, str | None] = {}
-        """Role of each connected client (None: the connection named no role)."""
-        self._huds: dict[int, viser.GuiHtmlHandle] = {}
-        """The HUD of each client that shows one (main and spectator clients)."""
+        self._clients: dict[int, _ClientDrawing] = {}
+        """Each connected client's role and drawing."""
         self.main_connects = 0
         """Main-role clients connected so far (a monotone count)."""
-        self.vehicle_mesh: viser.BatchedMeshHandle | None = None
-        """The batched mesh of all vehicle bodies and cabins (None before the first update)."""
-        self.indicator_mesh: viser.BatchedMeshHandle | None = None
-        """The batched mesh of all indicator lamps (None before the first update)."""
+        self.client_frames = 0
+        """Client drawings sent so far (one per client per frame it was drawn in): the view's work."""
 
         self._server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port: int = self._server.get_port()
@@ -565,13 +616,24 @@ class SessionView:
 
     def main_client_count(self) -> int:
         """Clients of the participant's main view: the only ones that start or resume a drive."""
-        with self._lock:
-            return sum(1 for r in self._roles.values() if r == MAIN_ROLE)
+        return self.role_count(MAIN_ROLE)
 
     def role_count(self, role: str | None) -> int:
         """Connected clients of ``role`` (None: clients that named no role)."""
         with self._lock:
-            return sum(1 for r in self._roles.values() if r == role)
+            return sum(1 for d in self._clients.values() if d.role == role)
+
+    def client_role(self, client_id: int) -> str | None:
+        """The role of a connected client (None: it named none, or it is not connected)."""
+        with self._lock:
+            d = self._clients.get(client_id)
+            return d.role if d is not None else None
+
+    def client_meshes(self, client_id: int) -> VehicleMeshes | None:
+        """The vehicle meshes of a connected client (None before its first drawing)."""
+        with self._lock:
+            d = self._clients.get(client_id)
+            return d.meshes if d is not None else None
 
     def _request_path(self, client_id: int) -> str:
         # viser 1.1.1 (pinned) hands connect callbacks a client handle without its request; the
@@ -585,25 +647,24 @@ class SessionView:
         with self._lock:
             if self._closed:
                 return
-            self._roles[client.client_id] = role
-            if role is None:
-                return  # no camera, no HUD: only the proxy's connections name a role
+            drawing = _ClientDrawing(role)
+            self._clients[client.client_id] = drawing
             if role == MAIN_ROLE:
                 self.main_connects += 1
-            client.camera.near = CAMERA_NEAR_M
-            client.camera.far = CAMERA_FAR_M
-            if role in (MAIN_ROLE, SPECTATOR_ROLE):
-                self._huds[client.client_id] = client.gui.add_html(self._hud_content or hud_html((), {}))
-            hv = find_role(self._world.vehicles, ROLE_HV) if self._world is not None else None
-            if hv is not None:
-                self._set_camera(client, role, hv)
-            else:
+            if role is not None:
+                client.camera.near = CAMERA_NEAR_M
+                client.camera.far = CAMERA_FAR_M
                 client.camera.fov = math.radians(ROLE_SPECS[role].fov_v_deg)
+            if role in (MAIN_ROLE, SPECTATOR_ROLE):
+                drawing.hud = client.gui.add_html(self._hud_content or hud_html((), {}))
+            if self._world is not None and self._instances is not None:
+                # A paused drive sends no updates: the new client sees the world as it stands.
+                with client.atomic():
+                    self._draw(client, drawing, self._world, *self._instances)
 
     def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._roles.pop(client.client_id, None)
-            self._huds.pop(client.client_id, None)
+            self._clients.pop(client.client_id, None)
 
     @staticmethod
     def _set_camera(client: viser.ClientHandle, role: str, hv: Vehicle) -> None:
@@ -614,8 +675,35 @@ class SessionView:
         # look_at last: setting position shifts look_at along with it.
         client.camera.look_at = pose.look_at_m
 
+    def _draw(self, client: viser.ClientHandle, drawing: _ClientDrawing, world: World, bodies: Instances,
+              lamps: Instances) -> None:  # fmt: skip
+        """Draw ``world`` for one client: its own vehicle meshes and its camera (inside its atomic group)."""
+        n = len(world.vehicles)
+        if drawing.meshes is None or drawing.n_vehicles != n:
+            drawing.meshes = self._create_vehicle_meshes(client, bodies, lamps)
+            drawing.n_vehicles = n
+        else:
+            vm, im = drawing.meshes
+            vm.batched_positions = bodies.positions_m
+            vm.batched_wxyzs = bodies.wxyzs
+            im.batched_positions = lamps.positions_m
+            im.batched_wxyzs = lamps.wxyzs
+            if not np.array_equal(im.batched_colors, lamps.colors_rgb):
+                im.batched_colors = lamps.colors_rgb
+        hv = find_role(world.vehicles, ROLE_HV)
+        if hv is not None and drawing.role is not None:
+            self._set_camera(client, drawing.role, hv)
+        if drawing.hud is not None and drawing.hud.content != self._hud_content:
+            drawing.hud.content = self._hud_content
+        drawing.drawn_t_s = world.t_s
+        self.client_frames += 1
+
     def update(self, world: World, hud: Mapping[str, object] | None = None) -> None:
-        """Draw ``world`` and the HUD. Thread-safe; call at up to the render rate."""
+        """Draw ``world`` and the HUD. Thread-safe; call at up to the render rate.
+
+        Every client but a mirror is drawn at each call; a mirror once ``1 / mirror_hz`` of world time
+        has passed since its last drawing (``frame_due``).
+        """
         hud = hud or {}
         vehicles = world.vehicles
         bodies = vehicle_instances(vehicles)
@@ -626,50 +714,43 @@ class SessionView:
             if self._closed:
                 return
             self._world = world
-            server = self._server
-            with server.atomic():
-                if self._n_vehicles != len(vehicles):
-                    self._create_vehicle_meshes(bodies, lamps)
-                    self._n_vehicles = len(vehicles)
-                    if hv is not None:
-                        position, look_at = chase_camera(hv)
-                        server.initial_camera.position = position
-                        server.initial_camera.look_at = look_at
-                else:
-                    vm, im = self.vehicle_mesh, self.indicator_mesh
-                    assert vm is not None and im is not None
-                    vm.batched_positions = bodies.positions_m
-                    vm.batched_wxyzs = bodies.wxyzs
-                    im.batched_positions = lamps.positions_m
-                    im.batched_wxyzs = lamps.wxyzs
-                    if not np.array_equal(im.batched_colors, lamps.colors_rgb):
-                        im.batched_colors = lamps.colors_rgb
-                if content != self._hud_content:
-                    for handle in self._huds.values():
-                        handle.content = content
-                    self._hud_content = content
-                if hv is not None:
-                    clients = server.get_clients()
-                    for cid, role in self._roles.items():
-                        client = clients.get(cid)
-                        if client is not None and role is not None:
-                            self._set_camera(client, role, hv)
+            self._instances = (bodies, lamps)
+            self._hud_content = content
+            if self._n_vehicles != len(vehicles) and hv is not None:
+                # Where a client's camera starts before its first drawing.
+                position, look_at = chase_camera(hv)
+                self._server.initial_camera.position = position
+                self._server.initial_camera.look_at = look_at
+            self._n_vehicles = len(vehicles)
+            clients = self._server.get_clients()
+            for cid, drawing in self._clients.items():
+                client = clients.get(cid)
+                if client is None:
+                    continue
+                rate_hz = self.mirror_hz if drawing.role in MIRROR_ROLES else None
+                if not frame_due(drawing.drawn_t_s, world.t_s, rate_hz):
+                    continue
+                with client.atomic():
+                    self._draw(client, drawing, world, bodies, lamps)
 
-    def _create_vehicle_meshes(self, bodies: Instances, lamps: Instances) -> None:
-        # A changed vehicle count needs new instance buffers: replace the nodes.
-        scene = self._server.scene
-        self.vehicle_mesh = scene.add_batched_meshes_simple(
+    @staticmethod
+    def _create_vehicle_meshes(client: viser.ClientHandle, bodies: Instances, lamps: Instances) -> VehicleMeshes:
+        # A client's own nodes (viser's per-client scene); a changed vehicle count needs new instance
+        # buffers, so the nodes are replaced (same names).
+        scene = client.scene
+        body_mesh = scene.add_batched_meshes_simple(
             "/vehicles/bodies", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
             batched_wxyzs=bodies.wxyzs, batched_positions=bodies.positions_m,
             batched_scales=bodies.scales_m, batched_colors=bodies.colors_rgb,
             lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
         )  # fmt: skip
-        self.indicator_mesh = scene.add_batched_meshes_simple(
+        lamp_mesh = scene.add_batched_meshes_simple(
             "/vehicles/indicators", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
             batched_wxyzs=lamps.wxyzs, batched_positions=lamps.positions_m,
             batched_scales=lamps.scales_m, batched_colors=lamps.colors_rgb,
             lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
         )  # fmt: skip
+        return VehicleMeshes(body_mesh, lamp_mesh)
 
     def close(self) -> None:
         """Stop the viser server. Safe to call twice; later updates are ignored."""

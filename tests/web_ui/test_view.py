@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import socket
 import threading
+import time
 import urllib.request
+from collections.abc import Sequence
 
 import numpy as np
 import pytest
@@ -27,6 +30,7 @@ from web_ui.view import (
     SessionView,
     blink_on,
     chase_camera,
+    frame_due,
     hud_html,
     in_view,
     indicator_instances,
@@ -170,33 +174,157 @@ def test_view_listens_on_loopback_and_serves_the_client(view: SessionView) -> No
         assert b"<html" in r.read(2000).lower()
 
 
+class ViewClients:
+    """Headless viser clients of a view (one per role path), on an event loop thread of their own.
+
+    Each sends the first camera report a browser sends, which is what makes viser count a client.
+    """
+
+    def __init__(self, view: SessionView, roles: Sequence[str | None]) -> None:
+        self.view = view
+        self.roles = list(roles)
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
+        self._socks: list = []
+
+    async def _connect(self, role: str | None):
+        import msgspec
+        import viser
+        import websockets
+        from viser._messages import ViewerCameraMessage
+        from websockets.typing import Subprotocol
+
+        camera = ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1, far=1000.0,
+            image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
+        )  # fmt: skip
+        path = ROLE_PATH_PREFIX + role if role is not None else "/"
+        ws = await websockets.connect(
+            f"ws://127.0.0.1:{self.view.port}{path}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
+            max_size=None, max_queue=None,
+        )  # fmt: skip
+        await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+
+        async def drain() -> None:
+            try:
+                async for _m in ws:
+                    pass
+            except websockets.ConnectionClosed:
+                pass
+
+        asyncio.ensure_future(drain())
+        return ws
+
+    def __enter__(self) -> dict[str | None, int]:
+        """Connect every client; returns each role's client id once the view counts them all."""
+        self._thread.start()
+        for role in self.roles:
+            self._socks.append(asyncio.run_coroutine_threadsafe(self._connect(role), self._loop).result(10.0))
+        deadline = time.monotonic() + 10.0
+        # viser lists a client before its connect callback (which reads the role) has run.
+        while any(self.view.role_count(r) < self.roles.count(r) for r in set(self.roles)):
+            assert time.monotonic() < deadline, "the clients did not connect"
+            time.sleep(0.02)
+        ids = {self.view.client_role(cid): cid for cid in self.view.server.get_clients()}
+        assert set(ids) == set(self.roles), ids
+        return ids
+
+    def __exit__(self, *exc: object) -> None:
+        for ws in self._socks:
+            asyncio.run_coroutine_threadsafe(ws.close(), self._loop).result(10.0)
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(10.0)
+
+
 def test_update_draws_every_vehicle_in_its_role_colour(view: SessionView, world: World) -> None:
     world = with_vehicle(world, world.vehicle("SV")._replace(blinker=BLINKER_LEFT))
-    view.update(world, {"trial": "Trial 1", "phase": "Drive"})
-    mesh = view.vehicle_mesh
-    assert mesh is not None
-    n = len(world.vehicles)
-    colors = np.asarray(mesh.batched_colors)
-    assert [tuple(c) for c in colors[:n]] == [ROLE_COLORS_RGB[v.role] for v in world.vehicles]
-    assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m for v in world.vehicles])
-    assert "Trial 1" in view.hud_content and "km/h" in view.hud_content
+    with ViewClients(view, [MAIN_ROLE]) as ids:
+        view.update(world, {"trial": "Trial 1", "phase": "Drive"})
+        meshes = view.client_meshes(ids[MAIN_ROLE])
+        assert meshes is not None
+        mesh = meshes.bodies
+        n = len(world.vehicles)
+        colors = np.asarray(mesh.batched_colors)
+        assert [tuple(c) for c in colors[:n]] == [ROLE_COLORS_RGB[v.role] for v in world.vehicles]
+        assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m for v in world.vehicles])
+        assert "Trial 1" in view.hud_content and "km/h" in view.hud_content
 
-    # The next tick moves the same batched node rather than adding nodes.
-    moved = World(world.t_s + 0.1, world.tick + 1,
-                  tuple(v._replace(x_m=v.x_m + 1.0) for v in world.vehicles), world.params)  # fmt: skip
-    view.update(moved, {})
-    assert view.vehicle_mesh is mesh
-    assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m + 1.0 for v in world.vehicles])
+        # The next tick moves the same batched node rather than adding nodes.
+        moved = World(world.t_s + 0.1, world.tick + 1,
+                      tuple(v._replace(x_m=v.x_m + 1.0) for v in world.vehicles), world.params)  # fmt: skip
+        view.update(moved, {})
+        again = view.client_meshes(ids[MAIN_ROLE])
+        assert again is not None and again.bodies is mesh
+        assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m + 1.0 for v in world.vehicles])
 
 
 def test_indicator_colours_follow_the_blink(view: SessionView, world: World) -> None:
     world = with_vehicle(world, world.vehicle("SV")._replace(blinker=BLINKER_LEFT))
     sv_i = world.index("SV")
-    view.update(_with_time(world, 0.1), {})
-    assert view.indicator_mesh is not None
-    assert tuple(view.indicator_mesh.batched_colors[4 * sv_i]) == LAMP_LIT_RGB
-    view.update(_with_time(world, 0.5 / BLINK_HZ + 0.05), {})
-    assert tuple(view.indicator_mesh.batched_colors[4 * sv_i]) == LAMP_OFF_RGB
+    with ViewClients(view, [MAIN_ROLE]) as ids:
+        view.update(_with_time(world, 0.1), {})
+        meshes = view.client_meshes(ids[MAIN_ROLE])
+        assert meshes is not None
+        assert tuple(meshes.lamps.batched_colors[4 * sv_i]) == LAMP_LIT_RGB
+        view.update(_with_time(world, 0.5 / BLINK_HZ + 0.05), {})
+        assert tuple(meshes.lamps.batched_colors[4 * sv_i]) == LAMP_OFF_RGB
+
+
+def _moving(world: World, t_s: float) -> World:
+    """``world`` with every car ``t_s`` seconds further on at its speed (time and tick set to match)."""
+    vehicles = tuple(v._replace(x_m=v.x_m + v.speed_mps * t_s) for v in world.vehicles)
+    return World(t_s, round(t_s * 60), vehicles, world.params, world.collisions)
+
+
+def test_mirrors_are_drawn_at_the_mirror_rate_with_their_cars_and_camera_together(world: World) -> None:
+    view = SessionView(world.params.road, mirror_hz=10.0)
+    try:
+        with ViewClients(view, [MAIN_ROLE, "rear"]) as ids:
+            main, rear = ids[MAIN_ROLE], ids["rear"]
+            hv_i = world.index("HV1")
+            frames0 = view.client_frames
+            drawn_at: dict[str, list[float]] = {MAIN_ROLE: [], "rear": []}
+            for k in range(60):  # 1 s at the 60 Hz render rate
+                w = _moving(world, k / 60)
+                view.update(w, {})
+                for role, cid in ((MAIN_ROLE, main), ("rear", rear)):
+                    meshes = view.client_meshes(cid)
+                    assert meshes is not None
+                    x = float(np.asarray(meshes.bodies.batched_positions)[hv_i, 0])
+                    if x == pytest.approx(w.vehicles[hv_i].x_m):
+                        drawn_at[role].append(k / 60)
+            assert drawn_at[MAIN_ROLE] == pytest.approx([k / 60 for k in range(60)]), "the main view: every update"
+            assert drawn_at["rear"] == pytest.approx([k / 10 for k in range(10)]), "the mirror: at 10 Hz"
+            assert view.client_frames - frames0 == 60 + 10
+            # The mirror's camera was set with its cars: it stands where the HV stood at its last drawing.
+            rear_cam = view.server.get_clients()[rear].camera
+            hv_then = _moving(world, 0.9).vehicle("HV1")
+            assert np.allclose(rear_cam.position, role_camera("rear", hv_then).position_m)
+    finally:
+        view.close()
+
+
+def test_a_client_that_connects_between_updates_sees_the_world_at_once(view: SessionView, world: World) -> None:
+    view.update(_moving(world, 0.5), {})  # then no update: a paused drive
+    with ViewClients(view, ["left"]) as ids:
+        meshes = view.client_meshes(ids["left"])
+        assert meshes is not None
+        hv_i = world.index("HV1")
+        assert np.asarray(meshes.bodies.batched_positions)[hv_i, 0] == pytest.approx(
+            _moving(world, 0.5).vehicles[hv_i].x_m
+        )
+
+
+def test_frame_due_reads_world_time() -> None:
+    assert frame_due(None, 3.0, 10.0) and frame_due(2.9, 3.0, None)
+    assert not frame_due(2.95, 3.0, 10.0) and frame_due(2.9, 3.0, 10.0)
+    assert frame_due(5.0, 1.0, 10.0), "a replay that seeks back is drawn at once"
+
+
+def test_a_mirror_rate_must_be_a_positive_number(world: World) -> None:
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="mirror_hz"):
+            SessionView(world.params.road, mirror_hz=bad)
 
 
 def test_busy_port_moves_and_port_reports_the_real_one(world: World) -> None:
@@ -353,7 +481,7 @@ def test_clients_get_their_roles_camera_and_only_main_counts(view: SessionView, 
         view.update(world, {"phase": "driving"})
         clients = view.server.get_clients()
         hv = world.vehicle("HV1")
-        rear = next(c for cid, c in clients.items() if view._roles.get(cid) == "rear")
+        rear = next(c for cid, c in clients.items() if view.client_role(cid) == "rear")
         assert np.allclose(rear.camera.position, role_camera("rear", hv).position_m)
         assert rear.camera.fov == pytest.approx(np.radians(ROLE_SPECS["rear"].fov_v_deg))
         await main.close()
