@@ -17,9 +17,17 @@ wrote:
 The bench only stops the child it started, by its PID; every wait is
 bounded.
 
-Over 400 lines on purpose: the child server's start and stop, the synthetic
-drivers and view clients, and the figures read back from the database are
-one measurement and change together.
+With ``--views`` each session draws its viser view to the page's four
+view clients (main view and three mirrors); ``--mirror-hz`` runs each N
+once per mirror setting (a rate, or ``off``: the main view only), side by
+side in one run, and prints their ratios. Besides lateness, the server's
+CPU time per session (its process tree, from /proc) is printed: on a shared
+machine it is less noisy than a p99.
+
+The synthetic participants are in ``server.benches._server_clients``, the
+/proc figures in ``server.benches._proc_stats``. Over 400 lines on purpose:
+the child server's start and stop and the figures read back from its
+database are one measurement and change together.
 """
 
 from __future__ import annotations
@@ -42,6 +50,9 @@ from typing import Any
 
 import numpy as np
 
+from server.benches._proc_stats import tree_cpu_s, tree_memory
+from server.benches._server_clients import MAIN_VIEW_ONLY, VIEW_ROLES, drive, drive_late
+
 logger = logging.getLogger(__name__)
 
 HELP = "N concurrent headless sessions over real websockets: tick lateness and key-to-state latency."
@@ -53,8 +64,6 @@ START_PER_SESSION_S = 15.0
 processes warm up side by side on 2 cores (16 of them under load take more than a minute)."""
 SHUTDOWN_TIMEOUT_S = 90.0
 """Longest wait for the child to flush and exit after SIGINT [s]."""
-HEARTBEAT_S = 0.1
-"""The page's heartbeat period [s]."""
 MAX_SESSIONS = 64
 """Refuse larger N: this is a 2-core machine."""
 MAX_SECONDS = 600.0
@@ -114,6 +123,10 @@ class BenchRow:
     """Sample rows stored (one per vehicle per tick, every trial of the run)."""
     samples_expected: int = 0
     """Ticks x vehicles summed over the trials: (ticks + 1, tick 0 included) x the trial's vehicles."""
+    cpu_pct_per_session: float = float("nan")
+    """CPU time of the server and its workers during the timed part, per session, in % of one core."""
+    mirrors: str = "-"
+    """The mirrors of ``--views``: their drawing rate ("10 Hz"), "off" (no mirror clients) or "-" (no views)."""
 
     @property
     def samples_lost(self) -> int:
@@ -186,134 +199,6 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-async def _drive(
-    url: str,
-    seconds: float,
-    seed: int,
-    counters: dict[str, int],
-    barrier: asyncio.Barrier | None,
-    started: asyncio.Event,
-    start_timeout_s: float = STARTUP_TIMEOUT_S,
-) -> None:
-    """One session's synthetic driver: connect, wait until every session drives (``barrier``; None for the
-    late session of ``--churn``), then drive for ``seconds``."""
-    import websockets
-
-    rng = np.random.default_rng(seed)
-    held: list[str] = []
-    seq = 0
-    driving = asyncio.Event()
-    view_task: asyncio.Task | None = None
-    async with websockets.connect(url, max_queue=None) as ws:
-
-        async def reader() -> None:
-            nonlocal view_task
-            async for raw in ws:
-                msg = json.loads(raw)
-                if msg.get("type") != "state":
-                    continue
-                if msg.get("viser_port") and view_task is None:  # --views: be the page's viser clients
-                    view_task = asyncio.create_task(_drain_views(url, counters))
-                if msg.get("phase") == "driving":
-                    driving.set()
-                elif msg.get("phase") == "trial_end":
-                    await ws.send(json.dumps({"type": "next"}))
-                elif msg.get("phase") == "ready":
-                    await ws.send(json.dumps({"type": "ready"}))  # a headless page is ready at once
-
-        async def send() -> None:
-            nonlocal seq
-            seq += 1
-            await ws.send(
-                json.dumps(
-                    {
-                        "type": "input",
-                        "held": held,
-                        "throttle": None,
-                        "brake": None,
-                        "client_ts_ms": time.time() * 1e3,
-                        "seq": seq,
-                    }
-                )
-            )
-            counters["sent"] += 1
-
-        read_task = asyncio.create_task(reader())
-        try:
-            # A worker process may take seconds to start: the timed part begins when all sessions drive.
-            await asyncio.wait_for(driving.wait(), timeout=start_timeout_s)
-            if barrier is not None:
-                await asyncio.wait_for(barrier.wait(), timeout=start_timeout_s)
-                counters.setdefault("t_start_unix_ms", int(time.time() * 1e3))
-                started.set()
-            t_end = time.monotonic() + seconds
-            next_change = time.monotonic() + rng.uniform(0.2, 0.6)
-            next_beat = time.monotonic()
-            while (now := time.monotonic()) < t_end:
-                if now >= next_change:
-                    # Mostly throttle on/off, sometimes a brake tap; lane keys only rarely.
-                    r = rng.uniform()
-                    held = ["ArrowUp"] if not held and r < 0.8 else (["ArrowDown"] if r < 0.9 and not held else [])
-                    next_change = now + rng.uniform(0.2, 0.6)
-                    await send()
-                    next_beat = now + HEARTBEAT_S
-                elif now >= next_beat:
-                    await send()
-                    next_beat = now + HEARTBEAT_S
-                await asyncio.sleep(max(0.0, min(next_change, next_beat) - time.monotonic()))
-        finally:
-            read_task.cancel()
-            if view_task is not None:
-                view_task.cancel()
-
-
-VIEW_ROLES = ("main", "rear", "left", "right")
-"""The page's view clients: its main view and its three mirrors (``web_ui.view.PARTICIPANT_ROLES``)."""
-
-
-async def _drain_views(participant_ws_url: str, counters: dict[str, int]) -> None:
-    """The page's view clients, through the app's proxy with the session's token, as a browser reaches them."""
-    base = participant_ws_url.replace("/ws/p/", "/view/", 1)
-    await asyncio.gather(*(_drain_view(f"{base}/{role}/ws", counters) for role in VIEW_ROLES))
-
-
-def viser_camera_message() -> bytes:
-    """The first camera report of a viser client: what makes viser count it (as a browser's would)."""
-    import msgspec
-    from viser._messages import ViewerCameraMessage
-
-    camera = ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, 0.0, 10.0),
-        fov=1.0,
-        near=0.1,
-        far=1000.0,
-        image_height=720,
-        image_width=1280,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    )
-    return msgspec.msgpack.encode(camera.as_serializable_dict())
-
-
-async def _drain_view(url: str, counters: dict[str, int]) -> None:
-    """A viser client that takes every scene message and draws nothing (the browser's part of the load)."""
-    import viser
-    import websockets
-    from websockets.typing import Subprotocol
-
-    async with websockets.connect(
-        url,
-        subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
-        max_queue=None,
-        max_size=None,
-    ) as view:
-        # The browser's first camera report is what makes viser count a client (as a page's view would).
-        await view.send(viser_camera_message())
-        async for _frame in view:
-            counters["view_messages"] = counters.get("view_messages", 0) + 1
-
-
 def _wait_healthy(base: str, proc: subprocess.Popen) -> None:
     import httpx
 
@@ -343,53 +228,39 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 @dataclass(frozen=True, slots=True)
-class ProcessMemory:
-    """One process's memory, from /proc (kB)."""
+class MirrorSetting:
+    """The mirrors of a ``--views`` run: drawn at ``rate_hz`` (None: the server's default,
+    ``web_ui.view.MIRROR_HZ``), or not opened at all (``on`` False: the page's main view only)."""
 
-    pid: int
-    rss_kb: int
-    pss_kb: int
-    """Proportional set size: each shared page counted as 1/n of a page in each of its n sharers."""
+    rate_hz: float | None
+    on: bool = True
+
+    @property
+    def label(self) -> str:
+        if not self.on:
+            return "off"
+        return "default" if self.rate_hz is None else f"{self.rate_hz:g} Hz"
 
 
-def _tree(pid: int) -> list[int]:
-    """``pid`` and its descendants (those alive now)."""
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
+def parse_mirror_settings(text: str) -> tuple[MirrorSetting, ...]:
+    """``--mirror-hz``: comma-separated rates [Hz] and/or ``off``, e.g. ``60,10,off``."""
+    out = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        if part == "off":
+            out.append(MirrorSetting(None, on=False))
+            continue
         try:
-            for task in Path(f"/proc/{p}/task").iterdir():
-                todo += [int(c) for c in (task / "children").read_text().split()]
-        except (OSError, ValueError):
-            continue  # gone meanwhile
-    return out
-
-
-def process_memory(pid: int) -> ProcessMemory | None:
-    """RSS and PSS of ``pid`` (``/proc/PID/smaps_rollup``); None when it is gone or /proc does not tell."""
-    try:
-        fields = dict(
-            (ln.split()[0].rstrip(":"), int(ln.split()[1]))
-            for ln in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]
-            if len(ln.split()) >= 2 and ln.split()[1].isdigit()
-        )
-    except (OSError, ValueError):
-        return None
-    return ProcessMemory(pid=pid, rss_kb=fields.get("Rss", 0), pss_kb=fields.get("Pss", 0))
-
-
-def _tree_memory(pid: int) -> list[ProcessMemory]:
-    """The memory of ``pid`` and of each of its descendants, ``pid`` first."""
-    return [m for p in _tree(pid) if (m := process_memory(p)) is not None]
-
-
-async def _drive_late(url: str, seconds: float, seed: int, counters: dict[str, int], started: asyncio.Event) -> None:
-    """``--churn``: one more session connects halfway through the timed part (its session loads and its
-    drive starts while the others drive) and drives on; what it sends after the timed part is not counted."""
-    await started.wait()
-    await asyncio.sleep(seconds / 2)
-    await _drive(url, seconds / 2, seed, counters, barrier=None, started=started)
+            rate = float(part)
+        except ValueError:
+            raise ValueError(f"--mirror-hz takes rates [Hz] and 'off', got {part!r}") from None
+        if not 0.0 < rate <= 240.0:
+            raise ValueError(f"a mirror rate must be in (0, 240] Hz, got {rate:g}")
+        out.append(MirrorSetting(rate))
+    if not out:
+        raise ValueError("--mirror-hz names no setting")
+    return tuple(out)
 
 
 @dataclass(frozen=True, slots=True)
@@ -432,15 +303,19 @@ def bench_one(
     session_workers: str = "process",
     churn: bool = False,
     views: bool = False,
+    mirror: MirrorSetting | None = None,
 ) -> BenchRow:
-    """Run one N and read its figures from the database the server wrote."""
+    """Run one N and read its figures from the database the server wrote. ``mirror`` (with ``views``):
+    the mirrors' rate or none (None: the server's default rate)."""
     import httpx
     from sqlalchemy import create_engine, select
 
     from server.models import InputMessage, TickTiming, Trial, as_utc
 
     port = _free_port()
-    db_path = workdir / f"bench_{session_workers}_{n_sessions}.db"
+    mirror = mirror or MirrorSetting(None)
+    run_name = f"bench_{session_workers}_{n_sessions}" + (f"_{mirror.label.replace(' ', '')}" if views else "")
+    db_path = workdir / f"{run_name}.db"
     password = secrets.token_urlsafe(18)
     env = {
         **os.environ,
@@ -460,9 +335,12 @@ def bench_one(
     # The decision and trust rates must divide the sim rate; keep the scenario's 10 Hz where they do.
     if rate_hz % 10.0:
         env["TGLD_DECISION_HZ"] = env["TGLD_TRUST_HZ"] = str(rate_hz)
+    if views and mirror.rate_hz is not None:
+        env["TGLD_MIRROR_HZ"] = str(mirror.rate_hz)
+    view_roles = (VIEW_ROLES if mirror.on else MAIN_VIEW_ONLY) if views else ()
     serve_args = ["serve"] if views else ["serve", "--no-view"]
     cmd = [sys.executable, "-c", f"import sys; from server.cli import main; sys.exit(main({serve_args!r}))"]
-    log_path = workdir / f"bench_{session_workers}_{n_sessions}.log"
+    log_path = workdir / f"{run_name}.log"
     base = f"http://127.0.0.1:{port}"
     counters = {"sent": 0}
     with log_path.open("w") as log:
@@ -484,19 +362,32 @@ def bench_one(
 
             start_s = STARTUP_TIMEOUT_S + START_PER_SESSION_S * n_sessions
 
+            cpu: dict[str, float] = {}
+
             async def drive_all() -> None:
                 barrier, started = asyncio.Barrier(n_sessions), asyncio.Event()
                 url = f"ws://127.0.0.1:{port}/ws/p/{{}}"
                 drivers = [
-                    _drive(url.format(t), seconds, i, counters, barrier, started, start_timeout_s=start_s)
+                    drive(url.format(t), seconds, i, counters, barrier, started, start_s, view_roles)
                     for i, t in enumerate(tokens[:n_sessions])
                 ]
                 if churn:
-                    drivers.append(_drive_late(url.format(tokens[-1]), seconds, n_sessions, counters, started))
+                    late = drive_late(
+                        url.format(tokens[-1]), seconds, n_sessions, counters, started, start_s, view_roles
+                    )
+                    drivers.append(late)
+
+                async def cpu_at_start() -> None:
+                    await started.wait()
+                    cpu["t0_s"], cpu["cpu0_s"] = time.monotonic(), tree_cpu_s(proc.pid)
+
+                timer = asyncio.create_task(cpu_at_start())
                 await asyncio.wait_for(asyncio.gather(*drivers), timeout=seconds + 2 * start_s + 30.0)
+                cpu["t1_s"], cpu["cpu1_s"] = time.monotonic(), tree_cpu_s(proc.pid)
+                timer.cancel()
 
             asyncio.run(drive_all())
-            memory = _tree_memory(proc.pid)
+            memory = tree_memory(proc.pid)
             # The session workers by the server's own account (the tree also holds multiprocessing's helpers).
             worker_pids = {w["pid"] for w in httpx.get(f"{base}/healthz", timeout=10.0).json().get("workers", [])}
         finally:
@@ -550,6 +441,7 @@ def bench_one(
         session_workers=session_workers,
         churn=churn,
         views=views,
+        mirrors=mirror.label if views else "-",
         view_messages=counters.get("view_messages", 0),
         rate_hz=rate_hz,
         seconds=seconds,
@@ -579,6 +471,11 @@ def bench_one(
         pss_mb=sum(m.pss_kb for m in memory) / 1024,
         samples_stored=samples.stored,
         samples_expected=samples.expected,
+        cpu_pct_per_session=(
+            100.0 * (cpu["cpu1_s"] - cpu["cpu0_s"]) / (cpu["t1_s"] - cpu["t0_s"]) / n_sessions
+            if "cpu0_s" in cpu and cpu["t1_s"] > cpu["t0_s"]
+            else float("nan")
+        ),
     )
 
 
@@ -594,30 +491,36 @@ def run_bench(
     session_workers: tuple[str, ...] = ("process", "thread"),
     churn: bool = False,
     views: bool = False,
+    mirrors: tuple[MirrorSetting, ...] = (MirrorSetting(None),),
 ) -> list[BenchRow]:
-    """Bench every N with each way of running the session loops, side by side; print a table; return the rows."""
+    """Bench every N with each way of running the session loops (and with ``views``, each mirror setting),
+    side by side; print a table; return the rows."""
     if not 0.0 < seconds <= MAX_SECONDS:
         raise ValueError(f"seconds must be in (0, {MAX_SECONDS}], got {seconds}")
     if any(not 1 <= n <= MAX_SESSIONS for n in n_sessions_list):
         raise ValueError(f"every N must be in 1..{MAX_SESSIONS}, got {n_sessions_list}")
     if not session_workers or set(session_workers) - {"process", "thread"}:
         raise ValueError(f"session workers must be process and/or thread, got {session_workers}")
+    if not mirrors:
+        raise ValueError("name at least one mirror setting")
     rows = []
     with tempfile.TemporaryDirectory(prefix="tgld-bench-") as tmp:
         for n in n_sessions_list:
             for workers in session_workers:
-                row = bench_one(
-                    n,
-                    seconds=seconds,
-                    rate_hz=rate_hz,
-                    workdir=Path(tmp),
-                    conditions=conditions,
-                    session_workers=workers,
-                    churn=churn,
-                    views=views,
-                )
-                rows.append(row)
-                _print_row(row, header=len(rows) == 1)
+                for mirror in mirrors if views else mirrors[:1]:
+                    row = bench_one(
+                        n,
+                        seconds=seconds,
+                        rate_hz=rate_hz,
+                        workdir=Path(tmp),
+                        conditions=conditions,
+                        session_workers=workers,
+                        churn=churn,
+                        views=views,
+                        mirror=mirror,
+                    )
+                    rows.append(row)
+                    _print_row(row, header=len(rows) == 1)
     print("ms throughout; ticks/s per session; k2s = key-to-state (client key change -> first tick applying it),")
     print("  split into =net99 (client -> server receipt) and +tick99 (receipt -> tick); load = 1-min load average;")
     print(
@@ -625,9 +528,16 @@ def run_bench(
     )
     print("  +1 = --churn: one more session loads and starts its drive halfway through the timed part;")
     print("  +v = --views: every session draws its viser view, to 4 clients (main + 3 mirrors) through the proxy;")
+    print("  mirrors = the mirrors' drawing rate of --views (off: the main view's client only);")
+    print("  cpu%/s = CPU time of the server and its workers in the timed part per session, % of one core;")
     print("  pss = proportional set size (shared pages split among sharers); wkr = mean per worker process;")
     print("  lost = samples expected (ticks x vehicles per trial) minus stored, target 0")
-    by = {(r.n_sessions, r.session_workers): r for r in rows}
+    by: dict[tuple[int, str], BenchRow] = {}
+    for r in rows:  # the first mirror setting of each
+        by.setdefault((r.n_sessions, r.session_workers), r)
+    for n in n_sessions_list:
+        for workers in session_workers:
+            _print_mirror_ratios([r for r in rows if r.n_sessions == n and r.session_workers == workers])
     for n in n_sessions_list:
         if (n, "process") in by and (n, "thread") in by:
             t, pr = by[(n, "thread")], by[(n, "process")]
@@ -642,12 +552,27 @@ def run_bench(
     return rows
 
 
+def _print_mirror_ratios(rows: list[BenchRow]) -> None:
+    """Each mirror setting's lateness p99 and CPU beside the first setting's (rows of one N and one way)."""
+    if len(rows) < 2:
+        return
+    first = rows[0]
+    for r in rows[1:]:
+        print(
+            f"N={r.n_sessions} {r.session_workers}: mirrors {r.mirrors} / {first.mirrors}: lateness p99 "
+            f"{r.lateness_p99_ms:.2f} / {first.lateness_p99_ms:.2f} ms = {r.lateness_p99_ms / first.lateness_p99_ms:.2f}x, "
+            f"cpu per session {r.cpu_pct_per_session:.1f} / {first.cpu_pct_per_session:.1f} % = "
+            f"{r.cpu_pct_per_session / first.cpu_pct_per_session:.2f}x, view messages "
+            f"{r.view_messages} / {first.view_messages} (load {r.load_avg_1min:.2f} / {first.load_avg_1min:.2f})"
+        )
+
+
 def _print_row(r: BenchRow, header: bool) -> None:
     if header:
         print(
             f"{'workers':>10} {'N':>3} {'ticks/s':>8} {'late p50':>9} {'p99':>7} {'max':>7} {'missed':>6} {'work p50':>9} "
             f"{'p99':>6} {'k2s n':>6} {'k2s p50':>8} {'p99':>7} {'max':>7} {'=net99':>7} {'+tick99':>7} {'load':>5} {'rss MB':>7} "
-            f"{'pss MB':>7} {'web pss':>7} {'wkr pss':>7} {'wkr rss':>7} {'lost':>5}"
+            f"{'pss MB':>7} {'web pss':>7} {'wkr pss':>7} {'wkr rss':>7} {'lost':>5} {'mirrors':>8} {'cpu%/s':>6}"
         )
     label = r.session_workers + ("+1" if r.churn else "") + ("+v" if r.views else "")
     print(
@@ -656,7 +581,7 @@ def _print_row(r: BenchRow, header: bool) -> None:
         f"{r.key_changes:>6d} {r.key_to_state_p50_ms:>8.2f} {r.key_to_state_p99_ms:>7.2f} "
         f"{r.key_to_state_max_ms:>7.2f} {r.transit_p99_ms:>7.2f} {r.recv_to_tick_p99_ms:>7.2f} "
         f"{r.load_avg_1min:>5.2f} {r.rss_mb:>7.0f} {r.pss_mb:>7.0f} {r.web_pss_mb:>7.0f} {r.worker_pss_mb:>7.0f} "
-        f"{r.worker_rss_mb:>7.0f} {r.samples_lost:>5d}",
+        f"{r.worker_rss_mb:>7.0f} {r.samples_lost:>5d} {r.mirrors:>8} {r.cpu_pct_per_session:>6.1f}",
         flush=True,
     )
 
@@ -685,6 +610,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="every session draws its viser view at the render rate (four headless clients, main view and mirrors,"
         " take it through the app's proxy)",
     )
+    parser.add_argument(
+        "--mirror-hz",
+        default="",
+        help="with --views: comma-separated mirror settings run side by side, each a drawing rate [Hz] or 'off'"
+        " (no mirror clients), e.g. 60,10,off (default: the server's rate, web_ui.view.MIRROR_HZ)",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON here")
 
 
@@ -701,6 +632,7 @@ def run(args: argparse.Namespace) -> int:
         session_workers=workers,
         churn=args.churn,
         views=args.views,
+        mirrors=parse_mirror_settings(args.mirror_hz) if args.mirror_hz else (MirrorSetting(None),),
     )
     if args.json is not None:
         args.json.write_text(json.dumps([{**asdict(r), "samples_lost": r.samples_lost} for r in rows], indent=2))

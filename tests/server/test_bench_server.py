@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from server.benches.server import run_bench, sample_counts
+from server.benches._proc_stats import tree_cpu_s
+from server.benches.server import MirrorSetting, parse_mirror_settings, run_bench, sample_counts
 
 
 @pytest.mark.slow
@@ -87,3 +88,44 @@ def test_a_shutdown_during_the_pull_over_keeps_the_sample_accounting(engine) -> 
         last_tick = db.scalar(select(func.max(Sample.tick)))
     assert trial.ticks == last_tick > 2.0 * 60, "the trial's ticks include its pull-over"
     assert counts.expected == counts.stored > 0, "lost = 0"
+
+
+def test_mirror_settings_parse_rates_and_off_and_refuse_the_rest() -> None:
+    assert parse_mirror_settings("60, 10,off") == (
+        MirrorSetting(60.0),
+        MirrorSetting(10.0),
+        MirrorSetting(None, on=False),
+    )
+    assert [m.label for m in parse_mirror_settings("60,off")] == ["60 Hz", "off"]
+    for bad in ("fast", "0", "-5", "500", " , "):
+        with pytest.raises(ValueError, match="mirror"):
+            parse_mirror_settings(bad)
+
+
+def test_tree_cpu_counts_this_process_work() -> None:
+    import os
+    import time
+
+    before = tree_cpu_s(os.getpid())
+    t_end = time.process_time() + 0.2
+    while time.process_time() < t_end:
+        pass  # 0.2 s of CPU work
+    assert tree_cpu_s(os.getpid()) - before >= 0.1
+
+
+@pytest.mark.slow
+def test_mirror_settings_run_side_by_side_with_views(capsys) -> None:
+    on, off = run_bench(
+        (1,),
+        seconds=4.0,
+        conditions=("gap_acceptance",),
+        session_workers=("thread",),
+        views=True,
+        mirrors=parse_mirror_settings("10,off"),
+    )
+    assert (on.mirrors, off.mirrors) == ("10 Hz", "off")
+    assert on.view_messages > off.view_messages > 60, "the mirrors' clients get messages too"
+    assert on.samples_lost == off.samples_lost == 0
+    assert on.cpu_pct_per_session > 0.0 and off.cpu_pct_per_session > 0.0
+    out = capsys.readouterr().out
+    assert "N=1 thread: mirrors off / 10 Hz: lateness p99" in out

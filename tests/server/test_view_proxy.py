@@ -24,7 +24,7 @@ import viser
 import websockets
 from websockets.typing import Subprotocol
 
-from server.benches.server import viser_camera_message
+from server.benches._server_clients import viser_camera_message
 from server.settings import Settings
 from tests.e2e.conftest import admin_api_token
 from tests.server.conftest import ADMIN_PASSWORD
