@@ -35,10 +35,42 @@ def _wait_driving(page) -> None:
         raise
 
 
-@pytest.mark.flaky(reruns=1)  # timing-sensitive under software WebGL (a late heartbeat, see CRASH_TIMEOUT_MS)
+LONG_DRIVE_S = 600.0
+"""These tests' drives: their timeout and their settling time after the merge [s]. The default practice
+drive ends about 23 s after its start (the rule-based SV merges at about 19 s, and the trial settles 4 s).
+On a loaded machine that was too short: opening a second tab, loading its view and three mirrors under
+software WebGL beside the first tab's, and acting in it took longer, so the drive ended before the second
+tab drove; and the crash test's checks of the page took 17 s of the drive at load 12, so the SV had merged
+and the drive ended before full throttle reached the lead car. These drives end only by a collision (which
+an idle driver does not cause) or when the test ends."""
+
+
+def _write_long_drive_scenario(path: Path) -> Path:
+    """The shipped scenario with a trial timeout and a settling time of ``LONG_DRIVE_S``."""
+    from tgld.scenario import DEFAULT_SCENARIO_PATH
+
+    text = DEFAULT_SCENARIO_PATH.read_text()
+    for key in ("timeout_s", "settle_after_merge_s"):
+        text, n = re.subn(rf"(?m)^{key} = [0-9.]+", f"{key} = {LONG_DRIVE_S}", text)
+        assert n == 1, f"the scenario file has one {key}"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def long_drive_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """Like ``live_server``, with drives that last ``LONG_DRIVE_S``."""
+    yield from serve(
+        tmp_path,
+        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
+        scenario_path=_write_long_drive_scenario(tmp_path / "scenario.toml"),
+    )
+
+
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(
-    live_server, page, artifacts_dir
+    long_drive_server, page, artifacts_dir
 ) -> None:
+    live_server = long_drive_server
     created = live_server.create_session("E2E-CRASH")
     token = created["token"]
     page.goto(live_server.base_url + created["link"])
@@ -138,36 +170,6 @@ def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_
     assert worst <= CONTACT_TOLERANCE_M, f"the cars overlapped by {worst:.3f} m after the collision"
     last = by_tick[max(by_tick)]
     assert last[hit.vid].speed_mps <= 0.05 and last[hit.detail].speed_mps <= 0.05
-
-
-HAND_OVER_DRIVE_S = 600.0
-"""The hand-over test's drive: its timeout and its settling time after the merge [s]. The default practice
-drive ends about 24 s after its start (the rule-based SV merges at about 20 s, and the trial settles 4 s);
-opening a second tab, loading its view and three mirrors under software WebGL beside the first tab's, and
-acting in it took longer than that in the slow run, so the drive ended before the second tab drove. This
-drive cannot end during the hand-over (unless the cars collide, which an idle driver does not cause)."""
-
-
-def _write_long_drive_scenario(path: Path) -> Path:
-    """The shipped scenario with a trial timeout and a settling time of ``HAND_OVER_DRIVE_S``."""
-    from tgld.scenario import DEFAULT_SCENARIO_PATH
-
-    text = DEFAULT_SCENARIO_PATH.read_text()
-    for key in ("timeout_s", "settle_after_merge_s"):
-        text, n = re.subn(rf"(?m)^{key} = [0-9.]+", f"{key} = {HAND_OVER_DRIVE_S}", text)
-        assert n == 1, f"the scenario file has one {key}"
-    path.write_text(text)
-    return path
-
-
-@pytest.fixture
-def long_drive_server(tmp_path: Path) -> Iterator[LiveServer]:
-    """Like ``live_server``, with drives that last ``HAND_OVER_DRIVE_S``."""
-    yield from serve(
-        tmp_path,
-        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
-        scenario_path=_write_long_drive_scenario(tmp_path / "scenario.toml"),
-    )
 
 
 def test_a_second_tab_takes_over_the_drive(long_drive_server, page, answer_first_pages) -> None:
