@@ -16,7 +16,7 @@ from sqlalchemy import create_engine, text
 
 from tests.e2e.conftest import serve, write_protocol, write_scenario
 from tgld.scenario import initial_world, load_scenario
-from web_ui.view import PARTICIPANT_ROLES, ROLE_SPECS, in_view, role_camera
+from web_ui.view import MAIN_ROLE, MIRROR_HZ, MIRROR_ROLES, PARTICIPANT_ROLES, ROLE_SPECS, in_view, role_camera
 
 pytestmark = pytest.mark.e2e
 
@@ -184,10 +184,25 @@ def _mirror_drive(tmp_path: Path, page, artifacts_dir: Path, answer_first_pages)
         p = np.array([rec["sv"][0], rec["sv"][1], SV_BODY_Z_M])
         return [r for r in PARTICIPANT_ROLES if in_view(role_camera(r, hv), ROLE_SPECS[r].aspect, p)]
 
-    window = [rec for _, rec in sorted(by_tick.items()) if rec["t_s"] >= t0 and "hv" in rec and "sv" in rec]
+    both = [rec for _, rec in sorted(by_tick.items()) if "hv" in rec and "sv" in rec]
+    seen = [set(seeing(rec)) for rec in both]
+    t_both = np.array([rec["t_s"] for rec in both])
+
+    def shown(i: int) -> bool:
+        """The SV is in the main view at tick i, or in a mirror's picture: a mirror is drawn at MIRROR_HZ, so
+        at tick i it shows the world of some tick of the last mirror period, and it shows the SV whatever
+        tick that was only when the SV was in its frustum at each of them."""
+        if MAIN_ROLE in seen[i]:
+            return True
+        recent = range(int(np.searchsorted(t_both, t_both[i] - 1.0 / MIRROR_HZ)), i + 1)
+        return any(all(role in seen[k] for k in recent) for role in MIRROR_ROLES)
+
+    window = [i for i, rec in enumerate(both) if rec["t_s"] >= t0]
     assert window, "no stored tick in the interaction window"
-    near = [rec for rec in window if np.hypot(rec["sv"][0] - rec["hv"][0], rec["sv"][1] - rec["hv"][1]) <= 80.0]
-    unseen = [(rec["t_s"], rec["sv"], rec["hv"]) for rec in near if not seeing(rec)]
+    near = [
+        i for i in window if np.hypot(both[i]["sv"][0] - both[i]["hv"][0], both[i]["sv"][1] - both[i]["hv"][1]) <= 80.0
+    ]
+    unseen = [(both[i]["t_s"], both[i]["sv"], both[i]["hv"]) for i in near if not shown(i)]
     summary = {
         "window_ticks": len(window),
         "near_ticks": len(near),
