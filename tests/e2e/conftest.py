@@ -254,6 +254,40 @@ JOURNEY_TRIAL_TIMEOUT_S = 8.0
 """Trial timeout of ``journey_server`` [s]."""
 
 
+LONG_DRIVE_S = 600.0
+"""These tests' drives: their timeout and their settling time after the merge [s]. The default practice
+drive ends about 23 s after its start (the rule-based SV merges at about 19 s, and the trial settles 4 s).
+On a loaded machine that was too short: opening a second tab, loading its view and three mirrors under
+software WebGL beside the first tab's, and acting in it took longer, so the drive ended before the second
+tab drove; the crash test's checks of the page took 17 s of the drive at load 12, so the SV had merged and the
+drive ended before full throttle reached the lead car; and the reload test reloaded after the drive had
+ended. These drives end only by a collision (which an idle driver does not cause) or when the test ends."""
+
+
+def write_long_drive_scenario(path: Path) -> Path:
+    """The shipped scenario with a trial timeout and a settling time of ``LONG_DRIVE_S``."""
+    import re
+
+    from tgld.scenario import DEFAULT_SCENARIO_PATH
+
+    text = DEFAULT_SCENARIO_PATH.read_text()
+    for key in ("timeout_s", "settle_after_merge_s"):
+        text, n = re.subn(rf"(?m)^{key} = [0-9.]+", f"{key} = {LONG_DRIVE_S}", text)
+        assert n == 1, f"the scenario file has one {key}"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def long_drive_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """Like ``live_server``, with drives that last ``LONG_DRIVE_S``."""
+    yield from serve(
+        tmp_path,
+        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
+        scenario_path=write_long_drive_scenario(tmp_path / "scenario.toml"),
+    )
+
+
 def serve(tmp_path: Path, **overrides: Any) -> Iterator[LiveServer]:
     """Run the app with ``overrides`` of its settings until the generator is closed."""
     try:

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import re
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
 from sqlalchemy import create_engine, text
 
-from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE, LiveServer, poll, serve, write_protocol
+from tests.e2e.conftest import PAGES_BEFORE_THE_FIRST_DRIVE, poll
 from tgld.sim import CONTACT_TOLERANCE_M
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]  # each drives a live session for about a minute
@@ -33,38 +30,6 @@ def _wait_driving(page) -> None:
     except Exception:
         print("page debug:", page.evaluate("() => JSON.stringify(window.tgldParticipant)"))
         raise
-
-
-LONG_DRIVE_S = 600.0
-"""These tests' drives: their timeout and their settling time after the merge [s]. The default practice
-drive ends about 23 s after its start (the rule-based SV merges at about 19 s, and the trial settles 4 s).
-On a loaded machine that was too short: opening a second tab, loading its view and three mirrors under
-software WebGL beside the first tab's, and acting in it took longer, so the drive ended before the second
-tab drove; and the crash test's checks of the page took 17 s of the drive at load 12, so the SV had merged
-and the drive ended before full throttle reached the lead car. These drives end only by a collision (which
-an idle driver does not cause) or when the test ends."""
-
-
-def _write_long_drive_scenario(path: Path) -> Path:
-    """The shipped scenario with a trial timeout and a settling time of ``LONG_DRIVE_S``."""
-    from tgld.scenario import DEFAULT_SCENARIO_PATH
-
-    text = DEFAULT_SCENARIO_PATH.read_text()
-    for key in ("timeout_s", "settle_after_merge_s"):
-        text, n = re.subn(rf"(?m)^{key} = [0-9.]+", f"{key} = {LONG_DRIVE_S}", text)
-        assert n == 1, f"the scenario file has one {key}"
-    path.write_text(text)
-    return path
-
-
-@pytest.fixture
-def long_drive_server(tmp_path: Path) -> Iterator[LiveServer]:
-    """Like ``live_server``, with drives that last ``LONG_DRIVE_S``."""
-    yield from serve(
-        tmp_path,
-        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
-        scenario_path=_write_long_drive_scenario(tmp_path / "scenario.toml"),
-    )
 
 
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(

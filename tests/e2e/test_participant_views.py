@@ -232,8 +232,9 @@ def _mirror_drive(tmp_path: Path, page, artifacts_dir: Path, answer_first_pages)
 
 
 def test_a_reload_mid_drive_keeps_the_world_frozen_until_the_new_view_connects(
-    live_server, page, artifacts_dir, answer_first_pages
+    long_drive_server, page, artifacts_dir, answer_first_pages
 ) -> None:
+    live_server = long_drive_server  # the default practice could end before the reload on a loaded machine
     created = live_server.create_session("RELOAD1")
     answer_first_pages(live_server, created["token"])
     page.goto(live_server.base_url + created["link"])
