@@ -23,7 +23,7 @@ drawn at its own rate: the main view (and a spectator) at every update (the
 render rate), the mirrors at ``mirror_hz`` (``MIRROR_HZ``, 10 Hz by default).
 At the main rate the mirrors tripled the view's cost to the session's
 process (a camera update per client per frame is most of a frame's work,
-measured with cProfile; see server/README.md, issue 14).
+measured with cProfile; see docs/protocol_server.md, "Views").
 
 The scene geometry is built by pure functions (``road_meshes``,
 ``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
