@@ -32,10 +32,10 @@ def _wait_driving(page) -> None:
         raise
 
 
-@pytest.mark.flaky(reruns=1)  # timing-sensitive under software WebGL, as the second-tab test below
 def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_is_a_crash(
-    live_server, page, artifacts_dir
+    long_drive_server, page, artifacts_dir
 ) -> None:
+    live_server = long_drive_server
     created = live_server.create_session("E2E-CRASH")
     token = created["token"]
     page.goto(live_server.base_url + created["link"])
@@ -137,34 +137,57 @@ def test_the_consent_page_reflows_and_the_practice_explains_itself_then_a_crash_
     assert last[hit.vid].speed_mps <= 0.05 and last[hit.detail].speed_mps <= 0.05
 
 
-# A known failure in the slow run (after the crash test, the practice drive ends before the second tab drives):
-# its cause is open (see the closing note of 2026-12-17). The hand-over itself is tested on the server side in
-# tests/server/test_drive_api.py::test_a_second_tab_takes_over_and_the_first_tabs_heartbeats_no_longer_count.
-@pytest.mark.xfail(
-    reason="known failure: the practice drive ends before the second tab drives; cause open", strict=False
-)
-def test_a_second_tab_takes_over_the_drive(live_server, page, answer_first_pages) -> None:
-    created = live_server.create_session("E2E-TABS")
-    answer_first_pages(live_server, created["token"])
-    page.goto(live_server.base_url + created["link"])
+def test_a_second_tab_takes_over_the_drive(long_drive_server, page, answer_first_pages) -> None:
+    server = long_drive_server
+    created = server.create_session("E2E-TABS")
+    answer_first_pages(server, created["token"])
+    page.goto(server.base_url + created["link"])
     _wait_driving(page)
     trial_id = page.evaluate("() => window.tgldParticipant.state.trial_id")
 
     second = page.context.new_page()
     try:
-        second.goto(live_server.base_url + created["link"])
-        # The old tab says where the drive went and stops sending.
+        second.goto(server.base_url + created["link"])
+        # The old tab says where the drive went, stops sending and lets its views go.
         page.locator("#taken-over").wait_for(state="visible", timeout=PAGE_READY_TIMEOUT_MS)
         assert page.locator("#taken-over-text").inner_text() == "This session continues in another tab."
+        assert page.evaluate("() => window.tgldParticipant.takenOver") is True
+        assert page.evaluate("() => [...document.querySelectorAll('iframe')].every(f => !f.getAttribute('src'))"), (
+            "the old tab's views and mirrors are released"
+        )
         sent_then = page.evaluate("() => window.tgldParticipant.sent")
         _wait_driving(second)
-        assert second.evaluate("() => window.tgldParticipant.state.trial_id") == trial_id, "the same drive"
+        state = second.evaluate("() => window.tgldParticipant.state")
+        assert state["trial_id"] == trial_id, "the same drive goes on in the new tab"
+        second.bring_to_front()
         second.locator("#view").click(position={"x": 640, "y": 500})
         second.keyboard.down("ArrowUp")
-        second.wait_for_timeout(1500)
+        # The new tab drives: its throttle reaches the server (the held key is stored and applied).
+        second.wait_for_function(
+            "() => { const d = window.tgldParticipant; return d.lastInput && d.lastInput.held.includes('ArrowUp'); }",
+            timeout=10_000,
+        )
+        engine = create_engine(server.database_url)
+        try:
+            with engine.connect() as conn:
+
+                def applied() -> Any:
+                    n = conn.execute(
+                        text(
+                            "SELECT COUNT(*) FROM inputs WHERE trial_id = :t AND held LIKE '%ArrowUp%'"
+                            " AND applied_tick IS NOT NULL"
+                        ),
+                        {"t": trial_id},
+                    ).scalar_one()
+                    conn.rollback()
+                    return n
+
+                poll(applied, 30.0, "the new tab's throttle to be applied to the drive")
+        finally:
+            engine.dispose()
         assert page.evaluate("() => window.tgldParticipant.sent") == sent_then, "the old tab's heartbeat stopped"
         state = second.evaluate("() => window.tgldParticipant.state")
-        assert state["phase"] == "driving" and state["connections"] == 1
+        assert state["phase"] == "driving" and state["connections"] == 1 and state["trial_id"] == trial_id
         second.keyboard.up("ArrowUp")
         assert second.locator("#taken-over").is_hidden()
     finally:
