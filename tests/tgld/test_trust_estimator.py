@@ -180,3 +180,54 @@ def test_a_bad_response_window_is_a_clear_error() -> None:
     with pytest.raises(ParameterError, match="response_window_s"):
         TrustConfig(response_window_s=0.0)
     assert TrustConfig(response_window_s=None).response_window_s is None
+
+
+def test_w_is_the_residual_of_the_local_extrapolation() -> None:
+    """Round 3: W's residual is against 2 a_{t-1} - a_{t-2}, so a steady ramp of acceleration has no residual."""
+    from tgld.trust.estimator import TrustState, step_with_prediction
+
+    named = dict(zip(FEATURE_NAMES, range(len(FEATURE_NAMES)), strict=True))
+    cfg = TrustConfig()
+    assert cfg.noise_residual == "constant_jerk"
+    state, hist = TrustState(alpha=3.0, beta=0.02), None
+    a_star = np.full(20, 5.0, np.float32)  # an LSTM prediction far from the ramp: it must not enter W
+    residuals = []
+    for k in range(5):
+        feats = np.zeros(len(FEATURE_NAMES), np.float32)
+        feats[named["hv_speed_mps"]] = 15.0
+        feats[named["hv_accel_mps2"]] = 0.1 * k  # a ramp: constant jerk 1 m/s^3
+        feats[named["lead_gap_m"]] = 100.0
+        from tgld.trust.estimator import push_history
+
+        hist = push_history(hist, feats, 20)
+        state = step_with_prediction(cfg, 0.5, state, feats, hist, a_star, 0.1, np.random.default_rng(0))
+        residuals.append(state.residual_mps2)
+    assert np.isnan(residuals[0])  # no prediction before the first observation
+    assert residuals[1] == pytest.approx(0.1, abs=1e-6)  # the padded window extrapolates a constant acceleration
+    assert residuals[2:] == pytest.approx([0.0, 0.0, 0.0], abs=1e-6)
+    old = TrustConfig(noise_residual="predictor")
+    out = step_with_prediction(old, 0.5, state, feats, hist, a_star, 0.1, np.random.default_rng(0))
+    assert out.next_accel_pred_mps2 == 5.0  # rounds 1-2: the LSTM's first step
+    with pytest.raises(ParameterError):
+        TrustConfig(noise_residual="lstm")
+
+
+def test_w_ranks_the_drivers_by_their_noise(scenario, estimator) -> None:
+    """W at the end of the response window ranks drivers by latent trust (distrust is noisier, tgld/drivers.py).
+
+    On these gap-acceptance trials the LSTM's residual ranks them too (the LSTM was trained on such trials);
+    behind TGLD it did not (rho -0.25 over the 200 TGLD calibration trials, -0.79 with the extrapolation;
+    docs/trust.md "Round 3"), which the residual test above pins down.
+    """
+    from scipy.stats import spearmanr
+
+    from tgld.trust.data import synthetic_tracks
+
+    tracks = list(synthetic_tracks(scenario, range(10_000, 10_016), gammas=(0.5,)))
+    cfg = TrustConfig()
+    ws = []
+    for tr in tracks:
+        w = online_windows(tr.features, estimator.predictor.history)
+        a = estimator.predictor.predict_batch(w)
+        ws.append(replay(cfg, tr.gamma, tr.features, a, w, estimator.predictor.step_s, np.random.default_rng(0)).w_var)
+    assert float(spearmanr(ws, [tr.trust for tr in tracks])[0]) <= -0.6

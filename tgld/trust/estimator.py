@@ -51,6 +51,12 @@ from tgld.trust.noise import NoisePrior, ig_mean, ig_update
 INITIAL_TRUST = 0.5
 """p_j before any evidence (paper Sec. II-D)."""
 
+NOISE_RESIDUAL_CONSTANT_JERK = "constant_jerk"
+"""W's residual against the local extrapolation 2 a_{t-1} - a_{t-2} (the default, round 3)."""
+NOISE_RESIDUAL_PREDICTOR = "predictor"
+"""W's residual against the LSTM's one-step prediction (rounds 1-2)."""
+NOISE_RESIDUALS = (NOISE_RESIDUAL_CONSTANT_JERK, NOISE_RESIDUAL_PREDICTOR)
+
 _I_SPEED, _I_ACCEL, _I_GAP, _I_LEAD_REL, _I_SV_DX, _I_SV_DY, _I_SV_REL, _I_BLINK = range(N_FEATURES)
 
 
@@ -95,8 +101,17 @@ class TrustConfig:
     noise_scaled_thresholds: bool = True
     """Scale the thresholds by sqrt(W / W0) (W0 the prior mean of W), so a deviation must stand out of this
     driver's own noise to count as an intention (our choice, docs/trust.md); False gives fixed thresholds."""
+    noise_residual: str = NOISE_RESIDUAL_CONSTANT_JERK
+    """Which one-step prediction a*_t the residual e_t = a_t - a*_t of W's update (eq. 9) is taken against:
+    ``"constant_jerk"`` (2 a_{t-1} - a_{t-2}, the local extrapolation of the observed acceleration) or
+    ``"predictor"`` (the LSTM's first step, rounds 1-2). Our choice (round 3, docs/trust.md): the LSTM's
+    one-step error is mostly its own approximation error, about equal for steady and noisy drivers
+    (rank correlation of its W with tau -0.25 on the calibration trials), while the extrapolation's residual
+    is the driver's behavioural noise (-0.79). The LSTM still gives a*_{t+1..t+K} for the rollouts."""
 
     def __post_init__(self) -> None:
+        if self.noise_residual not in NOISE_RESIDUALS:
+            raise ParameterError(f"noise_residual: must be one of {NOISE_RESIDUALS}, got {self.noise_residual!r}")
         if self.z_samples < 1:
             raise ParameterError(f"z_samples: must be >= 1, got {self.z_samples!r}")
         if self.horizon_steps < 1:
@@ -177,12 +192,19 @@ def step_with_prediction(
         since += 1
     elif feats[_I_BLINK] > 0.5:
         since = 0
+    # The one-step prediction the next residual is taken against (TrustConfig.noise_residual). The window is
+    # padded with copies of the first observation, so the first extrapolation is a constant acceleration.
+    if cfg.noise_residual == NOISE_RESIDUAL_CONSTANT_JERK:
+        prev = float(history[-2, _I_ACCEL]) if len(history) >= 2 else float(feats[_I_ACCEL])
+        next_pred = 2.0 * float(feats[_I_ACCEL]) - prev
+    else:
+        next_pred = float(a_star[0])
     new = replace(
         state,
         history=history,
         alpha=alpha,
         beta=beta,
-        next_accel_pred_mps2=float(a_star[0]),
+        next_accel_pred_mps2=next_pred,
         residual_mps2=residual,
         updates_since_signal=since,
     )

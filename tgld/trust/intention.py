@@ -49,16 +49,16 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults: the best of the symmetric grid in tgld.trust.evaluate on the calibration trials 10000-10199
-    # (docs/trust.md), re-run with the issue-11 drivers, the retrained predictor and the 13 s response window:
-    # (6 m, 6 m/s), rho 0.391, on a plateau with 5-6 m at 6-8 m/s (0.390-0.391). Nominal values: the
-    # estimator multiplies them by sqrt(W / W0), about 0.6 for a typical driver. Asymmetric thresholds
-    # (delta != eps) gained nothing on the earlier drivers (0.649 against 0.647), so delta = eps.
-    delta_x_m: float = 6.0
+    # Defaults (round 3, docs/trust.md): the best of a symmetric grid on replays of the TGLD calibration trials
+    # 10000-10199 with W from the local extrapolation's residual (TrustConfig.noise_residual): (8 m, 6 m/s),
+    # rho 0.390; (12, 6) 0.385, (6, 6) 0.366, (8, 8) 0.353, (6, 4) 0.320. Nominal values: the estimator
+    # multiplies them by sqrt(W / W0), about 0.3-0.5 with that W. Round 2 had (6 m, 6 m/s) with the LSTM's
+    # residual. Asymmetric thresholds (delta != eps) gained nothing on the earlier drivers, so delta = eps.
+    delta_x_m: float = 8.0
     """delta_x: forward position deviation at W = W0 [m]."""
     delta_v_mps: float = 6.0
     """delta_v: forward speed deviation at W = W0 [m/s]."""
-    eps_x_m: float = 6.0
+    eps_x_m: float = 8.0
     """epsilon_x: backward position deviation at W = W0 [m]."""
     eps_v_mps: float = 6.0
     """epsilon_v: backward speed deviation at W = W0 [m/s]."""
