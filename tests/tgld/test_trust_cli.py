@@ -62,9 +62,10 @@ def test_train_predictor_refuses_nonsense(capsys) -> None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met (2026-12-16, issue-11 drivers, round-2 estimator): rho = 0.423 behind the "
-    "gap-acceptance SV on trials 20000-20199 (0.33 with TGLD in the loop); docs/trust.md 'Round 2' gives the "
-    "cause. Strict: remove this marker once the test passes.",
+    reason="issue 10 target not met (2026-12-17, issue-11 drivers, round-3 estimator): rho = 0.462 behind the "
+    "gap-acceptance SV on trials 20000-20199 (round 2: 0.423); with TGLD in the loop see docs/trust.md 'Round 3', "
+    "which measures the cause (trust shows in the drivers' noise, not in their response, at the 23 m SV lead). "
+    "Strict: remove this marker once the test passes.",
 )
 def test_the_estimator_measures_trust() -> None:
     """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known."""
