@@ -187,6 +187,12 @@ class TgldParams:
     takes no part in the SV's merge and answers its own leader as if the SV stayed out
     (``"non_participant"``), or the self-interested Stackelberg follower of eq. (6) that
     anticipates the SV (``"selfish_follower"``, the model registered 2026-12-16)."""
+    hv_coop_on: Literal["lane_change", "any_action"] = "lane_change"
+    """Which SV actions the HV's cooperative component answers (round 4, registration 3). With
+    ``"lane_change"`` the HV's cooperation (yielding) answers the SV's lane change into its gap
+    only; to a keep action the HV answers as the non-cooperative component, whatever p_j, so a
+    keep action is not credited with a yield it has not asked for (docs/controller.md, "Round 4").
+    ``"any_action"`` is registration 2's model (the cooperative component answers keep too)."""
     predicted_lag_check: bool = True
     """True: against the HV, the safety layer's critical lag gap is checked under the HV's
     predicted response (the trust-weighted mixture, in expectation) instead of a lag that keeps
@@ -496,6 +502,13 @@ class TgldController:
         else:
             noncoop = logit_probs(pay.u_hv, beta, axis=-1)
         coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
+        if p.hv_coop_on == "lane_change":
+            # Round 4: the HV's cooperation is its answer to the SV's lane change ("When the SV
+            # initiates a lane-changing intention ... the HV could decide whether to yield or not",
+            # §III-A; the sub-game is a lane-changing game). To a keep action, the SV stays out of
+            # the HV's lane over the horizon, so there is nothing to yield to: the HV answers as
+            # the non-cooperative component, and p_j does not enter the keep actions' value.
+            coop = np.concatenate([noncoop[:, : self._n_acc], coop[:, self._n_acc :]], axis=1)
         if p_resp == 0.0:
             return HvResponse(np.array(noncoop), np.array(noncoop), coop)
         return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, np.array(noncoop), coop)
