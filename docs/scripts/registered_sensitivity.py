@@ -1,4 +1,4 @@
-"""The registered sensitivity study (docs/preregistration.md, registration 2), from two `tgld simulate` folders.
+"""The registered sensitivity study (docs/preregistration.md, registrations 2 and 3), from two `tgld simulate` folders.
 
 Usage: python docs/scripts/registered_sensitivity.py LOW_DIR HIGH_DIR
 
@@ -7,7 +7,8 @@ folders of the same study (seed, participants, trials) with P = 0.1 and P = 0.9.
 (participant, trial). Prints a Markdown table: gap taken differs (target >= 20 %), SV speed
 (one-sided paired Wilcoxon, high > low, target p < 0.01), collisions (target 0), the share of
 trials with the SV's max jerk below the 2.5 m/s^3 limiter (target >= 80 %) and the largest stop
-jerk (target <= 5 m/s^3). Reads only; writes nothing.
+jerk (target <= 5 m/s^3); and, reported but not tested (registration 3), the paired merge time.
+Reads only; writes nothing.
 """
 
 from __future__ import annotations
@@ -30,6 +31,17 @@ def _rows(folder: Path) -> dict[tuple[str, str], dict[str, str]]:
 
 def _true(v: str) -> bool:
     return v in ("1", "True", "true")
+
+
+def _merge_time_row(t_lo: np.ndarray, t_hi: np.ndarray) -> str:
+    """Paired merge time (0.9 - 0.1), trials merged at both levels; reported, not tested (registration 3)."""
+    both = np.isfinite(t_lo) & np.isfinite(t_hi)
+    d = t_hi[both] - t_lo[both]
+    p_two = float(stats.wilcoxon(t_hi[both], t_lo[both]).pvalue) if np.any(d != 0) else float("nan")
+    return (
+        f"| merge time, mean paired difference (0.9 - 0.1) | | {np.mean(d):+.2f} s over {int(both.sum())} pairs; "
+        f"{int(np.sum(d < 0))} earlier / {int(np.sum(d > 0))} later; two-sided p = {p_two:.3g} | reported, not tested |"
+    )
 
 
 def report(low: Path, high: Path) -> str:
@@ -69,6 +81,7 @@ def report(low: Path, high: Path) -> str:
         f"| largest stop jerk | {np.nanmax(col(lo, 'max_stop_jerk_sv_mps3')):.2f} m/s^3 | "
         f"{np.nanmax(col(hi, 'max_stop_jerk_sv_mps3')):.2f} m/s^3 | <= 5 m/s^3 |",
         f"| median merge time | {np.median(col(lo, 'merge_time_s')):.1f} s | {np.median(col(hi, 'merge_time_s')):.1f} s | |",
+        _merge_time_row(col(lo, "merge_time_s"), col(hi, "merge_time_s")),
     ]
     return "\n".join(lines) + "\n"
 
