@@ -1,8 +1,9 @@
 """Trust steers the merge: a 36-participant study with p_j held at 0.1 and at 0.9 (slow).
 
 Issue 10, "Done means": the gap taken differs in >= 20 % of the TGLD trials, the SV is faster
-with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 7331 is the
-evaluation seed of registration 2 (docs/preregistration.md): this test is that registered study
+with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 5813 is the
+evaluation seed of registration 3 (docs/preregistration.md; the model of round 4, the HV yielding
+to a lane change only, docs/controller.md): this test is that registered study
 (`docs/scripts/registered_sensitivity.py` reads the same study from `tgld simulate` folders).
 The figures are printed for the report whatever they are.
 """
@@ -21,7 +22,7 @@ from tgld.study import run_study_trial, study_design
 
 PARTICIPANTS = 36
 TRIALS_PER_CONDITION = 2
-STUDY_SEED = 7331
+STUDY_SEED = 5813
 
 
 def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
@@ -36,13 +37,12 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met in registration 2's evaluation (2026-12-17, seed 7331, docs/analysis.md): "
-    "gap differs in 4.2 % of 72 trials, SV speed 12.16 (p_j 0.1) vs 11.96 m/s (0.9), mean diff -0.18, "
-    "one-sided p = 1 (two-sided 6e-5: high trust is slower), 0 collisions. Cause (measured): the gap is set "
-    "by the start beside AV2 (half of all on-ramp decisions aim ahead of AV2, where p_j does not enter) and "
-    "the lead gap to AV2; in the HV's gap, trust makes the SV keep and wait (game chose 'left' in 515 "
-    "decisions at 0.9 against 1111 at 0.1). docs/controller.md 'Round 3'. Strict: remove this marker "
-    "once the test passes.",
+    reason="issue 10 target not met in registration 3's evaluation (2026-12-17, seed 5813, round-4 model, "
+    "docs/analysis.md): gap differs in 0.0 % of 72 trials, SV speed 12.24 (p_j 0.1) vs 12.24 m/s (0.9), mean "
+    "diff -0.002, one-sided p = 0.975, 0 collisions. Cause (measured): trust no longer delays the merge (6 "
+    "earlier, 0 later) but 40 % of on-ramp decisions aim ahead of AV2, where p_j does not enter, and the HV's "
+    "gap is refused for its lead gap to AV2 (1217-1313 times) far more than for the trust-dependent lag margin "
+    "(26-40); docs/controller.md 'Round 4'. Strict: remove this marker once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
     n = PARTICIPANTS * TRIALS_PER_CONDITION
