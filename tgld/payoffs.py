@@ -9,8 +9,9 @@ Normalisation (the paper does not give one). Each payoff part is a utility in a 
 
 - safety, from the time headway THW: ``U_safe = clip(THW / T_b, -1, 1)``. For THW >= 0 this is
   ``1 - C_safe`` with trasim-python's cost ``C_safe = max(0, 1 - THW/T_b)``, T_b = 1.5 s
-  (LITERATURE.md, "Payoffs and games"). We extend it below zero: a negative THW means the
-  predicted bodies overlap (a collision), which must rank below any merely short headway.
+  (trasim-python is the public code beside the paper; docs/controller.md, "Payoffs (eqs. 4-8)").
+  We extend it below zero: a negative THW means the predicted bodies overlap (a collision),
+  which must rank below any merely short headway.
 - comfort, from the longitudinal jerk: ``U_com = 1 - min(1, |jerk| / j_ref)``, j_ref = 4 m/s^3
   (trasim-python uses max |jerk| as a cost; Hang et al. 2021 likewise; the cap makes it a
   bounded utility in [0, 1]).
@@ -129,8 +130,8 @@ def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     """Eq. (6): logit (quantal) response, P = exp(U/beta) / sum exp(U/beta) along ``axis``.
 
     ``beta`` > 0 is the temperature (beta -> 0: best response; large beta: uniform). The maximum
-    is subtracted before exp, so huge payoffs or tiny beta never overflow (LITERATURE.md: public
-    code with beta = 0.01 overflows without it). Entries of -inf (infeasible options) get 0; a
+    is subtracted before exp, so huge payoffs or tiny beta never overflow (public code around
+    the paper, with beta = 0.01, overflows without it). Entries of -inf (infeasible options) get 0; a
     slice with no finite entry gets a uniform distribution.
     """
     if not (beta > 0.0 and math.isfinite(beta)):

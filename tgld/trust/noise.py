@@ -5,7 +5,7 @@ expectation) are modelled as N(0, W) with a known zero mean, so the
 inverse-gamma prior IG(alpha, beta) on W is conjugate (Murphy 2007,
 "Conjugate Bayesian analysis of the Gaussian distribution"; Bishop PRML
 Sec. 2.3.6). A forgetting factor lambda discounts old evidence so W can
-track a driver whose steadiness changes (LITERATURE.md):
+track a driver whose steadiness changes (a forgetting factor of 0.95-0.99 is the usual range; docs/trust.md):
 
     alpha <- lambda alpha + 1/2,   beta <- lambda beta + e^2 / 2,
     E[W] = beta / (alpha - 1).

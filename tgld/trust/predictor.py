@@ -1,6 +1,6 @@
 """The learned predictor of the HV's expected action a*_t (paper eq. 10): a small torch LSTM.
 
-This is the only module of ``tgld`` that imports torch (DESIGN.md).
+This is the only module of ``tgld`` that imports torch (the web process never loads it: docs/protocol_server.md, "Session workers").
 
 The LSTM reads a history window of ``HISTORY_STEPS`` feature vectors
 (``tgld.trust.features.FEATURE_NAMES``, at the 10 Hz trust rate, so 2 s of
