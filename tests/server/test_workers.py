@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from server.app import create_app
 from server.clock import FakeClock
 from server.errors import SettingsError
+from server.export.guard import WARNING_HEADER
 from server.models import EventRow, InputMessage, Sample, SessionRow, TickTiming, Trial
 from server.workers import WorkerError, WorkerPool
 from tests.server.helpers import admin_auth, until_pong
@@ -449,9 +450,15 @@ def test_a_failing_worker_writer_makes_healthz_503(process_settings, db_url) -> 
             assert bad["source"] == "worker" and bad["session_id"] == made["session_id"]
             assert "samples" in (bad["last_error"] or "")
             assert any(f"session {made['session_id']} worker" in p for p in body["problems"])
-            # An export now would miss the rows that worker keeps: it is refused, not served stale.
+            # An export now is never served stale without saying so. While the worker's rows wait behind
+            # its failed flush it is refused (503); once the writer has bisected them into the quarantine
+            # (a dropped table never comes back, so it does, within 3 failures) the export goes ahead
+            # with the warning header. Which one the request meets depends on where the writer's retry
+            # loop stands, so both documented answers are accepted, and nothing else.
             r = client.get("/api/admin/export/trials.csv", auth=AUTH)
-            assert r.status_code == 503, r.text
+            if r.status_code != 503:
+                assert r.status_code == 200, r.text
+                assert "writer_quarantine" in r.headers.get(WARNING_HEADER, ""), dict(r.headers)
 
 
 def test_an_abandoned_drive_in_a_worker_is_interrupted_and_its_worker_released(worker_manager, session_db) -> None:
