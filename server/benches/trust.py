@@ -12,10 +12,15 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
   and the mean |p_j - tau| (p_j's scale), on the raw eq. (15) value and on
   the calibrated one, with the style known to the estimator and, as an
   ablation, without;
-- with ``--fit-calibration OUT``: first fits the isotonic calibration of raw
-  p_j onto tau on the calibration trials (10000-10199, ``--fit-trials``),
-  with the chosen ``--controller`` in the loop fed the raw p_j, writes it to
-  OUT with its metadata, and evaluates with it;
+- with ``--fit-calibration OUT``: first fits the isotonic calibration of the
+  raw value (the evidence mean m of eq. 15) onto tau on the calibration trials
+  (10000-10199, ``--fit-trials``), with the chosen ``--controller`` in the loop
+  fed the uncalibrated p_j (``--fit-loop raw``) or the ``--calibration`` one,
+  writes it to OUT with its metadata (trials, scenario SHA-256, estimator
+  settings, date), and evaluates with it;
+- ``--scenario`` runs every part on another scenario file, ``--eval-start``
+  moves the evaluation trials (held-out ranges of a new round), ``--thresholds``
+  overrides the nominal intention thresholds;
 - one-step and whole-horizon RMSE of the predictor against the
   constant-acceleration baseline;
 - the style classifier's confusion matrix.
@@ -30,6 +35,7 @@ if TYPE_CHECKING:
 
 import argparse
 import datetime as dt
+import hashlib
 import math
 import os
 import time
@@ -202,6 +208,31 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fit-trials", type=int, default=200, help="calibration trials of the fit, from 10000 (default 200)"
     )
+    parser.add_argument(
+        "--fit-loop",
+        choices=("raw", "calibration"),
+        default="raw",
+        help="what the controller is fed in the fit's trials: the uncalibrated p_j (raw, default) or p_j with "
+        "the --calibration map (one step of the fixed point: the fit's trials driven as the evaluation's)",
+    )
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=None,
+        help="scenario file of every trial (default data/scenarios/onramp_merge.toml)",
+    )
+    parser.add_argument(
+        "--eval-start",
+        type=int,
+        default=None,
+        help="first evaluation trial (default 20000; a new round's held-out range, e.g. 50000)",
+    )
+    parser.add_argument(
+        "--thresholds",
+        default=None,
+        metavar="DX,DV",
+        help="nominal intention thresholds delta = eps as 'x_m,v_mps' (default: the shipped ones)",
+    )
 
 
 def _interaction_worlds(scenario, n_worlds: int):
@@ -270,12 +301,15 @@ def measure_scale(
     population: str | None,
     ablation: bool,
     progress: Callable[[str], Progress] = lambda _desc: None,
+    start: int | None = None,
 ) -> TrustScale:
-    """rho and |p_j - tau| on the evaluation trials; with ``ablation``, also classified style and no style."""
+    """rho and |p_j - tau| on the evaluation trials (from ``start``, default 20000); with ``ablation``, also
+    classified style and no style."""
     from tgld.population import load_population
     from tgld.trust.evaluate import EVALUATION_TRIALS, evaluate_online
 
-    idx = range(EVALUATION_TRIALS.start, EVALUATION_TRIALS.start + trials)
+    first = EVALUATION_TRIALS.start if start is None else start
+    idx = range(first, first + trials)
     pop = load_population(population)
     ev = evaluate_online(
         scenario, est, idx, controller=controller, progress=progress("evaluation trials"), population=pop
@@ -370,6 +404,30 @@ def measure(
     )
 
 
+def _thresholds(text: str | None, base):
+    """``--thresholds 'x_m,v_mps'`` as symmetric ``IntentionThresholds`` (``base`` when not given)."""
+    from tgld.errors import ParameterError
+    from tgld.trust import IntentionThresholds
+
+    if text is None:
+        return base
+    try:
+        x_m, v_mps = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ParameterError(f"--thresholds: expected 'x_m,v_mps', e.g. '8,6', got {text!r}") from None
+    return IntentionThresholds(x_m, v_mps, x_m, v_mps)
+
+
+def estimator_settings(cfg) -> str:
+    """The estimator settings a calibration's raw values depend on, for its metadata."""
+    t = cfg.thresholds
+    return (
+        f"nominal thresholds delta_x = eps_x {t.delta_x_m:g} m, delta_v = eps_v {t.delta_v_mps:g} m/s "
+        f"(x sqrt(W / W0): {cfg.noise_scaled_thresholds}), n0 {cfg.prior_weight:g}, response window "
+        f"{cfg.response_window_s} s, W residual {cfg.noise_residual}, Z {cfg.z_samples}"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print its figures."""
     import torch
@@ -379,12 +437,15 @@ def run(args: argparse.Namespace) -> int:
     from tgld.trust.evaluate import EVAL_GAMMAS, evaluate_online
 
     torch.set_num_threads(1)
-    sc = load_scenario(DEFAULT_SCENARIO_PATH)
+    scenario_path = DEFAULT_SCENARIO_PATH if args.scenario is None else Path(args.scenario)
+    sc = load_scenario(scenario_path)
+    scenario_sha = hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest()
+    print(f"scenario {scenario_path} (sha256 {scenario_sha[:12]})")
     base = TrustConfig()
     cfg = TrustConfig(
         z_samples=args.z,
         horizon_steps=base.horizon_steps,
-        thresholds=base.thresholds,
+        thresholds=_thresholds(args.thresholds, base.thresholds),
         noise=base.noise,
         prior_weight=base.prior_weight,
     )
@@ -409,10 +470,11 @@ def run(args: argparse.Namespace) -> int:
         from tgld.population import load_population
 
         fit_pop = load_population(args.population)
-        raw_est = load_default_estimator(0.5, config=cfg, calibration=False)
+        in_loop = "raw" if args.fit_loop == "raw" or cal is None else f"calibrated ({args.calibration})"
+        loop_est = est if in_loop != "raw" else load_default_estimator(0.5, config=cfg, calibration=False)
         fit_ev = evaluate_online(
             sc,
-            raw_est,
+            loop_est,
             fit_idx,
             controller=args.controller,
             progress=lambda it: tqdm(it, desc="calibration trials"),
@@ -423,18 +485,22 @@ def run(args: argparse.Namespace) -> int:
             fit_ev.tau,
             source=(
                 f"tgld bench trust --fit-calibration: synthetic calibration trials {fit_idx.start}-{fit_idx.stop - 1}, "
-                f"controller {args.controller} fed the raw p_j, population {fit_pop.name}, "
-                "latent trust tau of the synthetic drivers"
+                f"controller {args.controller} fed the {in_loop} p_j, population {fit_pop.name}, scenario "
+                f"{Path(scenario_path).name}; raw = end-of-trial evidence mean m of eq. (15); "
+                "target the latent trust tau of the synthetic drivers"
             ),
             fitted_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             target_name="latent trust tau (synthetic drivers)",
+            scenario_sha256=scenario_sha,
+            estimator=estimator_settings(cfg),
         )
         save_calibration(cal, args.fit_calibration)
         print(
-            f"calibration fitted on trials {fit_idx.start}-{fit_idx.stop - 1} ({args.controller} in the loop, raw p_j): "
-            f"n = {cal.meta.n}, {len(cal.knots_raw)} knots, MAE {cal.meta.mae:.3f} (identity RMSE "
-            f"{cal.meta.rmse_identity:.3f}, fitted RMSE {cal.meta.rmse:.3f}); raw rho {fit_ev.spearman_rho_raw:+.3f}, "
-            f"raw mean |p_j - tau| {fit_ev.mean_abs_error_raw:.3f}; wrote {args.fit_calibration}"
+            f"calibration fitted on trials {fit_idx.start}-{fit_idx.stop - 1} ({args.controller} in the loop, "
+            f"{in_loop} p_j): n = {cal.meta.n}, {len(cal.knots_raw)} knots, MAE of c(m) {cal.meta.mae:.3f} "
+            f"(identity RMSE {cal.meta.rmse_identity:.3f}, fitted RMSE {cal.meta.rmse:.3f}); raw rho "
+            f"{fit_ev.spearman_rho_raw:+.3f}, raw mean |m - tau| {fit_ev.mean_abs_error_raw:.3f}; in the loop: "
+            f"rho {fit_ev.spearman_rho:+.3f}, mean |p_j - tau| {fit_ev.mean_abs_error:.3f}; wrote {args.fit_calibration}"
         )
         est = load_default_estimator(0.5, config=cfg, calibration=cal)
     print(
@@ -456,14 +522,15 @@ def run(args: argparse.Namespace) -> int:
 
         tracks = list(
             tqdm(
-                synthetic_tracks(sc, CALIBRATION_TRIALS, gammas=EVAL_GAMMAS),
+                synthetic_tracks(sc, CALIBRATION_TRIALS, controller=args.controller, gammas=EVAL_GAMMAS),
                 total=len(CALIBRATION_TRIALS),
                 desc="calibration trials",
             )
         )
-        best, grid = calibrate(_learned(est.predictor), tracks, base)
+        best, grid = calibrate(_learned(est.predictor), tracks, cfg)
         print(
-            f"threshold grid on calibration trials {CALIBRATION_TRIALS.start}-{CALIBRATION_TRIALS.stop - 1} (delta = eps):"
+            f"threshold grid on calibration trials {CALIBRATION_TRIALS.start}-{CALIBRATION_TRIALS.stop - 1} "
+            f"({args.controller} SV with p_j held at 0.5, default population; delta = eps):"
         )
         for x_m, v_mps, rho in grid:
             print(f"  delta_x = {x_m:.1f} m, delta_v = {v_mps:.1f} m/s: rho = {rho:+.3f}")
@@ -483,6 +550,7 @@ def run(args: argparse.Namespace) -> int:
             population=args.population,
             ablation=not args.no_ablation,
             progress=lambda desc: lambda it: tqdm(it, desc=desc),
+            start=args.eval_start,
         )
         by = ", ".join(f"gamma {g}: {r:+.3f}" for g, r in scale.rho_by_gamma.items())
         print(

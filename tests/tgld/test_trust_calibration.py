@@ -63,7 +63,8 @@ def test_calibrated_values_are_monotone_and_in_range(pairs, queries):
 
 
 def test_json_round_trip(tmp_path):
-    cal = _fit([0.1, 0.2, 0.5, 0.7], [0.2, 0.3, 0.6, 0.9])
+    cal = _fit([0.1, 0.2, 0.5, 0.7], [0.2, 0.3, 0.6, 0.9], scenario_sha256="ab" * 32, estimator="thresholds 8 m")
+    assert cal.meta.scenario_sha256 == "ab" * 32
     path = tmp_path / "cal.json"
     save_calibration(cal, path)
     assert load_calibration(path) == cal
@@ -76,16 +77,18 @@ def test_json_round_trip(tmp_path):
         ("not json", "not JSON"),
         ('{"format": "other"}', "format"),
         (
-            '{"format": "tgld-trust-calibration/1", "knots_raw": [0.5, 0.2], "knots_trust": [0.1, 0.2], "meta": '
+            '{"format": "tgld-trust-calibration/2", "knots_raw": [0.5, 0.2], "knots_trust": [0.1, 0.2], "meta": '
             '{"source": "s", "n": 2, "fitted_at": "t", "rmse": 0, "mae": 0, "rmse_identity": 0, "target": "x"}}',
             "strictly increasing",
         ),
         (
-            '{"format": "tgld-trust-calibration/1", "knots_raw": [0.1, 0.2], "knots_trust": [0.3, 0.2], "meta": '
+            '{"format": "tgld-trust-calibration/2", "knots_raw": [0.1, 0.2], "knots_trust": [0.3, 0.2], "meta": '
             '{"source": "s", "n": 2, "fitted_at": "t", "rmse": 0, "mae": 0, "rmse_identity": 0, "target": "x"}}',
             "non-decreasing",
         ),
-        ('{"format": "tgld-trust-calibration/1", "knots_raw": [0.1], "knots_trust": [0.3]}', "missing"),
+        ('{"format": "tgld-trust-calibration/2", "knots_raw": [0.1], "knots_trust": [0.3]}', "missing"),
+        # Format 1 mapped the running mean with its prior (rounds 2-3): refused, with the command that refits it.
+        ('{"format": "tgld-trust-calibration/1", "knots_raw": [0.1], "knots_trust": [0.3]}', "calibrate-trust"),
     ],
 )
 def test_bad_files_are_clear_errors(text, fragment):

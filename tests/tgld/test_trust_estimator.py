@@ -55,16 +55,63 @@ def test_the_shipped_calibration_maps_the_raw_value(scenario) -> None:
     assert cal is not None  # data/models/trust_calibration.json is shipped
     est = load_default_estimator(0.5)
     assert est.calibration is cal
-    assert est.initial_trust() == pytest.approx(cal.apply(0.5))
     cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=0.5, trust_model=est)
     rng = np.random.default_rng(3)
     ep = start_episode(cfg, rng)
     drv, ds = make_driver(0.5, 0.7), DriverState()
+    n0 = est.config.prior_weight
+    seen_evidence = False
     for _ in range(600):
         cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)
         ep, _ = advance(ep, cfg, cmd, rng)
-        assert ep.p_j == pytest.approx(cal.apply(ep.p_j_raw))
+        n = ep.trust_state.n_interaction
+        # The evidence mean m is mapped; the paper's prior 0.5 is weighed with it as in the running mean.
+        assert ep.p_j == pytest.approx((n0 * 0.5 + n * cal.apply(ep.p_j_raw)) / (n0 + n))
         assert ep.p_j_raw == est.raw_trust(ep.trust_state)
+        seen_evidence |= n > 0
+    assert seen_evidence
+
+
+def test_a_fresh_estimator_with_the_shipped_calibration_starts_at_the_prior(scenario) -> None:
+    """Registration 3's finding: the prior, raw 0.5, lay beyond the fitted knots and started every trial at 0.96."""
+    est = load_default_estimator(0.5)
+    assert est.calibration is not None
+    assert abs(est.initial_trust() - 0.5) <= 0.05
+    cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=0.5, trust_model=est)
+    rng = np.random.default_rng(4)
+    ep = start_episode(cfg, rng)
+    assert abs(ep.p_j - 0.5) <= 0.05
+    drv, ds = make_driver(0.5, 0.5), DriverState()
+    first_evidence = None
+    while not ep.ended and first_evidence is None:
+        if ep.trust_state.n_interaction == 0:
+            assert abs(ep.p_j - 0.5) <= 0.05  # no evidence yet: the prior
+        else:
+            first_evidence = ep.p_j
+        cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)
+        ep, _ = advance(ep, cfg, cmd, rng)
+    # One update of evidence moves p_j by at most 1 / (n0 + 1) of the way to the calibrated value.
+    assert first_evidence is not None and abs(first_evidence - 0.5) <= 0.5 / (est.config.prior_weight + 1) + 1e-12
+
+
+@given(
+    n=st.integers(0, 300),
+    m=st.floats(0.0, 1.0),
+)
+@settings(max_examples=50, deadline=None)
+def test_the_identity_calibration_gives_the_uncalibrated_running_mean(n, m) -> None:
+    from tgld.trust import TrustState
+    from tgld.trust.calibration import TrustCalibration
+    from tgld.trust.estimator import calibrated_trust
+
+    cal = load_default_estimator(0.5).calibration
+    assert cal is not None
+    identity = TrustCalibration((0.0, 1.0), (0.0, 1.0), cal.meta)
+    n0 = TrustConfig().prior_weight
+    st_ = TrustState(p_sum=n * m, n_interaction=n, p_j=(n0 * 0.5 + n * m) / (n0 + n))
+    assert calibrated_trust(identity, n0, st_) == pytest.approx(st_.p_j)
+    assert 0.0 <= calibrated_trust(cal, n0, st_) <= 1.0
+    assert st_.evidence_mean == pytest.approx(m if n else 0.5)
 
 
 @settings(max_examples=6, deadline=None)

@@ -13,6 +13,13 @@ fitted blocks' centres, flat beyond the ends. Isotonic because the only thing
 we are sure of is monotonicity: a higher raw value never means less trust.
 Linear between knots so a small change in the raw value never jumps.
 
+What is mapped (format 2, round 4): the *evidence* of the running mean, m, the mean of eq. (15)
+over the interaction, not the running mean with its prior. The estimator weighs the calibrated
+evidence with the paper's prior 0.5 (``tgld.trust.estimator.calibrated_trust``), so p_j starts
+at 0.5. Format 1 mapped the whole running mean and sent the prior, raw 0.5, beyond the fitted
+range, to the top knot (every trial started at p_j = 0.96); a format-1 file is refused with the
+command that refits it.
+
 The target is the trial's trust: the latent trust of synthetic drivers, or a
 participant's normalised questionnaire score in a live study
 (``tgld calibrate-trust``). Pure: numbers in, a frozen record out; reading and
@@ -31,8 +38,9 @@ import numpy.typing as npt
 
 from tgld.errors import ParameterError
 
-CALIBRATION_FORMAT = "tgld-trust-calibration/1"
-"""Format tag written into, and required from, a calibration file."""
+CALIBRATION_FORMAT = "tgld-trust-calibration/2"
+"""Format tag written into, and required from, a calibration file (2: the map of the evidence mean m)."""
+_FORMAT_1 = "tgld-trust-calibration/1"
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,6 +61,10 @@ class CalibrationMeta:
     """The same RMSE without calibration (raw value against the target) [-]."""
     target: str
     """Name of the target, e.g. ``"trust_latent"`` or ``"trust_score"``."""
+    scenario_sha256: str = ""
+    """SHA-256 of the scenario file the fitted trials ran (empty when unknown, e.g. a live study's export)."""
+    estimator: str = ""
+    """The estimator settings the raw values came from (thresholds, n0, window), when known."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,8 +143,10 @@ def fit_trust_calibration(
     fitted_at: str,
     target_name: str = "trust",
     n_min: int = 20,
+    scenario_sha256: str = "",
+    estimator: str = "",
 ) -> TrustCalibration:
-    """Fit the isotonic calibration of ``target`` (trust in [0, 1]) on ``raw`` (eq. 15 values in [0, 1])."""
+    """Fit the isotonic calibration of ``target`` (trust in [0, 1]) on ``raw`` (eq. 15 evidence means in [0, 1])."""
     r = np.asarray(raw, dtype=float).ravel()
     t = np.asarray(target, dtype=float).ravel()
     if r.size != t.size:
@@ -157,6 +171,8 @@ def fit_trust_calibration(
         mae=float(np.mean(np.abs(fitted - t))),
         rmse_identity=float(math.sqrt(np.mean((r - t) ** 2))),
         target=target_name,
+        scenario_sha256=scenario_sha256,
+        estimator=estimator,
     )
     return TrustCalibration(tuple(float(v) for v in kx), tuple(float(v) for v in ky), meta)
 
@@ -178,6 +194,12 @@ def calibration_from_json(text: str) -> TrustCalibration:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ParameterError(f"trust calibration: not JSON ({exc})") from None
+    if isinstance(doc, dict) and doc.get("format") == _FORMAT_1:
+        raise ParameterError(
+            f"trust calibration: format {_FORMAT_1!r} maps the running mean with its prior, which the estimator "
+            "no longer calibrates (it maps the evidence mean, docs/trust.md 'Round 4'); refit it with "
+            "`tgld calibrate-trust` or `tgld bench trust --fit-calibration`"
+        )
     if not isinstance(doc, dict) or doc.get("format") != CALIBRATION_FORMAT:
         raise ParameterError(f"trust calibration: expected format {CALIBRATION_FORMAT!r}")
     try:

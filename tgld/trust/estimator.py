@@ -19,6 +19,13 @@ One update (at the trust rate, 10 Hz):
    interaction, while p_hat flickers with the phase of the manoeuvre
    (approach, response, following). p_j starts at 0.5 and holds outside
    the interaction.
+6. calibration (when one is loaded, ``tgld.trust.calibration``): the
+   evidence, not the prior, is mapped onto the trust scale,
+   p_j = (n0 * 0.5 + n * c(m)) / (n0 + n) with m = sum p_hat / n, the mean
+   of eq. (15) over the interaction so far (``TrustState.evidence_mean``,
+   the "raw" value the estimator reports). So p_j is the paper's 0.5 until
+   evidence arrives and moves onto the calibrated value as it accumulates;
+   with c the identity it is the uncalibrated running mean of step 5.
 
 The interaction is the time the SV's left blinker is on and the SV is
 within ``interaction_range_m`` of the HV: what the driver responds to,
@@ -158,6 +165,30 @@ class TrustState:
         """Posterior mean of W [(m/s^2)^2]."""
         return ig_mean(self.alpha, self.beta)
 
+    @property
+    def evidence_mean(self) -> float:
+        """m, the mean of eq. (15)'s p_hat over the interaction updates so far; 0.5 before any [-].
+
+        The value the calibration maps (``calibrated_trust``) and the estimator's "raw" trust."""
+        return self.p_sum / self.n_interaction if self.n_interaction > 0 else INITIAL_TRUST
+
+
+def calibrated_trust(calibration: TrustCalibration, prior_weight: float, state: TrustState) -> float:
+    """p_j on the trust scale: (n0 * 0.5 + n * c(m)) / (n0 + n), the running mean with its evidence calibrated.
+
+    Our choice (the paper is silent; docs/trust.md, "Round 4"): the prior is the paper's initial trust 0.5,
+    already on the trust scale, and the calibration ``c`` maps only the evidence, the mean ``m`` of eq. (15)
+    over the interaction. A map of the whole running mean (rounds 2-3) sent the prior, raw 0.5, beyond the
+    fitted raw range (end-of-interaction values 0.07-0.43), where it was clamped to the top knot: every trial
+    started at p_j = 0.96. Here p_j is 0.5 until evidence arrives and is weighed with the evidence exactly
+    as in the uncalibrated running mean (``c`` the identity gives it back).
+    """
+    n = state.n_interaction
+    if n == 0:
+        return INITIAL_TRUST
+    c_m = float(calibration.apply(state.evidence_mean))
+    return (prior_weight * INITIAL_TRUST + n * c_m) / (prior_weight + n)
+
 
 def push_history(history: np.ndarray | None, feats: np.ndarray, length: int) -> np.ndarray:
     """The window with ``feats`` appended and the oldest row dropped (a new array)."""
@@ -275,15 +306,21 @@ class OnlineTrustEstimator:
         return TrustState(alpha=prior.alpha, beta=prior.beta)
 
     def initial_trust(self) -> float:
-        """0.5, the paper's initial value (calibrated when a calibration is loaded)."""
-        return self._calibrated(INITIAL_TRUST)
+        """0.5, the paper's initial value, with or without a calibration (the prior is on the trust scale)."""
+        return INITIAL_TRUST
 
     def raw_trust(self, state: TrustState) -> float:
-        """The raw eq. (15) value of ``state``, before calibration [-]."""
-        return state.p_j
+        """The raw value of ``state``: m, the mean of eq. (15) over the interaction (0.5 before any) [-].
 
-    def _calibrated(self, raw: float) -> float:
-        return raw if self.calibration is None else float(self.calibration.apply(raw))
+        This is what the calibration maps and what ``tgld calibrate-trust`` refits it on (the exported
+        ``p_j_raw`` / ``final_p_j_raw``); without a calibration p_j is the running mean with the prior."""
+        return state.evidence_mean
+
+    def trust(self, state: TrustState) -> float:
+        """p_j of ``state``: the running mean (no calibration) or ``calibrated_trust`` [-]."""
+        if self.calibration is None:
+            return state.p_j
+        return calibrated_trust(self.calibration, self.config.prior_weight, state)
 
     def update(self, state: TrustState, world: World, rng: np.random.Generator) -> tuple[float, TrustState]:
         """Observe ``world``; return the new (p_j, state)."""
@@ -297,5 +334,5 @@ class OnlineTrustEstimator:
         history = push_history(state.history, feats, self.predictor.history)
         a_star = self.predictor.predict(history)
         new = step_with_prediction(self.config, self.gamma, state, feats, history, a_star, self.predictor.step_s, rng)
-        # The state keeps the raw eq. (15) value; the controller gets it on the trust scale.
-        return self._calibrated(new.p_j), new
+        # The state keeps the uncalibrated running mean and its evidence; the controller gets p_j on the trust scale.
+        return self.trust(new), new

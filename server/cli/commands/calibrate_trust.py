@@ -2,7 +2,8 @@
 
 Reads the trials of a study (a simulate folder, an export folder, or ``--database-url`` with
 ``--study``: the same sources as ``tgld analyze``), pairs each finished trial's raw estimate
-(``final_p_j_raw``) with its questionnaire score (``trust_score``; ``--target trust_latent`` fits a
+(``final_p_j_raw``: since round 4 the evidence mean m of eq. 15 over the interaction, the value the
+calibration maps; docs/trust.md) with its questionnaire score (``trust_score``; ``--target trust_latent`` fits a
 synthetic study on its ground truth), fits ``tgld.trust.calibration.fit_trust_calibration``
 (isotonic, monotone) and writes it with its metadata (source, n, date, fit error) to ``--out``
 (default ``data/models/trust_calibration.json``, the file the trust model loads when present).
@@ -50,8 +51,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--raw-column",
         choices=RAW_COLUMNS,
         default="final_p_j_raw",
-        help="the raw estimate: final_p_j_raw (eq. 15 before calibration, default); final_p_j only "
-        "for data recorded before calibration existed, where the two are the same",
+        help="the raw estimate: final_p_j_raw (the evidence mean of eq. 15 before calibration, default); "
+        "final_p_j only for data recorded with a constant trust model or before calibration existed (then it "
+        "holds the running mean with its prior, so the fit is approximate)",
     )
     parser.add_argument("--n-min", type=int, default=20, help="fewest trials to fit on (default 20)")
     parser.add_argument(
