@@ -532,8 +532,12 @@ def run(args: argparse.Namespace) -> int:
             f"threshold grid on calibration trials {CALIBRATION_TRIALS.start}-{CALIBRATION_TRIALS.stop - 1} "
             f"({args.controller} SV with p_j held at 0.5, default population; delta = eps):"
         )
-        for x_m, v_mps, rho in grid:
-            print(f"  delta_x = {x_m:.1f} m, delta_v = {v_mps:.1f} m/s: rho = {rho:+.3f}")
+        for g in grid:
+            print(
+                f"  delta_x = {g.delta_x_m:.1f} m, delta_v = {g.delta_v_mps:.1f} m/s: calibrated p_j, 2-fold "
+                f"cross-validated: rho = {g.rho:+.3f}, mean |p_j - tau| = {g.mae:.3f}; uncalibrated running mean "
+                f"rho = {g.rho_running_mean:+.3f}"
+            )
         t = best.thresholds
         print(
             f"  best: delta_x = {t.delta_x_m} m, delta_v = {t.delta_v_mps} m/s (shipped: {base.thresholds.delta_x_m} m, {base.thresholds.delta_v_mps} m/s)"

@@ -103,3 +103,22 @@ def test_bad_input_to_fit_is_a_clear_error():
         _fit([0.1, 0.2, 0.3], [0.1, 0.2])
     with pytest.raises(ParameterError, match=r"\[0, 1\]"):
         _fit([0.1, 1.5, 0.3], [0.1, 0.2, 0.3])
+
+
+def test_the_cross_validated_score_reads_rank_and_scale_out_of_sample():
+    from tgld.trust.evaluate import cross_validated_calibration
+
+    rng = np.random.default_rng(1)
+    tau = rng.uniform(0.0, 1.0, 200)
+    n = np.full(200, 130.0)
+    # Evidence with the right rank on the wrong scale: the held-out fold's calibration undoes the scale,
+    # and the prior (20 updates against 130) shrinks it only a little towards 0.5.
+    rho, mae = cross_validated_calibration(0.3 * tau**2, n, tau, prior_weight=20.0)
+    assert rho > 0.99 and mae < 0.1
+    # Evidence unrelated to trust: no rank, and the error of a constant guess (about 0.25 for U[0, 1]).
+    rho0, mae0 = cross_validated_calibration(rng.uniform(0.0, 0.4, 200), n, tau, prior_weight=20.0)
+    assert abs(rho0) < 0.2 and mae0 > 0.2
+    # No evidence at all (n = 0): p_j is the prior whatever the evidence mean.
+    rho_prior, mae_prior = cross_validated_calibration(0.3 * tau, np.zeros(200), tau, prior_weight=20.0)
+    assert np.isnan(rho_prior)  # a constant p_j has no rank
+    assert mae_prior == pytest.approx(np.mean(np.abs(0.5 - tau)))

@@ -133,14 +133,59 @@ def replay(
     return state
 
 
+@dataclass(frozen=True, slots=True)
+class GridPoint:
+    """One threshold pair of the grid, scored on the calibration tracks."""
+
+    delta_x_m: float
+    """delta_x = eps_x, nominal [m]."""
+    delta_v_mps: float
+    """delta_v = eps_v, nominal [m/s]."""
+    rho: float
+    """Spearman rho of the calibrated end-of-trial p_j with tau, 2-fold cross-validated (the rule since round 4)."""
+    mae: float
+    """Mean |p_j - tau| of the same cross-validated p_j [-]."""
+    rho_running_mean: float
+    """Spearman rho of the uncalibrated running mean (rounds 1-3's criterion), for comparison."""
+
+
+def cross_validated_calibration(
+    evidence_mean: np.ndarray, n_interaction: np.ndarray, tau: np.ndarray, prior_weight: float, folds: int = 2
+) -> tuple[float, float]:
+    """(rho, mean |p_j - tau|) of the calibrated p_j when each fold's calibration is fitted on the other folds.
+
+    The calibration is the shipped procedure (isotonic fit of tau on the end-of-trial evidence mean,
+    ``fit_trust_calibration``), and p_j weighs it with the prior as the estimator does
+    (``calibrated_trust``). Folds are by position (i % folds), so the result is deterministic. Cross-validated
+    because a grid point scored on a calibration fitted to the same trials would be scored in sample.
+    """
+    from tgld.trust.calibration import fit_trust_calibration
+
+    m = np.asarray(evidence_mean, dtype=float)
+    n = np.asarray(n_interaction, dtype=float)
+    t = np.asarray(tau, dtype=float)
+    idx = np.arange(m.size)
+    p = np.empty(m.size)
+    for k in range(folds):
+        train, test = idx % folds != k, idx % folds == k
+        cal = fit_trust_calibration(m[train], t[train], source="cross-validation", fitted_at="", n_min=2)
+        p[test] = (prior_weight * INITIAL_TRUST + n[test] * cal.apply_array(m[test])) / (prior_weight + n[test])
+    rho = float(spearmanr(p, t)[0]) if np.ptp(p) > 0.0 else float("nan")  # a constant p_j has no rank
+    return rho, float(np.mean(np.abs(p - t)))
+
+
 def calibrate(
     predictor: Predictor,
     tracks: list[TrialTrack],
     base: TrustConfig | None = None,
     seed: int = 0,
     progress: Callable[[list[tuple[float, float]]], Iterable[tuple[float, float]]] | None = None,
-) -> tuple[TrustConfig, list[tuple[float, float, float]]]:
-    """Choose the symmetric thresholds (delta = eps) maximising rho on ``tracks``; (best config, [(x, v, rho)])."""
+) -> tuple[TrustConfig, list[GridPoint]]:
+    """Choose the symmetric thresholds (delta = eps) maximising the cross-validated rho of the calibrated p_j.
+
+    Rounds 1-3 maximised rho of the uncalibrated running mean; since round 4 the controller gets the
+    calibrated p_j (``calibrated_trust``), so that is what is scored (``cross_validated_calibration``).
+    """
     base = base or TrustConfig()
     pre = []
     for tr in tracks:
@@ -152,10 +197,18 @@ def calibrate(
     for x_m, v_mps in progress(grid) if progress else grid:
         cfg = replace(base, thresholds=IntentionThresholds(x_m, v_mps, x_m, v_mps))
         rng = np.random.default_rng(seed)
-        p = np.array([replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng).p_j for tr, w, a in pre])
-        results.append((x_m, v_mps, float(spearmanr(p, taus)[0])))
-    best = max(results, key=lambda r: r[2])
-    return replace(base, thresholds=IntentionThresholds(best[0], best[1], best[0], best[1])), results
+        states = [replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng) for tr, w, a in pre]
+        rho, mae = cross_validated_calibration(
+            np.array([s.evidence_mean for s in states]),
+            np.array([s.n_interaction for s in states]),
+            taus,
+            cfg.prior_weight,
+        )
+        rho_r = float(spearmanr(np.array([s.p_j for s in states]), taus)[0])
+        results.append(GridPoint(x_m, v_mps, rho, mae, rho_r))
+    best = max(results, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
+    thresholds = IntentionThresholds(best.delta_x_m, best.delta_v_mps, best.delta_x_m, best.delta_v_mps)
+    return replace(base, thresholds=thresholds), results
 
 
 def evaluate_online(
