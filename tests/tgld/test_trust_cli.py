@@ -54,6 +54,32 @@ def test_bench_trust_prints_latency_percentiles(capsys) -> None:
     assert "p50" in out and "p99" in out and "Z = 100" in out
 
 
+def test_bench_trust_fits_a_calibration_on_another_scenario_with_its_metadata(tmp_path: Path, capsys) -> None:
+    import hashlib
+
+    from tgld.scenario import DEFAULT_SCENARIO_PATH
+    from tgld.trust.calibration import load_calibration
+
+    scen = tmp_path / "copy.toml"
+    scen.write_bytes(DEFAULT_SCENARIO_PATH.read_bytes() + b"\n# a copy\n")
+    out = tmp_path / "cal.json"
+    args = ["bench", "trust", "--controller", "tgld", "--scenario", str(scen), "--fit-calibration", str(out)]
+    args += ["--fit-trials", "20", "--eval-start", "50000", "--rho-trials", "3", "--thresholds", "5,4"]
+    args += ["--updates", "20", "--rmse-trials", "0", "--style-trials", "0", "--no-ablation"]
+    assert main(args) == 0
+    cal = load_calibration(out)
+    assert cal.meta.n == 20 and "10000-10019" in cal.meta.source
+    assert cal.meta.scenario_sha256 == hashlib.sha256(scen.read_bytes()).hexdigest()
+    assert "delta_x = eps_x 5 m, delta_v = eps_v 4 m/s" in cal.meta.estimator
+    printed = capsys.readouterr().out
+    assert "trials 50000-50002" in printed and "mean |p_j - tau|" in printed
+
+
+def test_bench_trust_refuses_bad_thresholds(capsys) -> None:
+    assert main(["bench", "trust", "--thresholds", "8", "--updates", "1", "--rho-trials", "0"]) == 2
+    assert "--thresholds: expected 'x_m,v_mps'" in capsys.readouterr().err
+
+
 def test_train_predictor_refuses_nonsense(capsys) -> None:
     assert main(["train-predictor", "--epochs", "0"]) == 2
     assert "error" in capsys.readouterr().err
