@@ -49,18 +49,19 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults (round 3, docs/trust.md): the best of a symmetric grid on replays of the TGLD calibration trials
-    # 10000-10199 with W from the local extrapolation's residual (TrustConfig.noise_residual): (8 m, 6 m/s),
-    # rho 0.390; (12, 6) 0.385, (6, 6) 0.366, (8, 8) 0.353, (6, 4) 0.320. Nominal values: the estimator
-    # multiplies them by sqrt(W / W0), about 0.3-0.5 with that W. Round 2 had (6 m, 6 m/s) with the LSTM's
-    # residual. Asymmetric thresholds (delta != eps) gained nothing on the earlier drivers, so delta = eps.
+    # Defaults (round 4, docs/trust.md): the best of the symmetric grid (tgld bench trust --calibrate) on
+    # replays of the TGLD calibration trials 10000-10199 on registration 4's start (SV x_m = 36), scored by
+    # the 2-fold cross-validated rho of the calibrated p_j: (8 m, 4 m/s), 0.663; (10, 4) 0.663, (4, 3) 0.662,
+    # (6, 5) 0.660; round 3's (8, 6) 0.577. Nominal values: the estimator multiplies them by sqrt(W / W0),
+    # about 0.2-0.5 with the extrapolation's W. Round 3 had (8 m, 6 m/s), round 2 (6 m, 6 m/s).
+    # Asymmetric thresholds (delta != eps) gained nothing on the earlier drivers, so delta = eps.
     delta_x_m: float = 8.0
     """delta_x: forward position deviation at W = W0 [m]."""
-    delta_v_mps: float = 6.0
+    delta_v_mps: float = 4.0
     """delta_v: forward speed deviation at W = W0 [m/s]."""
     eps_x_m: float = 8.0
     """epsilon_x: backward position deviation at W = W0 [m]."""
-    eps_v_mps: float = 6.0
+    eps_v_mps: float = 4.0
     """epsilon_v: backward speed deviation at W = W0 [m/s]."""
 
     def __post_init__(self) -> None:
