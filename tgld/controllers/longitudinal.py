@@ -66,23 +66,38 @@ def plan_profiles(
     [s]; the results have shape S + (K,) (positions, speeds) or S (jerk, duration). With
     ``max_jerk_mps3`` a plan is stretched beyond ``duration_s`` until its |jerk| stays within it.
     """
-    x0 = np.asarray(x0_m, dtype=float)
-    v0 = np.asarray(v0_mps, dtype=float)
-    a0 = np.asarray(a0_mps2, dtype=float)
-    acc = np.asarray(accel_mps2, dtype=float)
-    shape = np.broadcast_shapes(x0.shape, v0.shape, a0.shape, acc.shape)
-    if acc.shape != shape:
-        acc = np.broadcast_to(acc, shape)
-    if v0.shape != shape:
-        v0 = np.broadcast_to(v0, shape)
-    if a0.shape != shape:
-        a0 = np.broadcast_to(a0, shape)
-    t_go = np.full(shape, float(duration_s))
+    x0, v0, a0, acc = np.broadcast_arrays(
+        np.asarray(x0_m, dtype=float),
+        np.asarray(v0_mps, dtype=float),
+        np.asarray(a0_mps2, dtype=float),
+        np.asarray(accel_mps2, dtype=float),
+    )
+    return plan_profiles_batch(x0, v0, a0, acc, np.asarray(t_s, dtype=float), duration_s, min_stop_s, max_jerk_mps3)
+
+
+def plan_profiles_batch(
+    x0: FloatArray,
+    v0: FloatArray,
+    a0: FloatArray,
+    acc: FloatArray,
+    t: FloatArray,
+    duration_s: float,
+    min_stop_s: float = 1.0,
+    max_jerk_mps3: float | None = None,
+) -> PlannedProfiles:
+    """``plan_profiles`` for float arrays of one shape S (x0, v0, a0, acceleration), ``t`` of shape (K,).
+
+    The controller's path: it plans the SV's actions and every follower's responses in this one
+    call (a few dozen array operations for all of them, instead of one set per batch).
+    """
     if max_jerk_mps3 is not None:
-        t_go = np.maximum(t_go, np.maximum(4.0 * np.abs(acc - a0), np.abs(2.0 * a0 - 4.0 * acc)) / max_jerk_mps3)
+        t_go = np.maximum(np.maximum(4.0 * np.abs(acc - a0), np.abs(2.0 * a0 - 4.0 * acc)) / max_jerk_mps3, duration_s)
+    else:
+        t_go = np.full(acc.shape, float(duration_s))
     dv = (2.0 / 3.0) * acc * t_go
     stop = v0 + dv < 0.0
-    if stop.any():
+    any_stop = bool(stop.any())
+    if any_stop:
         # Only braking actions (acc < 0) can stop; elsewhere the value is unused.
         t_stop = np.maximum(-1.5 * v0 / np.minimum(acc, -1e-12), min_stop_s)
         if max_jerk_mps3 is not None:
@@ -102,16 +117,21 @@ def plan_profiles(
     jerk_end = jerk0 + 6.0 * c4 * big_t  # jerk is linear in t: its extremes are at the ends
     max_jerk = np.maximum(np.abs(jerk0), np.abs(jerk_end))
 
-    t = np.asarray(t_s, dtype=float)
-    bt = big_t[..., None]
-    tc = np.minimum(t, bt)
     a0e, c3e, c4e, v0e = a0[..., None], c3[..., None], c4[..., None], v0[..., None]
+    # Every sample falls within the transition when no plan is a stop (those may be shorter than
+    # duration_s) and the samples end by duration_s: then min(t, T) = t, and the constant-speed
+    # tail after T adds nothing (the same numbers as the general branch, fewer operations).
+    within = not any_stop and t.size > 0 and float(t.max()) <= duration_s
+    tc = t if within else np.minimum(t, big_t[..., None])
     tc2 = tc * tc
     tc3 = tc2 * tc
     v_c = v0e + a0e * tc + c3e * tc2 + c4e * tc3
     x_c = x0[..., None] + v0e * tc + 0.5 * a0e * tc2 + c3e * tc3 / 3.0 + c4e * (tc3 * tc) / 4.0
-    v_end = (v0 + dv)[..., None]
-    x = x_c + v_end * (t - tc)
+    if within:
+        x = x_c
+    else:
+        v_end = (v0 + dv)[..., None]
+        x = x_c + v_end * (t - tc)
     return PlannedProfiles(x, np.maximum(v_c, 0.0), max_jerk, big_t, c3, c4)
 
 
@@ -130,4 +150,4 @@ def plan_jerk_mps3(plan: PlannedProfiles, t_s: FloatArray | float) -> FloatArray
     return np.where(t < plan.duration_s, j, 0.0)
 
 
-__all__ = ["PlannedProfiles", "plan_accel_mps2", "plan_jerk_mps3", "plan_profiles"]
+__all__ = ["PlannedProfiles", "plan_accel_mps2", "plan_jerk_mps3", "plan_profiles", "plan_profiles_batch"]

@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord, decision_record
 from tgld.controllers.gap_acceptance import mainline_gaps
-from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles
+from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles, plan_profiles_batch
 from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
@@ -253,6 +253,12 @@ class Prediction:
     """Bumper gap follower -> SV [m]; (G, na, F, K)."""
     thw_pair_s: FloatArray
     """The smaller of the SV's and the follower's THW [s]; (G, na, F, K)."""
+    sv_rear_m: FloatArray
+    """The SV's rear bumper at the samples [m]; (na, K)."""
+    sv_speed_floor_mps: FloatArray
+    """The SV's planned speeds floored at ``_EPS_SPEED_MPS`` (the THW denominators) [m/s]; (na, K)."""
+    fv_speed_floor_mps: FloatArray
+    """The followers' planned speeds floored the same way [m/s]; (G, F, K)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -289,6 +295,8 @@ class HvResponse(NamedTuple):
     the self-interested logit follower of eq. (6)."""
     cooperative: FloatArray
     """The coalition member's response, a logit of U_FV + U_SV."""
+    status_quo: FloatArray
+    """The HV's logit response (eq. 6) with the SV out of its gap, per gap; (G, F)."""
 
 
 class CoopInfo(NamedTuple):
@@ -372,6 +380,16 @@ class TgldController:
         self._labels = tuple(f"a={a:+.1f},c={c}" for c in ("keep", "left") for a in acc)
         self._change = np.repeat([False, True], acc.size)
         self._a_of = np.tile(acc, 2)
+        # Constants of every decision, computed once (the same numbers each decision would compute).
+        self._merge_bonus = p.merge_share * self._change  # the merge share of U_eff per action
+        self._a_idx = np.arange(2 * acc.size)[None, :]
+        self._p_fv_labels = tuple(f"p_fv_a={r:+.1f}" for r in self._resp)
+        # The samples within the safety layer's closing horizon (``_lag_margin``): a prefix of the
+        # ascending samples, with t = 0 in front.
+        keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
+        self._n_close = int(np.count_nonzero(keep_t))
+        self._t_close = np.concatenate([[0.0], self._t[keep_t]])
+        self._plan_accel: dict[int, FloatArray] = {}
 
     def init_state(self) -> TgldState:
         """Fresh memory for a trial."""
@@ -406,36 +424,60 @@ class TgldController:
             lag_a_mps2=np.array([g.lag.accel_mps2 if g.lag else 0.0 for g in gaps]),
         )
 
+    def _plan_accel_of(self, n_gaps: int) -> FloatArray:
+        """The planned accelerations of one batch: the SV's actions, then each follower's responses."""
+        acc = self._plan_accel.get(n_gaps)
+        if acc is None:
+            acc = np.concatenate([self._acc, np.tile(self._resp, n_gaps)])
+            self._plan_accel[n_gaps] = acc
+        return acc
+
     def _predict(self, sv: Vehicle, sc: Scene) -> Prediction:
         """Step 2: planned profiles of the SV's actions and the followers' responses, and their gaps."""
         p = self.params
         t = self._t
-        sv_plan = plan_profiles(
-            sv.x_m, sv.speed_mps, sv.accel_mps2, self._acc, t, p.plan_time_s, max_jerk_mps3=p.plan_jerk_mps3
-        )  # (na, K)
+        na, n_f, n_g = self._n_acc, self._resp.size, sc.kinds.size
         lag_known = np.isfinite(sc.lag_x0_m)
-        fv_plan = plan_profiles(
-            np.where(lag_known, sc.lag_x0_m, 0.0)[:, None],
-            sc.lag_v_mps[:, None],
-            sc.lag_a_mps2[:, None],
-            self._resp[None, :],
+        # One batch of plans: the SV's na actions, then every follower's F responses (G F plans).
+        plan = plan_profiles_batch(
+            np.concatenate([np.full(na, sv.x_m), np.repeat(np.where(lag_known, sc.lag_x0_m, 0.0), n_f)]),
+            np.concatenate([np.full(na, sv.speed_mps), np.repeat(sc.lag_v_mps, n_f)]),
+            np.concatenate([np.full(na, sv.accel_mps2), np.repeat(sc.lag_a_mps2, n_f)]),
+            self._plan_accel_of(n_g),
             t,
             p.plan_time_s,
             max_jerk_mps3=p.plan_jerk_mps3,
+        )
+        sv_plan = PlannedProfiles(
+            plan.x_m[:na],
+            plan.speed_mps[:na],
+            plan.max_abs_jerk_mps3[:na],
+            plan.duration_s[:na],
+            plan.c3[:na],
+            plan.c4[:na],
+        )  # (na, K)
+        xf = np.where(lag_known[:, None, None], plan.x_m[na:].reshape(n_g, n_f, -1), -np.inf)
+        g_f = (n_g, n_f)
+        fv_plan = PlannedProfiles(
+            xf,
+            plan.speed_mps[na:].reshape(n_g, n_f, -1),
+            plan.max_abs_jerk_mps3[na:].reshape(g_f),
+            plan.duration_s[na:].reshape(g_f),
+            plan.c3[na:].reshape(g_f),
+            plan.c4[na:].reshape(g_f),
         )  # (G, F, K)
-        xf = np.where(lag_known[:, None, None], fv_plan.x_m, -np.inf)
-        fv_plan = replace(fv_plan, x_m=xf)
         half_s = 0.5 * sv.length_m
         xs, vs = sv_plan.x_m, sv_plan.speed_mps
+        sv_rear = xs - half_s
         lead_rear = sc.lead_x0_m[:, None] + sc.lead_v_mps[:, None] * t  # (G, K)
         front_gap = lead_rear[:, None, :] - (xs + half_s)[None]
-        rear_gap = (xs - half_s)[None, :, None, :] - xf[:, None, :, :]
+        rear_gap = sv_rear[None, :, None, :] - xf[:, None, :, :]
         vs_f = np.maximum(vs, _EPS_SPEED_MPS)
         vf_f = np.maximum(fv_plan.speed_mps, _EPS_SPEED_MPS)
         thw_front = front_gap / vs_f[None]
         thw_rear = rear_gap / vf_f[:, None]
         thw_pair = np.minimum(thw_front[:, :, None, :], thw_rear)
-        return Prediction(sv_plan, fv_plan, lead_rear, front_gap, rear_gap, thw_pair)
+        return Prediction(sv_plan, fv_plan, lead_rear, front_gap, rear_gap, thw_pair, sv_rear, vs_f, vf_f)
 
     def _payoffs(self, ctx: DecisionContext, sv: Vehicle, sc: Scene, pr: Prediction) -> Payoffs:
         """Step 3: the SV's eq. (8) and the follower's eq. (4) (or an AV's eq. 8) on the planned profiles."""
@@ -445,41 +487,43 @@ class TgldController:
         road = ctx.world.params.road
         half_s = 0.5 * sv.length_m
         xs, vs = pr.sv_plan.x_m, pr.sv_plan.speed_mps
-        vs_f = np.maximum(vs, _EPS_SPEED_MPS)
+        vs_f = pr.sv_speed_floor_mps
         xf, vf = pr.fv_plan.x_m, pr.fv_plan.speed_mps
-        vf_f = np.maximum(vf, _EPS_SPEED_MPS)
+        vf_f = pr.fv_speed_floor_mps
 
         # SV safety. Change: the worst headway over the horizon, in the lane. Keep: the headways
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
         # towards the gap), and the headway to the stop line before the ramp end.
-        us_change = u_safe(np.min(pr.thw_pair_s, axis=-1), norm)
+        us_change = u_safe(pr.thw_pair_s.min(axis=-1), norm)
         stop_x = road.ramp_end_m - p.safety.ramp_stop_margin_m
         thw_end = (stop_x - (xs[:, -1] + half_s)) / vs_f[:, -1]
         us_keep = np.minimum(u_safe(pr.thw_pair_s[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
         us_sv = np.concatenate([us_keep, us_change], axis=1)  # (G, A, F)
         ue_speed = u_efficiency(vs[:, -1], p.sv_desired_speed_mps)
-        ue_sv = (1.0 - p.merge_share) * np.tile(ue_speed, 2) + p.merge_share * self._change  # (A,)
+        ue_sv = (1.0 - p.merge_share) * np.concatenate([ue_speed, ue_speed]) + self._merge_bonus  # (A,)
         # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
-        uc_sv = np.tile(u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm), 2)  # (A,)
-        collide = np.min(np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m), axis=-1) < p.min_predicted_gap_m
+        uc_half = u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm)
+        uc_sv = np.concatenate([uc_half, uc_half])  # (A,)
+        collide = np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m).min(axis=-1) < p.min_predicted_gap_m
         collide = np.concatenate([np.zeros_like(collide), collide], axis=1)  # keep actions never collide in lane 1
 
         # Follower payoffs. Its leader is the gap's lead, and the SV once the SV is ahead of it:
         # the follower anticipates the signalling SV coming into its gap, for keep and change alike.
         fv_lead_gap = pr.lead_rear_m[:, None, :] - xf  # (G, F, K)
-        sv_ahead = (xs - half_s)[None, :, None, :] > xf[:, None, :, :]
+        sv_ahead = pr.sv_rear_m[None, :, None, :] > xf[:, None, :, :]
         fv_gap = np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf))  # (G, na, F, K)
-        fv_us = u_safe(np.min(fv_gap / vf_f[:, None], axis=-1), norm)
-        fv_us0 = u_safe(np.min(fv_lead_gap / vf_f, axis=-1), norm)  # (G, F): the SV stays out
+        fv_us = u_safe((fv_gap / vf_f[:, None]).min(axis=-1), norm)  # (G, na, F): c does not change the follower's view
+        fv_us0 = u_safe((fv_lead_gap / vf_f).min(axis=-1), norm)  # (G, F): the SV stays out
         fv_ue = u_efficiency(vf[..., -1], p.fv_desired_speed_mps)  # (G, F)
         fv_uc = u_comfort(pr.fv_plan.max_abs_jerk_mps3, norm)  # (G, F): the response's planned jerk
-        fv_us = np.concatenate([fv_us, fv_us], axis=1)  # (G, A, F): c does not change the follower's view
         sv_w = w.sv
         gamma = ctx.hv_gamma
         u_hv = hv_payoff(gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w.hv)  # eq. (4)
+        u_hv = np.concatenate([u_hv, u_hv], axis=1)  # (G, A, F)
         u_hv0 = hv_payoff(gamma, fv_us0, fv_ue, fv_uc, w.hv)
         av_w = SvWeights(sv_w.k_safe, sv_w.k_eff, sv_w.k_com, 0.0)
         u_av = sv_payoff(fv_us, fv_ue[:, None], fv_uc[:, None], 0.0, av_w)  # an AV's eq. (8), no trust reward
+        u_av = np.concatenate([u_av, u_av], axis=1)
         u_av0 = sv_payoff(fv_us0, fv_ue, fv_uc, 0.0, av_w)
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
         return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
@@ -497,21 +541,26 @@ class TgldController:
         """
         p = self.params
         beta = p.beta_fv
+        na = self._n_acc
+        status_quo = logit_probs(pay.u_hv0, beta, axis=-1)  # (G, F)
         if p.hv_noncoop == "non_participant":
-            noncoop = np.broadcast_to(logit_probs(pay.u_hv0, beta, axis=-1)[:, None, :], pay.u_hv.shape)
+            noncoop = np.empty(pay.u_hv.shape)
+            noncoop[:] = status_quo[:, None, :]
         else:
             noncoop = logit_probs(pay.u_hv, beta, axis=-1)
-        coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
         if p.hv_coop_on == "lane_change":
             # Round 4: the HV's cooperation is its answer to the SV's lane change ("When the SV
             # initiates a lane-changing intention ... the HV could decide whether to yield or not",
             # §III-A; the sub-game is a lane-changing game). To a keep action, the SV stays out of
             # the HV's lane over the horizon, so there is nothing to yield to: the HV answers as
             # the non-cooperative component, and p_j does not enter the keep actions' value.
-            coop = np.concatenate([noncoop[:, : self._n_acc], coop[:, self._n_acc :]], axis=1)
+            coop_change = logit_probs(pay.u_hv[:, na:] + pay.u_sv_base[:, na:], beta, axis=-1)
+            coop = np.concatenate([noncoop[:, :na], coop_change], axis=1)
+        else:
+            coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
         if p_resp == 0.0:
-            return HvResponse(np.array(noncoop), np.array(noncoop), coop)
-        return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, np.array(noncoop), coop)
+            return HvResponse(noncoop, noncoop, coop, status_quo)
+        return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, noncoop, coop, status_quo)
 
     def _feasibility(self, sc: Scene, pay: Payoffs, probs: FloatArray, change_ok: BoolArray) -> BoolArray:
         """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
@@ -543,11 +592,11 @@ class TgldController:
         # conditioned on it (eq. 7). An AV follower is predicted by its best response.
         f_hat = np.where(
             is_hv[:, None],
-            np.argmax(probs, axis=-1),
-            np.where((sc.kinds == KIND_AV)[:, None], np.argmax(pay.u_av, axis=-1), self._f0),
+            probs.argmax(axis=-1),
+            np.where((sc.kinds == KIND_AV)[:, None], pay.u_av.argmax(axis=-1), self._f0),
         )
-        base = np.take_along_axis(pay.u_sv_base, f_hat[..., None], axis=-1)[..., 0]
-        obs = np.max(np.where(feasible, base, -np.inf), axis=0)  # (A,): best over gaps
+        base = pay.u_sv_base[np.arange(n_g)[:, None], self._a_idx, f_hat]
+        obs = np.where(feasible, base, -np.inf).max(axis=0)  # (A,): best over gaps
         u2 = trust_2(logit_probs(obs, p.beta_sv))
         return u1, u2
 
@@ -572,36 +621,40 @@ class TgldController:
         resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
         agreed = np.zeros((n_g, n_a), dtype=bool)
         coop: dict[int, CoopInfo] = {}
-        for gi in range(n_g):
-            k = sc.kinds[gi]
-            if k == KIND_HV:
-                # Eq. (1) with the HV measured from its disagreement point: its expected payoff
-                # if it answered the same SV action as the non-cooperative component (what it
-                # gets "if it does not participate in the coalition", as for eq. 2). The HV's
-                # term is then the cost of its cooperation, and with the SV's gain from that
-                # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
-                ref = np.sum(noncoop[gi] * pay.u_hv[gi], axis=-1)  # (A,)
-                sol = stackelberg(u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, probs=probs[gi])
-                value[gi] = sol.value
-                e_u_fv[gi] = sol.e_u_fv
-                e_u_sv[gi] = sol.e_u_sv
-                resp_idx[gi] = np.argmax(sol.probs, axis=-1)
-            elif k == KIND_AV:
-                ref_av = float(pay.u_av0[gi].max())
-                # The partner may yield down to a floor speed; below it, it may only speed up.
-                resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (self._resp > 0.0)
-                pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
-                csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
-                value[gi] = csol.value
-                e_u_fv[gi] = csol.u_av
-                e_u_sv[gi] = csol.u_sv
-                resp_idx[gi] = csol.response
-                agreed[gi] = csol.agreed
-                d_sv, d_av = csol.disagreement
-                coop[gi] = CoopInfo(d_sv, d_av, csol.unconstrained_refused, ref_av)
-            else:
-                value[gi] = u_sv[gi, :, self._f0]
-                e_u_sv[gi] = value[gi]
+        kinds = sc.kinds
+        is_hv = kinds == KIND_HV
+        if is_hv.any():
+            # Eq. (1) with the HV measured from its disagreement point: its expected payoff
+            # if it answered the same SV action as the non-cooperative component (what it
+            # gets "if it does not participate in the coalition", as for eq. 2). The HV's
+            # term is then the cost of its cooperation, and with the SV's gain from that
+            # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
+            # Solved for every gap at once; only the HV's gap keeps it.
+            ref = (noncoop * pay.u_hv).sum(axis=-1)  # (G, A)
+            sol = stackelberg(u_sv, pay.u_hv, p.beta_fv, p_coal, ref, probs=probs)
+            hv_rows = is_hv[:, None]
+            value = np.where(hv_rows, sol.value, value)
+            e_u_fv = np.where(hv_rows, sol.e_u_fv, e_u_fv)
+            e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
+            resp_idx = np.where(hv_rows, probs.argmax(axis=-1), resp_idx)
+        none_rows = (kinds == KIND_NONE)[:, None]
+        if none_rows.any():
+            fixed = u_sv[:, :, self._f0]
+            value = np.where(none_rows, fixed, value)
+            e_u_sv = np.where(none_rows, fixed, e_u_sv)
+        for gi in np.flatnonzero(kinds == KIND_AV).tolist():
+            ref_av = float(pay.u_av0[gi].max())
+            # The partner may yield down to a floor speed; below it, it may only speed up.
+            resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (self._resp > 0.0)
+            pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
+            csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
+            value[gi] = csol.value
+            e_u_fv[gi] = csol.u_av
+            e_u_sv[gi] = csol.u_sv
+            resp_idx[gi] = csol.response
+            agreed[gi] = csol.agreed
+            d_sv, d_av = csol.disagreement
+            coop[gi] = CoopInfo(d_sv, d_av, csol.unconstrained_refused, ref_av)
         value = np.where(feasible, value, -np.inf)
         return value, e_u_sv, e_u_fv, resp_idx, agreed, coop
 
@@ -626,7 +679,7 @@ class TgldController:
         hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
         p0_hv: FloatArray | None
         if hv_gap.size:
-            p0_hv = logit_probs(pay.u_hv0[hv_gap[0]], p.beta_fv)
+            p0_hv = resp.status_quo[hv_gap[0]]
         elif hv is not None:
             p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
         else:
@@ -676,14 +729,17 @@ class TgldController:
         hv_gaps = np.flatnonzero(sc.kinds == KIND_HV)
         if hv_gaps.size == 0:
             return out
-        keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
-        t = np.concatenate([[0.0], self._t[keep_t]])
+        t = self._t_close  # t = 0 and the samples within the closing horizon
+        k = self._n_close
         rear0 = sv.x_m - 0.5 * sv.length_m
         n_f = self._resp.size
-        for gi in hv_gaps:
+        for gi in hv_gaps.tolist():
             x0, v0 = sc.lag_x0_m[gi], sc.lag_v_mps[gi]
-            travel = np.concatenate([np.zeros((n_f, 1)), pr.fv_plan.x_m[gi][:, keep_t] - x0], axis=1)
-            speed = np.concatenate([np.full((n_f, 1), v0), pr.fv_plan.speed_mps[gi][:, keep_t]], axis=1)
+            travel = np.zeros((n_f, k + 1))
+            travel[:, 1:] = pr.fv_plan.x_m[gi, :, :k] - x0
+            speed = np.empty((n_f, k + 1))
+            speed[:, 0] = v0
+            speed[:, 1:] = pr.fv_plan.speed_mps[gi, :, :k]
             margin = lag_margin_m(rear0 - x0, sv.speed_mps, t, travel, speed, p.safety)  # (F,)
             out[gi] = probs[gi] @ margin
         return out
