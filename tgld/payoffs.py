@@ -137,10 +137,14 @@ def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     if not (beta > 0.0 and math.isfinite(beta)):
         raise ParameterError(f"beta: must be a finite number > 0, got {beta!r}")
     z = np.asarray(u, dtype=float) / beta
-    m = np.max(z, axis=axis, keepdims=True)
+    m = z.max(axis=axis, keepdims=True)
+    if np.isfinite(m).all():
+        # Every slice has a finite maximum, so its sum is at least exp(0) = 1: no guard needed.
+        e = np.exp(z - m)
+        return np.asarray(e / e.sum(axis=axis, keepdims=True))
     m = np.where(np.isfinite(m), m, 0.0)
     e = np.exp(z - m)
-    s = np.sum(e, axis=axis, keepdims=True)
+    s = e.sum(axis=axis, keepdims=True)
     n = z.shape[axis]
     return np.where(s > 0.0, e / np.where(s > 0.0, s, 1.0), 1.0 / n)
 
@@ -150,7 +154,7 @@ def trust_1(probs: npt.ArrayLike, favourable: npt.ArrayLike, axis: int = -1) -> 
 
     ``favourable`` is a boolean mask over the response axis.
     """
-    return np.asarray(np.sum(np.where(favourable, probs, 0.0), axis=axis), dtype=float)
+    return np.asarray(np.where(favourable, probs, 0.0).sum(axis=axis), dtype=float)
 
 
 def predictability_gap(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
@@ -168,11 +172,13 @@ def trust_2(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
     """
     p = np.asarray(probs, dtype=float)
     s = np.sort(p, axis=axis)
-    first = np.take(s, [-1], axis=axis)
-    second = np.take(s, [-2], axis=axis)
+    if axis in (-1, p.ndim - 1):
+        first, second = s[..., -1:], s[..., -2:-1]
+    else:
+        first, second = np.take(s, [-1], axis=axis), np.take(s, [-2], axis=axis)
     # The best other action is the first, unless a itself is the first (ties count as other).
     is_first = p >= first
-    n_first = np.sum(p >= first, axis=axis, keepdims=True)
+    n_first = is_first.sum(axis=axis, keepdims=True)
     best_other = np.where(is_first & (n_first == 1), second, first)
     return p - best_other
 

@@ -400,9 +400,10 @@ class TgldController:
         p = self.params
         if p.trust_source == "none":
             return 0.0
+        # min/max on floats: the value of np.clip(x, 0, 1), without its per-call cost.
         if p.trust_source == "static":
-            return float(np.clip(p.static_p_j, 0.0, 1.0))
-        return float(np.clip(hv_trust, 0.0, 1.0))
+            return float(min(max(p.static_p_j, 0.0), 1.0))
+        return float(min(max(hv_trust, 0.0), 1.0))
 
     # -- the game, step by step (docs/controller.md, "One decision") ------------------------
 
@@ -709,7 +710,7 @@ class TgldController:
             coop=coop,
             p_j_response=p_j,
             p_j_coalition=p_j,
-            plan_max_jerk_mps3=np.tile(pr.sv_plan.max_abs_jerk_mps3, 2),
+            plan_max_jerk_mps3=np.concatenate([pr.sv_plan.max_abs_jerk_mps3, pr.sv_plan.max_abs_jerk_mps3]),
             sv_plan=pr.sv_plan,
             lag_margin_m=lag_margin,
         )
@@ -855,8 +856,7 @@ class TgldController:
         hv_leader = next((g.lead for g in gaps if g.lag is hv), None) if hv is not None else None
         ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader)
         value = ev.value
-        flat_gi, flat_ai = np.unravel_index(int(np.argmax(value)), value.shape)
-        gi, ai = int(flat_gi), int(flat_ai)
+        gi, ai = divmod(int(value.argmax()), value.shape[1])
         override = ""
         lane_change = False
         if self._change[ai]:
@@ -911,7 +911,7 @@ class TgldController:
         kind = int(ev.kinds[gi])
         partner = gaps[gi].lag
         if kind == KIND_HV:
-            extra.extend((f"p_fv_a={r:+.1f}", float(q)) for r, q in zip(self._resp, ev.probs[gi, ai], strict=True))
+            extra.extend(zip(self._p_fv_labels, ev.probs[gi, ai].tolist(), strict=True))
         elif kind == KIND_AV and partner is not None:
             info = ev.coop[gi]
             agreed = bool(ev.agreed[gi, ai])
@@ -928,7 +928,7 @@ class TgldController:
                     ("unconstrained_refused", float(info.unconstrained_refused)),
                 ]
             )
-            extra.extend((f"p_fv_a={r:+.1f}", float(i == r_idx)) for i, r in enumerate(self._resp))
+            extra.extend((label, float(i == r_idx)) for i, label in enumerate(self._p_fv_labels))
             if agreed and blinker_t is not None:
                 # The binding agreement: the partner AV really executes its part, never faster
                 # than its own IDM allows (the safety layer applies to it too).
@@ -942,33 +942,32 @@ class TgldController:
         """One candidate row per (gap, action) with its payoff components."""
         n_g, n_a = ev.value.shape
         ri = ev.resp_idx
-        g_idx = np.arange(n_g)[:, None]
-        a_idx = np.arange(n_a)[None, :]
-        table = np.stack(
-            [
-                ev.value,
-                ev.feasible,
-                ev.e_u_sv,
-                ev.us_sv[g_idx, a_idx, ri],
-                np.broadcast_to(ev.ue_sv, (n_g, n_a)),
-                np.broadcast_to(ev.uc_sv, (n_g, n_a)),
-                ev.u_trust1,
-                np.broadcast_to(ev.u_trust2, (n_g, n_a)),
-                ev.e_u_fv,
-                self._resp[ri],
-                np.broadcast_to(ev.plan_max_jerk_mps3, (n_g, n_a)),
-            ],
-            axis=-1,
-        ).tolist()
+        # The table of _CANDIDATE_QUANTITIES, one column each (per-action quantities broadcast
+        # over the gaps by the assignment).
+        table = np.empty((n_g, n_a, len(_CANDIDATE_QUANTITIES)))
+        table[..., 0] = ev.value
+        table[..., 1] = ev.feasible
+        table[..., 2] = ev.e_u_sv
+        table[..., 3] = ev.us_sv[np.arange(n_g)[:, None], self._a_idx, ri]
+        table[..., 4] = ev.ue_sv
+        table[..., 5] = ev.uc_sv
+        table[..., 6] = ev.u_trust1
+        table[..., 7] = ev.u_trust2
+        table[..., 8] = ev.e_u_fv
+        table[..., 9] = self._resp[ri]
+        table[..., 10] = ev.plan_max_jerk_mps3
         names = _CANDIDATE_QUANTITIES
         labels = self._labels
+        new = tuple.__new__  # Candidate(...) without the keyword handling of its __new__
+        out = []
+        append = out.append
         # An infeasible candidate keeps only its value (-inf) and feasibility: its payoff parts
         # were never in the running, and leaving them out halves the size of decisions.csv.
-        return tuple(
-            Candidate(labels[a], gaps[g].label, tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)
-            for g, rows in enumerate(table)
-            for a, row in enumerate(rows)
-        )
+        for gap, rows in zip(gaps, table.tolist(), strict=True):
+            g_label = gap.label
+            for label, row in zip(labels, rows, strict=True):
+                append(new(Candidate, (label, g_label, tuple(zip(names, row)) if row[1] else _INFEASIBLE)))
+        return tuple(out)
 
 
 def _hv_in_range(world: World, sv: Vehicle, range_m: float) -> Vehicle | None:
