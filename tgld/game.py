@@ -200,23 +200,23 @@ def cooperative(
         if feas.ndim == 1:
             feas = np.broadcast_to(feas[:, None], (n_a, n_f))
     idx = np.arange(n_a)
-    br = np.argmax(np.where(feas, u_a, -np.inf), axis=1)
+    br = np.where(feas, u_a, -np.inf).argmax(axis=1)
     ok_a = feas[idx, br]
     sv_at_br = np.where(ok_a, u_s[idx, br], -np.inf)
-    a_d = int(np.argmax(sv_at_br))
-    d_sv, d_av = float(u_s[a_d, br[a_d]]), float(u_a[a_d, br[a_d]])
+    a_d = int(sv_at_br.argmax())
+    f_d = int(br[a_d])
+    d_sv, d_av = float(u_s[a_d, f_d]), float(u_a[a_d, f_d])
     joint = u_s + u_a  # eq. (1) for the coalition {SV, AV}
     ir = (u_s >= d_sv - RATIONALITY_TOL) & (u_a >= d_av - RATIONALITY_TOL) & feas  # eq. (2)
     masked = np.where(ir, joint, -np.inf)
-    f_coop = np.argmax(masked, axis=1)
+    f_coop = masked.argmax(axis=1)
     agreed = np.isfinite(masked[idx, f_coop])
     response = np.where(agreed, f_coop, br)
     u_sv_r = u_s[idx, response]
     u_av_r = u_a[idx, response]
     value = np.where(agreed | ok_a, u_sv_r + (u_av_r - u_av_ref), -np.inf)
     # Was the best joint action refused for breaking eq. (2)?
-    joint_f = np.where(feas, joint, -np.inf)
-    a_u, f_u = np.unravel_index(int(np.argmax(joint_f)), joint.shape)
+    a_u, f_u = divmod(int(np.where(feas, joint, -np.inf).argmax()), n_f)
     refused = bool(feas[a_u, f_u]) and not bool(ir[a_u, f_u])
     return CooperativeSolution(response, agreed, u_sv_r, u_av_r, value, (d_sv, d_av), refused)
 

@@ -126,6 +126,24 @@ def hv_payoff(gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayL
     )
 
 
+def follower_payoffs(
+    gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, w: PayoffWeights
+) -> tuple[FloatArray, FloatArray]:
+    """A follower's payoff as an HV, eq. (4), and as an AV, eq. (8) without trust reward, at once.
+
+    The same numbers as ``hv_payoff(gamma, us, ue, uc, w.hv)`` and ``sv_payoff(us, ue, uc, 0.0,
+    w.sv)`` (whose trust term is then 0): both are weighted sums of the same three utilities, so
+    they are evaluated as one stacked array operation per term [-].
+    """
+    ws, we, wc = style_weights(gamma, w.hv)
+    k = w.sv
+    u_s, u_e, u_c = (np.asarray(x, dtype=float) for x in (us, ue, uc))
+    nd = max(u_s.ndim, u_e.ndim, u_c.ndim)
+    coef = np.array([[ws, k.k_safe], [we, k.k_eff], [wc, k.k_com]]).reshape((3, 2) + (1,) * nd)
+    u = coef[0] * u_s + coef[1] * u_e + coef[2] * u_c  # eq. (4) in row 0, eq. (8) in row 1
+    return u[0], u[1]
+
+
 def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     """Eq. (6): logit (quantal) response, P = exp(U/beta) / sum exp(U/beta) along ``axis``.
 
@@ -204,6 +222,7 @@ __all__ = [
     "Normalisation",
     "PayoffWeights",
     "SvWeights",
+    "follower_payoffs",
     "hv_payoff",
     "logit_probs",
     "predictability_gap",

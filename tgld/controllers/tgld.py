@@ -56,7 +56,7 @@ from tgld.controllers.safety import (
 from tgld.game import check_agreement, cooperative, stackelberg
 from tgld.payoffs import (
     PayoffWeights,
-    SvWeights,
+    follower_payoffs,
     hv_payoff,
     logit_probs,
     sv_payoff,
@@ -415,14 +415,15 @@ class TgldController:
                 return KIND_NONE
             return KIND_HV if f.role == ROLE_HV else KIND_AV if f.role == ROLE_AV else KIND_NONE
 
+        lags = [g.lag for g in gaps]
         return Scene(
             gaps=tuple(gaps),
-            kinds=np.array([kind(g.lag) for g in gaps], dtype=np.int64),
+            kinds=np.array([kind(f) for f in lags], dtype=np.int64),
             lead_x0_m=np.array([g.lead.x_m - 0.5 * g.lead.length_m if g.lead else np.inf for g in gaps]),
             lead_v_mps=np.array([g.lead.speed_mps if g.lead else 0.0 for g in gaps]),
-            lag_x0_m=np.array([g.lag.x_m + 0.5 * g.lag.length_m if g.lag else -np.inf for g in gaps]),
-            lag_v_mps=np.array([g.lag.speed_mps if g.lag else 0.0 for g in gaps]),
-            lag_a_mps2=np.array([g.lag.accel_mps2 if g.lag else 0.0 for g in gaps]),
+            lag_x0_m=np.array([f.x_m + 0.5 * f.length_m if f else -np.inf for f in lags]),
+            lag_v_mps=np.array([f.speed_mps if f else 0.0 for f in lags]),
+            lag_a_mps2=np.array([f.accel_mps2 if f else 0.0 for f in lags]),
         )
 
     def _plan_accel_of(self, n_gaps: int) -> FloatArray:
@@ -440,10 +441,11 @@ class TgldController:
         na, n_f, n_g = self._n_acc, self._resp.size, sc.kinds.size
         lag_known = np.isfinite(sc.lag_x0_m)
         # One batch of plans: the SV's na actions, then every follower's F responses (G F plans).
+        lag_x0 = np.where(lag_known, sc.lag_x0_m, 0.0)
         plan = plan_profiles_batch(
-            np.concatenate([np.full(na, sv.x_m), np.repeat(np.where(lag_known, sc.lag_x0_m, 0.0), n_f)]),
-            np.concatenate([np.full(na, sv.speed_mps), np.repeat(sc.lag_v_mps, n_f)]),
-            np.concatenate([np.full(na, sv.accel_mps2), np.repeat(sc.lag_a_mps2, n_f)]),
+            np.array([sv.x_m] * na + [x for x in lag_x0.tolist() for _ in range(n_f)]),
+            np.array([sv.speed_mps] * na + [v for v in sc.lag_v_mps.tolist() for _ in range(n_f)]),
+            np.array([sv.accel_mps2] * na + [a for a in sc.lag_a_mps2.tolist() for _ in range(n_f)]),
             self._plan_accel_of(n_g),
             t,
             p.plan_time_s,
@@ -495,38 +497,44 @@ class TgldController:
         # SV safety. Change: the worst headway over the horizon, in the lane. Keep: the headways
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
         # towards the gap), and the headway to the stop line before the ramp end.
-        us_change = u_safe(pr.thw_pair_s.min(axis=-1), norm)
+        # (u_safe is monotone, so the smaller of two headways gives the smaller of their utilities.)
+        na = self._n_acc
+        n_g, n_f = xf.shape[:2]
+        thw_sv = np.empty((n_g, 2 * na, n_f))
         stop_x = road.ramp_end_m - p.safety.ramp_stop_margin_m
         thw_end = (stop_x - (xs[:, -1] + half_s)) / vs_f[:, -1]
-        us_keep = np.minimum(u_safe(pr.thw_pair_s[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
-        us_sv = np.concatenate([us_keep, us_change], axis=1)  # (G, A, F)
+        np.minimum(pr.thw_pair_s[..., -1], thw_end[None, :, None], out=thw_sv[:, :na])  # keep
+        pr.thw_pair_s.min(axis=-1, out=thw_sv[:, na:])  # change
+        us_sv = u_safe(thw_sv, norm)  # (G, A, F)
         ue_speed = u_efficiency(vs[:, -1], p.sv_desired_speed_mps)
         ue_sv = (1.0 - p.merge_share) * np.concatenate([ue_speed, ue_speed]) + self._merge_bonus  # (A,)
         # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
         uc_half = u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm)
         uc_sv = np.concatenate([uc_half, uc_half])  # (A,)
-        collide = np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m).min(axis=-1) < p.min_predicted_gap_m
-        collide = np.concatenate([np.zeros_like(collide), collide], axis=1)  # keep actions never collide in lane 1
+        collide = np.zeros((n_g, 2 * na, n_f), dtype=bool)  # keep actions never collide in lane 1
+        np.less(
+            np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m).min(axis=-1),
+            p.min_predicted_gap_m,
+            out=collide[:, na:],
+        )
 
         # Follower payoffs. Its leader is the gap's lead, and the SV once the SV is ahead of it:
         # the follower anticipates the signalling SV coming into its gap, for keep and change alike.
+        # Row na of the action axis: the SV stays out (the status quo, U^0).
         fv_lead_gap = pr.lead_rear_m[:, None, :] - xf  # (G, F, K)
         sv_ahead = pr.sv_rear_m[None, :, None, :] > xf[:, None, :, :]
-        fv_gap = np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf))  # (G, na, F, K)
-        fv_us = u_safe((fv_gap / vf_f[:, None]).min(axis=-1), norm)  # (G, na, F): c does not change the follower's view
-        fv_us0 = u_safe((fv_lead_gap / vf_f).min(axis=-1), norm)  # (G, F): the SV stays out
+        fv_gap = np.empty((n_g, na + 1) + xf.shape[1:])
+        np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf), out=fv_gap[:, :na])
+        fv_gap[:, na] = fv_lead_gap
+        fv_us = u_safe((fv_gap / vf_f[:, None]).min(axis=-1), norm)  # (G, na + 1, F)
         fv_ue = u_efficiency(vf[..., -1], p.fv_desired_speed_mps)  # (G, F)
         fv_uc = u_comfort(pr.fv_plan.max_abs_jerk_mps3, norm)  # (G, F): the response's planned jerk
-        sv_w = w.sv
-        gamma = ctx.hv_gamma
-        u_hv = hv_payoff(gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w.hv)  # eq. (4)
-        u_hv = np.concatenate([u_hv, u_hv], axis=1)  # (G, A, F)
-        u_hv0 = hv_payoff(gamma, fv_us0, fv_ue, fv_uc, w.hv)
-        av_w = SvWeights(sv_w.k_safe, sv_w.k_eff, sv_w.k_com, 0.0)
-        u_av = sv_payoff(fv_us, fv_ue[:, None], fv_uc[:, None], 0.0, av_w)  # an AV's eq. (8), no trust reward
-        u_av = np.concatenate([u_av, u_av], axis=1)
-        u_av0 = sv_payoff(fv_us0, fv_ue, fv_uc, 0.0, av_w)
-        u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
+        # Eq. (4) as an HV, and an AV's eq. (8) without trust reward; c does not change the follower's view.
+        u_hv_all, u_av_all = follower_payoffs(ctx.hv_gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w)
+        u_hv = np.concatenate([u_hv_all[:, :na], u_hv_all[:, :na]], axis=1)  # (G, A, F)
+        u_av = np.concatenate([u_av_all[:, :na], u_av_all[:, :na]], axis=1)
+        u_hv0, u_av0 = u_hv_all[:, na], u_av_all[:, na]  # (G, F): the SV stays out
+        u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, w.sv)  # (G, A, F)
         return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
 
     def _response(self, pay: Payoffs, p_resp: float) -> HvResponse:
@@ -587,8 +595,13 @@ class TgldController:
         if p.weights.sv.k_trust == 0.0:
             return u1, u2
         is_hv = sc.kinds == KIND_HV
-        u1[:] = trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0
-        u1[is_hv] = trust_1(probs[is_hv], self._favourable)  # eq. (6) under the mixture, favourable responses
+        # eq. (6) under the mixture, favourable responses, in the HV's gap; elsewhere the HV's
+        # status-quo response (1 without an HV in range).
+        u1 = np.where(
+            is_hv[:, None],
+            trust_1(probs, self._favourable),
+            trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0,
+        )
         # The FV's most likely response given each SV action, and an observer's model of the SV
         # conditioned on it (eq. 7). An AV follower is predicted by its best response.
         f_hat = np.where(
@@ -685,11 +698,12 @@ class TgldController:
             p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
         else:
             p0_hv = None
-        lag_margin = self._lag_margin(sv, sc, pr, probs)
+        lag_margin = self._lag_margin(sv, sc, pr, probs, hv_gap)
         u1, u2 = self._trust_reward(sc, pay, probs, feasible, p0_hv)
         sv_w = p.weights.sv
-        ut = trust_reward(u1, u2[None, :], sv_w)  # eq. (5), (G, A)
-        u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
+        ut = trust_reward(u1, u2[None, :], sv_w) if sv_w.k_trust != 0.0 else u1  # eq. (5), (G, A)
+        # eq. (8); without a trust reward (k_trust = 0) the term adds 0 and is left out.
+        u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None] if sv_w.k_trust != 0.0 else pay.u_sv_base
         value, e_u_sv, e_u_fv, resp_idx, agreed, coop = self._solve(sc, pr, pay, u_sv, feasible, probs, noncoop, p_j)
         return SubGameEvaluation(
             kinds=sc.kinds,
@@ -715,7 +729,7 @@ class TgldController:
             lag_margin_m=lag_margin,
         )
 
-    def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray) -> FloatArray:
+    def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray, hv_gaps: IntArray) -> FloatArray:
         """The critical lag gap against the HV under its predicted response: E_P[margin] per (gap, action).
 
         The safety layer's rule takes the lag to keep its speed over the closing horizon. Against
@@ -727,7 +741,6 @@ class TgldController:
         """
         p = self.params
         out = np.full(probs.shape[:2], np.nan)
-        hv_gaps = np.flatnonzero(sc.kinds == KIND_HV)
         if hv_gaps.size == 0:
             return out
         t = self._t_close  # t = 0 and the samples within the closing horizon
@@ -966,7 +979,7 @@ class TgldController:
         for gap, rows in zip(gaps, table.tolist(), strict=True):
             g_label = gap.label
             for label, row in zip(labels, rows, strict=True):
-                append(new(Candidate, (label, g_label, tuple(zip(names, row)) if row[1] else _INFEASIBLE)))
+                append(new(Candidate, (label, g_label, tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)))
         return tuple(out)
 
 
