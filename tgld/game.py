@@ -147,8 +147,8 @@ def stackelberg(
     if probs is None:
         coop_sv = u_sv if u_sv_response is None else u_sv_response
         probs = trust_weighted_response(u_fv, coop_sv, beta, p_response)
-    e_sv = np.sum(probs * u_sv, axis=-1)
-    e_fv = np.sum(probs * u_fv, axis=-1)
+    e_sv = (probs * u_sv).sum(axis=-1)
+    e_fv = (probs * u_fv).sum(axis=-1)
     value = e_sv + p_j * (e_fv - u_fv_ref)  # eq. (1), two-member coalition {SV, HV}
     return StackelbergSolution(probs, e_sv, e_fv, value)
 

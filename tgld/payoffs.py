@@ -100,8 +100,8 @@ def u_comfort(jerk_mps3: npt.ArrayLike, norm: Normalisation) -> FloatArray:
     return np.asarray(1.0 - np.minimum(1.0, np.abs(np.asarray(jerk_mps3, dtype=float)) / norm.jerk_ref_mps3))
 
 
-def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float) -> FloatArray:
-    """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-]."""
+def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float | FloatArray) -> FloatArray:
+    """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-] (v_d may be an array)."""
     return np.asarray(
         1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps)
     )

@@ -24,7 +24,7 @@ acceleration, which follows the plan, then never needs the executor's limiter.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -32,8 +32,7 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 
-@dataclass(frozen=True, slots=True)
-class PlannedProfiles:
+class PlannedProfiles(NamedTuple):
     """A batch of planned profiles evaluated at the sample instants (broadcast shapes, time last)."""
 
     x_m: FloatArray

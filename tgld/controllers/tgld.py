@@ -217,9 +217,12 @@ class TgldState:
     """Last executed acceleration command [m/s^2]."""
 
 
-@dataclass(frozen=True, slots=True)
-class Scene:
-    """Step 1: the candidate gaps and their vehicles as arrays (G gaps)."""
+class Scene(NamedTuple):
+    """Step 1: the candidate gaps and their vehicles as arrays (G gaps).
+
+    The records of one decision's steps are NamedTuples: built several times per decision, they
+    cost a fraction of a frozen dataclass's construction (issue 10, decision latency).
+    """
 
     gaps: tuple[Gap, ...]
     """The candidate gaps, front to back."""
@@ -237,10 +240,14 @@ class Scene:
     """Acceleration of each gap's follower [m/s^2]; shape (G,)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Prediction:
+class Prediction(NamedTuple):
     """Step 2: planned profiles and the bumper gaps and headways they give (K samples)."""
 
+    plan: PlannedProfiles
+    """Every plan of the decision in one batch: the SV's na actions, then each follower's F
+    responses (na + G F rows); ``sv_plan`` and ``fv_plan`` are its two parts."""
+    desired_speed_mps: FloatArray
+    """v_desired of each plan of the batch (the SV's, then the followers') [m/s]; (na + G F,)."""
     sv_plan: PlannedProfiles
     """The SV's planned profile per acceleration; positions and speeds (na, K)."""
     fv_plan: PlannedProfiles
@@ -261,8 +268,7 @@ class Prediction:
     """The followers' planned speeds floored the same way [m/s]; (G, F, K)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Payoffs:
+class Payoffs(NamedTuple):
     """Step 3: every payoff of every (gap, action, response) (A = 2 na actions)."""
 
     us_sv: FloatArray
@@ -312,8 +318,7 @@ class CoopInfo(NamedTuple):
     """The partner's payoff if the SV stayed out of its gap [-]."""
 
 
-@dataclass(frozen=True, slots=True)
-class SubGameEvaluation:
+class SubGameEvaluation(NamedTuple):
     """The evaluation of every sub-game of one decision: what ``decide`` chooses from and records."""
 
     kinds: IntArray
@@ -389,7 +394,7 @@ class TgldController:
         keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
         self._n_close = int(np.count_nonzero(keep_t))
         self._t_close = np.concatenate([[0.0], self._t[keep_t]])
-        self._plan_accel: dict[int, FloatArray] = {}
+        self._plan_batch: dict[int, tuple[FloatArray, FloatArray]] = {}
 
     def init_state(self) -> TgldState:
         """Fresh memory for a trial."""
@@ -426,13 +431,19 @@ class TgldController:
             lag_a_mps2=np.array([f.accel_mps2 if f else 0.0 for f in lags]),
         )
 
-    def _plan_accel_of(self, n_gaps: int) -> FloatArray:
-        """The planned accelerations of one batch: the SV's actions, then each follower's responses."""
-        acc = self._plan_accel.get(n_gaps)
-        if acc is None:
-            acc = np.concatenate([self._acc, np.tile(self._resp, n_gaps)])
-            self._plan_accel[n_gaps] = acc
-        return acc
+    def _batch_of(self, n_gaps: int) -> tuple[FloatArray, FloatArray]:
+        """(planned acceleration, v_desired) of each plan of one batch: the SV's actions, then each
+        follower's responses (the same for every decision with ``n_gaps`` gaps: kept)."""
+        batch = self._plan_batch.get(n_gaps)
+        if batch is None:
+            p = self.params
+            n = n_gaps * self._resp.size
+            batch = (
+                np.concatenate([self._acc, np.tile(self._resp, n_gaps)]),
+                np.concatenate([np.full(self._n_acc, p.sv_desired_speed_mps), np.full(n, p.fv_desired_speed_mps)]),
+            )
+            self._plan_batch[n_gaps] = batch
+        return batch
 
     def _predict(self, sv: Vehicle, sc: Scene) -> Prediction:
         """Step 2: planned profiles of the SV's actions and the followers' responses, and their gaps."""
@@ -446,7 +457,7 @@ class TgldController:
             np.array([sv.x_m] * na + [x for x in lag_x0.tolist() for _ in range(n_f)]),
             np.array([sv.speed_mps] * na + [v for v in sc.lag_v_mps.tolist() for _ in range(n_f)]),
             np.array([sv.accel_mps2] * na + [a for a in sc.lag_a_mps2.tolist() for _ in range(n_f)]),
-            self._plan_accel_of(n_g),
+            self._batch_of(n_g)[0],
             t,
             p.plan_time_s,
             max_jerk_mps3=p.plan_jerk_mps3,
@@ -480,7 +491,19 @@ class TgldController:
         thw_front = front_gap / vs_f[None]
         thw_rear = rear_gap / vf_f[:, None]
         thw_pair = np.minimum(thw_front[:, :, None, :], thw_rear)
-        return Prediction(sv_plan, fv_plan, lead_rear, front_gap, rear_gap, thw_pair, sv_rear, vs_f, vf_f)
+        return Prediction(
+            plan,
+            self._batch_of(n_g)[1],
+            sv_plan,
+            fv_plan,
+            lead_rear,
+            front_gap,
+            rear_gap,
+            thw_pair,
+            sv_rear,
+            vs_f,
+            vf_f,
+        )
 
     def _payoffs(self, ctx: DecisionContext, sv: Vehicle, sc: Scene, pr: Prediction) -> Payoffs:
         """Step 3: the SV's eq. (8) and the follower's eq. (4) (or an AV's eq. 8) on the planned profiles."""
@@ -489,10 +512,8 @@ class TgldController:
         norm = w.norm
         road = ctx.world.params.road
         half_s = 0.5 * sv.length_m
-        xs, vs = pr.sv_plan.x_m, pr.sv_plan.speed_mps
-        vs_f = pr.sv_speed_floor_mps
-        xf, vf = pr.fv_plan.x_m, pr.fv_plan.speed_mps
-        vf_f = pr.fv_speed_floor_mps
+        xs, vs_f = pr.sv_plan.x_m, pr.sv_speed_floor_mps
+        xf, vf_f = pr.fv_plan.x_m, pr.fv_speed_floor_mps
 
         # SV safety. Change: the worst headway over the horizon, in the lane. Keep: the headways
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
@@ -506,11 +527,13 @@ class TgldController:
         np.minimum(pr.thw_pair_s[..., -1], thw_end[None, :, None], out=thw_sv[:, :na])  # keep
         pr.thw_pair_s.min(axis=-1, out=thw_sv[:, na:])  # change
         us_sv = u_safe(thw_sv, norm)  # (G, A, F)
-        ue_speed = u_efficiency(vs[:, -1], p.sv_desired_speed_mps)
+        # Efficiency at the horizon, and comfort on the planned profile: its largest |jerk| (the
+        # paper's comfort metric is max jerk); for the SV's plans and the followers' in one batch.
+        ue_plan = u_efficiency(pr.plan.speed_mps[:, -1], pr.desired_speed_mps)
+        uc_plan = u_comfort(pr.plan.max_abs_jerk_mps3, norm)
+        ue_speed = ue_plan[:na]
         ue_sv = (1.0 - p.merge_share) * np.concatenate([ue_speed, ue_speed]) + self._merge_bonus  # (A,)
-        # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
-        uc_half = u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm)
-        uc_sv = np.concatenate([uc_half, uc_half])  # (A,)
+        uc_sv = np.concatenate([uc_plan[:na], uc_plan[:na]])  # (A,)
         collide = np.zeros((n_g, 2 * na, n_f), dtype=bool)  # keep actions never collide in lane 1
         np.less(
             np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m).min(axis=-1),
@@ -527,8 +550,8 @@ class TgldController:
         np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf), out=fv_gap[:, :na])
         fv_gap[:, na] = fv_lead_gap
         fv_us = u_safe((fv_gap / vf_f[:, None]).min(axis=-1), norm)  # (G, na + 1, F)
-        fv_ue = u_efficiency(vf[..., -1], p.fv_desired_speed_mps)  # (G, F)
-        fv_uc = u_comfort(pr.fv_plan.max_abs_jerk_mps3, norm)  # (G, F): the response's planned jerk
+        fv_ue = ue_plan[na:].reshape(n_g, n_f)  # (G, F)
+        fv_uc = uc_plan[na:].reshape(n_g, n_f)  # (G, F): the response's planned jerk
         # Eq. (4) as an HV, and an AV's eq. (8) without trust reward; c does not change the follower's view.
         u_hv_all, u_av_all = follower_payoffs(ctx.hv_gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w)
         u_hv = np.concatenate([u_hv_all[:, :na], u_hv_all[:, :na]], axis=1)  # (G, A, F)
@@ -629,14 +652,17 @@ class TgldController:
         p = self.params
         n_g = sc.kinds.size
         n_a = 2 * self._n_acc
-        value = np.full((n_g, n_a), -np.inf)
-        e_u_fv = np.zeros((n_g, n_a))
-        e_u_sv = np.zeros((n_g, n_a))
-        resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
         agreed = np.zeros((n_g, n_a), dtype=bool)
         coop: dict[int, CoopInfo] = {}
         kinds = sc.kinds
         is_hv = kinds == KIND_HV
+        # A gap without a responding follower: the SV's payoff against a follower that keeps its speed.
+        none_rows = (kinds == KIND_NONE)[:, None]
+        fixed = u_sv[:, :, self._f0]
+        value = np.where(none_rows, fixed, -np.inf)
+        e_u_sv = np.where(none_rows, fixed, 0.0)
+        e_u_fv = np.zeros((n_g, n_a))
+        resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
         if is_hv.any():
             # Eq. (1) with the HV measured from its disagreement point: its expected payoff
             # if it answered the same SV action as the non-cooperative component (what it
@@ -651,11 +677,6 @@ class TgldController:
             e_u_fv = np.where(hv_rows, sol.e_u_fv, e_u_fv)
             e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
             resp_idx = np.where(hv_rows, probs.argmax(axis=-1), resp_idx)
-        none_rows = (kinds == KIND_NONE)[:, None]
-        if none_rows.any():
-            fixed = u_sv[:, :, self._f0]
-            value = np.where(none_rows, fixed, value)
-            e_u_sv = np.where(none_rows, fixed, e_u_sv)
         for gi in np.flatnonzero(kinds == KIND_AV).tolist():
             ref_av = float(pay.u_av0[gi].max())
             # The partner may yield down to a floor speed; below it, it may only speed up.
