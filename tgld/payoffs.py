@@ -189,6 +189,12 @@ def trust_2(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
     payoffs finds a clearly the most likely thing for the SV to do.
     """
     p = np.asarray(probs, dtype=float)
+    if p.ndim == 1 and p.size >= 2:
+        # One distribution (the controller's case): the same comparisons and subtractions on floats.
+        vals = p.tolist()
+        second_v, first_v = sorted(vals)[-2:]
+        n_top = sum(v >= first_v for v in vals)
+        return np.array([v - (second_v if v >= first_v and n_top == 1 else first_v) for v in vals])
     s = np.sort(p, axis=axis)
     if axis in (-1, p.ndim - 1):
         first, second = s[..., -1:], s[..., -2:-1]

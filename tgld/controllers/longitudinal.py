@@ -142,6 +142,15 @@ def plan_accel_mps2(plan: PlannedProfiles, a0_mps2: FloatArray | float, t_s: flo
     return np.where(t_s < plan.duration_s, a, 0.0)
 
 
+def plan_accel_at_mps2(plan: PlannedProfiles, index: int, a0_mps2: float, t_s: float) -> float:
+    """``plan_accel_mps2`` of the one plan ``index`` (of a 1-D batch), in float arithmetic [m/s^2]."""
+    duration = float(plan.duration_s[index])
+    if not t_s < duration:
+        return 0.0
+    tc = min(t_s, duration)
+    return a0_mps2 + 2.0 * float(plan.c3[index]) * tc + 3.0 * float(plan.c4[index]) * (tc * tc)
+
+
 def plan_jerk_mps3(plan: PlannedProfiles, t_s: FloatArray | float) -> FloatArray:
     """The planned jerk at time ``t_s`` after the start [m/s^3] (0 after the transition)."""
     t = np.asarray(t_s, dtype=float)
@@ -149,4 +158,11 @@ def plan_jerk_mps3(plan: PlannedProfiles, t_s: FloatArray | float) -> FloatArray
     return np.where(t < plan.duration_s, j, 0.0)
 
 
-__all__ = ["PlannedProfiles", "plan_accel_mps2", "plan_jerk_mps3", "plan_profiles", "plan_profiles_batch"]
+__all__ = [
+    "PlannedProfiles",
+    "plan_accel_at_mps2",
+    "plan_accel_mps2",
+    "plan_jerk_mps3",
+    "plan_profiles",
+    "plan_profiles_batch",
+]

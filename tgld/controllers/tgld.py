@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord, decision_record
 from tgld.controllers.gap_acceptance import mainline_gaps
-from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles, plan_profiles_batch
+from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_at_mps2, plan_profiles, plan_profiles_batch
 from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
@@ -600,7 +600,7 @@ class TgldController:
         feasible = np.where(self._change[None, :], change_ok[:, None], True)  # (G, A)
         is_hv = sc.kinds == KIND_HV
         plausible = probs >= p.plausible_prob
-        hv_collide = np.any(pay.collide & plausible, axis=-1)
+        hv_collide = (pay.collide & plausible).any(axis=-1)
         fixed_collide = pay.collide[:, :, self._f0]
         feasible &= np.where(
             is_hv[:, None], ~hv_collide, np.where(sc.kinds[:, None] == KIND_NONE, ~fixed_collide, True)
@@ -912,7 +912,7 @@ class TgldController:
         # Execution: follow the chosen plan over the next decision interval (receding horizon),
         # within the rate bound, and never above the safety layer's IDM bound.
         i_acc = ai % self._n_acc
-        a_plan = float(plan_accel_mps2(ev.sv_plan, sv.accel_mps2, dt)[i_acc])
+        a_plan = plan_accel_at_mps2(ev.sv_plan, i_acc, sv.accel_mps2, dt)
         a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
         if a_lane < a_plan - 1e-9:
             a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
