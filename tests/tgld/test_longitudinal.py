@@ -69,3 +69,32 @@ def test_speed_is_never_negative_and_a_stop_stays_at_rest():
     assert np.all(plan.speed_mps >= 0.0)
     assert plan.speed_mps[-1] == pytest.approx(0.0, abs=1e-9)
     assert np.all(np.diff(plan.x_m) >= -1e-9)
+
+
+def test_one_batch_of_plans_gives_each_plans_numbers_exactly() -> None:
+    """The controller plans the SV and every follower in one batch (issue 10): the same numbers as one by one."""
+    from tgld.controllers.longitudinal import plan_accel_at_mps2, plan_profiles_batch
+
+    rng = np.random.default_rng(3)
+    n = 40
+    x0 = rng.uniform(0.0, 300.0, n)
+    v0 = np.concatenate([rng.uniform(0.0, 20.0, n - 8), [0.0, 0.3, 1.0, 2.0, 0.0, 5.0, 12.0, 0.5]])  # some stop
+    a0 = rng.uniform(-3.0, 2.0, n)
+    acc = rng.choice([-2.0, -1.0, 0.0, 1.0, 2.0], n)
+    t = np.linspace(0.5, 3.0, 6)
+    for jerk in (None, 2.0):
+        batch = plan_profiles_batch(x0, v0, a0, acc, t, 3.0, max_jerk_mps3=jerk)
+        assert np.any(batch.duration_s < 3.0)  # stops shorter than the horizon: the general branch
+        for i in range(n):
+            one = plan_profiles(x0[i], v0[i], a0[i], acc[i], t, 3.0, max_jerk_mps3=jerk)
+            for name in PlannedProfilesFields:
+                assert np.array_equal(getattr(batch, name)[i], getattr(one, name)), (name, i)
+            want = float(plan_accel_mps2(batch, a0, 0.1)[i])
+            assert plan_accel_at_mps2(batch, i, float(a0[i]), 0.1) == want
+        moving = plan_profiles_batch(x0[:4], np.full(4, 12.0), a0[:4], acc[:4], t, 3.0, max_jerk_mps3=jerk)
+        for i in range(4):  # no stop: every sample within the transition (the short branch)
+            one = plan_profiles(x0[i], 12.0, a0[i], acc[i], t, 3.0, max_jerk_mps3=jerk)
+            assert np.array_equal(moving.x_m[i], one.x_m) and np.array_equal(moving.speed_mps[i], one.speed_mps)
+
+
+PlannedProfilesFields = ("x_m", "speed_mps", "max_abs_jerk_mps3", "duration_s", "c3", "c4")

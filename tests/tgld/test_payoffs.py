@@ -124,3 +124,56 @@ def test_eq5_and_eq8_by_hand():
     assert ut == pytest.approx(0.5)
     assert sv_payoff(1.0, 0.5, 0.4, ut, w) == pytest.approx(2.0 + 0.5 + 0.2 + 0.5)
     assert sv_payoff(1.0, 0.5, 0.4, ut, SvWeights(k_trust=0.0)) == pytest.approx(2.0 + 0.5 + 0.2)
+
+
+# -- the fast paths of the controller's decision (issue 10, latency): the same numbers exactly --
+
+
+def _logit_reference(u: np.ndarray, beta: float) -> np.ndarray:
+    """The guarded logit of eq. (6) as first written (every slice through the guards)."""
+    z = np.asarray(u, dtype=float) / beta
+    m = np.max(z, axis=-1, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    e = np.exp(z - m)
+    s = np.sum(e, axis=-1, keepdims=True)
+    return np.where(s > 0.0, e / np.where(s > 0.0, s, 1.0), 1.0 / z.shape[-1])
+
+
+def test_logit_fast_path_gives_the_guarded_numbers_exactly() -> None:
+    rng = np.random.default_rng(0)
+    u = rng.normal(0.0, 2.0, (4, 10, 5))
+    assert np.array_equal(logit_probs(u, 0.1), _logit_reference(u, 0.1))
+    u[1, 3] = -np.inf  # a slice with no finite entry takes the guarded path: uniform
+    u[2, 4, :2] = -np.inf
+    got = logit_probs(u, 0.1)
+    assert np.array_equal(got, _logit_reference(u, 0.1))
+    assert np.allclose(got[1, 3], 0.2) and np.all(got[2, 4, :2] == 0.0)
+
+
+@given(st.lists(st.floats(min_value=0.0, max_value=1.0), min_size=2, max_size=12))
+def test_trust_2_of_one_distribution_equals_the_array_path(vals: list[float]) -> None:
+    p = np.array(vals)
+    one = trust_2(p)
+    rows = trust_2(np.stack([p, p]))  # the n-d path, row by row
+    assert np.array_equal(one, rows[0]) and np.array_equal(one, rows[1])
+
+
+def test_trust_2_of_one_distribution_with_a_tie_at_the_top() -> None:
+    got = trust_2(np.array([0.4, 0.4, 0.2]))
+    assert got.tolist() == [0.0, 0.0, 0.2 - 0.4]
+    assert np.array_equal(got, trust_2(np.array([[0.4, 0.4, 0.2]]))[0])
+
+
+@pytest.mark.parametrize("gamma", [0.0, 0.3, 0.5, 0.7, 1.0])
+def test_follower_payoffs_equal_eq_4_and_the_avs_eq_8_exactly(gamma: float) -> None:
+    from tgld.payoffs import PayoffWeights, follower_payoffs
+
+    rng = np.random.default_rng(1)
+    us = rng.uniform(-1.0, 1.0, (4, 6, 5))
+    ue = rng.uniform(0.0, 1.0, (4, 1, 5))
+    uc = rng.uniform(0.0, 1.0, (4, 1, 5))
+    w = PayoffWeights()
+    u_hv, u_av = follower_payoffs(gamma, us, ue, uc, w)
+    assert np.array_equal(u_hv, hv_payoff(gamma, us, ue, uc, w.hv))
+    av_w = SvWeights(w.sv.k_safe, w.sv.k_eff, w.sv.k_com, 0.0)
+    assert np.array_equal(u_av, sv_payoff(us, ue, uc, 0.0, av_w))
