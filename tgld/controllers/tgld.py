@@ -238,6 +238,16 @@ class Scene(NamedTuple):
     """Speed of each gap's follower [m/s]; shape (G,)."""
     lag_a_mps2: FloatArray
     """Acceleration of each gap's follower [m/s^2]; shape (G,)."""
+    hv_rows: BoolArray
+    """kinds == KIND_HV, as a column; shape (G, 1)."""
+    av_rows: BoolArray
+    """kinds == KIND_AV, as a column; shape (G, 1)."""
+    none_rows: BoolArray
+    """kinds == KIND_NONE, as a column; shape (G, 1)."""
+    hv_gaps: list[int]
+    """Indices of the gaps whose follower is the HV."""
+    av_gaps: list[int]
+    """Indices of the gaps whose follower is a partner AV."""
 
 
 class Prediction(NamedTuple):
@@ -382,6 +392,7 @@ class TgldController:
         self._f0 = int(np.argmin(np.abs(self._resp)))  # "keep speed" response of a non-interacting vehicle
         self._t = np.linspace(p.horizon_s / p.horizon_samples, p.horizon_s, p.horizon_samples)
         self._favourable = self._resp >= p.favourable_min_accel_mps2
+        self._resp_up = self._resp > 0.0
         self._labels = tuple(f"a={a:+.1f},c={c}" for c in ("keep", "left") for a in acc)
         self._change = np.repeat([False, True], acc.size)
         self._a_of = np.tile(acc, 2)
@@ -421,14 +432,20 @@ class TgldController:
             return KIND_HV if f.role == ROLE_HV else KIND_AV if f.role == ROLE_AV else KIND_NONE
 
         lags = [g.lag for g in gaps]
+        kinds = [kind(f) for f in lags]
         return Scene(
             gaps=tuple(gaps),
-            kinds=np.array([kind(f) for f in lags], dtype=np.int64),
+            kinds=np.array(kinds, dtype=np.int64),
             lead_x0_m=np.array([g.lead.x_m - 0.5 * g.lead.length_m if g.lead else np.inf for g in gaps]),
             lead_v_mps=np.array([g.lead.speed_mps if g.lead else 0.0 for g in gaps]),
             lag_x0_m=np.array([f.x_m + 0.5 * f.length_m if f else -np.inf for f in lags]),
             lag_v_mps=np.array([f.speed_mps if f else 0.0 for f in lags]),
             lag_a_mps2=np.array([f.accel_mps2 if f else 0.0 for f in lags]),
+            hv_rows=np.array([[k == KIND_HV] for k in kinds]),
+            av_rows=np.array([[k == KIND_AV] for k in kinds]),
+            none_rows=np.array([[k == KIND_NONE] for k in kinds]),
+            hv_gaps=[i for i, k in enumerate(kinds) if k == KIND_HV],
+            av_gaps=[i for i, k in enumerate(kinds) if k == KIND_AV],
         )
 
     def _batch_of(self, n_gaps: int) -> tuple[FloatArray, FloatArray]:
@@ -598,13 +615,10 @@ class TgldController:
         """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
         p = self.params
         feasible = np.where(self._change[None, :], change_ok[:, None], True)  # (G, A)
-        is_hv = sc.kinds == KIND_HV
         plausible = probs >= p.plausible_prob
         hv_collide = (pay.collide & plausible).any(axis=-1)
         fixed_collide = pay.collide[:, :, self._f0]
-        feasible &= np.where(
-            is_hv[:, None], ~hv_collide, np.where(sc.kinds[:, None] == KIND_NONE, ~fixed_collide, True)
-        )
+        feasible &= np.where(sc.hv_rows, ~hv_collide, np.where(sc.none_rows, ~fixed_collide, True))
         return np.asarray(feasible, dtype=bool)
 
     def _trust_reward(
@@ -617,21 +631,16 @@ class TgldController:
         u2 = np.zeros(2 * self._n_acc)
         if p.weights.sv.k_trust == 0.0:
             return u1, u2
-        is_hv = sc.kinds == KIND_HV
         # eq. (6) under the mixture, favourable responses, in the HV's gap; elsewhere the HV's
         # status-quo response (1 without an HV in range).
         u1 = np.where(
-            is_hv[:, None],
+            sc.hv_rows,
             trust_1(probs, self._favourable),
             trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0,
         )
         # The FV's most likely response given each SV action, and an observer's model of the SV
         # conditioned on it (eq. 7). An AV follower is predicted by its best response.
-        f_hat = np.where(
-            is_hv[:, None],
-            probs.argmax(axis=-1),
-            np.where((sc.kinds == KIND_AV)[:, None], pay.u_av.argmax(axis=-1), self._f0),
-        )
+        f_hat = np.where(sc.hv_rows, probs.argmax(axis=-1), np.where(sc.av_rows, pay.u_av.argmax(axis=-1), self._f0))
         base = pay.u_sv_base[np.arange(n_g)[:, None], self._a_idx, f_hat]
         obs = np.where(feasible, base, -np.inf).max(axis=0)  # (A,): best over gaps
         u2 = trust_2(logit_probs(obs, p.beta_sv))
@@ -654,16 +663,14 @@ class TgldController:
         n_a = 2 * self._n_acc
         agreed = np.zeros((n_g, n_a), dtype=bool)
         coop: dict[int, CoopInfo] = {}
-        kinds = sc.kinds
-        is_hv = kinds == KIND_HV
         # A gap without a responding follower: the SV's payoff against a follower that keeps its speed.
-        none_rows = (kinds == KIND_NONE)[:, None]
+        none_rows = sc.none_rows
         fixed = u_sv[:, :, self._f0]
         value = np.where(none_rows, fixed, -np.inf)
         e_u_sv = np.where(none_rows, fixed, 0.0)
         e_u_fv = np.zeros((n_g, n_a))
         resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
-        if is_hv.any():
+        if sc.hv_gaps:
             # Eq. (1) with the HV measured from its disagreement point: its expected payoff
             # if it answered the same SV action as the non-cooperative component (what it
             # gets "if it does not participate in the coalition", as for eq. 2). The HV's
@@ -672,15 +679,15 @@ class TgldController:
             # Solved for every gap at once; only the HV's gap keeps it.
             ref = (noncoop * pay.u_hv).sum(axis=-1)  # (G, A)
             sol = stackelberg(u_sv, pay.u_hv, p.beta_fv, p_coal, ref, probs=probs)
-            hv_rows = is_hv[:, None]
+            hv_rows = sc.hv_rows
             value = np.where(hv_rows, sol.value, value)
             e_u_fv = np.where(hv_rows, sol.e_u_fv, e_u_fv)
             e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
             resp_idx = np.where(hv_rows, probs.argmax(axis=-1), resp_idx)
-        for gi in np.flatnonzero(kinds == KIND_AV).tolist():
+        for gi in sc.av_gaps:
             ref_av = float(pay.u_av0[gi].max())
             # The partner may yield down to a floor speed; below it, it may only speed up.
-            resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (self._resp > 0.0)
+            resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | self._resp_up
             pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
             csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
             value[gi] = csol.value
@@ -711,15 +718,14 @@ class TgldController:
         resp = self._response(pay, p_j)
         probs, noncoop = resp.mixture, resp.noncooperative
         feasible = self._feasibility(sc, pay, probs, change_ok)
-        hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
         p0_hv: FloatArray | None
-        if hv_gap.size:
-            p0_hv = resp.status_quo[hv_gap[0]]
+        if sc.hv_gaps:
+            p0_hv = resp.status_quo[sc.hv_gaps[0]]
         elif hv is not None:
             p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
         else:
             p0_hv = None
-        lag_margin = self._lag_margin(sv, sc, pr, probs, hv_gap)
+        lag_margin = self._lag_margin(sv, sc, pr, probs)
         u1, u2 = self._trust_reward(sc, pay, probs, feasible, p0_hv)
         sv_w = p.weights.sv
         ut = trust_reward(u1, u2[None, :], sv_w) if sv_w.k_trust != 0.0 else u1  # eq. (5), (G, A)
@@ -750,7 +756,7 @@ class TgldController:
             lag_margin_m=lag_margin,
         )
 
-    def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray, hv_gaps: IntArray) -> FloatArray:
+    def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray) -> FloatArray:
         """The critical lag gap against the HV under its predicted response: E_P[margin] per (gap, action).
 
         The safety layer's rule takes the lag to keep its speed over the closing horizon. Against
@@ -762,13 +768,13 @@ class TgldController:
         """
         p = self.params
         out = np.full(probs.shape[:2], np.nan)
-        if hv_gaps.size == 0:
+        if not sc.hv_gaps:
             return out
         t = self._t_close  # t = 0 and the samples within the closing horizon
         k = self._n_close
         rear0 = sv.x_m - 0.5 * sv.length_m
         n_f = self._resp.size
-        for gi in hv_gaps.tolist():
+        for gi in sc.hv_gaps:
             x0, v0 = sc.lag_x0_m[gi], sc.lag_v_mps[gi]
             travel = np.zeros((n_f, k + 1))
             travel[:, 1:] = pr.fv_plan.x_m[gi, :, :k] - x0
