@@ -293,6 +293,9 @@ class Payoffs(NamedTuple):
     """The follower's payoff as an HV, eq. (4); (G, A, F)."""
     u_hv0: FloatArray
     """The follower's eq. (4) payoff if the SV stays out of its gap; (G, F)."""
+    u_hv_stack: FloatArray
+    """The follower's eq. (4) payoff per SV acceleration (the same for keep and change), then
+    with the SV out of its gap (row na); (G, na + 1, F)."""
     u_av: FloatArray
     """The follower's payoff as an AV, eq. (8) without trust reward; (G, A, F)."""
     u_av0: FloatArray
@@ -433,17 +436,18 @@ class TgldController:
 
         lags = [g.lag for g in gaps]
         kinds = [kind(f) for f in lags]
+        kind_col = np.array(kinds, dtype=np.int64)[:, None]
         return Scene(
             gaps=tuple(gaps),
-            kinds=np.array(kinds, dtype=np.int64),
+            kinds=kind_col[:, 0],
             lead_x0_m=np.array([g.lead.x_m - 0.5 * g.lead.length_m if g.lead else np.inf for g in gaps]),
             lead_v_mps=np.array([g.lead.speed_mps if g.lead else 0.0 for g in gaps]),
             lag_x0_m=np.array([f.x_m + 0.5 * f.length_m if f else -np.inf for f in lags]),
             lag_v_mps=np.array([f.speed_mps if f else 0.0 for f in lags]),
             lag_a_mps2=np.array([f.accel_mps2 if f else 0.0 for f in lags]),
-            hv_rows=np.array([[k == KIND_HV] for k in kinds]),
-            av_rows=np.array([[k == KIND_AV] for k in kinds]),
-            none_rows=np.array([[k == KIND_NONE] for k in kinds]),
+            hv_rows=kind_col == KIND_HV,
+            av_rows=kind_col == KIND_AV,
+            none_rows=kind_col == KIND_NONE,
             hv_gaps=[i for i, k in enumerate(kinds) if k == KIND_HV],
             av_gaps=[i for i, k in enumerate(kinds) if k == KIND_AV],
         )
@@ -575,7 +579,7 @@ class TgldController:
         u_av = np.concatenate([u_av_all[:, :na], u_av_all[:, :na]], axis=1)
         u_hv0, u_av0 = u_hv_all[:, na], u_av_all[:, na]  # (G, F): the SV stays out
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, w.sv)  # (G, A, F)
-        return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
+        return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_hv_all, u_av, u_av0, collide)
 
     def _response(self, pay: Payoffs, p_resp: float) -> HvResponse:
         """Step 4: the HV's predicted response, the trust-weighted mixture, and its two components.
@@ -591,7 +595,16 @@ class TgldController:
         p = self.params
         beta = p.beta_fv
         na = self._n_acc
-        status_quo = logit_probs(pay.u_hv0, beta, axis=-1)  # (G, F)
+        if p.hv_coop_on == "lane_change":
+            # The cooperative component's logit of each lane change (U_FV + U_SV) and the
+            # status quo's (U_FV^0) in one call: row na of the stack is the status quo.
+            z = np.empty(pay.u_hv_stack.shape)
+            np.add(pay.u_hv_stack[:, :na], pay.u_sv_base[:, na:], out=z[:, :na])
+            z[:, na] = pay.u_hv0
+            both = logit_probs(z, beta, axis=-1)
+            status_quo, coop_change = both[:, na], both[:, :na]
+        else:
+            status_quo = logit_probs(pay.u_hv0, beta, axis=-1)  # (G, F)
         if p.hv_noncoop == "non_participant":
             noncoop = np.empty(pay.u_hv.shape)
             noncoop[:] = status_quo[:, None, :]
@@ -603,7 +616,6 @@ class TgldController:
             # §III-A; the sub-game is a lane-changing game). To a keep action, the SV stays out of
             # the HV's lane over the horizon, so there is nothing to yield to: the HV answers as
             # the non-cooperative component, and p_j does not enter the keep actions' value.
-            coop_change = logit_probs(pay.u_hv[:, na:] + pay.u_sv_base[:, na:], beta, axis=-1)
             coop = np.concatenate([noncoop[:, :na], coop_change], axis=1)
         else:
             coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
@@ -669,8 +681,9 @@ class TgldController:
         value = np.where(none_rows, fixed, -np.inf)
         e_u_sv = np.where(none_rows, fixed, 0.0)
         e_u_fv = np.zeros((n_g, n_a))
-        resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
-        if sc.hv_gaps:
+        if not sc.hv_gaps:
+            resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
+        else:
             # Eq. (1) with the HV measured from its disagreement point: its expected payoff
             # if it answered the same SV action as the non-cooperative component (what it
             # gets "if it does not participate in the coalition", as for eq. 2). The HV's
@@ -683,7 +696,7 @@ class TgldController:
             value = np.where(hv_rows, sol.value, value)
             e_u_fv = np.where(hv_rows, sol.e_u_fv, e_u_fv)
             e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
-            resp_idx = np.where(hv_rows, probs.argmax(axis=-1), resp_idx)
+            resp_idx = np.where(hv_rows, probs.argmax(axis=-1), self._f0)
         for gi in sc.av_gaps:
             ref_av = float(pay.u_av0[gi].max())
             # The partner may yield down to a floor speed; below it, it may only speed up.
