@@ -1012,7 +1012,7 @@ class TgldController:
         names = _CANDIDATE_QUANTITIES
         labels = self._labels
         new = tuple.__new__  # Candidate(...) without the keyword handling of its __new__
-        out = []
+        out: list[Candidate] = []
         append = out.append
         # An infeasible candidate keeps only its value (-inf) and feasibility: its payoff parts
         # were never in the running, and leaving them out halves the size of decisions.csv.
