@@ -9,7 +9,7 @@ Regenerate it (with the code whose decisions are the reference) by::
 
     python tests/tgld/make_golden_decisions.py [--scenario PATH] [--out PATH]
 
-The episodes use development seeds 0-3 only, the default scenario (or ``--scenario``), the
+The episodes use development seeds 0-3 only, the frozen scenario ``data/golden_scenario.toml`` (or ``--scenario``), the
 synthetic drivers of ``tgld.drivers`` and, instead of the online estimator, a scripted p_j that
 moves between two values over the first 12 s (``ScriptedTrust``): the record then depends on the
 controller, the simulator, the drivers and the scenario, not on the trust estimator, and p_j
@@ -44,6 +44,10 @@ from tgld.study import child_seed, trial_seed
 
 GOLDEN_PATH = Path(__file__).with_name("data") / "golden_decisions.json"
 """Where the golden record lives."""
+
+GOLDEN_SCENARIO = Path(__file__).with_name("data") / "golden_scenario.toml"
+"""The scenario the record is made on: a frozen copy of the shipped scenario at 8c34d8a, so that a
+calibration of the shipped scenario (a science change) does not move the record of a pure speed-up."""
 
 ARMS = tuple(TGLD_VARIANTS)
 """Every arm of the game: tgld, baseline, static_trust, tgld_no_reward."""
@@ -170,7 +174,7 @@ def decision_summary(dec: Decision) -> dict[str, Any]:
     }
 
 
-def run_episode(arm: str, spec: EpisodeSpec, scenario_path: str | None) -> list[dict[str, Any]]:
+def run_episode(arm: str, spec: EpisodeSpec, scenario_path: str | Path = GOLDEN_SCENARIO) -> list[dict[str, Any]]:
     """Every decision of one episode of ``arm`` (the loop of ``tgld.study.run_trial``)."""
     scenario = load_scenario(scenario_path)
     ctrl = _Recording(make_tgld_arm(arm))
@@ -187,7 +191,7 @@ def run_episode(arm: str, spec: EpisodeSpec, scenario_path: str | None) -> list[
     return ctrl.decisions
 
 
-def record_all(scenario_path: str | None) -> dict[str, Any]:
+def record_all(scenario_path: str | Path = GOLDEN_SCENARIO) -> dict[str, Any]:
     """The golden record: every arm on every episode."""
     runs = []
     for arm in ARMS:
@@ -199,12 +203,15 @@ def record_all(scenario_path: str | None) -> dict[str, Any]:
     for run in runs:
         for d in run["decisions"]:
             d["extra"] = names.setdefault(d["extra"], len(names))
-    return {"scenario": scenario_path or "default", "extra_names": list(names), "runs": runs}
+    # A file beside the record is stored by its name (the checkout's path would not travel).
+    path = Path(scenario_path)
+    stored = path.name if path.resolve().parent == GOLDEN_PATH.parent.resolve() else str(path)
+    return {"scenario": stored, "extra_names": list(names), "runs": runs}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default=None, help="scenario file (default: the shipped default scenario)")
+    ap.add_argument("--scenario", default=GOLDEN_SCENARIO, help=f"scenario file (default {GOLDEN_SCENARIO})")
     ap.add_argument("--out", type=Path, default=GOLDEN_PATH, help=f"output JSON (default {GOLDEN_PATH})")
     args = ap.parse_args(argv)
     golden = record_all(args.scenario)

@@ -11,11 +11,19 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.tgld.make_golden_decisions import ARM_EPISODES, ARMS, EPISODES, GOLDEN_PATH, EpisodeSpec, run_episode
+from tests.tgld.make_golden_decisions import (
+    ARM_EPISODES,
+    ARMS,
+    EPISODES,
+    GOLDEN_PATH,
+    EpisodeSpec,
+    run_episode,
+)
 
 REL_TOL = 1e-9
 ABS_TOL = 1e-12  # floats that are 0 in the record (12 significant digits kept)
@@ -94,7 +102,8 @@ def test_the_controller_reproduces_every_golden_decision(golden: dict[str, Any],
         "p_start": spec.p_start,
         "p_end": spec.p_end,
     }
-    scenario = None if golden["scenario"] == "default" else golden["scenario"]
+    stored = golden["scenario"]
+    scenario = GOLDEN_PATH.parent / stored if "/" not in stored else Path(stored)
     got = _round_trip(run_episode(arm, spec, scenario))
     names = golden["extra_names"]
     for i, (w, g) in enumerate(zip(run["decisions"], got, strict=False)):
