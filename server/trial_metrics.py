@@ -181,7 +181,34 @@ def recompute(
     return RecomputeReport(n, tuple(failed))
 
 
+LANE_CHANGE_WINDOW_MARK = "lane_change_start_s"
+"""A metrics row that holds this key was computed with the lane-change safety window (docs/export.md)."""
+_FROM_BLINKER = {"min_thw_s": "min_thw_from_blinker_s", "min_distance_m": "min_distance_from_blinker_m"}
+"""Headline safety field -> its blinker-window column: what the headline meant before the window change."""
+
+
 def metric_values(row: Mapping[str, Any] | None) -> dict[str, Any]:
-    """The stored ``trial_metrics.metrics`` of one trial, decoded, for every field (None where missing)."""
-    row = row or {}
+    """The stored ``trial_metrics.metrics`` of one trial, decoded, for every field (None where missing).
+
+    A row stored before the safety window moved to the lane change (no ``lane_change_start_s``
+    key) has its ``min_thw_s`` / ``min_distance_m`` over the blinker-on window: they are moved
+    to ``min_thw_from_blinker_s`` / ``min_distance_from_blinker_m``, and the headline columns
+    are None (empty in the export, NaN in the analysis: not available) until
+    ``tgld export --recompute-metrics`` computes them from the stored ticks. So an old value is
+    never read as the new metric, and none is lost.
+    """
+    row = dict(row or {})
+    if row and LANE_CHANGE_WINDOW_MARK not in row:
+        for headline, blinker in _FROM_BLINKER.items():
+            if headline in row and blinker not in row:
+                row[blinker] = row.pop(headline)
     return {k: decode_value(row[k]) if k in row else None for k in METRIC_FIELDS}
+
+
+def stale_window_count(engine: Engine) -> int:
+    """How many stored metrics rows predate the lane-change safety window (``metric_values``: their
+    headline safety minima are not available until ``tgld export --recompute-metrics``)."""
+    with engine.connect() as conn:
+        return sum(
+            1 for (m,) in conn.execute(select(TrialMetricsRow.metrics)) if m and LANE_CHANGE_WINDOW_MARK not in m
+        )

@@ -16,8 +16,17 @@ makes every table. Tables are lists of flat dicts (one row per observation), rea
 - ``trust_trajectories`` / ``pj_over_time``: each participant's trust across trials, and p_j over
   the decisions of each trial, beside the questionnaire.
 
-Infinite values: ``min_thw_s`` is ``inf`` when SV and HV never share a lane in the interaction
-window (no car-following between them, so no THW). Medians and quartiles are taken over the
+Safety window: ``min_thw_s`` and ``min_distance_m`` are over the SV's lane change (paper Sec. III-C,
+"during lane changes"; ``tgld.metrics``); ``min_thw_from_blinker_s`` and
+``min_distance_from_blinker_m`` are the same minima from the blinker on, summarised beside them in
+``groups.csv`` when present. Rows written before the window change (no ``lane_change_start_s``
+column: an older ``trials.csv`` or export) held the blinker-window minima under the headline
+names: ``prepare_trials`` moves them to the ``_from_blinker`` columns, leaves the headline NaN
+(not available) and says so in the notes; a live database is recomputed from its ticks with
+``tgld export --recompute-metrics``.
+
+Infinite values: ``min_thw_s`` is ``inf`` when SV and HV never share a lane in the window (no
+car-following between them, so no THW), and both minima are ``inf`` without a lane change. Medians and quartiles are taken over the
 finite values, and the number of infinite ones is reported beside them. The paired test drops a
 pair in which either side is not finite and reports how many it dropped: a signed rank needs a
 finite difference, and replacing ``inf`` by an arbitrary cap would invent its size.
@@ -55,6 +64,12 @@ METRICS = (
 )
 """The paper's metrics: safety (THW, distance), efficiency (speeds), comfort (jerks)."""
 
+WINDOW_METRICS = ("min_thw_from_blinker_s", "min_distance_from_blinker_m")
+"""The safety minima over the blinker-on window, summarised beside the paper's when present."""
+LANE_CHANGE_WINDOW_COLUMN = "lane_change_start_s"
+"""Rows with this column hold the safety minima over the lane change (``tgld.metrics``)."""
+_FROM_BLINKER = dict(zip(("min_thw_s", "min_distance_m"), WINDOW_METRICS, strict=True))
+
 WILCOXON_METRICS = METRICS
 """Metrics of the ablation test (the paper names min THW, min distance, average speed and max jerk)."""
 
@@ -80,6 +95,9 @@ _FLOAT_FIELDS = (
     "merge_position_m",
     "window_start_s",
     "window_end_s",
+    *WINDOW_METRICS,
+    "lane_change_start_s",
+    "lane_change_end_s",
 )
 _INT_FIELDS = ("participant_index", "trial", "ticks", "attempt", "block")
 _BOOL_FIELDS = ("collision", "merge_completed")
@@ -166,6 +184,8 @@ class PreparedTrials:
     """How the paired test matches observations."""
     n_left_out: int
     """Input rows left out: practice drives and live drives that did not finish."""
+    notes: tuple[str, ...] = ()
+    """What the input lacked (e.g. safety minima written before the lane-change window)."""
 
 
 def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> PreparedTrials:
@@ -183,6 +203,18 @@ def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> Prepare
     if missing:
         raise AnalysisInputError(
             f"{source} lacks column(s) {', '.join(missing)} of the trials schema (docs/analysis.md)"
+        )
+    notes: list[str] = []
+    if LANE_CHANGE_WINDOW_COLUMN not in columns:
+        # Written before the safety window moved to the lane change: the headline names held the
+        # blinker-window minima. Keep them under their own names; the lane-change ones are not available.
+        rows = [{**r, **{b: r[h] for h, b in _FROM_BLINKER.items()}, **dict.fromkeys(_FROM_BLINKER, "")} for r in rows]
+        columns = tuple(rows[0].keys())
+        notes.append(
+            f"{source} predates the lane-change safety window (no {LANE_CHANGE_WINDOW_COLUMN} column): its "
+            "min_thw_s and min_distance_m are over the blinker-on window and are reported as "
+            "min_thw_from_blinker_s and min_distance_from_blinker_m; the lane-change minima are not available "
+            "(recompute: tgld export --recompute-metrics for a live database, tgld simulate again for a study)"
         )
     try:
         typed = parse_trials(rows)
@@ -209,7 +241,15 @@ def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> Prepare
             f"{source} has no {REFERENCE} trials (conditions: {', '.join(controllers)}): "
             f"the analysis compares {REFERENCE} with the others"
         )
-    return PreparedTrials(tuple(kept), columns, pairing_for(columns), len(typed) - len(kept))
+    if not notes:
+        missing_lc = sum(1 for t in kept if math.isnan(t["min_distance_m"]))
+        if missing_lc:
+            notes.append(
+                f"{missing_lc} trials have no lane-change safety minima (min_thw_s, min_distance_m empty: "
+                "metrics stored before the lane-change window, or never computed); "
+                "tgld export --recompute-metrics computes them from the stored ticks"
+            )
+    return PreparedTrials(tuple(kept), columns, pairing_for(columns), len(typed) - len(kept), tuple(notes))
 
 
 def groups_present(trials: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
@@ -646,7 +686,7 @@ def analyse(
 ) -> Analysis:
     """Every table of the analysis of ``prepared`` (``rng`` drives the bootstrap only)."""
     trials = prepared.trials
-    notes = []
+    notes = list(prepared.notes)
     trust = online_vs_reported(trials, rng, params=bootstrap)
     if trust[0]["note"].startswith("no "):
         notes.append(
@@ -669,7 +709,7 @@ def analyse(
         groups=groups_present(trials),
         pairing=prepared.pairing,
         outcomes=outcome_summary(trials),
-        group_table=group_summary(trials),
+        group_table=group_summary(trials, (*METRICS, *(m for m in WINDOW_METRICS if m in prepared.columns))),
         wilcoxon=ablation(trials, prepared.pairing),
         trust=trust,
         trust_latent=latent,
@@ -687,6 +727,7 @@ __all__ = [
     "REFERENCE",
     "REQUIRED_COLUMNS",
     "WILCOXON_METRICS",
+    "WINDOW_METRICS",
     "Analysis",
     "AnalysisInputError",
     "BootstrapParams",

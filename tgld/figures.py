@@ -28,8 +28,8 @@ from tgld.analysis import REFERENCE, Analysis  # noqa: E402
 
 _PALETTE = ("#7570b3", "#1b9e77", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666")
 _LABELS = {
-    "min_thw_s": "minimum THW [s]",
-    "min_distance_m": "minimum distance [m]",
+    "min_thw_s": "minimum THW during the lane change [s]",
+    "min_distance_m": "minimum distance during the lane change [m]",
     "avg_speed_hv_mps": "HV average speed [m/s]",
     "avg_speed_sv_mps": "SV average speed [m/s]",
     "max_jerk_hv_mps3": "HV maximum |jerk| [m/s³]",
@@ -51,7 +51,7 @@ class FigureSpec:
 FIGURES = {
     f.name: f
     for f in (
-        FigureSpec("fig4_safety", "Safety (cf. Fig. 4)", ("min_thw_s", "min_distance_m")),
+        FigureSpec("fig4_safety", "Safety during the lane change (cf. Fig. 4)", ("min_thw_s", "min_distance_m")),
         FigureSpec("fig5_efficiency", "Efficiency (cf. Fig. 5)", ("avg_speed_hv_mps", "avg_speed_sv_mps")),
         FigureSpec("fig6_comfort", "Comfort (cf. Fig. 6)", ("max_jerk_hv_mps3", "max_jerk_sv_mps3")),
         FigureSpec("fig7_ablation", "With vs without trust (cf. Fig. 7)"),

@@ -1,11 +1,29 @@
 """Per-trial metrics of paper Sec. III-C: safety, efficiency, comfort, and the merge itself.
 
-The interaction window runs from the moment the SV's blinker first comes on
-(the paper plots trajectories "from the moment the SV initiates a
-lane-changing intention") to the end of the trial, which is the merge's
-completion plus the scenario's settle time (or the timeout); without a
-blinker it is the whole trial. Every metric but the merge facts is computed
-over that window:
+Two windows.
+
+- The **interaction window** runs from the moment the SV's blinker first
+  comes on (the paper plots trajectories "from the moment the SV initiates a
+  lane-changing intention", Sec. III-B) to the end of the trial, which is
+  the merge's completion plus the scenario's settle time (or the timeout);
+  without a blinker it is the whole trial. Speeds and jerks (efficiency and
+  comfort) are computed over it, and the safety minima again as
+  ``min_thw_from_blinker_s`` / ``min_distance_from_blinker_m``.
+- The **lane-change window** runs from the SV's lane-change start (its first
+  lateral move towards the target lane: the first ``lane_change_start`` of
+  the SV) to the lane-change end (the merge's completion); a lane change
+  that never completes (aborted for good, timeout, collision) runs to the
+  end of the trial. The headline safety metrics ``min_thw_s`` and
+  ``min_distance_m`` are computed over it, because Sec. III-C defines them
+  there: "Safety is assessed by the minimum THW and minimum distance between
+  the SV and HV during lane changes". A trial without any SV lane change has
+  an empty window, and the minimum over an empty window is ``inf`` (the
+  identity of ``min``), for THW and distance alike: the same rule as THW
+  when SV and HV never share a lane (no lane change, so no exposure of the
+  HV to one). The analysis counts ``inf`` apart and leaves it out of the
+  quantiles (``tgld.analysis``).
+
+Over the interaction window:
 
 - minimum THW between SV and HV: the bumper-to-bumper longitudinal gap
   (floored at 0) divided by the speed of whichever of the two is behind,
@@ -26,7 +44,9 @@ over that window:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -53,9 +73,15 @@ class TrialMetrics:
     """The paper's metrics for one trial, plus the facts of the merge."""
 
     min_thw_s: float
-    """Minimum time headway between SV and HV in the window [s]."""
+    """Minimum time headway between SV and HV during the SV's lane change (paper Sec. III-C) [s]
+    (``inf`` without a lane change, or when they never share a lane in it)."""
     min_distance_m: float
-    """Minimum centre distance between SV and HV in the window [m]."""
+    """Minimum centre distance between SV and HV during the SV's lane change (Sec. III-C) [m]
+    (``inf`` without a lane change)."""
+    min_thw_from_blinker_s: float
+    """Minimum time headway between SV and HV in the interaction window (blinker on to end) [s]."""
+    min_distance_from_blinker_m: float
+    """Minimum centre distance between SV and HV in the interaction window (blinker on to end) [m]."""
     avg_speed_hv_mps: float
     """Average HV speed in the window [m/s]."""
     avg_speed_sv_mps: float
@@ -87,6 +113,11 @@ class TrialMetrics:
     """Start of the interaction window [s]."""
     window_end_s: float
     """End of the interaction window [s]."""
+    lane_change_start_s: float
+    """Start of the lane-change window: the SV's first lane-change start [s] (NaN without one)."""
+    lane_change_end_s: float
+    """End of the lane-change window: the merge's completion, else the trial's end [s] (NaN without a
+    lane change)."""
 
     def as_row(self) -> dict[str, float | bool | str]:
         """The metrics as a flat dict (for CSV)."""
@@ -111,6 +142,34 @@ def window_mask(t_s: npt.NDArray[np.float64], start_s: float | None, end_s: floa
     return m if m.any() else np.ones_like(t_s, dtype=bool)
 
 
+class _TimedEvent(Protocol):
+    @property
+    def t_s(self) -> float: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def vid(self) -> str: ...
+
+
+def first_lane_change_t_s(events: Iterable[_TimedEvent], sv_vid: str) -> float | None:
+    """Time of the SV's first ``lane_change_start`` event [s]: the start of the lane-change window."""
+    return next((e.t_s for e in events if e.kind == "lane_change_start" and e.vid == sv_vid), None)
+
+
+def _safety_minima(
+    sv: Track,
+    hv: Track,
+    shared_lane: npt.NDArray[np.bool_],
+    in_window: npt.NDArray[np.bool_],
+) -> tuple[float, float]:
+    """(min THW [s], min centre distance [m]) over the ticks ``in_window``; ``inf`` for an empty set."""
+    if not in_window.any():
+        return math.inf, math.inf
+    dist = np.hypot(sv.x_m[in_window] - hv.x_m[in_window], sv.y_m[in_window] - hv.y_m[in_window])
+    thw = thw_series_s(sv, hv)[in_window & shared_lane]
+    return (float(np.min(thw)) if thw.size else math.inf), float(np.min(dist))
+
+
 def thw_series_s(sv: Track, hv: Track) -> npt.NDArray[np.float64]:
     """Time headway between SV and HV at every sample [s]."""
     hv_behind = hv.x_m < sv.x_m
@@ -129,6 +188,7 @@ def trial_metrics(
     *,
     shared_lane: npt.NDArray[np.bool_],
     blinker_on_t_s: float | None,
+    lane_change_t_s: float | None,
     merge_t_s: float | None,
     merge_x_m: float | None,
     merge_start_m: float,
@@ -139,17 +199,29 @@ def trial_metrics(
     """The metrics of one trial from its SV and HV tracks.
 
     ``shared_lane[k]`` is True where SV and HV occupy a common lane at sample k.
+    ``lane_change_t_s`` is the SV's first lane-change start (None without one), ``merge_t_s``
+    the merge's completion (None without one): the lane-change window between them.
     """
     m = window_mask(t_s, blinker_on_t_s, None)
     sv_w = Track(sv.x_m[m], sv.y_m[m], sv.speed_mps[m], sv.jerk_mps3[m], sv.length_m)
     hv_w = Track(hv.x_m[m], hv.y_m[m], hv.speed_mps[m], hv.jerk_mps3[m], hv.length_m)
-    dist = np.hypot(sv_w.x_m - hv_w.x_m, sv_w.y_m - hv_w.y_m)
     merged = merge_t_s is not None
-    thw = thw_series_s(sv_w, hv_w)[shared_lane[m]]
+    thw_bl, dist_bl = _safety_minima(sv, hv, shared_lane, m)
+    # Paper Sec. III-C: "Safety is assessed by the minimum THW and minimum distance between the SV
+    # and HV during lane changes": the headline minima are over the lane change itself.
+    if lane_change_t_s is None:
+        lc = np.zeros_like(t_s, dtype=bool)
+        lc_end = math.nan
+    else:
+        lc_end = float(merge_t_s) if merge_t_s is not None else float(t_s[-1])
+        lc = (t_s >= lane_change_t_s - 1e-9) & (t_s <= lc_end + 1e-9)
+    thw_lc, dist_lc = _safety_minima(sv, hv, shared_lane, lc)
     stopping = sv_w.speed_mps < STOP_SPEED_MPS
     return TrialMetrics(
-        min_thw_s=float(np.min(thw)) if thw.size else math.inf,
-        min_distance_m=float(np.min(dist)),
+        min_thw_s=thw_lc,
+        min_distance_m=dist_lc,
+        min_thw_from_blinker_s=thw_bl,
+        min_distance_from_blinker_m=dist_bl,
         avg_speed_hv_mps=float(np.mean(hv_w.speed_mps)),
         avg_speed_sv_mps=float(np.mean(sv_w.speed_mps)),
         max_jerk_hv_mps3=float(np.max(np.abs(hv_w.jerk_mps3))),
@@ -167,4 +239,6 @@ def trial_metrics(
         gap_taken=gap_taken if merged else "",
         window_start_s=float(t_s[m][0]),
         window_end_s=float(t_s[m][-1]),
+        lane_change_start_s=float(lane_change_t_s) if lane_change_t_s is not None else math.nan,
+        lane_change_end_s=lc_end,
     )

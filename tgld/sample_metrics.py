@@ -30,7 +30,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import numpy.typing as npt
 
-from tgld.metrics import Track, TrialMetrics, trial_metrics
+from tgld.metrics import Track, TrialMetrics, first_lane_change_t_s, trial_metrics
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.vehicle import ROLE_HV, ROLE_SV
 
@@ -200,6 +200,7 @@ def metrics_from_samples(
         hv,
         shared_lane=shared,
         blinker_on_t_s=blinker_on,
+        lane_change_t_s=first_lane_change_t_s(in_trial, sv_vid),
         merge_t_s=merge.t_s if merge is not None else None,
         merge_x_m=merge_x,
         merge_start_m=merge_start_m,

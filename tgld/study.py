@@ -21,7 +21,7 @@ import numpy as np
 
 from tgld.drivers import GAMMA_AGGRESSIVE, GAMMA_DEFENSIVE, DriverParams, DriverState, driver_step, make_driver
 from tgld.episode import EpisodeConfig, Event, TrustModel, advance, sample_rows, start_episode, start_events
-from tgld.metrics import Track, TrialMetrics, trial_metrics
+from tgld.metrics import Track, TrialMetrics, first_lane_change_t_s, trial_metrics
 from tgld.population import Population
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario
@@ -170,6 +170,7 @@ def run_trial(
         Track(hv_a[:, 0], hv_a[:, 1], hv_a[:, 2], hv_a[:, 3], hv0.length_m),
         shared_lane=np.asarray(shared, dtype=bool),
         blinker_on_t_s=ep.blinker_on_t_s,
+        lane_change_t_s=first_lane_change_t_s(events, ep.sv_vid),
         merge_t_s=ep.merge_t_s,
         merge_x_m=merge_x,
         merge_start_m=scenario.road.merge_start_m,

@@ -23,7 +23,7 @@ from server.models import (
     TrialMetricsRow,
 )
 from server.tidy import split_action, split_quantity
-from server.trial_metrics import METRIC_FIELDS, decode_value
+from server.trial_metrics import decode_value, metric_values
 
 AnySelect: TypeAlias = Select[*tuple[Any, ...]]
 """A select of any row shape (SQLAlchemy 2.1 types a select's columns as a TypeVarTuple)."""
@@ -153,7 +153,7 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
     tg = TRUST_GROUP_CODES.get(m["trust_group"] or "", "")
     group = f"{style}-{tg}" if style and tg else ""
     metrics = m["metrics"]
-    values = {k: decode_value(metrics[k]) if metrics and k in metrics else None for k in METRIC_FIELDS}
+    values = metric_values(metrics)
     trial = m["trial_in_block"] - 1 if m["kind"] == "trial" and m["trial_in_block"] is not None else None
     yield (
         trial_id,

@@ -76,6 +76,54 @@ def test_recompute_fills_trials_stored_before_and_replaces_stale_rows(engine) ->
     assert trial_metrics.recompute(engine, load_scenario(), study="no-such-study").computed == 0
 
 
+def test_rows_stored_before_the_lane_change_window_are_not_read_as_it(engine) -> None:
+    """A metrics row of the old code held the blinker-window minima under the headline names: the
+    export moves them to the ``_from_blinker`` columns, leaves the lane-change minima empty (not
+    available), the analysis says so, and a recompute from the stored ticks fills them."""
+    from server.analysis_source import database_trials
+    from server.models import Study
+    from tgld.analysis import prepare_trials
+
+    _two_live_trials(engine)
+    new = {f.name for f in dataclasses.fields(TrialMetrics)} - {
+        "min_thw_from_blinker_s",
+        "min_distance_from_blinker_m",
+        "lane_change_start_s",
+        "lane_change_end_s",
+    }
+    with Session(engine) as db:
+        rows = db.scalars(select(TrialMetricsRow)).all()
+        current = {r.trial_id: trial_metrics.metric_values(r.metrics) for r in rows}
+        for r in rows:  # what the old code stored: its headline minima were the blinker-window ones
+            old = {k: v for k, v in r.metrics.items() if k in new}
+            old["min_thw_s"] = r.metrics["min_thw_from_blinker_s"]
+            old["min_distance_m"] = r.metrics["min_distance_from_blinker_m"]
+            r.metrics = old
+        db.commit()
+        study = db.scalar(select(Study.name))
+    assert trial_metrics.stale_window_count(engine) == 2
+    rows_db = database_trials(engine, study)
+    assert len(rows_db) == 2
+    for row in rows_db:
+        assert row["min_thw_s"] is None and row["min_distance_m"] is None, "not available, never the old value"
+        was = current[row["trial_id"]]
+        assert row["min_distance_from_blinker_m"] == was["min_distance_from_blinker_m"]
+        assert row["min_thw_from_blinker_s"] == was["min_thw_from_blinker_s"]
+    prepared = prepare_trials(
+        [*rows_db, *({**r, "controller": "tgld" if r["controller"] != "tgld" else "baseline"} for r in rows_db)],
+        source="db",
+    )
+    assert any("no lane-change safety minima" in n and "--recompute-metrics" in n for n in prepared.notes)
+    report = trial_metrics.recompute(engine, dataclasses.replace(load_scenario(), timeout_s=3.0))
+    assert report.computed == 2 and trial_metrics.stale_window_count(engine) == 0
+    with Session(engine) as db:
+        after = {r.trial_id: trial_metrics.metric_values(r.metrics) for r in db.scalars(select(TrialMetricsRow))}
+    enc = trial_metrics.encode_value
+    assert {t: {k: enc(v) for k, v in m.items()} for t, m in after.items()} == {
+        t: {k: enc(v) for k, v in m.items()} for t, m in current.items()
+    }
+
+
 def test_non_finite_metrics_round_trip_through_json() -> None:
     for v in (math.inf, -math.inf):
         assert trial_metrics.decode_value(trial_metrics.encode_value(v)) == v

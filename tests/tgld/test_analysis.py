@@ -47,6 +47,7 @@ def trial(controller, participant, k, group="D-H", **extra):
         "collision": False,
         "merge_completed": True,
         "merge_time_s": 10.0,
+        "lane_change_start_s": 5.0,
     }
     for m in METRICS:
         row[m] = extra.pop(m, 1.0)
@@ -166,6 +167,29 @@ def test_parse_trials_types_csv_strings_and_database_values():
 
 def two_conditions(n: int = 4) -> list[dict]:
     return [trial(c, f"S{i:03d}", 0) for i in range(n) for c in ("tgld", "baseline")]
+
+
+def test_rows_from_before_the_lane_change_window_keep_their_minima_under_the_blinker_names():
+    """Old trials.csv / exports (no lane_change_start_s) held the blinker-window minima as min_thw_s and
+    min_distance_m: they are not read as the lane-change minima (Sec. III-C), and not lost."""
+    old = [{k: v for k, v in r.items() if k != "lane_change_start_s"} for r in two_conditions()]
+    old[0]["min_distance_m"] = 12.5
+    p = prepare_trials(old, source="old.csv")
+    t = p.trials[0]
+    assert math.isnan(t["min_distance_m"]) and math.isnan(t["min_thw_s"])
+    assert t["min_distance_from_blinker_m"] == 12.5 and t["min_thw_from_blinker_s"] == 1.0
+    assert any("predates the lane-change safety window" in n for n in p.notes)
+    a = analyse(p, np.random.default_rng(0))
+    assert any("predates" in n for n in a.notes)
+    g = {(r["controller"], r["group"], r["metric"]): r for r in a.group_table}
+    assert g[("tgld", "all", "min_distance_from_blinker_m")]["min"] == 1.0
+    assert g[("tgld", "all", "min_distance_m")]["n_finite"] == 0
+    # A current row keeps its headline minima, and the blinker columns are summarised beside them.
+    cur = [{**r, "min_thw_from_blinker_s": 0.5, "min_distance_from_blinker_m": 9.0} for r in two_conditions()]
+    p2 = prepare_trials(cur, source="new.csv")
+    assert p2.trials[0]["min_distance_m"] == 1.0 and not p2.notes
+    g2 = {(r["controller"], r["group"], r["metric"]): r for r in analyse(p2, np.random.default_rng(0)).group_table}
+    assert g2[("tgld", "all", "min_distance_from_blinker_m")]["median"] == 9.0
 
 
 def test_prepare_refuses_bad_input_with_a_readable_message():

@@ -72,6 +72,13 @@ def run(args: argparse.Namespace) -> int:
         # The CLI reads the database only: rows a running server still holds are not visible from here
         # (its /healthz and the admin export say so); rows the writer quarantined are, and are noted.
         note = export.quarantine_warning(engine)
+        stale = trial_metrics.stale_window_count(engine)
+        if stale:
+            print(
+                f"note: {stale} trials' metrics predate the lane-change safety window: their min_thw_s and "
+                "min_distance_m are empty (the old values are in min_thw_from_blinker_s and "
+                "min_distance_from_blinker_m); --recompute-metrics computes them from the stored ticks"
+            )
         if args.zip:
             path = args.out / f"{args.study or 'tgld'}-export.zip" if args.out.is_dir() else args.out
             size = export.write_zip(engine, path, f, parquet=not args.no_parquet)
