@@ -50,7 +50,8 @@ def test_registry_names_and_baseline_weights():
 
 
 def test_first_decision_records_gaps_payoffs_and_blinker(scenario, rng):
-    world = initial_world(scenario)
+    # The SV 40 m before the acceleration lane (the start before registration 4's geometry).
+    world = _moved(initial_world(scenario), "SV", x_m=60.0)
     ctrl = make_tgld_controller(True)
     dec, st = ctrl.decide(ctx_for(world, scenario), ctrl.init_state(), rng)
     rec = dec.record
