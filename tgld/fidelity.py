@@ -5,6 +5,9 @@ each with its place in the paper. ``fidelity_rows`` is pure: trial rows in
 (as ``tgld simulate`` writes them to trials.csv, or as read back from it),
 one ``FidelityRow`` per paper value out, with our median [IQR], the
 statistic compared and whether it lies within tolerance (default +-20 %).
+The safety cells compare ``min_thw_s`` and ``min_distance_m``, the minima during
+the SV's lane change, which is where Sec. III-C measures them ("during lane
+changes"; ``tgld.metrics``).
 """
 
 from __future__ import annotations
