@@ -1,10 +1,11 @@
 """Trust steers the merge: a 36-participant study with p_j held at 0.1 and at 0.9 (slow).
 
 Issue 10, "Done means": the gap taken differs in >= 20 % of the TGLD trials, the SV is faster
-with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 5813 is the
-evaluation seed of registration 3 (docs/preregistration.md; the model of round 4, the HV yielding
-to a lane change only, docs/controller.md): this test is that registered study
-(`docs/scripts/registered_sensitivity.py` reads the same study from `tgld simulate` folders).
+with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 4242 is the
+evaluation seed of registration 4 (docs/preregistration.md; registration 3's model, round 4 of the
+controller, on the shipped scenario with the SV starting level with HV1): this test is that
+registered study (`docs/scripts/registered_sensitivity.py` reads the same study from
+`tgld simulate` folders).
 The figures are printed for the report whatever they are.
 """
 
@@ -22,7 +23,7 @@ from tgld.study import run_study_trial, study_design
 
 PARTICIPANTS = 36
 TRIALS_PER_CONDITION = 2
-STUDY_SEED = 5813
+STUDY_SEED = 4242
 
 
 def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
@@ -37,12 +38,14 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met in registration 3's evaluation (2026-12-17, seed 5813, round-4 model, "
-    "docs/analysis.md): gap differs in 0.0 % of 72 trials, SV speed 12.24 (p_j 0.1) vs 12.24 m/s (0.9), mean "
-    "diff -0.002, one-sided p = 0.975, 0 collisions. Cause (measured): trust no longer delays the merge (6 "
-    "earlier, 0 later) but 40 % of on-ramp decisions aim ahead of AV2, where p_j does not enter, and the HV's "
-    "gap is refused for its lead gap to AV2 (1217-1313 times) far more than for the trust-dependent lag margin "
-    "(26-40); docs/controller.md 'Round 4'. Strict: remove this marker once the test passes.",
+    reason="issue 10 target not met in registration 4's evaluation (2026-12-18, seed 4242, round-4 model, the SV "
+    "starting level with HV1, docs/analysis.md 'Registration 4'): gap differs in 0.0 % of 72 trials, SV speed "
+    "13.77 (p_j 0.1) vs 13.80 m/s (0.9), mean diff -0.000, one-sided p = 0.954, 0 collisions. Cause (measured): "
+    "the gap is set by the jittered start before trust acts. The 24 SVs that end behind HV1 start a median 5 m "
+    "behind it and aim at the gap behind it from their first decision (23 of 24; HV1 leads there, p_j does not "
+    "enter) at both levels; the 48 in HV1's gap take it at both levels, where high trust lowers the predicted-lag refusals "
+    "(550 -> 508) but the lead gap to AV2 refuses the change 900-909 times; 9 lane changes start 0.2 s earlier. "
+    "Strict: remove this marker once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
     n = PARTICIPANTS * TRIALS_PER_CONDITION
