@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from sqlalchemy import Engine, insert, update
+from sqlalchemy import Engine, insert, select, update
 from sqlalchemy.orm import Session
 
 from questionnaires import load_protocol
@@ -423,3 +423,28 @@ def test_export_cli_zip_study_and_recompute(
     assert "metrics recomputed for" in out and (tmp_path / "pilot-export.zip").exists()
     assert main(["export", "--out", str(tmp_path / "x"), "--study", "nope"]) == 2
     assert "no study 'nope'" in capsys.readouterr().err
+
+
+def test_export_cli_notes_metrics_stored_before_the_lane_change_window(
+    dataset: Engine, db_url: str, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An old metrics row (no lane_change_start_s key): its headline minima were over the blinker
+    window, so the export moves them to the _from_blinker columns, leaves the headline empty, and
+    the CLI says how many trials need --recompute-metrics."""
+    from server.cli import main
+
+    monkeypatch.setenv("TGLD_DATABASE_URL", db_url)
+    with Session(dataset) as db:
+        rows = db.scalars(select(TrialMetricsRow)).all()
+        new = ("min_thw_from_blinker_s", "min_distance_from_blinker_m", "lane_change_start_s", "lane_change_end_s")
+        for row in rows:
+            old = {k: v for k, v in row.metrics.items() if k not in new}
+            old["min_distance_m"] = 12.5
+            row.metrics = old
+        db.commit()
+    assert main(["export", "--out", str(tmp_path), "--study", "pilot", "--no-parquet"]) == 0
+    assert f"{len(rows)} trials' metrics predate the lane-change safety window" in capsys.readouterr().out
+    with open(tmp_path / "trials.csv", newline="", encoding="utf-8") as f:
+        (r,) = list(csv.DictReader(f))
+    assert r["min_distance_m"] == "" and r["min_thw_s"] == "" and r["lane_change_start_s"] == ""
+    assert r["min_distance_from_blinker_m"] == "12.5" and r["min_thw_from_blinker_s"] == "inf"
