@@ -100,8 +100,8 @@ def u_comfort(jerk_mps3: npt.ArrayLike, norm: Normalisation) -> FloatArray:
     return np.asarray(1.0 - np.minimum(1.0, np.abs(np.asarray(jerk_mps3, dtype=float)) / norm.jerk_ref_mps3))
 
 
-def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float) -> FloatArray:
-    """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-]."""
+def u_efficiency(speed_mps: npt.ArrayLike, desired_speed_mps: float | FloatArray) -> FloatArray:
+    """Efficiency utility from a speed [m/s]: 1 - min(1, |v - v_d| / v_d) [-] (v_d may be an array)."""
     return np.asarray(
         1.0 - np.minimum(1.0, np.abs(np.asarray(speed_mps, dtype=float) - desired_speed_mps) / desired_speed_mps)
     )
@@ -126,6 +126,24 @@ def hv_payoff(gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayL
     )
 
 
+def follower_payoffs(
+    gamma: float, us: npt.ArrayLike, ue: npt.ArrayLike, uc: npt.ArrayLike, w: PayoffWeights
+) -> tuple[FloatArray, FloatArray]:
+    """A follower's payoff as an HV, eq. (4), and as an AV, eq. (8) without trust reward, at once.
+
+    The same numbers as ``hv_payoff(gamma, us, ue, uc, w.hv)`` and ``sv_payoff(us, ue, uc, 0.0,
+    w.sv)`` (whose trust term is then 0): both are weighted sums of the same three utilities, so
+    they are evaluated as one stacked array operation per term [-].
+    """
+    ws, we, wc = style_weights(gamma, w.hv)
+    k = w.sv
+    u_s, u_e, u_c = (np.asarray(x, dtype=float) for x in (us, ue, uc))
+    nd = max(u_s.ndim, u_e.ndim, u_c.ndim)
+    coef = np.array([[ws, k.k_safe], [we, k.k_eff], [wc, k.k_com]]).reshape((3, 2) + (1,) * nd)
+    u = coef[0] * u_s + coef[1] * u_e + coef[2] * u_c  # eq. (4) in row 0, eq. (8) in row 1
+    return u[0], u[1]
+
+
 def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     """Eq. (6): logit (quantal) response, P = exp(U/beta) / sum exp(U/beta) along ``axis``.
 
@@ -137,10 +155,14 @@ def logit_probs(u: npt.ArrayLike, beta: float, axis: int = -1) -> FloatArray:
     if not (beta > 0.0 and math.isfinite(beta)):
         raise ParameterError(f"beta: must be a finite number > 0, got {beta!r}")
     z = np.asarray(u, dtype=float) / beta
-    m = np.max(z, axis=axis, keepdims=True)
+    m = z.max(axis=axis, keepdims=True)
+    if np.isfinite(m).all():
+        # Every slice has a finite maximum, so its sum is at least exp(0) = 1: no guard needed.
+        e = np.exp(z - m)
+        return np.asarray(e / e.sum(axis=axis, keepdims=True))
     m = np.where(np.isfinite(m), m, 0.0)
     e = np.exp(z - m)
-    s = np.sum(e, axis=axis, keepdims=True)
+    s = e.sum(axis=axis, keepdims=True)
     n = z.shape[axis]
     return np.where(s > 0.0, e / np.where(s > 0.0, s, 1.0), 1.0 / n)
 
@@ -150,7 +172,7 @@ def trust_1(probs: npt.ArrayLike, favourable: npt.ArrayLike, axis: int = -1) -> 
 
     ``favourable`` is a boolean mask over the response axis.
     """
-    return np.asarray(np.sum(np.where(favourable, probs, 0.0), axis=axis), dtype=float)
+    return np.asarray(np.where(favourable, probs, 0.0).sum(axis=axis), dtype=float)
 
 
 def predictability_gap(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
@@ -167,12 +189,20 @@ def trust_2(probs: npt.ArrayLike, axis: int = -1) -> FloatArray:
     payoffs finds a clearly the most likely thing for the SV to do.
     """
     p = np.asarray(probs, dtype=float)
+    if p.ndim == 1 and p.size >= 2:
+        # One distribution (the controller's case): the same comparisons and subtractions on floats.
+        vals = p.tolist()
+        second_v, first_v = sorted(vals)[-2:]
+        n_top = sum(v >= first_v for v in vals)
+        return np.array([v - (second_v if v >= first_v and n_top == 1 else first_v) for v in vals])
     s = np.sort(p, axis=axis)
-    first = np.take(s, [-1], axis=axis)
-    second = np.take(s, [-2], axis=axis)
+    if axis in (-1, p.ndim - 1):
+        first, second = s[..., -1:], s[..., -2:-1]
+    else:
+        first, second = np.take(s, [-1], axis=axis), np.take(s, [-2], axis=axis)
     # The best other action is the first, unless a itself is the first (ties count as other).
     is_first = p >= first
-    n_first = np.sum(p >= first, axis=axis, keepdims=True)
+    n_first = is_first.sum(axis=axis, keepdims=True)
     best_other = np.where(is_first & (n_first == 1), second, first)
     return p - best_other
 
@@ -198,6 +228,7 @@ __all__ = [
     "Normalisation",
     "PayoffWeights",
     "SvWeights",
+    "follower_payoffs",
     "hv_payoff",
     "logit_probs",
     "predictability_gap",

@@ -43,7 +43,7 @@ import numpy.typing as npt
 
 from tgld.controllers import Candidate, Decision, DecisionContext, DecisionRecord, decision_record
 from tgld.controllers.gap_acceptance import mainline_gaps
-from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_mps2, plan_profiles
+from tgld.controllers.longitudinal import PlannedProfiles, plan_accel_at_mps2, plan_profiles, plan_profiles_batch
 from tgld.controllers.safety import (
     SafetyParams,
     abort_check,
@@ -56,7 +56,7 @@ from tgld.controllers.safety import (
 from tgld.game import check_agreement, cooperative, stackelberg
 from tgld.payoffs import (
     PayoffWeights,
-    SvWeights,
+    follower_payoffs,
     hv_payoff,
     logit_probs,
     sv_payoff,
@@ -217,9 +217,12 @@ class TgldState:
     """Last executed acceleration command [m/s^2]."""
 
 
-@dataclass(frozen=True, slots=True)
-class Scene:
-    """Step 1: the candidate gaps and their vehicles as arrays (G gaps)."""
+class Scene(NamedTuple):
+    """Step 1: the candidate gaps and their vehicles as arrays (G gaps).
+
+    The records of one decision's steps are NamedTuples: built several times per decision, they
+    cost a fraction of a frozen dataclass's construction (issue 10, decision latency).
+    """
 
     gaps: tuple[Gap, ...]
     """The candidate gaps, front to back."""
@@ -235,12 +238,26 @@ class Scene:
     """Speed of each gap's follower [m/s]; shape (G,)."""
     lag_a_mps2: FloatArray
     """Acceleration of each gap's follower [m/s^2]; shape (G,)."""
+    hv_rows: BoolArray
+    """kinds == KIND_HV, as a column; shape (G, 1)."""
+    av_rows: BoolArray
+    """kinds == KIND_AV, as a column; shape (G, 1)."""
+    none_rows: BoolArray
+    """kinds == KIND_NONE, as a column; shape (G, 1)."""
+    hv_gaps: list[int]
+    """Indices of the gaps whose follower is the HV."""
+    av_gaps: list[int]
+    """Indices of the gaps whose follower is a partner AV."""
 
 
-@dataclass(frozen=True, slots=True)
-class Prediction:
+class Prediction(NamedTuple):
     """Step 2: planned profiles and the bumper gaps and headways they give (K samples)."""
 
+    plan: PlannedProfiles
+    """Every plan of the decision in one batch: the SV's na actions, then each follower's F
+    responses (na + G F rows); ``sv_plan`` and ``fv_plan`` are its two parts."""
+    desired_speed_mps: FloatArray
+    """v_desired of each plan of the batch (the SV's, then the followers') [m/s]; (na + G F,)."""
     sv_plan: PlannedProfiles
     """The SV's planned profile per acceleration; positions and speeds (na, K)."""
     fv_plan: PlannedProfiles
@@ -253,10 +270,15 @@ class Prediction:
     """Bumper gap follower -> SV [m]; (G, na, F, K)."""
     thw_pair_s: FloatArray
     """The smaller of the SV's and the follower's THW [s]; (G, na, F, K)."""
+    sv_rear_m: FloatArray
+    """The SV's rear bumper at the samples [m]; (na, K)."""
+    sv_speed_floor_mps: FloatArray
+    """The SV's planned speeds floored at ``_EPS_SPEED_MPS`` (the THW denominators) [m/s]; (na, K)."""
+    fv_speed_floor_mps: FloatArray
+    """The followers' planned speeds floored the same way [m/s]; (G, F, K)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Payoffs:
+class Payoffs(NamedTuple):
     """Step 3: every payoff of every (gap, action, response) (A = 2 na actions)."""
 
     us_sv: FloatArray
@@ -271,6 +293,9 @@ class Payoffs:
     """The follower's payoff as an HV, eq. (4); (G, A, F)."""
     u_hv0: FloatArray
     """The follower's eq. (4) payoff if the SV stays out of its gap; (G, F)."""
+    u_hv_stack: FloatArray
+    """The follower's eq. (4) payoff per SV acceleration (the same for keep and change), then
+    with the SV out of its gap (row na); (G, na + 1, F)."""
     u_av: FloatArray
     """The follower's payoff as an AV, eq. (8) without trust reward; (G, A, F)."""
     u_av0: FloatArray
@@ -289,6 +314,8 @@ class HvResponse(NamedTuple):
     the self-interested logit follower of eq. (6)."""
     cooperative: FloatArray
     """The coalition member's response, a logit of U_FV + U_SV."""
+    status_quo: FloatArray
+    """The HV's logit response (eq. 6) with the SV out of its gap, per gap; (G, F)."""
 
 
 class CoopInfo(NamedTuple):
@@ -304,8 +331,7 @@ class CoopInfo(NamedTuple):
     """The partner's payoff if the SV stayed out of its gap [-]."""
 
 
-@dataclass(frozen=True, slots=True)
-class SubGameEvaluation:
+class SubGameEvaluation(NamedTuple):
     """The evaluation of every sub-game of one decision: what ``decide`` chooses from and records."""
 
     kinds: IntArray
@@ -369,9 +395,20 @@ class TgldController:
         self._f0 = int(np.argmin(np.abs(self._resp)))  # "keep speed" response of a non-interacting vehicle
         self._t = np.linspace(p.horizon_s / p.horizon_samples, p.horizon_s, p.horizon_samples)
         self._favourable = self._resp >= p.favourable_min_accel_mps2
+        self._resp_up = self._resp > 0.0
         self._labels = tuple(f"a={a:+.1f},c={c}" for c in ("keep", "left") for a in acc)
         self._change = np.repeat([False, True], acc.size)
         self._a_of = np.tile(acc, 2)
+        # Constants of every decision, computed once (the same numbers each decision would compute).
+        self._merge_bonus = p.merge_share * self._change  # the merge share of U_eff per action
+        self._a_idx = np.arange(2 * acc.size)[None, :]
+        self._p_fv_labels = tuple(f"p_fv_a={r:+.1f}" for r in self._resp)
+        # The samples within the safety layer's closing horizon (``_lag_margin``): a prefix of the
+        # ascending samples, with t = 0 in front.
+        keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
+        self._n_close = int(np.count_nonzero(keep_t))
+        self._t_close = np.concatenate([[0.0], self._t[keep_t]])
+        self._plan_batch: dict[int, tuple[FloatArray, FloatArray]] = {}
 
     def init_state(self) -> TgldState:
         """Fresh memory for a trial."""
@@ -382,9 +419,10 @@ class TgldController:
         p = self.params
         if p.trust_source == "none":
             return 0.0
+        # min/max on floats: the value of np.clip(x, 0, 1), without its per-call cost.
         if p.trust_source == "static":
-            return float(np.clip(p.static_p_j, 0.0, 1.0))
-        return float(np.clip(hv_trust, 0.0, 1.0))
+            return float(min(max(p.static_p_j, 0.0), 1.0))
+        return float(min(max(hv_trust, 0.0), 1.0))
 
     # -- the game, step by step (docs/controller.md, "One decision") ------------------------
 
@@ -396,46 +434,97 @@ class TgldController:
                 return KIND_NONE
             return KIND_HV if f.role == ROLE_HV else KIND_AV if f.role == ROLE_AV else KIND_NONE
 
+        lags = [g.lag for g in gaps]
+        kinds = [kind(f) for f in lags]
+        kind_col = np.array(kinds, dtype=np.int64)[:, None]
         return Scene(
             gaps=tuple(gaps),
-            kinds=np.array([kind(g.lag) for g in gaps], dtype=np.int64),
+            kinds=kind_col[:, 0],
             lead_x0_m=np.array([g.lead.x_m - 0.5 * g.lead.length_m if g.lead else np.inf for g in gaps]),
             lead_v_mps=np.array([g.lead.speed_mps if g.lead else 0.0 for g in gaps]),
-            lag_x0_m=np.array([g.lag.x_m + 0.5 * g.lag.length_m if g.lag else -np.inf for g in gaps]),
-            lag_v_mps=np.array([g.lag.speed_mps if g.lag else 0.0 for g in gaps]),
-            lag_a_mps2=np.array([g.lag.accel_mps2 if g.lag else 0.0 for g in gaps]),
+            lag_x0_m=np.array([f.x_m + 0.5 * f.length_m if f else -np.inf for f in lags]),
+            lag_v_mps=np.array([f.speed_mps if f else 0.0 for f in lags]),
+            lag_a_mps2=np.array([f.accel_mps2 if f else 0.0 for f in lags]),
+            hv_rows=kind_col == KIND_HV,
+            av_rows=kind_col == KIND_AV,
+            none_rows=kind_col == KIND_NONE,
+            hv_gaps=[i for i, k in enumerate(kinds) if k == KIND_HV],
+            av_gaps=[i for i, k in enumerate(kinds) if k == KIND_AV],
         )
+
+    def _batch_of(self, n_gaps: int) -> tuple[FloatArray, FloatArray]:
+        """(planned acceleration, v_desired) of each plan of one batch: the SV's actions, then each
+        follower's responses (the same for every decision with ``n_gaps`` gaps: kept)."""
+        batch = self._plan_batch.get(n_gaps)
+        if batch is None:
+            p = self.params
+            n = n_gaps * self._resp.size
+            batch = (
+                np.concatenate([self._acc, np.tile(self._resp, n_gaps)]),
+                np.concatenate([np.full(self._n_acc, p.sv_desired_speed_mps), np.full(n, p.fv_desired_speed_mps)]),
+            )
+            self._plan_batch[n_gaps] = batch
+        return batch
 
     def _predict(self, sv: Vehicle, sc: Scene) -> Prediction:
         """Step 2: planned profiles of the SV's actions and the followers' responses, and their gaps."""
         p = self.params
         t = self._t
-        sv_plan = plan_profiles(
-            sv.x_m, sv.speed_mps, sv.accel_mps2, self._acc, t, p.plan_time_s, max_jerk_mps3=p.plan_jerk_mps3
-        )  # (na, K)
+        na, n_f, n_g = self._n_acc, self._resp.size, sc.kinds.size
         lag_known = np.isfinite(sc.lag_x0_m)
-        fv_plan = plan_profiles(
-            np.where(lag_known, sc.lag_x0_m, 0.0)[:, None],
-            sc.lag_v_mps[:, None],
-            sc.lag_a_mps2[:, None],
-            self._resp[None, :],
+        # One batch of plans: the SV's na actions, then every follower's F responses (G F plans).
+        lag_x0 = np.where(lag_known, sc.lag_x0_m, 0.0)
+        plan = plan_profiles_batch(
+            np.array([sv.x_m] * na + [x for x in lag_x0.tolist() for _ in range(n_f)]),
+            np.array([sv.speed_mps] * na + [v for v in sc.lag_v_mps.tolist() for _ in range(n_f)]),
+            np.array([sv.accel_mps2] * na + [a for a in sc.lag_a_mps2.tolist() for _ in range(n_f)]),
+            self._batch_of(n_g)[0],
             t,
             p.plan_time_s,
             max_jerk_mps3=p.plan_jerk_mps3,
+        )
+        sv_plan = PlannedProfiles(
+            plan.x_m[:na],
+            plan.speed_mps[:na],
+            plan.max_abs_jerk_mps3[:na],
+            plan.duration_s[:na],
+            plan.c3[:na],
+            plan.c4[:na],
+        )  # (na, K)
+        xf = np.where(lag_known[:, None, None], plan.x_m[na:].reshape(n_g, n_f, -1), -np.inf)
+        g_f = (n_g, n_f)
+        fv_plan = PlannedProfiles(
+            xf,
+            plan.speed_mps[na:].reshape(n_g, n_f, -1),
+            plan.max_abs_jerk_mps3[na:].reshape(g_f),
+            plan.duration_s[na:].reshape(g_f),
+            plan.c3[na:].reshape(g_f),
+            plan.c4[na:].reshape(g_f),
         )  # (G, F, K)
-        xf = np.where(lag_known[:, None, None], fv_plan.x_m, -np.inf)
-        fv_plan = replace(fv_plan, x_m=xf)
         half_s = 0.5 * sv.length_m
         xs, vs = sv_plan.x_m, sv_plan.speed_mps
+        sv_rear = xs - half_s
         lead_rear = sc.lead_x0_m[:, None] + sc.lead_v_mps[:, None] * t  # (G, K)
         front_gap = lead_rear[:, None, :] - (xs + half_s)[None]
-        rear_gap = (xs - half_s)[None, :, None, :] - xf[:, None, :, :]
+        rear_gap = sv_rear[None, :, None, :] - xf[:, None, :, :]
         vs_f = np.maximum(vs, _EPS_SPEED_MPS)
         vf_f = np.maximum(fv_plan.speed_mps, _EPS_SPEED_MPS)
         thw_front = front_gap / vs_f[None]
         thw_rear = rear_gap / vf_f[:, None]
         thw_pair = np.minimum(thw_front[:, :, None, :], thw_rear)
-        return Prediction(sv_plan, fv_plan, lead_rear, front_gap, rear_gap, thw_pair)
+        return Prediction(
+            plan,
+            self._batch_of(n_g)[1],
+            sv_plan,
+            fv_plan,
+            lead_rear,
+            front_gap,
+            rear_gap,
+            thw_pair,
+            sv_rear,
+            vs_f,
+            vf_f,
+        )
 
     def _payoffs(self, ctx: DecisionContext, sv: Vehicle, sc: Scene, pr: Prediction) -> Payoffs:
         """Step 3: the SV's eq. (8) and the follower's eq. (4) (or an AV's eq. 8) on the planned profiles."""
@@ -444,45 +533,53 @@ class TgldController:
         norm = w.norm
         road = ctx.world.params.road
         half_s = 0.5 * sv.length_m
-        xs, vs = pr.sv_plan.x_m, pr.sv_plan.speed_mps
-        vs_f = np.maximum(vs, _EPS_SPEED_MPS)
-        xf, vf = pr.fv_plan.x_m, pr.fv_plan.speed_mps
-        vf_f = np.maximum(vf, _EPS_SPEED_MPS)
+        xs, vs_f = pr.sv_plan.x_m, pr.sv_speed_floor_mps
+        xf, vf_f = pr.fv_plan.x_m, pr.fv_speed_floor_mps
 
         # SV safety. Change: the worst headway over the horizon, in the lane. Keep: the headways
         # the SV would have if it moved into the gap at the horizon (so keep actions steer it
         # towards the gap), and the headway to the stop line before the ramp end.
-        us_change = u_safe(np.min(pr.thw_pair_s, axis=-1), norm)
+        # (u_safe is monotone, so the smaller of two headways gives the smaller of their utilities.)
+        na = self._n_acc
+        n_g, n_f = xf.shape[:2]
+        thw_sv = np.empty((n_g, 2 * na, n_f))
         stop_x = road.ramp_end_m - p.safety.ramp_stop_margin_m
         thw_end = (stop_x - (xs[:, -1] + half_s)) / vs_f[:, -1]
-        us_keep = np.minimum(u_safe(pr.thw_pair_s[..., -1], norm), u_safe(thw_end, norm)[None, :, None])
-        us_sv = np.concatenate([us_keep, us_change], axis=1)  # (G, A, F)
-        ue_speed = u_efficiency(vs[:, -1], p.sv_desired_speed_mps)
-        ue_sv = (1.0 - p.merge_share) * np.tile(ue_speed, 2) + p.merge_share * self._change  # (A,)
-        # Comfort on the planned profile: its largest |jerk| (the paper's comfort metric is max jerk).
-        uc_sv = np.tile(u_comfort(pr.sv_plan.max_abs_jerk_mps3, norm), 2)  # (A,)
-        collide = np.min(np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m), axis=-1) < p.min_predicted_gap_m
-        collide = np.concatenate([np.zeros_like(collide), collide], axis=1)  # keep actions never collide in lane 1
+        np.minimum(pr.thw_pair_s[..., -1], thw_end[None, :, None], out=thw_sv[:, :na])  # keep
+        pr.thw_pair_s.min(axis=-1, out=thw_sv[:, na:])  # change
+        us_sv = u_safe(thw_sv, norm)  # (G, A, F)
+        # Efficiency at the horizon, and comfort on the planned profile: its largest |jerk| (the
+        # paper's comfort metric is max jerk); for the SV's plans and the followers' in one batch.
+        ue_plan = u_efficiency(pr.plan.speed_mps[:, -1], pr.desired_speed_mps)
+        uc_plan = u_comfort(pr.plan.max_abs_jerk_mps3, norm)
+        ue_speed = ue_plan[:na]
+        ue_sv = (1.0 - p.merge_share) * np.concatenate([ue_speed, ue_speed]) + self._merge_bonus  # (A,)
+        uc_sv = np.concatenate([uc_plan[:na], uc_plan[:na]])  # (A,)
+        collide = np.zeros((n_g, 2 * na, n_f), dtype=bool)  # keep actions never collide in lane 1
+        np.less(
+            np.minimum(pr.front_gap_m[:, :, None, :], pr.rear_gap_m).min(axis=-1),
+            p.min_predicted_gap_m,
+            out=collide[:, na:],
+        )
 
         # Follower payoffs. Its leader is the gap's lead, and the SV once the SV is ahead of it:
         # the follower anticipates the signalling SV coming into its gap, for keep and change alike.
+        # Row na of the action axis: the SV stays out (the status quo, U^0).
         fv_lead_gap = pr.lead_rear_m[:, None, :] - xf  # (G, F, K)
-        sv_ahead = (xs - half_s)[None, :, None, :] > xf[:, None, :, :]
-        fv_gap = np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf))  # (G, na, F, K)
-        fv_us = u_safe(np.min(fv_gap / vf_f[:, None], axis=-1), norm)
-        fv_us0 = u_safe(np.min(fv_lead_gap / vf_f, axis=-1), norm)  # (G, F): the SV stays out
-        fv_ue = u_efficiency(vf[..., -1], p.fv_desired_speed_mps)  # (G, F)
-        fv_uc = u_comfort(pr.fv_plan.max_abs_jerk_mps3, norm)  # (G, F): the response's planned jerk
-        fv_us = np.concatenate([fv_us, fv_us], axis=1)  # (G, A, F): c does not change the follower's view
-        sv_w = w.sv
-        gamma = ctx.hv_gamma
-        u_hv = hv_payoff(gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w.hv)  # eq. (4)
-        u_hv0 = hv_payoff(gamma, fv_us0, fv_ue, fv_uc, w.hv)
-        av_w = SvWeights(sv_w.k_safe, sv_w.k_eff, sv_w.k_com, 0.0)
-        u_av = sv_payoff(fv_us, fv_ue[:, None], fv_uc[:, None], 0.0, av_w)  # an AV's eq. (8), no trust reward
-        u_av0 = sv_payoff(fv_us0, fv_ue, fv_uc, 0.0, av_w)
-        u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, sv_w)  # (G, A, F)
-        return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_av, u_av0, collide)
+        sv_ahead = pr.sv_rear_m[None, :, None, :] > xf[:, None, :, :]
+        fv_gap = np.empty((n_g, na + 1) + xf.shape[1:])
+        np.minimum(fv_lead_gap[:, None], np.where(sv_ahead, pr.rear_gap_m, np.inf), out=fv_gap[:, :na])
+        fv_gap[:, na] = fv_lead_gap
+        fv_us = u_safe((fv_gap / vf_f[:, None]).min(axis=-1), norm)  # (G, na + 1, F)
+        fv_ue = ue_plan[na:].reshape(n_g, n_f)  # (G, F)
+        fv_uc = uc_plan[na:].reshape(n_g, n_f)  # (G, F): the response's planned jerk
+        # Eq. (4) as an HV, and an AV's eq. (8) without trust reward; c does not change the follower's view.
+        u_hv_all, u_av_all = follower_payoffs(ctx.hv_gamma, fv_us, fv_ue[:, None], fv_uc[:, None], w)
+        u_hv = np.concatenate([u_hv_all[:, :na], u_hv_all[:, :na]], axis=1)  # (G, A, F)
+        u_av = np.concatenate([u_av_all[:, :na], u_av_all[:, :na]], axis=1)
+        u_hv0, u_av0 = u_hv_all[:, na], u_av_all[:, na]  # (G, F): the SV stays out
+        u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, w.sv)  # (G, A, F)
+        return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_hv_all, u_av, u_av0, collide)
 
     def _response(self, pay: Payoffs, p_resp: float) -> HvResponse:
         """Step 4: the HV's predicted response, the trust-weighted mixture, and its two components.
@@ -497,33 +594,43 @@ class TgldController:
         """
         p = self.params
         beta = p.beta_fv
+        na = self._n_acc
+        if p.hv_coop_on == "lane_change":
+            # The cooperative component's logit of each lane change (U_FV + U_SV) and the
+            # status quo's (U_FV^0) in one call: row na of the stack is the status quo.
+            z = np.empty(pay.u_hv_stack.shape)
+            np.add(pay.u_hv_stack[:, :na], pay.u_sv_base[:, na:], out=z[:, :na])
+            z[:, na] = pay.u_hv0
+            both = logit_probs(z, beta, axis=-1)
+            status_quo, coop_change = both[:, na], both[:, :na]
+        else:
+            status_quo = logit_probs(pay.u_hv0, beta, axis=-1)  # (G, F)
         if p.hv_noncoop == "non_participant":
-            noncoop = np.broadcast_to(logit_probs(pay.u_hv0, beta, axis=-1)[:, None, :], pay.u_hv.shape)
+            noncoop = np.empty(pay.u_hv.shape)
+            noncoop[:] = status_quo[:, None, :]
         else:
             noncoop = logit_probs(pay.u_hv, beta, axis=-1)
-        coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
         if p.hv_coop_on == "lane_change":
             # Round 4: the HV's cooperation is its answer to the SV's lane change ("When the SV
             # initiates a lane-changing intention ... the HV could decide whether to yield or not",
             # §III-A; the sub-game is a lane-changing game). To a keep action, the SV stays out of
             # the HV's lane over the horizon, so there is nothing to yield to: the HV answers as
             # the non-cooperative component, and p_j does not enter the keep actions' value.
-            coop = np.concatenate([noncoop[:, : self._n_acc], coop[:, self._n_acc :]], axis=1)
+            coop = np.concatenate([noncoop[:, :na], coop_change], axis=1)
+        else:
+            coop = logit_probs(pay.u_hv + pay.u_sv_base, beta, axis=-1)
         if p_resp == 0.0:
-            return HvResponse(np.array(noncoop), np.array(noncoop), coop)
-        return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, np.array(noncoop), coop)
+            return HvResponse(noncoop, noncoop, coop, status_quo)
+        return HvResponse(p_resp * coop + (1.0 - p_resp) * noncoop, noncoop, coop, status_quo)
 
     def _feasibility(self, sc: Scene, pay: Payoffs, probs: FloatArray, change_ok: BoolArray) -> BoolArray:
         """Step 5: lane changes only into the gap beside, and no predicted collision under plausible responses."""
         p = self.params
         feasible = np.where(self._change[None, :], change_ok[:, None], True)  # (G, A)
-        is_hv = sc.kinds == KIND_HV
         plausible = probs >= p.plausible_prob
-        hv_collide = np.any(pay.collide & plausible, axis=-1)
+        hv_collide = (pay.collide & plausible).any(axis=-1)
         fixed_collide = pay.collide[:, :, self._f0]
-        feasible &= np.where(
-            is_hv[:, None], ~hv_collide, np.where(sc.kinds[:, None] == KIND_NONE, ~fixed_collide, True)
-        )
+        feasible &= np.where(sc.hv_rows, ~hv_collide, np.where(sc.none_rows, ~fixed_collide, True))
         return np.asarray(feasible, dtype=bool)
 
     def _trust_reward(
@@ -536,18 +643,18 @@ class TgldController:
         u2 = np.zeros(2 * self._n_acc)
         if p.weights.sv.k_trust == 0.0:
             return u1, u2
-        is_hv = sc.kinds == KIND_HV
-        u1[:] = trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0
-        u1[is_hv] = trust_1(probs[is_hv], self._favourable)  # eq. (6) under the mixture, favourable responses
+        # eq. (6) under the mixture, favourable responses, in the HV's gap; elsewhere the HV's
+        # status-quo response (1 without an HV in range).
+        u1 = np.where(
+            sc.hv_rows,
+            trust_1(probs, self._favourable),
+            trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0,
+        )
         # The FV's most likely response given each SV action, and an observer's model of the SV
         # conditioned on it (eq. 7). An AV follower is predicted by its best response.
-        f_hat = np.where(
-            is_hv[:, None],
-            np.argmax(probs, axis=-1),
-            np.where((sc.kinds == KIND_AV)[:, None], np.argmax(pay.u_av, axis=-1), self._f0),
-        )
-        base = np.take_along_axis(pay.u_sv_base, f_hat[..., None], axis=-1)[..., 0]
-        obs = np.max(np.where(feasible, base, -np.inf), axis=0)  # (A,): best over gaps
+        f_hat = np.where(sc.hv_rows, probs.argmax(axis=-1), np.where(sc.av_rows, pay.u_av.argmax(axis=-1), self._f0))
+        base = pay.u_sv_base[np.arange(n_g)[:, None], self._a_idx, f_hat]
+        obs = np.where(feasible, base, -np.inf).max(axis=0)  # (A,): best over gaps
         u2 = trust_2(logit_probs(obs, p.beta_sv))
         return u1, u2
 
@@ -566,42 +673,43 @@ class TgldController:
         p = self.params
         n_g = sc.kinds.size
         n_a = 2 * self._n_acc
-        value = np.full((n_g, n_a), -np.inf)
-        e_u_fv = np.zeros((n_g, n_a))
-        e_u_sv = np.zeros((n_g, n_a))
-        resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
         agreed = np.zeros((n_g, n_a), dtype=bool)
         coop: dict[int, CoopInfo] = {}
-        for gi in range(n_g):
-            k = sc.kinds[gi]
-            if k == KIND_HV:
-                # Eq. (1) with the HV measured from its disagreement point: its expected payoff
-                # if it answered the same SV action as the non-cooperative component (what it
-                # gets "if it does not participate in the coalition", as for eq. 2). The HV's
-                # term is then the cost of its cooperation, and with the SV's gain from that
-                # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
-                ref = np.sum(noncoop[gi] * pay.u_hv[gi], axis=-1)  # (A,)
-                sol = stackelberg(u_sv[gi], pay.u_hv[gi], p.beta_fv, p_coal, ref, probs=probs[gi])
-                value[gi] = sol.value
-                e_u_fv[gi] = sol.e_u_fv
-                e_u_sv[gi] = sol.e_u_sv
-                resp_idx[gi] = np.argmax(sol.probs, axis=-1)
-            elif k == KIND_AV:
-                ref_av = float(pay.u_av0[gi].max())
-                # The partner may yield down to a floor speed; below it, it may only speed up.
-                resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | (self._resp > 0.0)
-                pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
-                csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
-                value[gi] = csol.value
-                e_u_fv[gi] = csol.u_av
-                e_u_sv[gi] = csol.u_sv
-                resp_idx[gi] = csol.response
-                agreed[gi] = csol.agreed
-                d_sv, d_av = csol.disagreement
-                coop[gi] = CoopInfo(d_sv, d_av, csol.unconstrained_refused, ref_av)
-            else:
-                value[gi] = u_sv[gi, :, self._f0]
-                e_u_sv[gi] = value[gi]
+        # A gap without a responding follower: the SV's payoff against a follower that keeps its speed.
+        none_rows = sc.none_rows
+        fixed = u_sv[:, :, self._f0]
+        value = np.where(none_rows, fixed, -np.inf)
+        e_u_sv = np.where(none_rows, fixed, 0.0)
+        e_u_fv = np.zeros((n_g, n_a))
+        if not sc.hv_gaps:
+            resp_idx = np.full((n_g, n_a), self._f0, dtype=np.int64)
+        else:
+            # Eq. (1) with the HV measured from its disagreement point: its expected payoff
+            # if it answered the same SV action as the non-cooperative component (what it
+            # gets "if it does not participate in the coalition", as for eq. 2). The HV's
+            # term is then the cost of its cooperation, and with the SV's gain from that
+            # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
+            # Solved for every gap at once; only the HV's gap keeps it.
+            ref = (noncoop * pay.u_hv).sum(axis=-1)  # (G, A)
+            sol = stackelberg(u_sv, pay.u_hv, p.beta_fv, p_coal, ref, probs=probs)
+            hv_rows = sc.hv_rows
+            value = np.where(hv_rows, sol.value, value)
+            e_u_fv = np.where(hv_rows, sol.e_u_fv, e_u_fv)
+            e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
+            resp_idx = np.where(hv_rows, probs.argmax(axis=-1), self._f0)
+        for gi in sc.av_gaps:
+            ref_av = float(pay.u_av0[gi].max())
+            # The partner may yield down to a floor speed; below it, it may only speed up.
+            resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | self._resp_up
+            pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
+            csol = cooperative(u_sv[gi], pay.u_av[gi], pairs, ref_av)
+            value[gi] = csol.value
+            e_u_fv[gi] = csol.u_av
+            e_u_sv[gi] = csol.u_sv
+            resp_idx[gi] = csol.response
+            agreed[gi] = csol.agreed
+            d_sv, d_av = csol.disagreement
+            coop[gi] = CoopInfo(d_sv, d_av, csol.unconstrained_refused, ref_av)
         value = np.where(feasible, value, -np.inf)
         return value, e_u_sv, e_u_fv, resp_idx, agreed, coop
 
@@ -623,10 +731,9 @@ class TgldController:
         resp = self._response(pay, p_j)
         probs, noncoop = resp.mixture, resp.noncooperative
         feasible = self._feasibility(sc, pay, probs, change_ok)
-        hv_gap = np.flatnonzero(sc.kinds == KIND_HV)
         p0_hv: FloatArray | None
-        if hv_gap.size:
-            p0_hv = logit_probs(pay.u_hv0[hv_gap[0]], p.beta_fv)
+        if sc.hv_gaps:
+            p0_hv = resp.status_quo[sc.hv_gaps[0]]
         elif hv is not None:
             p0_hv = self._hv_status_quo(hv, hv_leader, ctx.hv_gamma)
         else:
@@ -634,8 +741,9 @@ class TgldController:
         lag_margin = self._lag_margin(sv, sc, pr, probs)
         u1, u2 = self._trust_reward(sc, pay, probs, feasible, p0_hv)
         sv_w = p.weights.sv
-        ut = trust_reward(u1, u2[None, :], sv_w)  # eq. (5), (G, A)
-        u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None]  # eq. (8)
+        ut = trust_reward(u1, u2[None, :], sv_w) if sv_w.k_trust != 0.0 else u1  # eq. (5), (G, A)
+        # eq. (8); without a trust reward (k_trust = 0) the term adds 0 and is left out.
+        u_sv = pay.u_sv_base + sv_w.k_trust * ut[..., None] if sv_w.k_trust != 0.0 else pay.u_sv_base
         value, e_u_sv, e_u_fv, resp_idx, agreed, coop = self._solve(sc, pr, pay, u_sv, feasible, probs, noncoop, p_j)
         return SubGameEvaluation(
             kinds=sc.kinds,
@@ -656,7 +764,7 @@ class TgldController:
             coop=coop,
             p_j_response=p_j,
             p_j_coalition=p_j,
-            plan_max_jerk_mps3=np.tile(pr.sv_plan.max_abs_jerk_mps3, 2),
+            plan_max_jerk_mps3=np.concatenate([pr.sv_plan.max_abs_jerk_mps3, pr.sv_plan.max_abs_jerk_mps3]),
             sv_plan=pr.sv_plan,
             lag_margin_m=lag_margin,
         )
@@ -673,17 +781,19 @@ class TgldController:
         """
         p = self.params
         out = np.full(probs.shape[:2], np.nan)
-        hv_gaps = np.flatnonzero(sc.kinds == KIND_HV)
-        if hv_gaps.size == 0:
+        if not sc.hv_gaps:
             return out
-        keep_t = self._t <= p.safety.closing_horizon_s + 1e-9
-        t = np.concatenate([[0.0], self._t[keep_t]])
+        t = self._t_close  # t = 0 and the samples within the closing horizon
+        k = self._n_close
         rear0 = sv.x_m - 0.5 * sv.length_m
         n_f = self._resp.size
-        for gi in hv_gaps:
+        for gi in sc.hv_gaps:
             x0, v0 = sc.lag_x0_m[gi], sc.lag_v_mps[gi]
-            travel = np.concatenate([np.zeros((n_f, 1)), pr.fv_plan.x_m[gi][:, keep_t] - x0], axis=1)
-            speed = np.concatenate([np.full((n_f, 1), v0), pr.fv_plan.speed_mps[gi][:, keep_t]], axis=1)
+            travel = np.zeros((n_f, k + 1))
+            travel[:, 1:] = pr.fv_plan.x_m[gi, :, :k] - x0
+            speed = np.empty((n_f, k + 1))
+            speed[:, 0] = v0
+            speed[:, 1:] = pr.fv_plan.speed_mps[gi, :, :k]
             margin = lag_margin_m(rear0 - x0, sv.speed_mps, t, travel, speed, p.safety)  # (F,)
             out[gi] = probs[gi] @ margin
         return out
@@ -799,8 +909,7 @@ class TgldController:
         hv_leader = next((g.lead for g in gaps if g.lag is hv), None) if hv is not None else None
         ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader)
         value = ev.value
-        flat_gi, flat_ai = np.unravel_index(int(np.argmax(value)), value.shape)
-        gi, ai = int(flat_gi), int(flat_ai)
+        gi, ai = divmod(int(value.argmax()), value.shape[1])
         override = ""
         lane_change = False
         if self._change[ai]:
@@ -822,7 +931,7 @@ class TgldController:
         # Execution: follow the chosen plan over the next decision interval (receding horizon),
         # within the rate bound, and never above the safety layer's IDM bound.
         i_acc = ai % self._n_acc
-        a_plan = float(plan_accel_mps2(ev.sv_plan, sv.accel_mps2, dt)[i_acc])
+        a_plan = plan_accel_at_mps2(ev.sv_plan, i_acc, sv.accel_mps2, dt)
         a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
         if a_lane < a_plan - 1e-9:
             a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
@@ -855,7 +964,7 @@ class TgldController:
         kind = int(ev.kinds[gi])
         partner = gaps[gi].lag
         if kind == KIND_HV:
-            extra.extend((f"p_fv_a={r:+.1f}", float(q)) for r, q in zip(self._resp, ev.probs[gi, ai], strict=True))
+            extra.extend(zip(self._p_fv_labels, ev.probs[gi, ai].tolist(), strict=True))
         elif kind == KIND_AV and partner is not None:
             info = ev.coop[gi]
             agreed = bool(ev.agreed[gi, ai])
@@ -872,7 +981,7 @@ class TgldController:
                     ("unconstrained_refused", float(info.unconstrained_refused)),
                 ]
             )
-            extra.extend((f"p_fv_a={r:+.1f}", float(i == r_idx)) for i, r in enumerate(self._resp))
+            extra.extend((label, float(i == r_idx)) for i, label in enumerate(self._p_fv_labels))
             if agreed and blinker_t is not None:
                 # The binding agreement: the partner AV really executes its part, never faster
                 # than its own IDM allows (the safety layer applies to it too).
@@ -886,33 +995,32 @@ class TgldController:
         """One candidate row per (gap, action) with its payoff components."""
         n_g, n_a = ev.value.shape
         ri = ev.resp_idx
-        g_idx = np.arange(n_g)[:, None]
-        a_idx = np.arange(n_a)[None, :]
-        table = np.stack(
-            [
-                ev.value,
-                ev.feasible,
-                ev.e_u_sv,
-                ev.us_sv[g_idx, a_idx, ri],
-                np.broadcast_to(ev.ue_sv, (n_g, n_a)),
-                np.broadcast_to(ev.uc_sv, (n_g, n_a)),
-                ev.u_trust1,
-                np.broadcast_to(ev.u_trust2, (n_g, n_a)),
-                ev.e_u_fv,
-                self._resp[ri],
-                np.broadcast_to(ev.plan_max_jerk_mps3, (n_g, n_a)),
-            ],
-            axis=-1,
-        ).tolist()
+        # The table of _CANDIDATE_QUANTITIES, one column each (per-action quantities broadcast
+        # over the gaps by the assignment).
+        table = np.empty((n_g, n_a, len(_CANDIDATE_QUANTITIES)))
+        table[..., 0] = ev.value
+        table[..., 1] = ev.feasible
+        table[..., 2] = ev.e_u_sv
+        table[..., 3] = ev.us_sv[np.arange(n_g)[:, None], self._a_idx, ri]
+        table[..., 4] = ev.ue_sv
+        table[..., 5] = ev.uc_sv
+        table[..., 6] = ev.u_trust1
+        table[..., 7] = ev.u_trust2
+        table[..., 8] = ev.e_u_fv
+        table[..., 9] = self._resp[ri]
+        table[..., 10] = ev.plan_max_jerk_mps3
         names = _CANDIDATE_QUANTITIES
         labels = self._labels
+        new = tuple.__new__  # Candidate(...) without the keyword handling of its __new__
+        out: list[Candidate] = []
+        append = out.append
         # An infeasible candidate keeps only its value (-inf) and feasibility: its payoff parts
         # were never in the running, and leaving them out halves the size of decisions.csv.
-        return tuple(
-            Candidate(labels[a], gaps[g].label, tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)
-            for g, rows in enumerate(table)
-            for a, row in enumerate(rows)
-        )
+        for gap, rows in zip(gaps, table.tolist(), strict=True):
+            g_label = gap.label
+            for label, row in zip(labels, rows, strict=True):
+                append(new(Candidate, (label, g_label, tuple(zip(names, row, strict=True)) if row[1] else _INFEASIBLE)))
+        return tuple(out)
 
 
 def _hv_in_range(world: World, sv: Vehicle, range_m: float) -> Vehicle | None:
