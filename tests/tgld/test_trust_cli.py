@@ -86,15 +86,12 @@ def test_train_predictor_refuses_nonsense(capsys) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 10 target not met (2026-12-17, issue-11 drivers, round-3 estimator): rho = 0.462 behind the "
-    "gap-acceptance SV on trials 20000-20199 (round 2: 0.423); with TGLD in the loop see docs/trust.md 'Round 3', "
-    "which measures the cause (trust shows in the drivers' noise, not in their response, at the 23 m SV lead). "
-    "Strict: remove this marker once the test passes.",
-)
 def test_the_estimator_measures_trust() -> None:
-    """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known."""
+    """The reported figure: rho(p_j at merge, tau) >= 0.6 on the 200 evaluation trials, style known.
+
+    Measured 2026-12-18 (round 4: registration 4's start, thresholds (8 m, 4 m/s), calibrated evidence mean):
+    rho = 0.646 behind the gap-acceptance SV (gamma 0.3 / 0.5 / 0.7: 0.35 / 0.81 / 0.79); a strict xfail at
+    0.462 in round 3. With TGLD in the loop see docs/trust.md 'Round 4' (held out: 0.604-0.620)."""
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
     from tgld.trust import load_default_estimator
     from tgld.trust.evaluate import trust_validity_report

@@ -23,6 +23,17 @@ def scenario():
     return load_scenario(DEFAULT_SCENARIO_PATH)
 
 
+TRAINING_SCENARIO = Path(__file__).parent / "data" / "golden_scenario.toml"
+"""The scenario the shipped weights were trained and checked on: the shipped one at 8c34d8a, before registration
+4 moved the SV's start (a frozen copy, shared with the golden decisions). The weights were not retrained on the new
+start (docs/trust.md, "Round 4"), so their recorded errors reproduce on this one."""
+
+
+@pytest.fixture(scope="module")
+def training_scenario():
+    return load_scenario(TRAINING_SCENARIO)
+
+
 def _val_tracks(scenario, n: int | None = None):
     v = META["source"]["val"]
     spec = SyntheticSpec(v["start"], v["stop"] if n is None else v["start"] + n, v["controller"])
@@ -65,9 +76,11 @@ def test_metadata_records_what_loading_needs() -> None:
     assert pr.DEFAULT_WEIGHTS.stat().st_size < 200_000  # small
 
 
-def test_shipped_weights_reproduce_their_recorded_check_error(scenario) -> None:
+def test_shipped_weights_reproduce_their_recorded_check_error(training_scenario) -> None:
     chk = META["check_subset"]
-    x, y = stack_windows(_val_tracks(scenario, chk["n_val_trials"]), META["history_steps"], META["horizon_steps"])
+    x, y = stack_windows(
+        _val_tracks(training_scenario, chk["n_val_trials"]), META["history_steps"], META["horizon_steps"]
+    )
     assert hash_arrays(x, y) == chk["val_data_hash"]  # the simulator regenerates the same data
     p = pr.load()
     rmse = float(np.sqrt(np.mean((p.predict_batch(x).astype(np.float64) - y) ** 2)))
@@ -75,8 +88,8 @@ def test_shipped_weights_reproduce_their_recorded_check_error(scenario) -> None:
 
 
 @pytest.mark.slow
-def test_shipped_weights_reproduce_their_recorded_validation_error(scenario) -> None:
-    x, y = stack_windows(_val_tracks(scenario), META["history_steps"], META["horizon_steps"])
+def test_shipped_weights_reproduce_their_recorded_validation_error(training_scenario) -> None:
+    x, y = stack_windows(_val_tracks(training_scenario), META["history_steps"], META["horizon_steps"])
     assert hash_arrays(x, y) == META["val_data_hash"]
     p = pr.load()
     rmse = float(np.sqrt(np.mean((p.predict_batch(x).astype(np.float64) - y) ** 2)))
