@@ -132,7 +132,9 @@ TRIAL_COLUMNS: tuple[Column, ...] = (
     ),
     Column(
         "final_p_j_raw",
-        "raw p_j (paper eq. 15, before calibration) of that decision [-]; empty when the controller does not record it",
+        "raw p_j of that decision: the mean of paper eq. 15 over the interaction so far, before the calibration "
+        "and the prior (docs/trust.md, Round 4; the running mean with its prior before round 4) [-]; empty when the "
+        "controller does not record it",
         "float",
     ),
     Column("metrics_computed", "1 when the tgld.metrics columns were computed for this trial", "bool"),
