@@ -16,18 +16,26 @@ starting or resuming a drive (``main_client_count``). A client that names no
 role (a local process on the loopback port) gets the scene but no camera and
 counts for nothing.
 
-Each client is drawn on its own (viser's per-client scene): the road is
-one shared node set, but every client has its own vehicle meshes, set
-together with its camera in one atomic message group. So a client can be
-drawn at its own rate: the main view (and a spectator) at every update (the
-render rate), the mirrors at ``mirror_hz`` (``MIRROR_HZ``, 10 Hz by default).
-At the main rate the mirrors tripled the view's cost to the session's
-process (a camera update per client per frame is most of a frame's work,
-measured with cProfile; see docs/protocol_server.md, "Views").
+Each client is drawn on its own (viser's per-client scene): every client has
+its own root frame ``WORLD_NODE`` holding its road and its vehicles (one
+batched mesh of boxes for every body, cabin and lamp). The root is
+placed at minus the HV's position (the *anchor*), so each camera stands
+still in its own frame: a role's camera is a fixed pose relative to the HV
+(``anchored_camera``), sent once, and a frame costs a client one root move
+plus its boxes' positions, in one atomic message group. What the
+client sees is the same as a camera that follows the HV through a fixed
+world: every role's camera is a translation of the HV's position
+(``role_camera``), and lights, fog and sky do not depend on where the world
+sits. A client can be drawn at its own rate: the main view (and a
+spectator) at every update (the render rate), the mirrors at ``mirror_hz``
+(``MIRROR_HZ``, 10 Hz by default). Setting viser's camera every frame was
+most of a frame's work (its setters recompute the orientation with numpy
+and queue two messages per client per frame; measured with py-spy, see
+docs/protocol_server.md, "Views").
 
 The scene geometry is built by pure functions (``road_meshes``,
 ``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
-``hud_html``) beside the stateful class, so it can be tested without a
+``anchored_camera``, ``hud_html``) beside the stateful class, so it can be tested without a
 server. Frame: tgld x (along the road) is viser x, tgld y (lateral, +left)
 is viser y, z is up.
 """
@@ -40,7 +48,6 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 import viser
@@ -93,6 +100,8 @@ CHASE_HEIGHT_M = 5.5
 """Camera height above the road [m]."""
 CHASE_AHEAD_M = 30.0
 """Distance ahead of the HV the camera looks at [m]."""
+CHASE_LOOK_HEIGHT_M = 0.8
+"""Height of the point the chase camera looks at [m]."""
 CAMERA_NEAR_M = 0.5
 """Near clip plane [m]; far larger than viser's 0.01 so distant markings do not z-fight."""
 CAMERA_FAR_M = 1500.0
@@ -225,71 +234,86 @@ class Instances:
     """Colours (N, 3), uint8."""
 
 
-def vehicle_instances(vehicles: Sequence[Vehicle]) -> Instances:
-    """Boxes of every vehicle: bodies first (instance i is vehicle i), then cabins.
-
-    Each body has the vehicle's real length and width and its role colour;
-    the cabin is a narrower, shorter box in a darker shade so the front of a
-    car reads at a glance.
-    """
-    n = len(vehicles)
-    x = np.array([v.x_m for v in vehicles], dtype=np.float64)
-    y = np.array([v.y_m for v in vehicles], dtype=np.float64)
-    h = np.array([v.heading_rad for v in vehicles], dtype=np.float64)
-    length = np.array([v.length_m for v in vehicles], dtype=np.float64)
-    width = np.array([v.width_m for v in vehicles], dtype=np.float64)
-    body_rgb = np.array([ROLE_COLORS_RGB.get(v.role, UNKNOWN_ROLE_RGB) for v in vehicles], dtype=np.float64)
-    body_rgb = body_rgb.reshape(n, 3)
-
-    # The cabin sits a little behind the centre, as on a real car.
-    cabin_back_m = -0.1 * length
-    c, s = np.cos(h), np.sin(h)
-    body_pos = np.stack([x, y, np.full(n, BODY_CLEARANCE_M + 0.5 * BODY_HEIGHT_M)], axis=1)
-    cabin_z_m = np.full(n, BODY_CLEARANCE_M + BODY_HEIGHT_M + 0.5 * CABIN_HEIGHT_M)
-    cabin_pos = np.stack([x + cabin_back_m * c, y + cabin_back_m * s, cabin_z_m], axis=1)
-    body_scale = np.stack([length, width, np.full(n, BODY_HEIGHT_M)], axis=1)
-    cabin_scale = np.stack([0.5 * length, 0.85 * width, np.full(n, CABIN_HEIGHT_M)], axis=1)
-    wxyz = _heading_wxyz(h)
-    return Instances(
-        positions_m=np.concatenate([body_pos, cabin_pos]).astype(np.float32),
-        wxyzs=np.concatenate([wxyz, wxyz]),
-        scales_m=np.concatenate([body_scale, cabin_scale]).astype(np.float32),
-        colors_rgb=np.concatenate([body_rgb, 0.55 * body_rgb]).round().astype(np.uint8),
-    )
-
-
 def blink_on(t_s: float) -> bool:
     """Whether a blinking indicator is lit at world time ``t_s`` [s] (``BLINK_HZ``, 50 % duty)."""
     return (t_s * BLINK_HZ) % 1.0 < 0.5
 
 
-def indicator_instances(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
-    """Four indicator lamps per vehicle (front-left, rear-left, front-right, rear-right).
+_LAMP_SIDES = np.array([BLINKER_LEFT, BLINKER_LEFT, BLINKER_RIGHT, BLINKER_RIGHT], dtype=np.float64)
+"""The side of each of a vehicle's four lamps: front-left, rear-left, front-right, rear-right."""
+_LAMP_FRONT = np.array([1.0, -1.0, 1.0, -1.0])
+"""+1 for a front lamp, -1 for a rear one (same order)."""
 
-    A lamp is lit when the vehicle's blinker points to its side and the blink
-    phase at ``t_s`` is on; otherwise it shows its dark off colour.
+
+def vehicle_boxes(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
+    """Every box the vehicles are drawn with, as one batched mesh of unit cubes.
+
+    Rows: the ``n`` bodies (row i is vehicle i), then the ``n`` cabins, then
+    four indicator lamps per vehicle (row ``2n + 4i + k``: vehicle i's
+    front-left, rear-left, front-right, rear-right). Each body has the
+    vehicle's real length and width and its role colour; the cabin is a
+    narrower, shorter box in a darker shade so the front of a car reads at a
+    glance. A lamp is lit when the vehicle's blinker points to its side and
+    the blink phase at ``t_s`` is on; otherwise it shows its dark off colour.
+    One mesh for all, so a frame moves every box with one message.
     """
-    lit = blink_on(t_s)
-    pos, wx, colors = [], [], []
-    for v in vehicles:
-        c, s = math.cos(v.heading_rad), math.sin(v.heading_rad)
-        dx_front = 0.5 * v.length_m - 0.5 * LAMP_SIZE_M[0]
-        dy = 0.5 * v.width_m  # flush with the side so the lamp is seen from behind and beside
-        z = BODY_CLEARANCE_M + 0.7 * BODY_HEIGHT_M
-        for side, sign in ((BLINKER_LEFT, 1.0), (BLINKER_RIGHT, -1.0)):
-            on = lit and v.blinker == side
-            for dx in (dx_front, -dx_front):
-                lx, ly = dx, sign * dy
-                pos.append((v.x_m + lx * c - ly * s, v.y_m + lx * s + ly * c, z))
-                colors.append(LAMP_LIT_RGB if on else LAMP_OFF_RGB)
-        wx.append(v.heading_rad)
-    n = 4 * len(vehicles)
+    n = len(vehicles)
+    a = np.array(
+        [(v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m, v.blinker) for v in vehicles], dtype=np.float64
+    ).reshape(n, 6)
+    x, y, h, length, width, blinker = a.T
+    body_rgb = np.array([ROLE_COLORS_RGB.get(v.role, UNKNOWN_ROLE_RGB) for v in vehicles], dtype=np.float64)
+    body_rgb = body_rgb.reshape(n, 3)
+    c, s = np.cos(h), np.sin(h)
+
+    # The cabin sits a little behind the centre, as on a real car.
+    cabin_back_m = -0.1 * length
+    body_pos = np.stack([x, y, np.full(n, BODY_CLEARANCE_M + 0.5 * BODY_HEIGHT_M)], axis=1)
+    cabin_z_m = np.full(n, BODY_CLEARANCE_M + BODY_HEIGHT_M + 0.5 * CABIN_HEIGHT_M)
+    cabin_pos = np.stack([x + cabin_back_m * c, y + cabin_back_m * s, cabin_z_m], axis=1)
+    body_scale = np.stack([length, width, np.full(n, BODY_HEIGHT_M)], axis=1)
+    cabin_scale = np.stack([0.5 * length, 0.85 * width, np.full(n, CABIN_HEIGHT_M)], axis=1)
+
+    # Lamps: flush with the side, so a lamp is seen from behind and beside.
+    lx = _LAMP_FRONT * (0.5 * length - 0.5 * LAMP_SIZE_M[0])[:, None]  # (n, 4), along the car
+    ly = np.where(_LAMP_SIDES == BLINKER_LEFT, 1.0, -1.0) * (0.5 * width)[:, None]  # (n, 4), +left
+    lamp_pos = np.stack(
+        [
+            x[:, None] + lx * c[:, None] - ly * s[:, None],
+            y[:, None] + lx * s[:, None] + ly * c[:, None],
+            np.full((n, 4), BODY_CLEARANCE_M + 0.7 * BODY_HEIGHT_M),
+        ],
+        axis=2,
+    ).reshape(4 * n, 3)
+    lit = blink_on(t_s) & (blinker[:, None] == _LAMP_SIDES)  # (n, 4)
+    lamp_rgb = np.where(lit.reshape(4 * n, 1), np.array(LAMP_LIT_RGB), np.array(LAMP_OFF_RGB))
+
+    wxyz = _heading_wxyz(h)
     return Instances(
-        positions_m=np.array(pos, dtype=np.float32).reshape(n, 3),
-        wxyzs=_heading_wxyz(np.repeat(np.array(wx, dtype=np.float64), 4)),
-        scales_m=np.tile(np.array(LAMP_SIZE_M, dtype=np.float32), (n, 1)),
-        colors_rgb=np.array(colors, dtype=np.uint8).reshape(n, 3),
+        positions_m=np.concatenate([body_pos, cabin_pos, lamp_pos]).astype(np.float32),
+        wxyzs=np.concatenate([wxyz, wxyz, np.repeat(wxyz, 4, axis=0)]),
+        scales_m=np.concatenate([body_scale, cabin_scale, np.tile(np.array(LAMP_SIZE_M), (4 * n, 1))]).astype(
+            np.float32
+        ),
+        colors_rgb=np.concatenate([body_rgb, 0.55 * body_rgb, lamp_rgb]).round().astype(np.uint8),
     )
+
+
+def _rows(inst: Instances, start: int, stop: int) -> Instances:
+    return Instances(
+        inst.positions_m[start:stop], inst.wxyzs[start:stop], inst.scales_m[start:stop], inst.colors_rgb[start:stop]
+    )
+
+
+def vehicle_instances(vehicles: Sequence[Vehicle]) -> Instances:
+    """The bodies and cabins of ``vehicle_boxes``: bodies first (instance i is vehicle i), then cabins."""
+    return _rows(vehicle_boxes(vehicles, 0.0), 0, 2 * len(vehicles))
+
+
+def indicator_instances(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
+    """The indicator lamps of ``vehicle_boxes``: four per vehicle (front-left, rear-left, front-right,
+    rear-right), lit by the vehicle's blinker and the blink phase at ``t_s``."""
+    return _rows(vehicle_boxes(vehicles, t_s), 2 * len(vehicles), 6 * len(vehicles))
 
 
 def chase_camera(hv: Vehicle) -> tuple[np.ndarray, np.ndarray]:
@@ -299,7 +323,7 @@ def chase_camera(hv: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     change does not swing the whole view.
     """
     position = np.array([hv.x_m - CHASE_BACK_M, hv.y_m, CHASE_HEIGHT_M])
-    look_at = np.array([hv.x_m + CHASE_AHEAD_M, hv.y_m, 0.8])
+    look_at = np.array([hv.x_m + CHASE_AHEAD_M, hv.y_m, CHASE_LOOK_HEIGHT_M])
     return position, look_at
 
 
@@ -313,6 +337,8 @@ PARTICIPANT_ROLES = (MAIN_ROLE, *MIRROR_ROLES)
 """Roles the participant's token opens."""
 VIEW_ROLES = (*PARTICIPANT_ROLES, SPECTATOR_ROLE)
 """Every role a view client can have."""
+WORLD_NODE = "/world"
+"""Each client's root frame: its road and vehicles are its children, placed at minus the client's anchor."""
 ROLE_PATH_PREFIX = "/tgld-view/"
 """The proxy opens its upstream connection on ``ROLE_PATH_PREFIX + role``; the view reads the role from it."""
 VIEW_HOST = "127.0.0.1"
@@ -391,6 +417,26 @@ def role_camera(role: str, hv: Vehicle) -> CameraPose:
     look_at = eye + 40.0 * back
     look_at[2] = 0.9
     return CameraPose(eye, look_at, fov)
+
+
+def hv_anchor_m(hv: Vehicle) -> np.ndarray:
+    """Where a client's world is anchored: the HV's position on the road plane (x, y, 0) [m].
+
+    The client's root frame ``WORLD_NODE`` sits at minus this point, so the
+    HV stays near the origin of what the client draws.
+    """
+    return np.array([hv.x_m, hv.y_m, 0.0])
+
+
+def anchored_camera(role: str, hv: Vehicle) -> CameraPose:
+    """The camera of ``role`` relative to the anchor ``hv_anchor_m(hv)``: ``role_camera`` minus the anchor.
+
+    Every role's camera is the HV's position plus an offset that depends only
+    on the HV's size (``role_camera``), so this pose is the same at every
+    moment of a drive: it is sent to a client once, and the world moves
+    under it (the root frame at minus the anchor) instead.
+    """
+    return role_camera(role, hv._replace(x_m=0.0, y_m=0.0))
 
 
 def in_view(pose: CameraPose, aspect: float, point_m: np.ndarray, near_m: float = CAMERA_NEAR_M) -> bool:
@@ -506,23 +552,22 @@ _UNIT_CUBE_VERTICES = np.array(
 _UNIT_CUBE_FACES = _boxes_mesh([(0, 1, 0, 1, 0, 1)], (0, 0, 0)).faces
 
 
-class VehicleMeshes(NamedTuple):
-    """One client's batched meshes: the vehicle bodies and cabins, and the indicator lamps."""
-
-    bodies: viser.BatchedMeshHandle
-    lamps: viser.BatchedMeshHandle
-
-
 @dataclass(slots=True)
 class _ClientDrawing:
     """What the view keeps per connected client."""
 
     role: str | None
     """The role its connection named (None: none)."""
-    meshes: VehicleMeshes | None = None
-    """Its own vehicle meshes (None before its first drawing)."""
+    root: viser.FrameHandle | None = None
+    """Its root frame ``WORLD_NODE`` with its road (None before its scene is built)."""
+    anchor_m: np.ndarray | None = None
+    """The anchor of its last drawing (``hv_anchor_m``; the root sits at minus it) [m]."""
+    boxes: viser.BatchedMeshHandle | None = None
+    """Its own batched mesh of every vehicle box (``vehicle_boxes``; None before its first drawing)."""
     n_vehicles: int = -1
-    """Vehicles its meshes hold (a changed count makes new meshes)."""
+    """Vehicles its mesh holds (a changed count makes a new mesh)."""
+    camera: CameraPose | None = None
+    """The anchored camera last sent to it (None: send it at the next drawing)."""
     drawn_t_s: float | None = None
     """World time of its last drawing [s]."""
     hud: viser.GuiHtmlHandle | None = None
@@ -546,21 +591,24 @@ class SessionView:
         if mirror_hz is not None and not (math.isfinite(mirror_hz) and mirror_hz > 0.0):
             raise ValueError(f"mirror_hz must be a positive rate [Hz] or None, got {mirror_hz!r}")
         self._road = road
+        self._road_meshes = road_meshes(road)
+        """The road, drawn under each client's root frame."""
         self.mirror_hz = mirror_hz
         """Rate the mirror clients are drawn at [Hz] (None: every update)."""
         self._lock = threading.Lock()
         self._closed = False
         self._world: World | None = None
-        self._instances: tuple[Instances, Instances] | None = None
-        """Bodies and lamps of ``_world``, for a client that connects between updates."""
+        self._boxes: Instances | None = None
+        """The vehicle boxes of ``_world``, for a client that connects between updates."""
         self._hud_content = ""
-        self._n_vehicles = -1
         self._clients: dict[int, _ClientDrawing] = {}
         """Each connected client's role and drawing."""
         self.main_connects = 0
         """Main-role clients connected so far (a monotone count)."""
         self.client_frames = 0
         """Client drawings sent so far (one per client per frame it was drawn in): the view's work."""
+        self.camera_sends = 0
+        """Camera poses sent to clients so far (a client's first drawing, and after its camera was moved)."""
 
         self._server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port: int = self._server.get_port()
@@ -575,6 +623,9 @@ class SessionView:
         # viser's default lights leave dark. A sun from behind and above plus
         # sky fill keeps every face near its role colour. No shadows: they
         # cost a lot under software rendering and add little to a flat road.
+        # The lights are shared and stay put while each client's world moves
+        # under its camera: ambient and hemisphere light do not depend on
+        # position, and a directional light only on its direction.
         scene.configure_default_lights(enabled=False, cast_shadow=False)
         scene.add_light_ambient("/lights/ambient", intensity=0.9)
         scene.add_light_hemisphere(
@@ -586,16 +637,10 @@ class SessionView:
         scene.configure_environment_map(None)
         scene.set_background_image(sky_image())
         scene.configure_fog(250.0, 900.0, color=SKY_HORIZON_RGB)
-        for name, mesh in road_meshes(road).items():
-            scene.add_mesh_simple(
-                name,
-                mesh.vertices,
-                mesh.faces,
-                color=mesh.color_rgb,
-                flat_shading=True,
-                cast_shadow=False,
-                receive_shadow=False,
-            )
+        # Where a client's camera starts before its first drawing: the chase camera's anchored pose
+        # (the same for every HV), over a world not yet moved.
+        self._server.initial_camera.position = (-CHASE_BACK_M, 0.0, CHASE_HEIGHT_M)
+        self._server.initial_camera.look_at = (CHASE_AHEAD_M, 0.0, CHASE_LOOK_HEIGHT_M)
         self._server.on_client_connect(self._on_client_connect)
         self._server.on_client_disconnect(self._on_client_disconnect)
         logger.info("session view listening on %s:%d", host, self.port)
@@ -629,17 +674,27 @@ class SessionView:
             d = self._clients.get(client_id)
             return d.role if d is not None else None
 
-    def client_meshes(self, client_id: int) -> VehicleMeshes | None:
-        """The vehicle meshes of a connected client (None before its first drawing)."""
+    def client_boxes(self, client_id: int) -> viser.BatchedMeshHandle | None:
+        """The batched vehicle mesh of a connected client (rows as ``vehicle_boxes``; None before its first
+        drawing)."""
         with self._lock:
             d = self._clients.get(client_id)
-            return d.meshes if d is not None else None
+            return d.boxes if d is not None else None
 
     def _request_path(self, client_id: int) -> str:
         # viser 1.1.1 (pinned) hands connect callbacks a client handle without its request; the
         # websocket server keeps the live connection, whose handshake request carries the path.
         conn = self._server._websock_server._live_connections.get(client_id)
         return conn.request.path if conn is not None and conn.request is not None else ""
+
+    def client_anchor_m(self, client_id: int) -> np.ndarray | None:
+        """The anchor of a client's last drawing (its root frame sits at minus it; None: not drawn yet).
+
+        A client's camera in road coordinates is its viser camera plus this point.
+        """
+        with self._lock:
+            d = self._clients.get(client_id)
+            return None if d is None or d.anchor_m is None else d.anchor_m.copy()
 
     def _on_client_connect(self, client: viser.ClientHandle) -> None:
         # Runs on viser's thread pool: read the world under the lock.
@@ -655,44 +710,87 @@ class SessionView:
                 client.camera.near = CAMERA_NEAR_M
                 client.camera.far = CAMERA_FAR_M
                 client.camera.fov = math.radians(ROLE_SPECS[role].fov_v_deg)
+                client.camera.on_update(lambda camera: self._on_camera_report(drawing, camera))
             if role in (MAIN_ROLE, SPECTATOR_ROLE):
                 drawing.hud = client.gui.add_html(self._hud_content or hud_html((), {}))
-            if self._world is not None and self._instances is not None:
-                # A paused drive sends no updates: the new client sees the world as it stands.
-                with client.atomic():
-                    self._draw(client, drawing, self._world, *self._instances)
+            with client.atomic():
+                self._create_client_scene(client, drawing)
+                if self._world is not None and self._boxes is not None:
+                    # A paused drive sends no updates: the new client sees the world as it stands.
+                    self._draw(client, drawing, self._world, self._boxes)
+
+    @staticmethod
+    def _on_camera_report(drawing: _ClientDrawing, camera: viser.CameraHandle) -> None:
+        # The browser reports its camera when it moves (a drag in the main view, a resize). The camera
+        # is sent only once, so one the participant moved is sent again at the next drawing, as when
+        # every frame set it. Runs on viser's thread pool; one attribute write, no lock needed.
+        sent = drawing.camera
+        if sent is None:
+            return
+        if not (
+            np.allclose(camera.position, sent.position_m, atol=1e-3)
+            and np.allclose(camera.look_at, sent.look_at_m, atol=1e-3)
+        ):
+            drawing.camera = None
 
     def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._clients.pop(client.client_id, None)
 
-    @staticmethod
-    def _set_camera(client: viser.ClientHandle, role: str, hv: Vehicle) -> None:
-        pose = role_camera(role, hv)
+    def _create_client_scene(self, client: viser.ClientHandle, drawing: _ClientDrawing) -> None:
+        """A client's root frame and its road under it (viser's per-client scene)."""
+        scene = client.scene
+        drawing.root = scene.add_frame(WORLD_NODE, show_axes=False)
+        for name, mesh in self._road_meshes.items():
+            scene.add_mesh_simple(
+                WORLD_NODE + name,
+                mesh.vertices,
+                mesh.faces,
+                color=mesh.color_rgb,
+                flat_shading=True,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+
+    def _set_camera(self, client: viser.ClientHandle, drawing: _ClientDrawing, hv: Vehicle) -> None:
+        """Send a client its role's anchored camera if it has not got it (the first drawing, or it moved)."""
+        assert drawing.role is not None
+        pose = anchored_camera(drawing.role, hv)
+        sent = drawing.camera
+        if (
+            sent is not None
+            and sent.fov_v_rad == pose.fov_v_rad
+            and np.array_equal(sent.position_m, pose.position_m)
+            and np.array_equal(sent.look_at_m, pose.look_at_m)
+        ):
+            return
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.fov = pose.fov_v_rad  # sent only when it changes
         client.camera.position = pose.position_m
         # look_at last: setting position shifts look_at along with it.
         client.camera.look_at = pose.look_at_m
+        drawing.camera = pose
+        self.camera_sends += 1
 
-    def _draw(self, client: viser.ClientHandle, drawing: _ClientDrawing, world: World, bodies: Instances,
-              lamps: Instances) -> None:  # fmt: skip
-        """Draw ``world`` for one client: its own vehicle meshes and its camera (inside its atomic group)."""
+    def _draw(self, client: viser.ClientHandle, drawing: _ClientDrawing, world: World, boxes: Instances) -> None:
+        """Draw ``world`` for one client: its root's place and its vehicle boxes (inside its atomic group)."""
         n = len(world.vehicles)
-        if drawing.meshes is None or drawing.n_vehicles != n:
-            drawing.meshes = self._create_vehicle_meshes(client, bodies, lamps)
+        if drawing.boxes is None or drawing.n_vehicles != n:
+            drawing.boxes = self._create_vehicle_mesh(client, boxes)
             drawing.n_vehicles = n
         else:
-            vm, im = drawing.meshes
-            vm.batched_positions = bodies.positions_m
-            vm.batched_wxyzs = bodies.wxyzs
-            im.batched_positions = lamps.positions_m
-            im.batched_wxyzs = lamps.wxyzs
-            if not np.array_equal(im.batched_colors, lamps.colors_rgb):
-                im.batched_colors = lamps.colors_rgb
+            mesh = drawing.boxes
+            mesh.batched_positions = boxes.positions_m
+            mesh.batched_wxyzs = boxes.wxyzs  # viser sends these only when they changed (a heading, a blink)
+            mesh.batched_colors = boxes.colors_rgb
         hv = find_role(world.vehicles, ROLE_HV)
-        if hv is not None and drawing.role is not None:
-            self._set_camera(client, drawing.role, hv)
+        if hv is not None:
+            anchor = hv_anchor_m(hv)
+            assert drawing.root is not None
+            drawing.root.position = -anchor
+            drawing.anchor_m = anchor
+            if drawing.role is not None:
+                self._set_camera(client, drawing, hv)
         if drawing.hud is not None and drawing.hud.content != self._hud_content:
             drawing.hud.content = self._hud_content
         drawing.drawn_t_s = world.t_s
@@ -706,51 +804,35 @@ class SessionView:
         """
         hud = hud or {}
         vehicles = world.vehicles
-        bodies = vehicle_instances(vehicles)
-        lamps = indicator_instances(vehicles, world.t_s)
+        boxes = vehicle_boxes(vehicles, world.t_s)
         content = hud_html(vehicles, hud)
-        hv = find_role(vehicles, ROLE_HV)
         with self._lock:
             if self._closed:
                 return
             self._world = world
-            self._instances = (bodies, lamps)
+            self._boxes = boxes
             self._hud_content = content
-            if self._n_vehicles != len(vehicles) and hv is not None:
-                # Where a client's camera starts before its first drawing.
-                position, look_at = chase_camera(hv)
-                self._server.initial_camera.position = position
-                self._server.initial_camera.look_at = look_at
-            self._n_vehicles = len(vehicles)
             clients = self._server.get_clients()
             for cid, drawing in self._clients.items():
                 client = clients.get(cid)
-                if client is None:
+                if client is None or drawing.root is None:
                     continue
                 rate_hz = self.mirror_hz if drawing.role in MIRROR_ROLES else None
                 if not frame_due(drawing.drawn_t_s, world.t_s, rate_hz):
                     continue
                 with client.atomic():
-                    self._draw(client, drawing, world, bodies, lamps)
+                    self._draw(client, drawing, world, boxes)
 
     @staticmethod
-    def _create_vehicle_meshes(client: viser.ClientHandle, bodies: Instances, lamps: Instances) -> VehicleMeshes:
-        # A client's own nodes (viser's per-client scene); a changed vehicle count needs new instance
-        # buffers, so the nodes are replaced (same names).
-        scene = client.scene
-        body_mesh = scene.add_batched_meshes_simple(
-            "/vehicles/bodies", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
-            batched_wxyzs=bodies.wxyzs, batched_positions=bodies.positions_m,
-            batched_scales=bodies.scales_m, batched_colors=bodies.colors_rgb,
+    def _create_vehicle_mesh(client: viser.ClientHandle, boxes: Instances) -> viser.BatchedMeshHandle:
+        # A client's own node (viser's per-client scene), under its root frame; a changed vehicle count
+        # needs new instance buffers, so the node is replaced (same name).
+        return client.scene.add_batched_meshes_simple(
+            WORLD_NODE + "/vehicles", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
+            batched_wxyzs=boxes.wxyzs, batched_positions=boxes.positions_m,
+            batched_scales=boxes.scales_m, batched_colors=boxes.colors_rgb,
             lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
         )  # fmt: skip
-        lamp_mesh = scene.add_batched_meshes_simple(
-            "/vehicles/indicators", _UNIT_CUBE_VERTICES, _UNIT_CUBE_FACES,
-            batched_wxyzs=lamps.wxyzs, batched_positions=lamps.positions_m,
-            batched_scales=lamps.scales_m, batched_colors=lamps.colors_rgb,
-            lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
-        )  # fmt: skip
-        return VehicleMeshes(body_mesh, lamp_mesh)
 
     def close(self) -> None:
         """Stop the viser server. Safe to call twice; later updates are ignored."""

@@ -5,10 +5,13 @@ connected (headless viser websockets that take every message and draw
 nothing, on a thread of their own): its main view, plus its three mirrors
 unless the setting is ``off``. The world of the default scenario moves on
 at the render rate (60 Hz) for ``frames`` updates, paced in real time as the
-render pump would get them; each update's CPU time on the calling thread
-(``time.thread_time``: the render pump's share, which holds the GIL against
-the session's tick) is summed. Printed per setting: CPU per update and per
-second, the client drawings sent, and the ratios to the first setting.
+render pump would get them. Two CPU figures per update: the calling thread's
+in ``update`` (``time.thread_time``: the render pump's share, which holds the
+GIL against the session's tick), and the whole view's, every thread of this
+process but the bench's clients (the render thread plus viser's event loop,
+which serializes, compresses and sends the messages, from ``/proc``).
+Printed per setting: both, the client drawings sent, and the ratios to the
+first setting.
 
 Unlike ``tgld bench server --views`` this does not depend on how much CPU
 the machine has left: it counts the work, not the time it waited for. (The
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -51,8 +55,18 @@ class ViewRow:
     """CPU time of one update on the calling thread, mean [ms]."""
     cpu_pct_at_render_rate: float
     """That CPU at ``RENDER_HZ`` updates a second, in % of one core."""
+    view_cpu_ms_per_update: float
+    """CPU time of the whole view per update, mean [ms]: every thread of the process but the bench's
+    clients (the render thread and viser's event loop and thread pool) over the timed updates."""
     client_drawings: int
     """Client drawings sent (a client's meshes and camera, once per frame it was drawn in)."""
+
+
+def thread_cpu_s(native_id: int) -> float:
+    """CPU time (user + system) of one thread of this process so far [s] (``/proc/self/task/TID/stat``)."""
+    stat = open(f"/proc/self/task/{native_id}/stat").read()
+    fields = stat[stat.rindex(")") + 2 :].split()  # after the command name, which may hold spaces
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def measure_one(setting: MirrorSetting, frames: int) -> ViewRow:
@@ -103,12 +117,17 @@ def measure_one(setting: MirrorSetting, frames: int) -> ViewRow:
             worlds.append(step(worlds[-1], {}, 1.0 / RENDER_HZ))
         drawings0 = view.client_frames
         cpu_s = 0.0
+        assert clients.native_id is not None
+        others0 = time.process_time() - thread_cpu_s(clients.native_id)
         t0 = time.perf_counter()
         for k, w in enumerate(worlds[1:]):
             c0 = time.thread_time()
             view.update(w, {"phase": "driving", "speed_mps": w.vehicle("HV1").speed_mps})
             cpu_s += time.thread_time() - c0
             time.sleep(max(0.0, t0 + (k + 1) / RENDER_HZ - time.perf_counter()))
+        # Let viser's loop send the last frames before the view's CPU is read.
+        time.sleep(2.0 / RENDER_HZ)
+        view_cpu_s = time.process_time() - thread_cpu_s(clients.native_id) - others0
         drawings = view.client_frames - drawings0
     finally:
         # The clients close first (the view's server still answers their close), then the view.
@@ -125,7 +144,14 @@ def measure_one(setting: MirrorSetting, frames: int) -> ViewRow:
         clients.join(CONNECT_TIMEOUT_S)
         view.close()
     per_update_ms = 1e3 * cpu_s / frames
-    return ViewRow(setting.label, frames, per_update_ms, 100.0 * per_update_ms * RENDER_HZ / 1e3, drawings)
+    return ViewRow(
+        setting.label,
+        frames,
+        per_update_ms,
+        100.0 * per_update_ms * RENDER_HZ / 1e3,
+        1e3 * view_cpu_s / frames,
+        drawings,
+    )
 
 
 def measure(settings: tuple[MirrorSetting, ...], frames: int) -> list[ViewRow]:
@@ -147,24 +173,28 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Measure and print a table and the ratios to the first setting."""
-    import os
-
     rows = measure(parse_mirror_settings(args.mirror_hz), args.frames)
-    print(f"{'mirrors':>8} {'frames':>7} {'cpu ms/update':>14} {'cpu % at 60 Hz':>15} {'client drawings':>16}")
+    print(
+        f"{'mirrors':>8} {'frames':>7} {'cpu ms/update':>14} {'cpu % at 60 Hz':>15} {'view ms/update':>15} "
+        f"{'view % at 60 Hz':>16} {'client drawings':>16}"
+    )
     for r in rows:
         print(
             f"{r.mirrors:>8} {r.frames:>7d} {r.cpu_ms_per_update:>14.3f} {r.cpu_pct_at_render_rate:>15.1f} "
+            f"{r.view_cpu_ms_per_update:>15.3f} {100.0 * r.view_cpu_ms_per_update * RENDER_HZ / 1e3:>16.1f} "
             f"{r.client_drawings:>16d}"
         )
     first = rows[0]
     for r in rows[1:]:
         print(
             f"mirrors {r.mirrors} / {first.mirrors}: cpu per update "
-            f"{r.cpu_ms_per_update / first.cpu_ms_per_update:.2f}x, client drawings "
+            f"{r.cpu_ms_per_update / first.cpu_ms_per_update:.2f}x, view per update "
+            f"{r.view_cpu_ms_per_update / first.view_cpu_ms_per_update:.2f}x, client drawings "
             f"{r.client_drawings / first.client_drawings:.2f}x"
         )
     print(
-        "cpu = the calling thread's CPU time in SessionView.update (the render pump's share); "
-        f"load average {os.getloadavg()[0]:.2f}"
+        "cpu = the calling thread's CPU time in SessionView.update (the render pump's share); view = every "
+        f"thread of the process but the bench's clients (with viser's event loop); load average "
+        f"{os.getloadavg()[0]:.2f}"
     )
     return 0

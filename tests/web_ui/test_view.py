@@ -7,6 +7,7 @@ import socket
 import threading
 import time
 import urllib.request
+from collections import Counter
 from collections.abc import Sequence
 
 import numpy as np
@@ -27,11 +28,14 @@ from web_ui.view import (
     ROLE_SPECS,
     SPECTATOR_ROLE,
     VIEW_HOST,
+    WORLD_NODE,
     SessionView,
+    anchored_camera,
     blink_on,
     chase_camera,
     frame_due,
     hud_html,
+    hv_anchor_m,
     in_view,
     indicator_instances,
     road_meshes,
@@ -174,10 +178,35 @@ def test_view_listens_on_loopback_and_serves_the_client(view: SessionView) -> No
         assert b"<html" in r.read(2000).lower()
 
 
+def _camera_report(position: Sequence[float], look_at: Sequence[float]) -> bytes:
+    """A browser's camera report (viser's ``ViewerCameraMessage``), as it goes on the wire."""
+    import msgspec
+    from viser._messages import ViewerCameraMessage
+
+    camera = ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0), position=tuple(position), fov=1.0, near=0.1, far=1000.0,
+        image_height=720, image_width=1280, look_at=tuple(look_at), up_direction=(0.0, 0.0, 1.0),
+    )  # fmt: skip
+    return msgspec.msgpack.encode(camera.as_serializable_dict())
+
+
+def _messages_of_frame(frame: bytes) -> list[tuple[str, str | None]]:
+    """(type, node name) of each viser message in one websocket frame (viser 1.1.1's wire format:
+    two little-endian lengths, a zstd-compressed msgpack window, then binary buffers)."""
+    import msgspec
+    import zstandard
+
+    n_inner = int.from_bytes(frame[:8], "little")
+    n_compressed = int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_compressed], max_output_size=n_inner)
+    return [(m["type"], m.get("name")) for m in msgspec.msgpack.decode(inner)["messages"]]
+
+
 class ViewClients:
     """Headless viser clients of a view (one per role path), on an event loop thread of their own.
 
-    Each sends the first camera report a browser sends, which is what makes viser count a client.
+    Each sends the first camera report a browser sends, which is what makes viser count a client,
+    and counts the messages it receives by type (``received[role]``) and by node name (``names[role]``).
     """
 
     def __init__(self, view: SessionView, roles: Sequence[str | None]) -> None:
@@ -186,29 +215,35 @@ class ViewClients:
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self._socks: list = []
+        self._by_role: dict[str | None, object] = {}
+        self.received: dict[str | None, Counter[str]] = {r: Counter() for r in self.roles}
+        self.names: dict[str | None, Counter[str]] = {r: Counter() for r in self.roles}
+
+    def report_camera(self, role: str | None, position: Sequence[float], look_at: Sequence[float]) -> None:
+        """Send a camera report from the client of ``role``, as a browser does when its camera moves."""
+        ws = self._by_role[role]
+        asyncio.run_coroutine_threadsafe(ws.send(_camera_report(position, look_at)), self._loop).result(10.0)  # type: ignore[attr-defined]
 
     async def _connect(self, role: str | None):
-        import msgspec
         import viser
         import websockets
-        from viser._messages import ViewerCameraMessage
         from websockets.typing import Subprotocol
 
-        camera = ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0), position=(0.0, 0.0, 10.0), fov=1.0, near=0.1, far=1000.0,
-            image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.0), up_direction=(0.0, 0.0, 1.0),
-        )  # fmt: skip
         path = ROLE_PATH_PREFIX + role if role is not None else "/"
         ws = await websockets.connect(
             f"ws://127.0.0.1:{self.view.port}{path}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")],
             max_size=None, max_queue=None,
         )  # fmt: skip
-        await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        self._by_role[role] = ws
+        await ws.send(_camera_report((0.0, 0.0, 10.0), (0.0, 0.0, 0.0)))
 
         async def drain() -> None:
             try:
-                async for _m in ws:
-                    pass
+                async for frame in ws:
+                    for kind, name in _messages_of_frame(frame):
+                        self.received[role][kind] += 1
+                        if name is not None:
+                            self.names[role][name] += 1
             except websockets.ConnectionClosed:
                 pass
 
@@ -240,9 +275,8 @@ def test_update_draws_every_vehicle_in_its_role_colour(view: SessionView, world:
     world = with_vehicle(world, world.vehicle("SV")._replace(blinker=BLINKER_LEFT))
     with ViewClients(view, [MAIN_ROLE]) as ids:
         view.update(world, {"trial": "Trial 1", "phase": "Drive"})
-        meshes = view.client_meshes(ids[MAIN_ROLE])
-        assert meshes is not None
-        mesh = meshes.bodies
+        mesh = view.client_boxes(ids[MAIN_ROLE])
+        assert mesh is not None
         n = len(world.vehicles)
         colors = np.asarray(mesh.batched_colors)
         assert [tuple(c) for c in colors[:n]] == [ROLE_COLORS_RGB[v.role] for v in world.vehicles]
@@ -253,8 +287,7 @@ def test_update_draws_every_vehicle_in_its_role_colour(view: SessionView, world:
         moved = World(world.t_s + 0.1, world.tick + 1,
                       tuple(v._replace(x_m=v.x_m + 1.0) for v in world.vehicles), world.params)  # fmt: skip
         view.update(moved, {})
-        again = view.client_meshes(ids[MAIN_ROLE])
-        assert again is not None and again.bodies is mesh
+        assert view.client_boxes(ids[MAIN_ROLE]) is mesh
         assert np.asarray(mesh.batched_positions)[:n, 0] == pytest.approx([v.x_m + 1.0 for v in world.vehicles])
 
 
@@ -263,11 +296,12 @@ def test_indicator_colours_follow_the_blink(view: SessionView, world: World) -> 
     sv_i = world.index("SV")
     with ViewClients(view, [MAIN_ROLE]) as ids:
         view.update(_with_time(world, 0.1), {})
-        meshes = view.client_meshes(ids[MAIN_ROLE])
-        assert meshes is not None
-        assert tuple(meshes.lamps.batched_colors[4 * sv_i]) == LAMP_LIT_RGB
+        boxes = view.client_boxes(ids[MAIN_ROLE])
+        assert boxes is not None
+        lamp = 2 * len(world.vehicles) + 4 * sv_i  # the SV's front-left lamp (rows as vehicle_boxes)
+        assert tuple(boxes.batched_colors[lamp]) == LAMP_LIT_RGB
         view.update(_with_time(world, 0.5 / BLINK_HZ + 0.05), {})
-        assert tuple(meshes.lamps.batched_colors[4 * sv_i]) == LAMP_OFF_RGB
+        assert tuple(boxes.batched_colors[lamp]) == LAMP_OFF_RGB
 
 
 def _moving(world: World, t_s: float) -> World:
@@ -288,18 +322,87 @@ def test_mirrors_are_drawn_at_the_mirror_rate_with_their_cars_and_camera_togethe
                 w = _moving(world, k / 60)
                 view.update(w, {})
                 for role, cid in ((MAIN_ROLE, main), ("rear", rear)):
-                    meshes = view.client_meshes(cid)
-                    assert meshes is not None
-                    x = float(np.asarray(meshes.bodies.batched_positions)[hv_i, 0])
+                    boxes = view.client_boxes(cid)
+                    assert boxes is not None
+                    x = float(np.asarray(boxes.batched_positions)[hv_i, 0])
                     if x == pytest.approx(w.vehicles[hv_i].x_m):
                         drawn_at[role].append(k / 60)
             assert drawn_at[MAIN_ROLE] == pytest.approx([k / 60 for k in range(60)]), "the main view: every update"
             assert drawn_at["rear"] == pytest.approx([k / 10 for k in range(10)]), "the mirror: at 10 Hz"
             assert view.client_frames - frames0 == 60 + 10
-            # The mirror's camera was set with its cars: it stands where the HV stood at its last drawing.
+            # The mirror's world moved with its cars: its camera, in road coordinates, stands where the HV
+            # stood at its last drawing.
             rear_cam = view.server.get_clients()[rear].camera
             hv_then = _moving(world, 0.9).vehicle("HV1")
-            assert np.allclose(rear_cam.position, role_camera("rear", hv_then).position_m)
+            anchor = view.client_anchor_m(rear)
+            assert anchor is not None and np.allclose(anchor, hv_anchor_m(hv_then))
+            assert np.allclose(rear_cam.position + anchor, role_camera("rear", hv_then).position_m)
+            assert np.allclose(rear_cam.look_at + anchor, role_camera("rear", hv_then).look_at_m)
+    finally:
+        view.close()
+
+
+def test_each_roles_camera_is_its_anchored_camera_plus_the_anchor(world: World) -> None:
+    hv0 = world.vehicle("HV1")
+    for x_m, y_m in ((0.0, 0.0), (123.4, 3.5), (987.6, -3.5)):
+        hv = hv0._replace(x_m=x_m, y_m=y_m)
+        for role in (*PARTICIPANT_ROLES, SPECTATOR_ROLE):
+            world_pose, anchored = role_camera(role, hv), anchored_camera(role, hv)
+            assert np.allclose(anchored.position_m + hv_anchor_m(hv), world_pose.position_m)
+            assert np.allclose(anchored.look_at_m + hv_anchor_m(hv), world_pose.look_at_m)
+            assert anchored.fov_v_rad == world_pose.fov_v_rad
+            # The same pose wherever the HV is: it is sent once.
+            assert np.array_equal(anchored.position_m, anchored_camera(role, hv0).position_m)
+
+
+def _wait_for(cond, what: str) -> None:
+    deadline = time.monotonic() + 10.0
+    while not cond():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.01)
+
+
+def test_a_drive_sends_each_client_its_camera_once_and_moves_its_world(world: World) -> None:
+    view = SessionView(world.params.road, mirror_hz=None)
+    try:
+        clients = ViewClients(view, [MAIN_ROLE, "rear"])
+        with clients as ids:
+            main_got = clients.received[MAIN_ROLE]
+            for k in range(30):
+                w = _moving(world, k / 60)
+                n_before = main_got["SetPositionMessage"]
+                view.update(w, {})
+                # Wait until the frame reached the client, so no later frame replaces it in viser's buffer.
+                _wait_for(lambda n=n_before: main_got["SetPositionMessage"] > n, f"frame {k} did not arrive")
+            hv = w.vehicle("HV1")
+            for role in (MAIN_ROLE, "rear"):
+                cid = ids[role]
+                root = view.client_anchor_m(cid)
+                assert root is not None and np.allclose(root, hv_anchor_m(hv))
+                camera = view.server.get_clients()[cid].camera
+                assert np.allclose(camera.position + root, role_camera(role, hv).position_m)
+                assert np.allclose(camera.look_at + root, role_camera(role, hv).look_at_m)
+                # The road and the cars are the root's children: they move with it.
+                names = clients.names[role]
+                assert names[WORLD_NODE + "/road/asphalt"] >= 1 and "/road/asphalt" not in names
+                assert names[WORLD_NODE] >= 30, "the root moved at every frame"
+                # viser's initial camera, then the role's own, once: not one per frame.
+                assert clients.received[role]["SetCameraPositionMessage"] <= 2
+                assert clients.received[role]["SetCameraLookAtMessage"] <= 2
+            assert view.camera_sends == 2
+
+            # A browser whose camera was moved (a drag in the main view) gets its camera again, as when
+            # every frame set it.
+            main_cam = view.server.get_clients()[ids[MAIN_ROLE]].camera
+            clients.report_camera(MAIN_ROLE, main_cam.position + np.array([0.0, 2.0, 1.0]), main_cam.look_at)
+
+            def resent() -> bool:
+                view.update(w, {})
+                return view.camera_sends == 3
+
+            _wait_for(resent, "the moved camera was not sent again")
+            pose = anchored_camera(MAIN_ROLE, hv)
+            _wait_for(lambda: np.allclose(main_cam.position, pose.position_m), "the camera did not go back")
     finally:
         view.close()
 
@@ -307,12 +410,10 @@ def test_mirrors_are_drawn_at_the_mirror_rate_with_their_cars_and_camera_togethe
 def test_a_client_that_connects_between_updates_sees_the_world_at_once(view: SessionView, world: World) -> None:
     view.update(_moving(world, 0.5), {})  # then no update: a paused drive
     with ViewClients(view, ["left"]) as ids:
-        meshes = view.client_meshes(ids["left"])
-        assert meshes is not None
+        boxes = view.client_boxes(ids["left"])
+        assert boxes is not None
         hv_i = world.index("HV1")
-        assert np.asarray(meshes.bodies.batched_positions)[hv_i, 0] == pytest.approx(
-            _moving(world, 0.5).vehicles[hv_i].x_m
-        )
+        assert np.asarray(boxes.batched_positions)[hv_i, 0] == pytest.approx(_moving(world, 0.5).vehicles[hv_i].x_m)
 
 
 def test_frame_due_reads_world_time() -> None:
@@ -482,7 +583,10 @@ def test_clients_get_their_roles_camera_and_only_main_counts(view: SessionView, 
         clients = view.server.get_clients()
         hv = world.vehicle("HV1")
         rear = next(c for cid, c in clients.items() if view.client_role(cid) == "rear")
-        assert np.allclose(rear.camera.position, role_camera("rear", hv).position_m)
+        rear_id = next(cid for cid in clients if view.client_role(cid) == "rear")
+        anchor = view.client_anchor_m(rear_id)
+        assert anchor is not None
+        assert np.allclose(rear.camera.position + anchor, role_camera("rear", hv).position_m)
         assert rear.camera.fov == pytest.approx(np.radians(ROLE_SPECS["rear"].fov_v_deg))
         await main.close()
         while view.main_client_count() > 0:
