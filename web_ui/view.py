@@ -211,15 +211,6 @@ def road_meshes(road: Road) -> dict[str, FlatMesh]:
     return meshes
 
 
-def _heading_wxyz(heading_rad: np.ndarray) -> np.ndarray:
-    """Quaternions (N, 4) of rotations by ``heading_rad`` about +z."""
-    half = 0.5 * heading_rad
-    out = np.zeros((heading_rad.shape[0], 4), dtype=np.float32)
-    out[:, 0] = np.cos(half)
-    out[:, 3] = np.sin(half)
-    return out
-
-
 @dataclass(frozen=True, slots=True)
 class Instances:
     """Per-instance arrays of one batched mesh of unit cubes."""
@@ -239,10 +230,12 @@ def blink_on(t_s: float) -> bool:
     return (t_s * BLINK_HZ) % 1.0 < 0.5
 
 
-_LAMP_SIDES = np.array([BLINKER_LEFT, BLINKER_LEFT, BLINKER_RIGHT, BLINKER_RIGHT], dtype=np.float64)
-"""The side of each of a vehicle's four lamps: front-left, rear-left, front-right, rear-right."""
-_LAMP_FRONT = np.array([1.0, -1.0, 1.0, -1.0])
-"""+1 for a front lamp, -1 for a rear one (same order)."""
+_LAMPS = ((BLINKER_LEFT, 1.0, 1.0), (BLINKER_LEFT, -1.0, 1.0), (BLINKER_RIGHT, 1.0, -1.0), (BLINKER_RIGHT, -1.0, -1.0))
+"""A vehicle's four lamps: (side, +1 front / -1 rear, +1 left / -1 right): front-left, rear-left, front-right,
+rear-right."""
+_BODY_Z_M = BODY_CLEARANCE_M + 0.5 * BODY_HEIGHT_M
+_CABIN_Z_M = BODY_CLEARANCE_M + BODY_HEIGHT_M + 0.5 * CABIN_HEIGHT_M
+_LAMP_Z_M = BODY_CLEARANCE_M + 0.7 * BODY_HEIGHT_M
 
 
 def vehicle_boxes(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
@@ -252,50 +245,44 @@ def vehicle_boxes(vehicles: Sequence[Vehicle], t_s: float) -> Instances:
     four indicator lamps per vehicle (row ``2n + 4i + k``: vehicle i's
     front-left, rear-left, front-right, rear-right). Each body has the
     vehicle's real length and width and its role colour; the cabin is a
-    narrower, shorter box in a darker shade so the front of a car reads at a
-    glance. A lamp is lit when the vehicle's blinker points to its side and
-    the blink phase at ``t_s`` is on; otherwise it shows its dark off colour.
-    One mesh for all, so a frame moves every box with one message.
+    narrower, shorter box in a darker shade, a little behind the centre as on
+    a real car, so the front of a car reads at a glance. Lamps sit flush with
+    the sides, so a lamp is seen from behind and beside; one is lit when the
+    vehicle's blinker points to its side and the blink phase at ``t_s`` is
+    on, else it shows its dark off colour. One mesh for all, so a frame moves
+    every box with one message. Plain Python over the few vehicles of a
+    scene: five times faster than numpy on arrays this small, and this runs
+    at every frame.
     """
     n = len(vehicles)
-    a = np.array(
-        [(v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m, v.blinker) for v in vehicles], dtype=np.float64
-    ).reshape(n, 6)
-    x, y, h, length, width, blinker = a.T
-    body_rgb = np.array([ROLE_COLORS_RGB.get(v.role, UNKNOWN_ROLE_RGB) for v in vehicles], dtype=np.float64)
-    body_rgb = body_rgb.reshape(n, 3)
-    c, s = np.cos(h), np.sin(h)
-
-    # The cabin sits a little behind the centre, as on a real car.
-    cabin_back_m = -0.1 * length
-    body_pos = np.stack([x, y, np.full(n, BODY_CLEARANCE_M + 0.5 * BODY_HEIGHT_M)], axis=1)
-    cabin_z_m = np.full(n, BODY_CLEARANCE_M + BODY_HEIGHT_M + 0.5 * CABIN_HEIGHT_M)
-    cabin_pos = np.stack([x + cabin_back_m * c, y + cabin_back_m * s, cabin_z_m], axis=1)
-    body_scale = np.stack([length, width, np.full(n, BODY_HEIGHT_M)], axis=1)
-    cabin_scale = np.stack([0.5 * length, 0.85 * width, np.full(n, CABIN_HEIGHT_M)], axis=1)
-
-    # Lamps: flush with the side, so a lamp is seen from behind and beside.
-    lx = _LAMP_FRONT * (0.5 * length - 0.5 * LAMP_SIZE_M[0])[:, None]  # (n, 4), along the car
-    ly = np.where(_LAMP_SIDES == BLINKER_LEFT, 1.0, -1.0) * (0.5 * width)[:, None]  # (n, 4), +left
-    lamp_pos = np.stack(
-        [
-            x[:, None] + lx * c[:, None] - ly * s[:, None],
-            y[:, None] + lx * s[:, None] + ly * c[:, None],
-            np.full((n, 4), BODY_CLEARANCE_M + 0.7 * BODY_HEIGHT_M),
-        ],
-        axis=2,
-    ).reshape(4 * n, 3)
-    lit = blink_on(t_s) & (blinker[:, None] == _LAMP_SIDES)  # (n, 4)
-    lamp_rgb = np.where(lit.reshape(4 * n, 1), np.array(LAMP_LIT_RGB), np.array(LAMP_OFF_RGB))
-
-    wxyz = _heading_wxyz(h)
+    lit = blink_on(t_s)
+    pos: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * (6 * n)
+    quat: list[tuple[float, float, float, float]] = [(1.0, 0.0, 0.0, 0.0)] * (6 * n)
+    size: list[tuple[float, float, float]] = [LAMP_SIZE_M] * (6 * n)
+    rgb: list[tuple[int, int, int]] = [LAMP_OFF_RGB] * (6 * n)
+    for i, v in enumerate(vehicles):
+        h = v.heading_rad
+        c, s = math.cos(h), math.sin(h)
+        q = (math.cos(0.5 * h), 0.0, 0.0, math.sin(0.5 * h))  # a rotation by h about +z
+        x, y, length, width = v.x_m, v.y_m, v.length_m, v.width_m
+        body = ROLE_COLORS_RGB.get(v.role, UNKNOWN_ROLE_RGB)
+        back = -0.1 * length
+        pos[i], quat[i], size[i], rgb[i] = (x, y, _BODY_Z_M), q, (length, width, BODY_HEIGHT_M), body
+        pos[n + i], quat[n + i] = (x + back * c, y + back * s, _CABIN_Z_M), q
+        size[n + i] = (0.5 * length, 0.85 * width, CABIN_HEIGHT_M)
+        rgb[n + i] = (round(0.55 * body[0]), round(0.55 * body[1]), round(0.55 * body[2]))
+        dx, dy = 0.5 * length - 0.5 * LAMP_SIZE_M[0], 0.5 * width
+        for k, (side, front, left) in enumerate(_LAMPS):
+            lx, ly = front * dx, left * dy
+            j = 2 * n + 4 * i + k
+            pos[j], quat[j] = (x + lx * c - ly * s, y + lx * s + ly * c, _LAMP_Z_M), q
+            if lit and v.blinker == side:
+                rgb[j] = LAMP_LIT_RGB
     return Instances(
-        positions_m=np.concatenate([body_pos, cabin_pos, lamp_pos]).astype(np.float32),
-        wxyzs=np.concatenate([wxyz, wxyz, np.repeat(wxyz, 4, axis=0)]),
-        scales_m=np.concatenate([body_scale, cabin_scale, np.tile(np.array(LAMP_SIZE_M), (4 * n, 1))]).astype(
-            np.float32
-        ),
-        colors_rgb=np.concatenate([body_rgb, 0.55 * body_rgb, lamp_rgb]).round().astype(np.uint8),
+        positions_m=np.array(pos, dtype=np.float32).reshape(6 * n, 3),
+        wxyzs=np.array(quat, dtype=np.float32).reshape(6 * n, 4),
+        scales_m=np.array(size, dtype=np.float32).reshape(6 * n, 3),
+        colors_rgb=np.array(rgb, dtype=np.uint8).reshape(6 * n, 3),
     )
 
 
