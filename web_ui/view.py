@@ -553,8 +553,12 @@ class _ClientDrawing:
     """Its own batched mesh of every vehicle box (``vehicle_boxes``; None before its first drawing)."""
     n_vehicles: int = -1
     """Vehicles its mesh holds (a changed count makes a new mesh)."""
+    drawn_boxes: Instances | None = None
+    """The boxes of its last drawing."""
     camera: CameraPose | None = None
     """The anchored camera last sent to it (None: send it at the next drawing)."""
+    camera_key: tuple[float, float] | None = None
+    """The HV's (length, width) [m] that camera was made for."""
     drawn_t_s: float | None = None
     """World time of its last drawing [s]."""
     hud: viser.GuiHtmlHandle | None = None
@@ -742,21 +746,17 @@ class SessionView:
     def _set_camera(self, client: viser.ClientHandle, drawing: _ClientDrawing, hv: Vehicle) -> None:
         """Send a client its role's anchored camera if it has not got it (the first drawing, or it moved)."""
         assert drawing.role is not None
-        pose = anchored_camera(drawing.role, hv)
-        sent = drawing.camera
-        if (
-            sent is not None
-            and sent.fov_v_rad == pose.fov_v_rad
-            and np.array_equal(sent.position_m, pose.position_m)
-            and np.array_equal(sent.look_at_m, pose.look_at_m)
-        ):
+        # The anchored camera depends on the HV's size only (``anchored_camera``).
+        key = (hv.length_m, hv.width_m)
+        if drawing.camera is not None and drawing.camera_key == key:
             return
+        pose = anchored_camera(drawing.role, hv)
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.fov = pose.fov_v_rad  # sent only when it changes
         client.camera.position = pose.position_m
         # look_at last: setting position shifts look_at along with it.
         client.camera.look_at = pose.look_at_m
-        drawing.camera = pose
+        drawing.camera, drawing.camera_key = pose, key
         self.camera_sends += 1
 
     def _draw(self, client: viser.ClientHandle, drawing: _ClientDrawing, world: World, boxes: Instances) -> None:
@@ -766,10 +766,15 @@ class SessionView:
             drawing.boxes = self._create_vehicle_mesh(client, boxes)
             drawing.n_vehicles = n
         else:
-            mesh = drawing.boxes
+            mesh, last = drawing.boxes, drawing.drawn_boxes
             mesh.batched_positions = boxes.positions_m
-            mesh.batched_wxyzs = boxes.wxyzs  # viser sends these only when they changed (a heading, a blink)
-            mesh.batched_colors = boxes.colors_rgb
+            # Headings and lamp colours change seldom (a lane change, a blink): compared here as bytes,
+            # ten times cheaper than viser's own cast-and-compare on assignment.
+            if last is None or last.wxyzs.tobytes() != boxes.wxyzs.tobytes():
+                mesh.batched_wxyzs = boxes.wxyzs
+            if last is None or last.colors_rgb.tobytes() != boxes.colors_rgb.tobytes():
+                mesh.batched_colors = boxes.colors_rgb
+        drawing.drawn_boxes = boxes
         hv = find_role(world.vehicles, ROLE_HV)
         if hv is not None:
             anchor = hv_anchor_m(hv)
