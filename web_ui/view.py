@@ -489,8 +489,30 @@ PHASE_MESSAGES = {
 """A notice shown in a phase when the runtime gives no message of its own."""
 
 
+HUD_SPEED_HZ = 10.0
+"""Rate the HUD's speed readout is refreshed at [Hz] when nothing else on the HUD changed. Our choice: a
+car's speedometer display updates a few times a second, a number that changes at 60 Hz cannot be read,
+and each refresh is one more message to the main view. Any other change to the HUD is sent at once."""
+
+_HUD_OPEN = '<div style="font-family: system-ui, sans-serif; line-height: 1.3">'
+
+
+def hud_speed_html(speed_mps: float) -> str:
+    """The HUD's speed readout: km/h, then m/s."""
+    return (
+        f'<div class="tgld-speed" style="font-size: 2.2em; font-weight: 700">{speed_mps * 3.6:.0f} km/h</div>'
+        f'<div class="tgld-speed-mps" style="opacity: 0.75">{speed_mps:.1f} m/s</div>'
+    )
+
+
 def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
-    """HTML of the HUD: HV speed in km/h and m/s, trial and phase text, instructions.
+    """HTML of the HUD: HV speed in km/h and m/s (``hud_speed_html``), then ``hud_body_html``."""
+    hv = find_role(vehicles, ROLE_HV)
+    return _HUD_OPEN + hud_speed_html(hv.speed_mps if hv is not None else 0.0) + hud_body_html(vehicles, hud)
+
+
+def hud_body_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
+    """The HUD below the speed: trial and phase text, a notice, the SV's signal, instructions (closes the HUD).
 
     ``hud`` keys (all optional): ``trial`` (text such as "Trial 2 of 6"; else
     built from ``trial_index``, counted from 0, and ``n_trials``), ``phase``
@@ -498,8 +520,6 @@ def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
     ``instructions`` (replaces the default key help). Text is escaped. The
     condition is never shown: participants stay blind to it.
     """
-    hv = find_role(vehicles, ROLE_HV)
-    speed_mps = hv.speed_mps if hv is not None else 0.0
     sv = find_role(vehicles, ROLE_SV)
 
     def text(value: object) -> str:
@@ -513,11 +533,7 @@ def hud_html(vehicles: Sequence[Vehicle], hud: Mapping[str, object]) -> str:
     phase = text(PHASE_LABELS.get(phase_key, phase_key) if isinstance(phase_key, str) else phase_key)
     message = text(hud.get("message") or (PHASE_MESSAGES.get(phase_key) if isinstance(phase_key, str) else None))
 
-    parts = [
-        '<div style="font-family: system-ui, sans-serif; line-height: 1.3">',
-        f'<div class="tgld-speed" style="font-size: 2.2em; font-weight: 700">{speed_mps * 3.6:.0f} km/h</div>',
-        f'<div class="tgld-speed-mps" style="opacity: 0.75">{speed_mps:.1f} m/s</div>',
-    ]
+    parts = []
     if trial or phase:
         title = " · ".join(p for p in (trial, phase) if p)
         parts.append(f'<div class="tgld-phase" style="margin-top: 0.4em; font-weight: 600">{title}</div>')
@@ -563,6 +579,10 @@ class _ClientDrawing:
     """World time of its last drawing [s]."""
     hud: viser.GuiHtmlHandle | None = None
     """Its HUD (main and spectator clients)."""
+    hud_body: str | None = None
+    """The ``hud_body_html`` its HUD last got."""
+    hud_t_s: float | None = None
+    """World time its HUD was last sent at [s]."""
 
 
 class SessionView:
@@ -592,6 +612,7 @@ class SessionView:
         self._boxes: Instances | None = None
         """The vehicle boxes of ``_world``, for a client that connects between updates."""
         self._hud_content = ""
+        self._hud_body = ""
         self._clients: dict[int, _ClientDrawing] = {}
         """Each connected client's role and drawing."""
         self.main_connects = 0
@@ -677,6 +698,12 @@ class SessionView:
         # websocket server keeps the live connection, whose handshake request carries the path.
         conn = self._server._websock_server._live_connections.get(client_id)
         return conn.request.path if conn is not None and conn.request is not None else ""
+
+    def client_hud(self, client_id: int) -> str | None:
+        """The HUD HTML a connected client last got (None: it has no HUD)."""
+        with self._lock:
+            d = self._clients.get(client_id)
+            return d.hud.content if d is not None and d.hud is not None else None
 
     def client_anchor_m(self, client_id: int) -> np.ndarray | None:
         """The anchor of a client's last drawing (its root frame sits at minus it; None: not drawn yet).
@@ -783,8 +810,14 @@ class SessionView:
             drawing.anchor_m = anchor
             if drawing.role is not None:
                 self._set_camera(client, drawing, hv)
-        if drawing.hud is not None and drawing.hud.content != self._hud_content:
+        if (
+            drawing.hud is not None
+            and drawing.hud.content != self._hud_content
+            and (drawing.hud_body != self._hud_body or frame_due(drawing.hud_t_s, world.t_s, HUD_SPEED_HZ))
+        ):
+            # The speed alone is refreshed at HUD_SPEED_HZ; anything else at once, with the speed as it is.
             drawing.hud.content = self._hud_content
+            drawing.hud_body, drawing.hud_t_s = self._hud_body, world.t_s
         drawing.drawn_t_s = world.t_s
         self.client_frames += 1
 
@@ -797,13 +830,15 @@ class SessionView:
         hud = hud or {}
         vehicles = world.vehicles
         boxes = vehicle_boxes(vehicles, world.t_s)
-        content = hud_html(vehicles, hud)
+        hv = find_role(vehicles, ROLE_HV)
+        body = hud_body_html(vehicles, hud)
+        content = _HUD_OPEN + hud_speed_html(hv.speed_mps if hv is not None else 0.0) + body
         with self._lock:
             if self._closed:
                 return
             self._world = world
             self._boxes = boxes
-            self._hud_content = content
+            self._hud_content, self._hud_body = content, body
             clients = self._server.get_clients()
             for cid, drawing in self._clients.items():
                 client = clients.get(cid)

@@ -22,7 +22,10 @@ The benches and their options (``--short``: the smoke form, minutes instead of m
 - ``tgld bench controller --episodes 12 --repeats 5`` (short: 2 and 2): p50/p99 of one SV decision;
 - ``tgld bench sim --seconds 5`` (short: 1): sim-seconds per wall-second;
 - ``tgld bench server --sessions 1,8 --seconds 10`` (short: ``--seconds 3 --workers thread``): tick
-  lateness, key-to-state latency, missed deadlines and memory, read from its ``--json`` rows.
+  lateness, key-to-state latency, missed deadlines and memory, read from its ``--json`` rows;
+- on request (``--only view,server-views``, issue 14): ``tgld bench view --mirror-hz 10,off`` (the view's
+  CPU per update) and ``tgld bench server --sessions 8 --seconds 20 --workers process --views --mirror-hz
+  10,off`` (lateness and CPU per session with the views drawn).
 
 An option one tree's bench does not have is dropped for both (said in the output); a bench one tree
 does not have is skipped. The decisions ``bench controller`` samples come from episodes of each tree's
@@ -62,6 +65,12 @@ class Bench:
     """(stdout, the run's --json file) -> figure name -> value."""
     json_option: bool = False
     """The bench writes its rows to ``--json FILE``."""
+    command: str = ""
+    """The ``tgld bench`` subcommand, when it is not ``name`` (two entries of one bench)."""
+
+    @property
+    def subcommand(self) -> str:
+        return self.command or self.name
 
 
 @dataclass
@@ -94,6 +103,7 @@ SERVER_FIGURES = (
     "ticks_per_session_per_s",
     "work_p99_ms",
     "rss_mb",
+    "cpu_pct_per_session",
 )
 """The ``bench server`` row fields tabled (both trees' rows have them)."""
 
@@ -119,9 +129,24 @@ def parse_server(_out: str, rows_json: Path) -> dict[str, float]:
     figs: dict[str, float] = {}
     for row in json.loads(rows_json.read_text()):
         who = f"server N={row['n_sessions']} {row['session_workers']}"
+        if row.get("views"):
+            who += f" views mirrors {row.get('mirrors', 'default')}"
         for key in SERVER_FIGURES:
             if key in row and row[key] is not None:
                 figs[f"{who} {key}"] = float(row[key])
+    return figs
+
+
+_VIEW_LINE = re.compile(r"^\s*(off|[\d.]+ Hz|default)\s+\d+\s+([\d.]+)\s+[\d.]+(?:\s+([\d.]+)\s+[\d.]+)?\s+\d+\s*$")
+
+
+def parse_view(out: str, _json: Path) -> dict[str, float]:
+    figs: dict[str, float] = {}
+    for m in map(_VIEW_LINE.match, out.splitlines()):
+        if m:
+            figs[f"view mirrors {m.group(1)} render thread [ms/update]"] = float(m.group(2))
+            if m.group(3) is not None:
+                figs[f"view mirrors {m.group(1)} whole view [ms/update]"] = float(m.group(3))
     return figs
 
 
@@ -136,6 +161,18 @@ BENCHES = (
         ("--sessions", "1,8", "--seconds", "3", "--workers", "thread"),
         parse_server,
         json_option=True,
+    ),
+    # Issue 14's views: not in the default --only (each takes minutes).
+    Bench(
+        "view", ("--mirror-hz", "10,off", "--frames", "600"), ("--mirror-hz", "10,off", "--frames", "120"), parse_view
+    ),
+    Bench(
+        "server-views",
+        ("--sessions", "8", "--seconds", "20", "--workers", "process", "--views", "--mirror-hz", "10,off"),
+        ("--sessions", "8", "--seconds", "5", "--workers", "process", "--views", "--mirror-hz", "10,off"),
+        parse_server,
+        json_option=True,
+        command="server",
     ),
 )
 
@@ -184,7 +221,7 @@ def common_args(args: tuple[str, ...], helps: list[str]) -> tuple[list[str], lis
 
 
 def run_once(tree: Tree, bench: Bench, args: list[str], cwd: Path, nice: int, timeout_s: float, log: Path) -> str:
-    cmd = [sys.executable, "-c", CLI, "bench", bench.name, *args]
+    cmd = [sys.executable, "-c", CLI, "bench", bench.subcommand, *args]
     if nice:
         cmd = ["nice", "-n", str(nice), *cmd]
     t0 = time.monotonic()
@@ -226,7 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--after", default=None, help="commit of the AFTER tree (default: this working tree as it is)")
     ap.add_argument("--rounds", type=int, default=2, help="runs of each bench per tree, interleaved (default 2)")
     ap.add_argument("--short", action="store_true", help="the smoke form: short durations, thread workers only")
-    ap.add_argument("--only", default="controller,sim,server", help="comma-separated benches (default all three)")
+    ap.add_argument(
+        "--only",
+        default="controller,sim,server",
+        help="comma-separated benches (default controller,sim,server; also view, server-views)",
+    )
     ap.add_argument("--nice", type=int, default=0, help="run the benches at this niceness (default 0)")
     ap.add_argument("--timeout-s", type=float, default=1800.0, help="most one bench run may take [s] (default 1800)")
     ap.add_argument("--out", type=Path, default=None, help="also write the table (markdown) here")
@@ -256,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         notes: list[str] = []
         loads: list[str] = []
         for bench in chosen:
-            helps = [_help(t.path, bench.name, cwd) for t in trees]
+            helps = [_help(t.path, bench.subcommand, cwd) for t in trees]
             missing = [t.label for t, h in zip(trees, helps, strict=True) if h is None]
             if missing:
                 notes.append(f"bench {bench.name}: not in the {', '.join(missing)} tree; skipped")
@@ -264,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
             args, dropped = common_args(bench.short if a.short else bench.full, [h for h in helps if h])
             if dropped:
                 notes.append(f"bench {bench.name}: {' '.join(dropped)} dropped (not in both trees)")
-            print(f"  tgld bench {bench.name} {' '.join(args)}", flush=True)
+            print(f"  tgld bench {bench.subcommand} {' '.join(args)}", flush=True)
             for r in range(a.rounds):
                 for t in trees:
                     rows_json = tmp / f"{bench.name}-{t.label}-{r}.json"

@@ -19,6 +19,7 @@ from tgld.sim import World, with_vehicle
 from tgld.vehicle import BLINKER_LEFT, ROLE_AV, ROLE_HV, ROLE_LV, ROLE_SV
 from web_ui.view import (
     BLINK_HZ,
+    HUD_SPEED_HZ,
     LAMP_LIT_RGB,
     LAMP_OFF_RGB,
     MAIN_ROLE,
@@ -405,6 +406,29 @@ def test_a_drive_sends_each_client_its_camera_once_and_moves_its_world(world: Wo
             _wait_for(lambda: np.allclose(main_cam.position, pose.position_m), "the camera did not go back")
     finally:
         view.close()
+
+
+def test_the_huds_speed_is_refreshed_at_the_hud_rate_and_any_other_change_at_once(
+    view: SessionView, world: World
+) -> None:
+    def at(t_s: float, speed_mps: float) -> World:
+        hv = world.vehicle("HV1")._replace(speed_mps=speed_mps)
+        return _with_time(with_vehicle(world, hv), t_s)
+
+    with ViewClients(view, [MAIN_ROLE]) as ids:
+        main = ids[MAIN_ROLE]
+        view.update(at(1.0, 20.0), {"phase": "driving"})
+        assert "72 km/h" in (view.client_hud(main) or "")
+        view.update(at(1.0 + 1 / 60, 25.0), {"phase": "driving"})
+        assert "90 km/h" in view.hud_content and "72 km/h" in (view.client_hud(main) or ""), "the speed waits"
+        view.update(at(1.0 + 2 / 60, 25.0), {"phase": "pull_over"})
+        hud = view.client_hud(main) or ""
+        assert "Pulling over" in hud and "90 km/h" in hud, "a phase change goes at once, with the speed as it is"
+        view.update(at(1.0 + 3 / 60, 26.0), {"phase": "pull_over"})
+        assert "90 km/h" in (view.client_hud(main) or "")
+        view.update(at(1.0 + 2 / 60 + 1 / HUD_SPEED_HZ, 26.0), {"phase": "pull_over"})
+        assert "94 km/h" in (view.client_hud(main) or ""), "the speed again after 1 / HUD_SPEED_HZ"
+    assert hud_html((), {}).startswith("<div") and hud_html((), {}).endswith("</div></div>")
 
 
 def test_a_client_that_connects_between_updates_sees_the_world_at_once(view: SessionView, world: World) -> None:
