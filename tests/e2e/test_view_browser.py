@@ -40,16 +40,25 @@ def test_browser_gets_the_chase_camera_and_sees_the_vehicles(page, artifacts_dir
         # Drive the view for a while as the runtime would, so the client gets per-client camera updates.
         for i in range(30):
             view.update(World(0.1 + i / 60.0, i, world.vehicles, world.params), {"phase": "driving"})
-        client = next(iter(view.server.get_clients().values()))
+        cid, client = next(iter(view.server.get_clients().items()))
+        # The client's world hangs at minus the HV's position (web_ui.view.WORLD_NODE): its camera, in road
+        # coordinates, is the reported one plus that anchor.
         want_pos, want_look = chase_camera(world.vehicle("HV1"))
+        anchor = view.client_anchor_m(cid)
+        assert anchor is not None
         _wait_for(
             lambda: (
-                np.allclose(client.camera.position, want_pos, atol=0.05)
-                and np.allclose(client.camera.look_at, want_look, atol=0.05)
+                np.allclose(client.camera.position + anchor, want_pos, atol=0.05)
+                and np.allclose(client.camera.look_at + anchor, want_look, atol=0.05)
             ),
             10.0,
             "the client to report the chase camera",
         )
+        # The browser's own camera reports echo the camera it was sent: they do not make the view send it again.
+        for i in range(30, 60):
+            view.update(World(0.1 + i / 60.0, i, world.vehicles, world.params), {"phase": "driving"})
+            page.wait_for_timeout(20)
+        assert view.camera_sends == 1, view.camera_sends
         page.get_by_text("km/h").first.wait_for(timeout=10_000)
         # Give the software renderer a few frames after the last update.
         page.wait_for_timeout(1500)
