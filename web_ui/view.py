@@ -454,15 +454,24 @@ def role_of_path(path: str) -> str | None:
     return role if role in VIEW_ROLES else None
 
 
-def frame_due(drawn_t_s: float | None, t_s: float, rate_hz: float | None) -> bool:
+def frame_due(drawn_t_s: float | None, t_s: float, rate_hz: float | None, phase: float = 0.0) -> bool:
     """Whether a client drawn last at world time ``drawn_t_s`` [s] is drawn again at ``t_s``.
 
-    ``rate_hz`` None: at every update. Otherwise once ``1 / rate_hz`` of world time has passed since
-    the last drawing (a replay that seeks back is drawn at once).
+    ``rate_hz`` None: at every update. Otherwise world time is cut into slots of ``1 / rate_hz``,
+    shifted by ``phase`` (a fraction of a slot), and a client is drawn at the first update of each
+    slot: so clients at one rate with different phases are drawn at different updates. A replay that
+    seeks back is drawn at once.
     """
-    if rate_hz is None or drawn_t_s is None:
+    if rate_hz is None or drawn_t_s is None or t_s < drawn_t_s:
         return True
-    return abs(t_s - drawn_t_s) >= 1.0 / rate_hz - 1e-9
+    # 1e-9: a slot boundary reached by adding the tick period (0.1 = 6 / 60) counts as reached.
+    return math.floor(t_s * rate_hz + phase + 1e-9) > math.floor(drawn_t_s * rate_hz + phase + 1e-9)
+
+
+MIRROR_PHASES: dict[str, float] = {"rear": 0.0, "left": 1.0 / 3.0, "right": 2.0 / 3.0}
+"""Each mirror's phase in its drawing slots (``frame_due``): the three are drawn at different updates, so
+an update draws the main view and at most one mirror (at 10 Hz mirrors and a 60 Hz render rate), and no
+update carries the work of four clients at once. The mirrors' rate is unchanged."""
 
 
 def find_role(vehicles: Sequence[Vehicle], role: str) -> Vehicle | None:
@@ -737,19 +746,18 @@ class SessionView:
                     # A paused drive sends no updates: the new client sees the world as it stands.
                     self._draw(client, drawing, self._world, self._boxes)
 
-    @staticmethod
-    def _on_camera_report(drawing: _ClientDrawing, camera: viser.CameraHandle) -> None:
+    def _on_camera_report(self, drawing: _ClientDrawing, camera: viser.CameraHandle) -> None:
         # The browser reports its camera when it moves (a drag in the main view, a resize). The camera
         # is sent only once, so one the participant moved is sent again at the next drawing, as when
-        # every frame set it. Runs on viser's thread pool; one attribute write, no lock needed.
-        sent = drawing.camera
-        if sent is None:
-            return
-        if not (
-            np.allclose(camera.position, sent.position_m, atol=1e-3)
-            and np.allclose(camera.look_at, sent.look_at_m, atol=1e-3)
-        ):
-            drawing.camera = None
+        # every frame set it. Runs on viser's thread pool; under the lock, so a drawing that is sending
+        # the camera right now cannot overwrite the mark.
+        with self._lock:
+            sent = drawing.camera
+            if sent is not None and not (
+                np.allclose(camera.position, sent.position_m, atol=1e-3)
+                and np.allclose(camera.look_at, sent.look_at_m, atol=1e-3)
+            ):
+                drawing.camera = None
 
     def _on_client_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -845,7 +853,8 @@ class SessionView:
                 if client is None or drawing.root is None:
                     continue
                 rate_hz = self.mirror_hz if drawing.role in MIRROR_ROLES else None
-                if not frame_due(drawing.drawn_t_s, world.t_s, rate_hz):
+                phase = MIRROR_PHASES.get(drawing.role, 0.0) if drawing.role is not None else 0.0
+                if not frame_due(drawing.drawn_t_s, world.t_s, rate_hz, phase):
                     continue
                 with client.atomic():
                     self._draw(client, drawing, world, boxes)

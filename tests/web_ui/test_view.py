@@ -23,6 +23,7 @@ from web_ui.view import (
     LAMP_LIT_RGB,
     LAMP_OFF_RGB,
     MAIN_ROLE,
+    MIRROR_ROLES,
     PARTICIPANT_ROLES,
     ROLE_COLORS_RGB,
     ROLE_PATH_PREFIX,
@@ -368,13 +369,15 @@ def test_a_drive_sends_each_client_its_camera_once_and_moves_its_world(world: Wo
     try:
         clients = ViewClients(view, [MAIN_ROLE, "rear"])
         with clients as ids:
-            main_got = clients.received[MAIN_ROLE]
             for k in range(30):
                 w = _moving(world, k / 60)
-                n_before = main_got["SetPositionMessage"]
+                before = {r: clients.names[r][WORLD_NODE] for r in (MAIN_ROLE, "rear")}
                 view.update(w, {})
-                # Wait until the frame reached the client, so no later frame replaces it in viser's buffer.
-                _wait_for(lambda n=n_before: main_got["SetPositionMessage"] > n, f"frame {k} did not arrive")
+                # Wait until the frame reached both clients, so no later frame replaces it in viser's buffer.
+                _wait_for(
+                    lambda b=before: all(clients.names[r][WORLD_NODE] > n for r, n in b.items()),
+                    f"frame {k} did not arrive",
+                )
             hv = w.vehicle("HV1")
             for role in (MAIN_ROLE, "rear"):
                 cid = ids[role]
@@ -442,8 +445,33 @@ def test_a_client_that_connects_between_updates_sees_the_world_at_once(view: Ses
 
 def test_frame_due_reads_world_time() -> None:
     assert frame_due(None, 3.0, 10.0) and frame_due(2.9, 3.0, None)
-    assert not frame_due(2.95, 3.0, 10.0) and frame_due(2.9, 3.0, 10.0)
+    assert not frame_due(2.91, 2.99, 10.0) and frame_due(2.9, 3.0, 10.0) and frame_due(2.95, 3.0, 10.0)
     assert frame_due(5.0, 1.0, 10.0), "a replay that seeks back is drawn at once"
+    # A phase shifts the slots: half a slot later, 3.0 s is inside one and 3.05 s starts the next.
+    assert not frame_due(2.95, 3.0, 10.0, phase=0.5) and frame_due(2.96, 3.06, 10.0, phase=0.5)
+
+
+def test_the_three_mirrors_are_drawn_at_different_updates(world: World) -> None:
+    view = SessionView(world.params.road, mirror_hz=10.0)
+    try:
+        with ViewClients(view, [MAIN_ROLE, *MIRROR_ROLES]) as ids:
+            hv_i = world.index("HV1")
+            drawn: dict[str, list[int]] = {r: [] for r in MIRROR_ROLES}
+            view.update(world, {})  # every client's first drawing comes at once
+            for k in range(1, 61):  # then 1 s at the 60 Hz render rate
+                w = _moving(world, k / 60)
+                view.update(w, {})
+                for role in MIRROR_ROLES:
+                    boxes = view.client_boxes(ids[role])
+                    assert boxes is not None
+                    if float(np.asarray(boxes.batched_positions)[hv_i, 0]) == pytest.approx(w.vehicles[hv_i].x_m):
+                        drawn[role].append(k)
+            assert all(len(ks) == 10 for ks in drawn.values()), drawn  # each still at 10 Hz
+            assert all(b - a == 6 for ks in drawn.values() for a, b in zip(ks, ks[1:], strict=False)), drawn
+            at = [k for ks in drawn.values() for k in ks]
+            assert len(at) == len(set(at)), f"two mirrors drawn at one update: {drawn}"
+    finally:
+        view.close()
 
 
 def test_a_mirror_rate_must_be_a_positive_number(world: World) -> None:
