@@ -12,7 +12,9 @@ def test_the_view_bench_draws_the_mirrors_at_their_rate_and_counts_the_cpu() -> 
     at_60, at_10, off = measure(parse_mirror_settings("60,10,off"), frames=60)  # 1 s at the 60 Hz render rate
     assert (at_60.mirrors, at_10.mirrors, off.mirrors) == ("60 Hz", "10 Hz", "off")
     assert at_60.client_drawings == 4 * 60, "main view and three mirrors at every update"
-    assert at_10.client_drawings == 60 + 3 * 10, "the mirrors at 10 Hz of world time"
+    # Each mirror at its first update, then at the start of each 0.1 s slot of world time (t = 1/60 .. 1 s:
+    # ten slot starts in its own phase, web_ui.view.MIRROR_PHASES).
+    assert at_10.client_drawings == 60 + 3 * (1 + 10), "the mirrors at 10 Hz of world time"
     assert off.client_drawings == 60, "the main view alone"
     assert all(r.cpu_ms_per_update > 0.0 for r in (at_60, at_10, off))
     assert at_60.cpu_pct_at_render_rate == pytest.approx(at_60.cpu_ms_per_update * 6.0)
