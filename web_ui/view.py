@@ -28,13 +28,15 @@ world: every role's camera is a translation of the HV's position
 (``role_camera``), and lights, fog and sky do not depend on where the world
 sits. A client can be drawn at its own rate: the main view (and a
 spectator) at every update (the render rate), the mirrors at ``mirror_hz``
-(``MIRROR_HZ``, 10 Hz by default). Setting viser's camera every frame was
+(``MIRROR_HZ``, 10 Hz by default), each in its own phase (``MIRROR_PHASES``)
+so that an update draws at most one of them, and the HUD's speed readout is
+refreshed at ``HUD_SPEED_HZ``. Setting viser's camera every frame was
 most of a frame's work (its setters recompute the orientation with numpy
 and queue two messages per client per frame; measured with py-spy, see
 docs/protocol_server.md, "Views").
 
 The scene geometry is built by pure functions (``road_meshes``,
-``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
+``vehicle_boxes``, ``vehicle_instances``, ``indicator_instances``, ``chase_camera``,
 ``anchored_camera``, ``hud_html``) beside the stateful class, so it can be tested without a
 server. Frame: tgld x (along the road) is viser x, tgld y (lateral, +left)
 is viser y, z is up.
