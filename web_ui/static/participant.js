@@ -182,7 +182,7 @@
     if (!step || s.step_index !== step.index) loadStep();
     // A paused drive resumes like a start: once this page is ready and its main view has a client.
     if (phase === "ready" || phase === "paused") sendReady();
-    // The speed is on the viser HUD (60 Hz); the 5 Hz state is not repeated here.
+    // The speed is on the viser HUD (refreshed at 10 Hz, web_ui/view.py HUD_SPEED_HZ); the 5 Hz state is not repeated here.
     const msg = s.message ?? "";
     ui.message.textContent = msg;
     ui.message.hidden = msg === "" || phase === "trial_end" || phase === "done" || phase === "questionnaire";
