@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from tgld.errors import ParameterError
@@ -41,6 +42,7 @@ class _ValueModel(BaseModel):
     low: float | None = None
     high: float | None = None
     source: str = Field(min_length=1)
+    limit: str = ""
 
     @model_validator(mode="after")
     def _shape(self) -> _ValueModel:
@@ -76,6 +78,9 @@ class PaperValue:
     """Upper end of a range (= value otherwise)."""
     source: str
     """Where in the paper."""
+    limit: str = ""
+    """What our scenario, drivers or controller cannot represent of this value, and why (docs/drivers.md);
+    empty when nothing is known to stand in the way. Shown in ``why`` only when the cell misses."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +119,11 @@ class FidelityRow:
     """Our statistic compared with the paper's (median, min, max or share)."""
     within: bool
     """Whether ours lies within tolerance of the paper's value."""
+    why: str = ""
+    """For a cell that misses: the documented limit (``PaperValue.limit``) and a measurement of where
+    our value comes from (the statistic by the gap the SV took, and for the jerk comparison the two
+    jerks); empty when within tolerance (issue 11: "where the scenario cannot represent one, the
+    table says why, with a measurement")."""
 
     def as_row(self) -> dict[str, object]:
         """A CSV row."""
@@ -129,6 +139,7 @@ class FidelityRow:
             "n": self.n,
             "within_tolerance": self.within,
             "source": self.source,
+            "why": self.why,
         }
 
 
@@ -144,6 +155,7 @@ FIDELITY_COLUMNS = (
     "n",
     "within_tolerance",
     "source",
+    "why",
 )
 """Columns of analysis/paper_fidelity.csv."""
 
@@ -167,7 +179,7 @@ def load_paper_values(path: str | Path | None = None) -> PaperValues:
         else:
             assert v.value is not None
             lo = hi = mid = v.value
-        vals.append(PaperValue(v.group, v.metric, v.statistic, mid, lo, hi, v.source))
+        vals.append(PaperValue(v.group, v.metric, v.statistic, mid, lo, hi, v.source, v.limit))
     return PaperValues(m.tolerance, tuple(vals))
 
 
@@ -193,6 +205,52 @@ def _metric_values(rows: Sequence[Mapping[str, object]], metric: str) -> list[fl
     return [v for v in out if math.isfinite(v)]
 
 
+def _statistic(xs: npt.NDArray[np.float64], statistic: Statistic) -> float:
+    """Our number for a paper statistic: the median (of a median or a range), the group's
+    minimum or maximum, or the share (mean of 0/1 values)."""
+    if statistic == "minimum":
+        return float(xs.min())
+    if statistic == "maximum":
+        return float(xs.max())
+    if statistic == "share":
+        return float(xs.mean())
+    return float(np.median(xs))
+
+
+def _by_gap(grp: Sequence[Mapping[str, object]], v: PaperValue) -> str:
+    """The compared statistic per gap the SV took, e.g. "AV2|HV1 1.2 (n=15), AV3|- 14.2 (n=6)".
+
+    The gap decides the geometry of the interaction (ahead of HV1 the HV follows the SV; behind it
+    the SV follows), so a statistic that lies between the gaps' values, or is set by one of them,
+    shows here. Rows without ``gap_taken`` (a live export) give an empty string."""
+    gaps = sorted({str(r["gap_taken"]) for r in grp if r.get("gap_taken") not in (None, "")})
+    parts = []
+    for gap in gaps:
+        xs = np.asarray(_metric_values([r for r in grp if str(r.get("gap_taken")) == gap], v.metric))
+        if xs.size:
+            parts.append(f"{gap} {_statistic(xs, v.statistic):.3g} (n={xs.size})")
+    return ", ".join(parts)
+
+
+def _jerks(grp: Sequence[Mapping[str, object]]) -> str:
+    """Median max jerk of the SV and of the HV [m/s^3], for the jerk comparison."""
+    sv = np.asarray(_metric_values(grp, "max_jerk_sv_mps3"))
+    hv = np.asarray(_metric_values(grp, "max_jerk_hv_mps3"))
+    if not (sv.size and hv.size):
+        return ""
+    return f"median max jerk SV {np.median(sv):.3g}, HV {np.median(hv):.3g} m/s^3"
+
+
+def _why(grp: Sequence[Mapping[str, object]], v: PaperValue) -> str:
+    """The ``why`` of a cell that misses: the documented limit, then the measurement."""
+    measured = _jerks(grp) if v.metric == "sv_jerk_below_hv" else _by_gap(grp, v)
+    label = "" if v.metric == "sv_jerk_below_hv" else f"{v.statistic} by gap taken: "
+    parts = [v.limit] if v.limit else []
+    if measured:
+        parts.append(f"Measured: {label}{measured}.")
+    return " ".join(parts)
+
+
 def _fmt_paper(v: PaperValue) -> str:
     return f"{v.low:g}-{v.high:g}" if v.statistic == "range" else f"{v.value:g}"
 
@@ -213,7 +271,11 @@ def fidelity_rows(
         grp = rows if v.group == "all" else [r for r in rows if str(r["group"]) == v.group]
         xs = np.asarray(_metric_values(grp, v.metric), dtype=np.float64)
         if xs.size == 0:
-            out.append(FidelityRow(v.group, v.metric, v.statistic, _fmt_paper(v), v.source, 0, *(math.nan,) * 4, False))
+            nan = math.nan
+            why = "No trial of this group has a finite value of the metric."
+            out.append(
+                FidelityRow(v.group, v.metric, v.statistic, _fmt_paper(v), v.source, 0, nan, nan, nan, nan, False, why)
+            )
             continue
         med, q1, q3 = (float(q) for q in np.percentile(xs, [50.0, 25.0, 75.0]))
         if v.statistic == "median":
@@ -233,7 +295,18 @@ def fidelity_rows(
             within = abs(ours - v.value) <= tol * abs(v.value)
         out.append(
             FidelityRow(
-                v.group, v.metric, v.statistic, _fmt_paper(v), v.source, int(xs.size), med, q1, q3, ours, within
+                v.group,
+                v.metric,
+                v.statistic,
+                _fmt_paper(v),
+                v.source,
+                int(xs.size),
+                med,
+                q1,
+                q3,
+                ours,
+                within,
+                "" if within else _why(grp, v),
             )
         )
     return out
@@ -242,12 +315,12 @@ def fidelity_rows(
 def format_fidelity_table(rows: Sequence[FidelityRow]) -> str:
     """A Markdown table of ``rows`` (for reports and the CLI)."""
     lines = [
-        "| group | metric | statistic | paper | ours | median [IQR] | n | within |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| group | metric | statistic | paper | ours | median [IQR] | n | within | why |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lines.append(
             f"| {r.group} | {r.metric} | {r.statistic} | {r.paper} | {r.ours:.3g} | "
-            f"{r.median:.3g} [{r.q1:.3g}, {r.q3:.3g}] | {r.n} | {'yes' if r.within else 'no'} |"
+            f"{r.median:.3g} [{r.q1:.3g}, {r.q3:.3g}] | {r.n} | {'yes' if r.within else 'no'} | {r.why} |"
         )
     return "\n".join(lines)
