@@ -251,7 +251,8 @@ def main(argv: list[str]) -> None:
         dl = hv_decomposition(lo, hi, m.index, only_left=True)  # every paired decision
         if not dl.empty:
             dl["run"] = tag
-            dl = dl.join(m[["gap_lo", "first", "first_blink", "window", "margin_lo", "best_other_lo"]])
+            dl = dl.join(m[["gap_lo", "first", "first_blink", "window", "margin_lo", "best_other_lo", "t_s"]])
+            dl["t_blink"] = t_blink.reindex(dl.index.get_level_values("trial_id")).to_numpy()
             decomp_left.append(dl)
         keep_invariance.append(keep_change(lo, hi, m.index))
         fr = m[m["first"]].copy()
@@ -330,6 +331,16 @@ def main(argv: list[str]) -> None:
                 f"{q(s.d_trust2)} | {q(s.switch)} | {q(s.hv_term_hi)} | {q(s.margin_lo)} |"
             )
 
+        per = dl.groupby(["run", dl.index.get_level_values("trial_id")])
+        lag = per.t_s.min() - per.t_blink.first()
+        ends = per.gap_lo.first().astype(str)
+        for gname, flag in groups[1:]:
+            sel = ends.str.endswith("|HV1") == flag
+            print(
+                f"- {gname}: {int(sel.sum())} trials with a feasible lane change into the HV gap; "
+                f"first one {q(lag[sel])} s after the blinker"
+            )
+
     print("\n## Does the first decision's aim set the gap?\n")
     gap_hv = first.gap_lo.astype(str).str.endswith("|HV1")
     aim_hv = first.margin_lo > 0
@@ -352,6 +363,10 @@ def main(argv: list[str]) -> None:
         f"{q(0.8 * first.hv_u_fv_lo)}; first with the blinker {q(0.8 * fb.hv_u_fv_lo)}"
     )
     for wname, fr in (("first decision", first), ("first decision with the blinker on", fb)):
+        lit = (fr.margin_lo < 0) & (-fr.margin_lo < 0.8 * fr.hv_u_fv_lo)
+        print(
+            f"- {wname}: a shift of 0.8 E[U_HV] (that candidate's) would overturn {int(lit.sum())} of {len(fr)} trials' aim"
+        )
         n = len(fr)
         need_n = math.ceil(FLIP_SHARE * n)
         up = np.sort(-fr.margin_lo[fr.margin_lo < 0].to_numpy())
