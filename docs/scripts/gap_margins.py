@@ -23,7 +23,11 @@ from the record):
 - the HV's term p_j (E[U_HV] - E_nc[U_HV]) = value - u_sv;
 - k_trust xi_1 U_trust,1 and k_trust xi_2 U_trust,2;
 - the argmax switch (the HV gap's best action at HIGH is not LOW's best), and feasibility (that
-  action infeasible at LOW, or the HV gap's feasible set different).
+  action infeasible at LOW, or the HV gap's feasible set different);
+
+once over the HV gap's best candidate, and once over its lane-change candidates only (the only
+ones whose response depends on p_j since round 4). It checks that the HV gap's keep candidates
+change only through U_trust,2, and counts the trials in which any candidate's value changes.
 
 Finally, what a change of the HV gap's value between LOW and HIGH would need to be for the
 first-decision aim to flip in 20 % of trials. Reads only; writes nothing.
@@ -198,6 +202,18 @@ def u2_of(c: pd.DataFrame) -> pd.Series:
     return c.loc[g & a, "u_trust2"]
 
 
+def any_change(lo: Run, hi: Run, idx: pd.MultiIndex) -> tuple[pd.Index, float]:
+    """Over the paired decisions: the trials in which any candidate's value changed by more than
+    1e-9 between the levels, and the largest |change| at the trial's first decision (tick 0)."""
+    j = pd.DataFrame({"lo": lo.cand["value"], "hi": hi.cand["value"]}).dropna()
+    j = j[j.index.droplevel(["candidate_gap", "candidate_action"]).isin(idx)]
+    d = j.hi - j.lo
+    both_inf = np.isinf(j.lo) & np.isinf(j.hi) & (np.sign(j.lo) == np.sign(j.hi))
+    changed = ~both_inf & ~(d.abs() <= 1e-9)
+    first = (j.index.get_level_values("tick") == 0) & ~both_inf
+    return j[changed].index.get_level_values("trial_id").unique(), float(d[first].abs().max())
+
+
 def q(x: pd.Series) -> str:
     """median [p10, p90] of the finite values, with the count of infinite ones."""
     x = pd.to_numeric(x, errors="coerce").dropna()
@@ -255,6 +271,13 @@ def main(argv: list[str]) -> None:
             dl["t_blink"] = t_blink.reindex(dl.index.get_level_values("trial_id")).to_numpy()
             decomp_left.append(dl)
         keep_invariance.append(keep_change(lo, hi, m.index))
+        trials_changed, d_first = any_change(lo, hi, m.index)
+        ends_elsewhere = lo.gap_taken[~lo.gap_taken.astype(str).str.endswith("|HV1")].index
+        print(
+            f"{tag}: largest |value change| of any candidate at tick 0: {d_first:.1e}; trials ending elsewhere "
+            f"in which any candidate's value changed by > 1e-9: {len(ends_elsewhere.intersection(trials_changed))} "
+            f"of {len(ends_elsewhere)}"
+        )
         fr = m[m["first"]].copy()
         fr["diverged_tick"] = div.reindex(fr.index.get_level_values("trial_id")).to_numpy()
         first_rows.append(fr)
@@ -375,7 +398,7 @@ def main(argv: list[str]) -> None:
         x_down = down[need_n - 1] if down.size >= need_n else math.inf
         print(
             f"- {wname}: {need_n} of {n} trials; raise the HV gap at 0.9 by X = {x_up:.3f} ({up.size} aim elsewhere); "
-            f"or lower it at 0.1 by {x_down:.3f} ({down.size} aim at it); either way {np.sort(np.abs(fr.margin_lo))[need_n - 1]:.3f}; "
+            f"or lower it at 0.1 by {x_down:.3f} ({down.size} aim at it); +X at 0.9 and -X at 0.1 from today, {np.sort(np.abs(fr.margin_lo))[need_n - 1]:.3f}; "
             f"measured Δmargin {q(fr.d_margin)}"
         )
     n = len(first)
@@ -391,7 +414,7 @@ def main(argv: list[str]) -> None:
         fin = arr[np.isfinite(arr)]
         x = fin[need_n - 1] if fin.size >= need_n else math.inf
         print(f"- {name}: {arr.size} candidates, {need_n} of {n} needed; shift needed X = {x:.3f} (first decision)")
-    print(f"- either way (|margin| at the first decision): {both[need_n - 1]:.3f}")
+    print(f"- +X at 0.9 and -X at 0.1 from today (|margin| at the first decision): X = {both[need_n - 1]:.3f}")
     wmin = per_trial.margin_lo.apply(lambda s: s.abs().min())
     wmin = np.sort(wmin.to_numpy())
     if wmin.size >= need_n:
