@@ -106,9 +106,13 @@ def test_missing_or_mismatched_classifier_raises(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_shipped_classifier_reproduces_its_recorded_confusion_matrix() -> None:
-    from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+    from tgld.scenario import load_scenario
 
+    # The classifier was trained and tested on the shipped scenario at 8c34d8a, before registration 4
+    # moved the SV's start; it was not retrained, so its record is reproduced on that scenario (the
+    # frozen copy the golden decisions and the predictor's checks share).
+    training_scenario = Path(__file__).parent / "data" / "golden_scenario.toml"
     meta = json.loads(DEFAULT_STYLE_MODEL.read_text())
-    x, g = synthetic_style_data(load_scenario(DEFAULT_SCENARIO_PATH), STYLE_TEST_TRIALS)
+    x, g = synthetic_style_data(load_scenario(training_scenario), STYLE_TEST_TRIALS)
     cm = confusion_matrix(g, load_style_classifier().predict_gamma(x))
     assert cm.tolist() == meta["test_confusion"]
