@@ -45,6 +45,7 @@ from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from tgld.drivers import style_idm as _style_idm
 from tgld.errors import ParameterError
@@ -173,6 +174,16 @@ class TrustState:
         return self.p_sum / self.n_interaction if self.n_interaction > 0 else INITIAL_TRUST
 
 
+def weigh_with_prior(
+    calibrated_evidence: npt.ArrayLike, n_interaction: npt.ArrayLike, prior_weight: float
+) -> npt.NDArray[np.float64]:
+    """(n0 * 0.5 + n * c(m)) / (n0 + n): the calibrated evidence ``c(m)`` of ``n`` updates weighed with the
+    prior 0.5 of weight ``n0`` (``calibrated_trust``; elementwise, as the bench's cross-validation scores it)."""
+    c = np.asarray(calibrated_evidence, dtype=np.float64)
+    n = np.asarray(n_interaction, dtype=np.float64)
+    return (prior_weight * INITIAL_TRUST + n * c) / (prior_weight + n)
+
+
 def calibrated_trust(calibration: TrustCalibration, prior_weight: float, state: TrustState) -> float:
     """p_j on the trust scale: (n0 * 0.5 + n * c(m)) / (n0 + n), the running mean with its evidence calibrated.
 
@@ -186,8 +197,7 @@ def calibrated_trust(calibration: TrustCalibration, prior_weight: float, state: 
     n = state.n_interaction
     if n == 0:
         return INITIAL_TRUST
-    c_m = float(calibration.apply(state.evidence_mean))
-    return (prior_weight * INITIAL_TRUST + n * c_m) / (prior_weight + n)
+    return float(weigh_with_prior(float(calibration.apply(state.evidence_mean)), n, prior_weight))
 
 
 def push_history(history: np.ndarray | None, feats: np.ndarray, length: int) -> np.ndarray:

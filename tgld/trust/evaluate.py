@@ -36,6 +36,7 @@ from tgld.trust.estimator import (
     TrustState,
     push_history,
     step_with_prediction,
+    weigh_with_prior,
 )
 from tgld.trust.intention import IntentionThresholds
 
@@ -169,7 +170,7 @@ def cross_validated_calibration(
     for k in range(folds):
         train, test = idx % folds != k, idx % folds == k
         cal = fit_trust_calibration(m[train], t[train], source="cross-validation", fitted_at="", n_min=2)
-        p[test] = (prior_weight * INITIAL_TRUST + n[test] * cal.apply_array(m[test])) / (prior_weight + n[test])
+        p[test] = weigh_with_prior(cal.apply_array(m[test]), n[test], prior_weight)
     rho = float(spearmanr(p, t)[0]) if np.ptp(p) > 0.0 else float("nan")  # a constant p_j has no rank
     return rho, float(np.mean(np.abs(p - t)))
 
