@@ -27,7 +27,7 @@ from sqlalchemy import Connection, Engine, delete, insert, select
 from server.models import Decision, EventRow, Sample, SessionRow, Study, Trial, TrialMetricsRow, utcnow
 from server.persistence import BatchWriter
 from tgld.episode import SAMPLE_COLUMNS
-from tgld.metrics import TrialMetrics
+from tgld.metrics import FROM_BLINKER_COLUMNS, LANE_CHANGE_WINDOW_COLUMN, TrialMetrics
 from tgld.sample_metrics import SampleMetrics, StoredDecision, StoredEvent, metrics_from_samples
 from tgld.scenario import Scenario
 
@@ -181,12 +181,6 @@ def recompute(
     return RecomputeReport(n, tuple(failed))
 
 
-LANE_CHANGE_WINDOW_MARK = "lane_change_start_s"
-"""A metrics row that holds this key was computed with the lane-change safety window (docs/export.md)."""
-_FROM_BLINKER = {"min_thw_s": "min_thw_from_blinker_s", "min_distance_m": "min_distance_from_blinker_m"}
-"""Headline safety field -> its blinker-window column: what the headline meant before the window change."""
-
-
 def metric_values(row: Mapping[str, Any] | None) -> dict[str, Any]:
     """The stored ``trial_metrics.metrics`` of one trial, decoded, for every field (None where missing).
 
@@ -198,8 +192,8 @@ def metric_values(row: Mapping[str, Any] | None) -> dict[str, Any]:
     never read as the new metric, and none is lost.
     """
     row = dict(row or {})
-    if row and LANE_CHANGE_WINDOW_MARK not in row:
-        for headline, blinker in _FROM_BLINKER.items():
+    if row and LANE_CHANGE_WINDOW_COLUMN not in row:
+        for headline, blinker in FROM_BLINKER_COLUMNS.items():
             if headline in row and blinker not in row:
                 row[blinker] = row.pop(headline)
     return {k: decode_value(row[k]) if k in row else None for k in METRIC_FIELDS}
@@ -210,5 +204,5 @@ def stale_window_count(engine: Engine) -> int:
     headline safety minima are not available until ``tgld export --recompute-metrics``)."""
     with engine.connect() as conn:
         return sum(
-            1 for (m,) in conn.execute(select(TrialMetricsRow.metrics)) if m and LANE_CHANGE_WINDOW_MARK not in m
+            1 for (m,) in conn.execute(select(TrialMetricsRow.metrics)) if m and LANE_CHANGE_WINDOW_COLUMN not in m
         )

@@ -47,6 +47,7 @@ from scipy import stats
 
 from tgld.errors import TgldError
 from tgld.fidelity import fidelity_rows
+from tgld.metrics import FROM_BLINKER_COLUMNS, LANE_CHANGE_WINDOW_COLUMN
 
 GROUPS = ("D-H", "D-L", "A-H", "A-L")
 """The paper's design groups: style (Defensive, Aggressive) by trust (High, Low)."""
@@ -64,11 +65,8 @@ METRICS = (
 )
 """The paper's metrics: safety (THW, distance), efficiency (speeds), comfort (jerks)."""
 
-WINDOW_METRICS = ("min_thw_from_blinker_s", "min_distance_from_blinker_m")
+WINDOW_METRICS = tuple(FROM_BLINKER_COLUMNS.values())
 """The safety minima over the blinker-on window, summarised beside the paper's when present."""
-LANE_CHANGE_WINDOW_COLUMN = "lane_change_start_s"
-"""Rows with this column hold the safety minima over the lane change (``tgld.metrics``)."""
-_FROM_BLINKER = dict(zip(("min_thw_s", "min_distance_m"), WINDOW_METRICS, strict=True))
 
 WILCOXON_METRICS = METRICS
 """Metrics of the ablation test (the paper names min THW, min distance, average speed and max jerk)."""
@@ -208,7 +206,10 @@ def prepare_trials(rows: Sequence[Mapping[str, Any]], *, source: str) -> Prepare
     if LANE_CHANGE_WINDOW_COLUMN not in columns:
         # Written before the safety window moved to the lane change: the headline names held the
         # blinker-window minima. Keep them under their own names; the lane-change ones are not available.
-        rows = [{**r, **{b: r[h] for h, b in _FROM_BLINKER.items()}, **dict.fromkeys(_FROM_BLINKER, "")} for r in rows]
+        rows = [
+            {**r, **{b: r[h] for h, b in FROM_BLINKER_COLUMNS.items()}, **dict.fromkeys(FROM_BLINKER_COLUMNS, "")}
+            for r in rows
+        ]
         columns = tuple(rows[0].keys())
         notes.append(
             f"{source} predates the lane-change safety window (no {LANE_CHANGE_WINDOW_COLUMN} column): its "

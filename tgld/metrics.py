@@ -156,18 +156,25 @@ def first_lane_change_t_s(events: Iterable[_TimedEvent], sv_vid: str) -> float |
     return next((e.t_s for e in events if e.kind == "lane_change_start" and e.vid == sv_vid), None)
 
 
+LANE_CHANGE_WINDOW_COLUMN = "lane_change_start_s"
+"""Metrics rows (trials.csv, a stored trial's metrics) that hold this key have the safety minima over the
+lane change; rows written before the window moved there lack it."""
+FROM_BLINKER_COLUMNS = {"min_thw_s": "min_thw_from_blinker_s", "min_distance_m": "min_distance_from_blinker_m"}
+"""Headline safety metric -> its blinker-window column: what the headline held in rows without
+``LANE_CHANGE_WINDOW_COLUMN`` (the export and the analysis move such values there)."""
+
+
 def _safety_minima(
-    sv: Track,
-    hv: Track,
+    dist_m: npt.NDArray[np.float64],
+    thw_s: npt.NDArray[np.float64],
     shared_lane: npt.NDArray[np.bool_],
     in_window: npt.NDArray[np.bool_],
 ) -> tuple[float, float]:
     """(min THW [s], min centre distance [m]) over the ticks ``in_window``; ``inf`` for an empty set."""
     if not in_window.any():
         return math.inf, math.inf
-    dist = np.hypot(sv.x_m[in_window] - hv.x_m[in_window], sv.y_m[in_window] - hv.y_m[in_window])
-    thw = thw_series_s(sv, hv)[in_window & shared_lane]
-    return (float(np.min(thw)) if thw.size else math.inf), float(np.min(dist))
+    thw = thw_s[in_window & shared_lane]
+    return (float(np.min(thw)) if thw.size else math.inf), float(np.min(dist_m[in_window]))
 
 
 def thw_series_s(sv: Track, hv: Track) -> npt.NDArray[np.float64]:
@@ -206,7 +213,9 @@ def trial_metrics(
     sv_w = Track(sv.x_m[m], sv.y_m[m], sv.speed_mps[m], sv.jerk_mps3[m], sv.length_m)
     hv_w = Track(hv.x_m[m], hv.y_m[m], hv.speed_mps[m], hv.jerk_mps3[m], hv.length_m)
     merged = merge_t_s is not None
-    thw_bl, dist_bl = _safety_minima(sv, hv, shared_lane, m)
+    dist_m = np.hypot(sv.x_m - hv.x_m, sv.y_m - hv.y_m)
+    thw_s = thw_series_s(sv, hv)
+    thw_bl, dist_bl = _safety_minima(dist_m, thw_s, shared_lane, m)
     # Paper Sec. III-C: "Safety is assessed by the minimum THW and minimum distance between the SV
     # and HV during lane changes": the headline minima are over the lane change itself.
     if lane_change_t_s is None:
@@ -215,7 +224,7 @@ def trial_metrics(
     else:
         lc_end = float(merge_t_s) if merge_t_s is not None else float(t_s[-1])
         lc = (t_s >= lane_change_t_s - 1e-9) & (t_s <= lc_end + 1e-9)
-    thw_lc, dist_lc = _safety_minima(sv, hv, shared_lane, lc)
+    thw_lc, dist_lc = _safety_minima(dist_m, thw_s, shared_lane, lc)
     stopping = sv_w.speed_mps < STOP_SPEED_MPS
     return TrialMetrics(
         min_thw_s=thw_lc,
