@@ -278,20 +278,10 @@ def fidelity_rows(
             )
             continue
         med, q1, q3 = (float(q) for q in np.percentile(xs, [50.0, 25.0, 75.0]))
-        if v.statistic == "median":
-            ours = med
-            within = abs(ours - v.value) <= tol * abs(v.value)
-        elif v.statistic == "range":
-            ours = med
+        ours = med if v.statistic in ("median", "range") else _statistic(xs, v.statistic)
+        if v.statistic == "range":
             within = v.low * (1.0 - tol) <= ours <= v.high * (1.0 + tol)
-        elif v.statistic == "minimum":
-            ours = float(xs.min())
-            within = abs(ours - v.value) <= tol * abs(v.value)
-        elif v.statistic == "maximum":
-            ours = float(xs.max())
-            within = abs(ours - v.value) <= tol * abs(v.value)
         else:
-            ours = float(xs.mean())
             within = abs(ours - v.value) <= tol * abs(v.value)
         out.append(
             FidelityRow(
