@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from tgld.controllers import Decision, DecisionContext
-from tgld.controllers.tgld import TGLD_VARIANTS, make_tgld_arm
+from tgld.controllers.tgld import TGLD_VARIANTS, TgldParams, make_tgld_arm
 from tgld.drivers import DriverState, driver_step, make_driver
 from tgld.episode import EpisodeConfig, advance, start_episode
 from tgld.scenario import load_scenario
@@ -48,6 +48,16 @@ GOLDEN_PATH = Path(__file__).with_name("data") / "golden_decisions.json"
 GOLDEN_SCENARIO = Path(__file__).with_name("data") / "golden_scenario.toml"
 """The scenario the record is made on: a frozen copy of the shipped scenario at 8c34d8a, so that a
 calibration of the shipped scenario (a science change) does not move the record of a pure speed-up."""
+
+GOLDEN_PARAMS = TgldParams(
+    hv_noncoop="non_participant",
+    hv_coop_on="lane_change",
+    coalition_value="hv_disagreement",
+    predicted_lag_check=True,
+)
+"""The model the record was made with, its options pinned (round 4's model): a change of the
+shipped defaults (a model change, e.g. round 6's options) then does not invalidate the record of
+a pure speed-up. The record is only regenerated when the pinned model itself is meant to change."""
 
 ARMS = tuple(TGLD_VARIANTS)
 """Every arm of the game: tgld, baseline, static_trust, tgld_no_reward."""
@@ -177,7 +187,7 @@ def decision_summary(dec: Decision) -> dict[str, Any]:
 def run_episode(arm: str, spec: EpisodeSpec, scenario_path: str | Path = GOLDEN_SCENARIO) -> list[dict[str, Any]]:
     """Every decision of one episode of ``arm`` (the loop of ``tgld.study.run_trial``)."""
     scenario = load_scenario(scenario_path)
-    ctrl = _Recording(make_tgld_arm(arm))
+    ctrl = _Recording(make_tgld_arm(arm, GOLDEN_PARAMS))
     driver = make_driver(spec.gamma, spec.trust)
     cfg = EpisodeConfig(scenario, ctrl, ScriptedTrust(spec.p_start, spec.p_end), hv_gamma=spec.gamma)
     seq = trial_seed(spec.seed, 0, 0)

@@ -187,12 +187,25 @@ class TgldParams:
     takes no part in the SV's merge and answers its own leader as if the SV stayed out
     (``"non_participant"``), or the self-interested Stackelberg follower of eq. (6) that
     anticipates the SV (``"selfish_follower"``, the model registered 2026-12-16)."""
-    hv_coop_on: Literal["lane_change", "any_action"] = "lane_change"
+    hv_coop_on: Literal["lane_change", "any_action", "signalled"] = "lane_change"
     """Which SV actions the HV's cooperative component answers (round 4, registration 3). With
     ``"lane_change"`` the HV's cooperation (yielding) answers the SV's lane change into its gap
     only; to a keep action the HV answers as the non-cooperative component, whatever p_j, so a
     keep action is not credited with a yield it has not asked for (docs/controller.md, "Round 4").
-    ``"any_action"`` is registration 2's model (the cooperative component answers keep too)."""
+    ``"any_action"`` is registration 2's model (the cooperative component answers keep too).
+    ``"signalled"`` (round 6): the cooperative component answers the SV's lane change always, and
+    its keep actions too once the blinker is on: the HV answers the signalled intention ("When the
+    SV initiates a lane-changing intention by activating the left-turn signal, the HV could decide
+    whether to yield or not", Sec. III-A); before the blinker it is ``"lane_change"``."""
+    coalition_value: Literal["hv_disagreement", "as_printed", "as_printed_hv"] = "hv_disagreement"
+    """How eq. (1) counts the follower's payoff in a sub-game's coalition value (round 6,
+    docs/controller.md, "Round 6"). ``"hv_disagreement"`` (rounds 2-5): against the HV
+    ``E[U_SV] + p_j (E[U_HV] - E_nc[U_HV])``, the HV measured from its disagreement point (0 at
+    p_j = 0 and small); against AV3 ``U_SV + (U_AV3 - U_AV3^0)``. ``"as_printed"``: eq. (1) as the
+    paper prints it, "v(Omega) = sum u_i + sum (p_j u_j)", with no reference: against the HV
+    ``E[U_SV] + p_j E[U_HV]`` for every candidate (keep included), against AV3 ``U_SV + U_AV3``,
+    with no follower ``U_SV``. ``"as_printed_hv"``: the HV's term as printed, the AV's measured
+    from its status quo as before (``U_SV + (U_AV3 - U_AV3^0)``)."""
     predicted_lag_check: bool = True
     """True: against the HV, the safety layer's critical lag gap is checked under the HV's
     predicted response (the trust-weighted mixture, in expectation) instead of a lag that keeps
@@ -581,7 +594,7 @@ class TgldController:
         u_sv_base = sv_payoff(us_sv, ue_sv[None, :, None], uc_sv[None, :, None], 0.0, w.sv)  # (G, A, F)
         return Payoffs(us_sv, ue_sv, uc_sv, u_sv_base, u_hv, u_hv0, u_hv_all, u_av, u_av0, collide)
 
-    def _response(self, pay: Payoffs, p_resp: float) -> HvResponse:
+    def _response(self, pay: Payoffs, p_resp: float, signalled: bool = False) -> HvResponse:
         """Step 4: the HV's predicted response, the trust-weighted mixture, and its two components.
 
         Meaningful where kind == HV. The cooperative component maximises the pair's value
@@ -595,7 +608,10 @@ class TgldController:
         p = self.params
         beta = p.beta_fv
         na = self._n_acc
-        if p.hv_coop_on == "lane_change":
+        # Round 6 ("signalled"): once the blinker is on, the HV answers every action of the SV.
+        coop_on = "any_action" if p.hv_coop_on == "signalled" and signalled else p.hv_coop_on
+        coop_on = "lane_change" if coop_on == "signalled" else coop_on
+        if coop_on == "lane_change":
             # The cooperative component's logit of each lane change (U_FV + U_SV) and the
             # status quo's (U_FV^0) in one call: row na of the stack is the status quo.
             z = np.empty(pay.u_hv_stack.shape)
@@ -610,7 +626,7 @@ class TgldController:
             noncoop[:] = status_quo[:, None, :]
         else:
             noncoop = logit_probs(pay.u_hv, beta, axis=-1)
-        if p.hv_coop_on == "lane_change":
+        if coop_on == "lane_change":
             # Round 4: the HV's cooperation is its answer to the SV's lane change ("When the SV
             # initiates a lane-changing intention ... the HV could decide whether to yield or not",
             # §III-A; the sub-game is a lane-changing game). To a keep action, the SV stays out of
@@ -690,7 +706,10 @@ class TgldController:
             # term is then the cost of its cooperation, and with the SV's gain from that
             # cooperation the coalition's surplus, which grows with p_j (docs/controller.md).
             # Solved for every gap at once; only the HV's gap keeps it.
-            ref = (noncoop * pay.u_hv).sum(axis=-1)  # (G, A)
+            # Round 6 ("as_printed", "as_printed_hv"): eq. (1) as printed, the HV's whole
+            # expected payoff weighted by p_j, "used to adjust the HV's contribution to the
+            # overall coalition payoff" (Sec. II-A), for every candidate of its gap.
+            ref = 0.0 if p.coalition_value != "hv_disagreement" else (noncoop * pay.u_hv).sum(axis=-1)  # (G, A)
             sol = stackelberg(u_sv, pay.u_hv, p.beta_fv, p_coal, ref, probs=probs)
             hv_rows = sc.hv_rows
             value = np.where(hv_rows, sol.value, value)
@@ -698,7 +717,8 @@ class TgldController:
             e_u_sv = np.where(hv_rows, sol.e_u_sv, e_u_sv)
             resp_idx = np.where(hv_rows, probs.argmax(axis=-1), self._f0)
         for gi in sc.av_gaps:
-            ref_av = float(pay.u_av0[gi].max())
+            # Eq. (1) as printed (round 6, "as_printed"): the AV's payoff with no reference.
+            ref_av = 0.0 if p.coalition_value == "as_printed" else float(pay.u_av0[gi].max())
             # The partner may yield down to a floor speed; below it, it may only speed up.
             resp_ok = (pr.fv_plan.speed_mps[gi, :, -1] >= p.partner_min_speed_mps - 1e-9) | self._resp_up
             pairs = feasible[gi][:, None] & ~pay.collide[gi] & resp_ok[None, :]
@@ -721,14 +741,19 @@ class TgldController:
         change_ok: BoolArray,
         hv: Vehicle | None,
         hv_leader: Vehicle | None,
+        signalled: bool = False,
     ) -> SubGameEvaluation:
-        """Steps 1-7: payoffs, predictions and values of every (gap, action)."""
+        """Steps 1-7: payoffs, predictions and values of every (gap, action).
+
+        ``signalled``: the blinker is on (the SV's lane-change intention is signalled); used by
+        ``hv_coop_on = "signalled"`` only.
+        """
         p = self.params
         p_j = self.trust_weight(ctx.hv_trust)
         sc = self._scene(gaps)
         pr = self._predict(sv, sc)
         pay = self._payoffs(ctx, sv, sc, pr)
-        resp = self._response(pay, p_j)
+        resp = self._response(pay, p_j, signalled)
         probs, noncoop = resp.mixture, resp.noncooperative
         feasible = self._feasibility(sc, pay, probs, change_ok)
         p0_hv: FloatArray | None
@@ -907,7 +932,7 @@ class TgldController:
         change_ok = np.array([road_ok and g.label == beside_label for g in gaps], dtype=bool)
         hv = _hv_in_range(world, sv, ctx.perception_range_m)
         hv_leader = next((g.lead for g in gaps if g.lag is hv), None) if hv is not None else None
-        ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader)
+        ev = self._evaluate(ctx, sv, gaps, change_ok, hv, hv_leader, blinker_t is not None)
         value = ev.value
         gi, ai = divmod(int(value.argmax()), value.shape[1])
         override = ""
