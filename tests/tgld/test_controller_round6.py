@@ -149,3 +149,22 @@ def test_the_hv_answers_the_signalled_intention_only_once_the_blinker_is_on(scen
     # The default ignores the blinker: its keep responses are the same with and without it.
     olo, ohi = (_evaluate(old, world, scenario, 0.9, signalled=s) for s in (False, True))
     assert np.array_equal(olo.probs, ohi.probs)
+
+
+def test_u_trust1_as_the_paper_models_it_does_not_fall_with_trust(scenario):
+    # "assuming rational behavior guided by their payoff function U_FV" (eq. 6): the HV's logit
+    # response to its own payoff, whatever p_j; the default scores the trust-weighted mixture, in
+    # which a trusting HV brakes hard for the SV's lane change (an impact), so U_trust,1 falls.
+    world = _world(scenario)
+    paper = make_tgld_arm("tgld", TgldParams(trust1_response="payoff_fv"))
+    mixture = make_tgld_arm("tgld", TgldParams())
+    change = paper._change
+    lo, hi = (_evaluate(paper, world, scenario, p) for p in (0.1, 0.9))
+    gi = _gap(lo, KIND_HV)
+    assert np.array_equal(lo.u_trust1, hi.u_trust1)
+    mlo, mhi = (_evaluate(mixture, world, scenario, p) for p in (0.1, 0.9))
+    assert np.all(mhi.u_trust1[gi, change] <= mlo.u_trust1[gi, change] + 1e-12)
+    assert np.any(mhi.u_trust1[gi, change] < mlo.u_trust1[gi, change] - 1e-3)
+    # The other gaps keep the HV's status-quo response under both options.
+    other = np.arange(lo.kinds.size) != gi
+    assert np.array_equal(lo.u_trust1[other], mlo.u_trust1[other])

@@ -206,6 +206,12 @@ class TgldParams:
     ``E[U_SV] + p_j E[U_HV]`` for every candidate (keep included), against AV3 ``U_SV + U_AV3``,
     with no follower ``U_SV``. ``"as_printed_hv"``: the HV's term as printed, the AV's measured
     from its status quo as before (``U_SV + (U_AV3 - U_AV3^0)``)."""
+    trust1_response: Literal["mixture", "payoff_fv"] = "mixture"
+    """The HV response that U_trust,1 (eq. 6) scores in the HV's gap: the trust-weighted mixture the
+    game predicts (``"mixture"``, rounds 2-5: a trusting HV predicted to brake hard for the SV counts
+    as an impact), or, as the paper models it, the logit response to the HV's own payoff U_FV,
+    "assuming rational behavior guided by their payoff function U_FV" (Sec. II-C; ``"payoff_fv"``,
+    round 6's candidate 4: p_j then does not enter U_trust,1)."""
     predicted_lag_check: bool = True
     """True: against the HV, the safety layer's critical lag gap is checked under the HV's
     predicted response (the trust-weighted mixture, in expectation) instead of a lag that keeps
@@ -661,9 +667,11 @@ class TgldController:
             return u1, u2
         # eq. (6) under the mixture, favourable responses, in the HV's gap; elsewhere the HV's
         # status-quo response (1 without an HV in range).
+        # Round 6 ("payoff_fv"): the paper's eq. (6), the HV's rational response to its own U_FV.
+        p_t1 = probs if p.trust1_response == "mixture" else logit_probs(pay.u_hv, p.beta_fv, axis=-1)
         u1 = np.where(
             sc.hv_rows,
-            trust_1(probs, self._favourable),
+            trust_1(p_t1, self._favourable),
             trust_1(p0_hv, self._favourable) if p0_hv is not None else 1.0,
         )
         # The FV's most likely response given each SV action, and an observer's model of the SV
