@@ -187,8 +187,11 @@ class TgldParams:
     takes no part in the SV's merge and answers its own leader as if the SV stayed out
     (``"non_participant"``), or the self-interested Stackelberg follower of eq. (6) that
     anticipates the SV (``"selfish_follower"``, the model registered 2026-12-16)."""
-    hv_coop_on: Literal["lane_change", "any_action", "signalled"] = "lane_change"
-    """Which SV actions the HV's cooperative component answers (round 4, registration 3). With
+    hv_coop_on: Literal["lane_change", "any_action", "signalled"] = "any_action"
+    """Which SV actions the HV's cooperative component answers. Round 6 (registration 5): ``"any_action"``,
+    the mixture as issue 10 writes it, P(a_FV | a_SV) = p_j softmax(U_FV + U_SV) + (1 - p_j) softmax(U_FV)
+    for every SV action, chosen on development seeds 1400-1402 with ``coalition_value = "as_printed_hv"``
+    (docs/controller.md, "Round 6"). Rounds 4-5 (registrations 3-4) used ``"lane_change"``. With
     ``"lane_change"`` the HV's cooperation (yielding) answers the SV's lane change into its gap
     only; to a keep action the HV answers as the non-cooperative component, whatever p_j, so a
     keep action is not credited with a yield it has not asked for (docs/controller.md, "Round 4").
@@ -197,9 +200,9 @@ class TgldParams:
     its keep actions too once the blinker is on: the HV answers the signalled intention ("When the
     SV initiates a lane-changing intention by activating the left-turn signal, the HV could decide
     whether to yield or not", Sec. III-A); before the blinker it is ``"lane_change"``."""
-    coalition_value: Literal["hv_disagreement", "as_printed", "as_printed_hv"] = "hv_disagreement"
+    coalition_value: Literal["hv_disagreement", "as_printed", "as_printed_hv"] = "as_printed_hv"
     """How eq. (1) counts the follower's payoff in a sub-game's coalition value (round 6,
-    docs/controller.md, "Round 6"). ``"hv_disagreement"`` (rounds 2-5): against the HV
+    docs/controller.md, "Round 6"; the default since registration 5 is ``"as_printed_hv"``). ``"hv_disagreement"`` (rounds 2-5): against the HV
     ``E[U_SV] + p_j (E[U_HV] - E_nc[U_HV])``, the HV measured from its disagreement point (0 at
     p_j = 0 and small); against AV3 ``U_SV + (U_AV3 - U_AV3^0)``. ``"as_printed"``: eq. (1) as the
     paper prints it, "v(Omega) = sum u_i + sum (p_j u_j)", with no reference: against the HV
