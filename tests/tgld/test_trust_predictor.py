@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -23,15 +24,24 @@ def scenario():
     return load_scenario(DEFAULT_SCENARIO_PATH)
 
 
-TRAINING_SCENARIO = Path(__file__).parent / "data" / "golden_scenario.toml"
-"""The scenario the shipped weights were trained and checked on: the shipped one at 8c34d8a, before registration
-4 moved the SV's start (a frozen copy, shared with the golden decisions). The weights were not retrained on the new
-start (docs/trust.md, "Round 4"), so their recorded errors reproduce on this one."""
+TRAINING_SCENARIO = Path(__file__).parent / "data" / "trust_scenario_round5.toml"
+"""The scenario the shipped weights were trained and checked on: a frozen copy of the shipped one at round 5
+(registration 4's start, the SV level with HV1; docs/trust.md, "Round 5"). The weights' metadata records its
+SHA-256, so when the shipped scenario changes, the recorded errors still reproduce here, and a retrain on a new
+scenario fails ``test_the_training_scenario_copy_is_the_one_the_weights_record`` until a copy of it is frozen."""
 
 
 @pytest.fixture(scope="module")
 def training_scenario():
     return load_scenario(TRAINING_SCENARIO)
+
+
+def test_the_training_scenario_copy_is_the_one_the_weights_record() -> None:
+    recorded = META["source"]["scenario_sha256"]
+    assert hashlib.sha256(TRAINING_SCENARIO.read_bytes()).hexdigest() == recorded, (
+        f"the weights were trained on a scenario with SHA-256 {recorded}; freeze a copy of it under tests/tgld/data/ "
+        "and name it in TRAINING_SCENARIO"
+    )
 
 
 def _val_tracks(scenario, n: int | None = None):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import logging
 from pathlib import Path
 
@@ -15,6 +16,9 @@ NAME = "train-predictor"
 HELP = "Train the trust predictor LSTM on synthetic drivers or an exported samples.csv; write weights and metadata."
 
 logger = logging.getLogger(__name__)
+
+STYLE_CHECK_TRIALS = 30
+"""Test trials of the style classifier's check subset (its metadata; reproduced by a quick test)."""
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -55,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sha256(path: Path) -> str:
+    """SHA-256 of the scenario file the synthetic data ran on: a reproduce test needs the same bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def _train_style(args: argparse.Namespace) -> None:
     """Fit the style classifier on synthetic drivers and report its held-out confusion matrix."""
     import numpy as np
@@ -83,6 +92,7 @@ def _train_style(args: argparse.Namespace) -> None:
         "source": {
             "kind": "synthetic",
             "scenario": sc.name,
+            "scenario_sha256": _sha256(args.scenario),
             "controller": args.controller,
             "data_tag": DATA_TAG,
             "train": [st.STYLE_TRAIN_TRIALS.start, st.STYLE_TRAIN_TRIALS.stop],
@@ -93,6 +103,12 @@ def _train_style(args: argparse.Namespace) -> None:
         "test_data_hash": hash_arrays(xt, gt),
         "test_confusion": cm.tolist(),
         "test_accuracy": float(np.trace(cm) / cm.sum()),
+        # A quick test regenerates these first test trials and reproduces the classes (the slow one, the matrix).
+        "check_subset": {
+            "n_test_trials": STYLE_CHECK_TRIALS,
+            "test_data_hash": hash_arrays(xt[:STYLE_CHECK_TRIALS], gt[:STYLE_CHECK_TRIALS]),
+            "predicted_gamma": [float(v) for v in clf.predict_gamma(xt[:STYLE_CHECK_TRIALS])],
+        },
         "train_accuracy": float(np.trace(cm_train) / cm_train.sum()),
     }
     path = st.save_style_classifier(clf, extra)
@@ -141,6 +157,7 @@ def _train_predictor(args: argparse.Namespace) -> None:
         source = {
             "kind": "synthetic",
             "scenario": sc.name,
+            "scenario_sha256": _sha256(args.scenario),
             "train": train_spec.to_json(),
             "val": val_spec.to_json(),
         }
