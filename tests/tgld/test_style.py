@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
@@ -24,6 +25,11 @@ from tgld.style import (
     segment_features,
     synthetic_style_data,
 )
+from tgld.trust.data import hash_arrays
+
+TRAINING_SCENARIO = Path(__file__).parent / "data" / "trust_scenario_round5.toml"
+"""The scenario the shipped classifier was trained and tested on: a frozen copy of the shipped one at round 5
+(docs/trust.md, "Round 5"), shared with the predictor's checks; its metadata records the SHA-256."""
 
 
 @pytest.mark.parametrize(
@@ -104,14 +110,32 @@ def test_missing_or_mismatched_classifier_raises(tmp_path: Path) -> None:
         load_style_classifier(bad)
 
 
+def test_the_training_scenario_copy_is_the_one_the_classifier_records() -> None:
+    recorded = json.loads(DEFAULT_STYLE_MODEL.read_text())["source"]["scenario_sha256"]
+    assert hashlib.sha256(TRAINING_SCENARIO.read_bytes()).hexdigest() == recorded, (
+        f"the classifier was trained on a scenario with SHA-256 {recorded}; freeze a copy of it under "
+        "tests/tgld/data/ and name it in TRAINING_SCENARIO"
+    )
+
+
+def test_shipped_classifier_reproduces_its_recorded_check_subset() -> None:
+    from tgld.scenario import load_scenario
+
+    chk = json.loads(DEFAULT_STYLE_MODEL.read_text())["check_subset"]
+    trials = range(STYLE_TEST_TRIALS.start, STYLE_TEST_TRIALS.start + chk["n_test_trials"])
+    x, g = synthetic_style_data(load_scenario(TRAINING_SCENARIO), trials)
+    assert hash_arrays(x, g) == chk["test_data_hash"]  # the simulator regenerates the same data
+    assert load_style_classifier().predict_gamma(x).tolist() == chk["predicted_gamma"]
+
+
 @pytest.mark.slow
 def test_shipped_classifier_reproduces_its_recorded_confusion_matrix() -> None:
     from tgld.scenario import load_scenario
 
-    # The classifier was trained and tested on the shipped scenario at 8c34d8a, before registration 4
-    # moved the SV's start; it was not retrained, so its record is reproduced on that scenario (the
-    # frozen copy the golden decisions and the predictor's checks share).
-    training_scenario = Path(__file__).parent / "data" / "golden_scenario.toml"
+    # The classifier was trained and tested on the shipped scenario of round 5 (registration 4's start);
+    # its record is reproduced on a frozen copy of that file, whose SHA-256 the metadata records (the test
+    # below), so a later scenario change leaves this test meaningful.
+    training_scenario = TRAINING_SCENARIO
     meta = json.loads(DEFAULT_STYLE_MODEL.read_text())
     x, g = synthetic_style_data(load_scenario(training_scenario), STYLE_TEST_TRIALS)
     cm = confusion_matrix(g, load_style_classifier().predict_gamma(x))
