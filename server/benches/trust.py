@@ -542,6 +542,10 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"  best: delta_x = {t.delta_x_m} m, delta_v = {t.delta_v_mps} m/s (shipped: {base.thresholds.delta_x_m} m, {base.thresholds.delta_v_mps} m/s)"
         )
+        best_point = next(g for g in grid if (g.delta_x_m, g.delta_v_mps) == (t.delta_x_m, t.delta_v_mps))
+        print(f"  prior weight n0 at the best thresholds (shipped n0 {cfg.prior_weight:g}), 2-fold cross-validated:")
+        for s in best_point.by_prior_weight:
+            print(f"    n0 = {s.prior_weight:g}: rho = {s.rho:+.3f}, mean |p_j - tau| = {s.mae:.3f}")
 
     if args.rho_trials > 0:
         from tqdm import tqdm

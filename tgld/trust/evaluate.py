@@ -59,6 +59,10 @@ THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
 best point of the first grid lay on its edge (2 m/s) after the drivers changed; 4 m/s added with
 the noise scaling, as for delta_x; 5, 6 and 8 m/s (and 8, 10 m) after the issue-11 drivers, when the
 best point lay on the edge again (docs/trust.md)."""
+PRIOR_WEIGHT_GRID = (0.0, 5.0, 10.0, 20.0, 40.0)
+"""Candidate n0 (the prior's weight in updates) scored by cross-validation beside each threshold pair
+(round 5, docs/trust.md). n0 does not change the replay (m and n are the same for every n0), only how
+the calibrated evidence is weighed with the prior at the trial's end, so each costs one fit."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +152,20 @@ class GridPoint:
     """Mean |p_j - tau| of the same cross-validated p_j [-]."""
     rho_running_mean: float
     """Spearman rho of the uncalibrated running mean (rounds 1-3's criterion), for comparison."""
+    by_prior_weight: tuple[PriorWeightScore, ...] = ()
+    """The same cross-validated figures for each n0 of ``PRIOR_WEIGHT_GRID`` (``rho``/``mae`` are the config's n0)."""
+
+
+@dataclass(frozen=True, slots=True)
+class PriorWeightScore:
+    """Cross-validated figures of the calibrated end-of-trial p_j for one prior weight n0."""
+
+    prior_weight: float
+    """n0 [updates]."""
+    rho: float
+    """Spearman rho with tau, 2-fold cross-validated."""
+    mae: float
+    """Mean |p_j - tau|, 2-fold cross-validated [-]."""
 
 
 def cross_validated_calibration(
@@ -199,14 +217,12 @@ def calibrate(
         cfg = replace(base, thresholds=IntentionThresholds(x_m, v_mps, x_m, v_mps))
         rng = np.random.default_rng(seed)
         states = [replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng) for tr, w, a in pre]
-        rho, mae = cross_validated_calibration(
-            np.array([s.evidence_mean for s in states]),
-            np.array([s.n_interaction for s in states]),
-            taus,
-            cfg.prior_weight,
-        )
+        m = np.array([s.evidence_mean for s in states])
+        n = np.array([s.n_interaction for s in states])
+        rho, mae = cross_validated_calibration(m, n, taus, cfg.prior_weight)
+        by_n0 = tuple(PriorWeightScore(n0, *cross_validated_calibration(m, n, taus, n0)) for n0 in PRIOR_WEIGHT_GRID)
         rho_r = float(spearmanr(np.array([s.p_j for s in states]), taus)[0])
-        results.append(GridPoint(x_m, v_mps, rho, mae, rho_r))
+        results.append(GridPoint(x_m, v_mps, rho, mae, rho_r, by_n0))
     best = max(results, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
     thresholds = IntentionThresholds(best.delta_x_m, best.delta_v_mps, best.delta_x_m, best.delta_v_mps)
     return replace(base, thresholds=thresholds), results
