@@ -78,12 +78,29 @@ def test_the_golden_record_pins_the_round_4_model():
     assert GOLDEN_PARAMS.hv_noncoop == "non_participant"
 
 
+def test_the_shipped_defaults_are_registration_5s_model():
+    p = TgldParams()
+    assert (p.coalition_value, p.hv_coop_on, p.trust1_response) == ("as_printed_hv", "any_action", "mixture")
+
+
+def test_with_the_shipped_model_trust_raises_the_hv_gaps_keep_values(scenario):
+    # Registration 5's model: p_j reaches the HV gap's keep candidates (the cooperative component
+    # answers them, and eq. 1 weighs the HV's payoff by p_j), so a trusted HV makes its gap worth more
+    # before any lane change is possible. Round 4's model leaves them unchanged (test below).
+    world = _world(scenario)
+    ctrl = make_tgld_arm("tgld_no_reward")
+    keep = ~ctrl._change
+    lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
+    gi = _gap(lo, KIND_HV)
+    assert np.all(hi.value[gi, keep] - lo.value[gi, keep] > 0.3)
+
+
 def test_eq1_as_printed_raises_every_hv_gap_candidate_by_the_weighted_hv_payoff(scenario):
     # v = E[U_SV] + p_j E[U_HV] for every candidate of the HV's gap, keep included. Without the
     # trust reward (whose observer looks across actions), a keep action's response does not depend
     # on p_j (hv_coop_on = "lane_change"), so its value rises by exactly (0.9 - 0.1) E[U_HV].
     world = _world(scenario)
-    ctrl = make_tgld_arm("tgld_no_reward", TgldParams(coalition_value="as_printed"))
+    ctrl = make_tgld_arm("tgld_no_reward", TgldParams(coalition_value="as_printed", hv_coop_on="lane_change"))
     keep = ~ctrl._change
     lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
     gi = _gap(lo, KIND_HV)
@@ -98,7 +115,7 @@ def test_eq1_as_printed_raises_every_hv_gap_candidate_by_the_weighted_hv_payoff(
 
 def test_the_old_eq1_keeps_the_hv_gap_keep_values_independent_of_trust(scenario):
     world = _world(scenario)
-    for params in (TgldParams(), GOLDEN_PARAMS):
+    for params in (TgldParams(coalition_value="hv_disagreement", hv_coop_on="lane_change"), GOLDEN_PARAMS):
         ctrl = make_tgld_arm("tgld_no_reward", params)
         keep = ~ctrl._change
         lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
