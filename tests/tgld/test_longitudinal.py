@@ -72,7 +72,11 @@ def test_speed_is_never_negative_and_a_stop_stays_at_rest():
 
 
 def test_one_batch_of_plans_gives_each_plans_numbers_exactly() -> None:
-    """The controller plans the SV and every follower in one batch (issue 10): the same numbers as one by one."""
+    """The controller plans the SV and every follower in one batch (issue 10): the same numbers as one by one.
+
+    To the last bits, not exactly: numpy's vector loops differ by CPU (this test failed exactly on an
+    AVX-512 machine, 2026-12-25, by one ulp of a speed), so the tolerance is a few ulps, far below any
+    decision's margin."""
     from tgld.controllers.longitudinal import plan_accel_at_mps2, plan_profiles_batch
 
     rng = np.random.default_rng(3)
@@ -88,13 +92,16 @@ def test_one_batch_of_plans_gives_each_plans_numbers_exactly() -> None:
         for i in range(n):
             one = plan_profiles(x0[i], v0[i], a0[i], acc[i], t, 3.0, max_jerk_mps3=jerk)
             for name in PlannedProfilesFields:
-                assert np.array_equal(getattr(batch, name)[i], getattr(one, name)), (name, i)
+                np.testing.assert_allclose(
+                    getattr(batch, name)[i], getattr(one, name), rtol=1e-13, atol=1e-12, err_msg=f"{name} {i}"
+                )
             want = float(plan_accel_mps2(batch, a0, 0.1)[i])
-            assert plan_accel_at_mps2(batch, i, float(a0[i]), 0.1) == want
+            assert plan_accel_at_mps2(batch, i, float(a0[i]), 0.1) == pytest.approx(want, rel=1e-13, abs=1e-12)
         moving = plan_profiles_batch(x0[:4], np.full(4, 12.0), a0[:4], acc[:4], t, 3.0, max_jerk_mps3=jerk)
         for i in range(4):  # no stop: every sample within the transition (the short branch)
             one = plan_profiles(x0[i], 12.0, a0[i], acc[i], t, 3.0, max_jerk_mps3=jerk)
-            assert np.array_equal(moving.x_m[i], one.x_m) and np.array_equal(moving.speed_mps[i], one.speed_mps)
+            np.testing.assert_allclose(moving.x_m[i], one.x_m, rtol=1e-13, atol=1e-12)
+            np.testing.assert_allclose(moving.speed_mps[i], one.speed_mps, rtol=1e-13, atol=1e-12)
 
 
 PlannedProfilesFields = ("x_m", "speed_mps", "max_abs_jerk_mps3", "duration_s", "c3", "c4")

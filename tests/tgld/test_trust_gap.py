@@ -6,6 +6,7 @@ docs/controller.md, "The HV who does not take part" and "The critical gap agains
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -136,22 +137,25 @@ def test_high_trust_accepts_a_gap_in_front_of_the_hv_that_low_trust_refuses(scen
 
 
 # -- Round 4 (registration 3): the HV's cooperation answers the SV's lane change only -------------
+# Round 4's model, pinned: since round 6 (registration 5) the shipped defaults are eq. (1)'s HV term
+# as printed and the mixture for every action (tests/tgld/test_controller_round6.py).
+ROUND4 = TgldParams(hv_coop_on="lane_change", coalition_value="hv_disagreement")
 
 
 def test_the_hv_yields_to_a_lane_change_not_to_a_keep_action(scenario):
     # docs/controller.md, "Round 4": to a keep action the SV stays out of the HV's lane, so the
     # predicted response is the non-participant's at every p_j; to "left" it is the mixture.
     world = _hv_closing_in(scenario)
-    ctrl = make_tgld_arm("tgld")
+    ctrl = make_tgld_arm("tgld", ROUND4)
     n = ctrl._n_acc
     gi, lo = _evaluate(ctrl, world, scenario, 0.1)
     _, hi = _evaluate(ctrl, world, scenario, 0.9)
-    _, none = _evaluate(make_tgld_controller(False), world, scenario, 0.9)
+    _, none = _evaluate(make_tgld_controller(False, ROUND4), world, scenario, 0.9)
     assert np.allclose(lo.probs[gi, :n], hi.probs[gi, :n])
     assert np.allclose(hi.probs[gi, :n], none.probs[gi, :n])
     assert not np.allclose(lo.probs[gi, n:], hi.probs[gi, n:])
     # Registration 2's model credits a keep action with the cooperating HV's yield.
-    old = make_tgld_arm("tgld", TgldParams(hv_coop_on="any_action"))
+    old = make_tgld_arm("tgld", replace(ROUND4, hv_coop_on="any_action"))
     _, old_lo = _evaluate(old, world, scenario, 0.1)
     _, old_hi = _evaluate(old, world, scenario, 0.9)
     assert not np.allclose(old_lo.probs[gi, :n], old_hi.probs[gi, :n])
@@ -169,9 +173,9 @@ def test_trust_favours_the_lane_change_over_waiting_in_the_hv_gap(scenario):
         v = ev.value[gi]
         return float(np.max(v[ctrl._change]) - np.max(v[~ctrl._change])), v[~ctrl._change]
 
-    new = [lead_of_left(TgldParams(), p) for p in (0.1, 0.5, 0.9)]
+    new = [lead_of_left(ROUND4, p) for p in (0.1, 0.5, 0.9)]
     for (_, keep_a), (_, keep_b) in zip(new, new[1:], strict=False):
         assert np.allclose(keep_a, keep_b)
     assert new[0][0] < new[1][0] < new[2][0]
-    old = [lead_of_left(TgldParams(hv_coop_on="any_action"), p)[0] for p in (0.1, 0.9)]
+    old = [lead_of_left(replace(ROUND4, hv_coop_on="any_action"), p)[0] for p in (0.1, 0.9)]
     assert old[1] < old[0]

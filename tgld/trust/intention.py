@@ -49,19 +49,20 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults (round 4, docs/trust.md): the best of the symmetric grid (tgld bench trust --calibrate) on
-    # replays of the TGLD calibration trials 10000-10199 on registration 4's start (SV x_m = 36), scored by
-    # the 2-fold cross-validated rho of the calibrated p_j: (8 m, 4 m/s), 0.663; (10, 4) 0.663, (4, 3) 0.662,
-    # (6, 5) 0.660; round 3's (8, 6) 0.577. Nominal values: the estimator multiplies them by sqrt(W / W0),
-    # about 0.2-0.5 with the extrapolation's W. Round 3 had (8 m, 6 m/s), round 2 (6 m, 6 m/s).
+    # Defaults (round 5, docs/trust.md): the best of the symmetric grid (tgld bench trust --calibrate) on
+    # replays of the TGLD calibration trials 10000-10199 (registration 5's controller, the predictor retrained
+    # on the shipped scenario), scored by the 2-fold cross-validated rho of the calibrated p_j: (8 m, 8 m/s),
+    # 0.718; (8, 6) 0.713, (6, 6) 0.712, (6, 8) 0.698; round 4's (8, 4) 0.596. Round 4 had (8 m, 4 m/s),
+    # round 3 (8 m, 6 m/s), round 2 (6 m, 6 m/s). Nominal values: the estimator multiplies them by
+    # sqrt(W / W0), about 0.2-0.5 with the extrapolation's W.
     # Asymmetric thresholds (delta != eps) gained nothing on the earlier drivers, so delta = eps.
     delta_x_m: float = 8.0
     """delta_x: forward position deviation at W = W0 [m]."""
-    delta_v_mps: float = 4.0
+    delta_v_mps: float = 8.0
     """delta_v: forward speed deviation at W = W0 [m/s]."""
     eps_x_m: float = 8.0
     """epsilon_x: backward position deviation at W = W0 [m]."""
-    eps_v_mps: float = 4.0
+    eps_v_mps: float = 8.0
     """epsilon_v: backward speed deviation at W = W0 [m/s]."""
 
     def __post_init__(self) -> None:
