@@ -1,10 +1,10 @@
 """Trust steers the merge: a 36-participant study with p_j held at 0.1 and at 0.9 (slow).
 
 Issue 10, "Done means": the gap taken differs in >= 20 % of the TGLD trials, the SV is faster
-with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 4242 is the
-evaluation seed of registration 4 (docs/preregistration.md; registration 3's model, round 4 of the
-controller, on the shipped scenario with the SV starting level with HV1): this test is that
-registered study (`docs/scripts/registered_sensitivity.py` reads the same study from
+with high trust (paired Wilcoxon, p < 0.01), and no trial collides. Study seed 7919 is the
+evaluation seed of registration 5 (docs/preregistration.md; controller round 6, eq. 1's HV term as
+printed and the mixture for every action, on the shipped scenario with the SV starting level with
+HV1): this test is that registered study (`docs/scripts/registered_sensitivity.py` reads the same study from
 `tgld simulate` folders).
 The figures are printed for the report whatever they are.
 """
@@ -23,7 +23,7 @@ from tgld.study import run_study_trial, study_design
 
 PARTICIPANTS = 36
 TRIALS_PER_CONDITION = 2
-STUDY_SEED = 4242
+STUDY_SEED = 7919
 
 
 def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
@@ -38,13 +38,11 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10 target not met in registration 4's evaluation (2026-12-18, seed 4242, round-4 model, the SV "
-    "starting level with HV1, docs/analysis.md 'Registration 4'): gap differs in 0.0 % of 72 trials, SV speed "
-    "13.77 (p_j 0.1) vs 13.80 m/s (0.9), mean diff -0.000, one-sided p = 0.954, 0 collisions. Cause (measured): "
-    "the gap is set by the jittered start before trust acts. The 24 SVs that end behind HV1 start a median 5 m "
-    "behind it and aim at the gap behind it from their first decision (23 of 24; HV1 leads there, p_j does not "
-    "enter) at both levels; the 48 in HV1's gap take it at both levels, where high trust lowers the predicted-lag refusals "
-    "(550 -> 508) but the lead gap to AV2 refuses the change 900-909 times; 9 lane changes start 0.2 s earlier. "
+    reason="issue 10 targets missed narrowly in registration 5's evaluation (2026-12-25, seed 7919, controller "
+    "round 6, docs/analysis.md 'Registration 5'): gap differs in 19.4 % of 72 trials (14; target 20 %), SV speed "
+    "13.78 (p_j 0.1) vs 13.98 m/s (0.9), mean diff +0.433, one-sided p = 0.0155 (target 0.01), 0 collisions. "
+    "Measured: 11 gaps move from behind AV3 to ahead of the HV at the first decisions (+3.9 m/s each), 3 the other "
+    "way (aggressive drivers: at 0.9 the SV waits in the HV's gap for a yield that does not come). "
     "Strict: remove this marker once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
