@@ -11,28 +11,14 @@ The figures are printed for the report whatever they are.
 
 from __future__ import annotations
 
-from multiprocessing import Pool
-
-import numpy as np
 import pytest
-from scipy.stats import wilcoxon
 
-from tgld.episode import ConstantTrust
-from tgld.scenario import load_scenario
-from tgld.study import run_study_trial, study_design
+from server.benches.sensitivity import measure
+from tgld.sensitivity import markdown_table
 
 PARTICIPANTS = 36
 TRIALS_PER_CONDITION = 2
 STUDY_SEED = 7919
-
-
-def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
-    value, i = job
-    cells = list(study_design(PARTICIPANTS, TRIALS_PER_CONDITION, ("tgld",), STUDY_SEED))
-    p, c, k, seq, tau = cells[i]
-    st = run_study_trial(load_scenario(), p, c, k, seq, tau, trust_model=ConstantTrust(value), sample_every=10_000)
-    m = st.result.metrics
-    return p.code, k, m.gap_taken, m.avg_speed_sv_mps, m.collision
 
 
 @pytest.mark.slow
@@ -46,21 +32,12 @@ def _cell(job: tuple[float, int]) -> tuple[str, int, str, float, bool]:
     "Strict: remove this marker once the test passes.",
 )
 def test_trust_held_low_or_high_changes_the_merge():
-    n = PARTICIPANTS * TRIALS_PER_CONDITION
-    with Pool(2) as pool:
-        lo = pool.map(_cell, [(0.1, i) for i in range(n)], chunksize=4)
-        hi = pool.map(_cell, [(0.9, i) for i in range(n)], chunksize=4)
-    assert [r[:2] for r in lo] == [r[:2] for r in hi]
-    gap_differs = float(np.mean([a[2] != b[2] for a, b in zip(lo, hi, strict=True)]))
-    speed_lo = np.array([r[3] for r in lo])
-    speed_hi = np.array([r[3] for r in hi])
-    p = float(wilcoxon(speed_hi, speed_lo, alternative="greater").pvalue)
-    collisions = sum(r[4] for r in lo) + sum(r[4] for r in hi)
-    print(
-        f"sensitivity: gap differs in {100 * gap_differs:.1f} % of {n} trials, SV speed median "
-        f"{np.median(speed_lo):.2f} (p_j 0.1) vs {np.median(speed_hi):.2f} m/s (0.9), mean diff "
-        f"{np.mean(speed_hi - speed_lo):+.3f}, paired Wilcoxon p = {p:.3g}, collisions {collisions}"
-    )
-    assert collisions == 0
-    assert gap_differs >= 0.20
-    assert p < 0.01
+    # The cells of `tgld simulate --controllers tgld --trust constant` (tgld.study), through the
+    # bench's runner, so the bench, the docs script and this test share tgld.sensitivity's figures.
+    run = measure(PARTICIPANTS, TRIALS_PER_CONDITION, STUDY_SEED, 0.1, 0.9, jobs=2)
+    fig = run.figures_
+    print(markdown_table(fig, 0.1, 0.9))
+    met = fig.targets_met()
+    assert met["no collision"], met
+    assert met["gap differs"], met
+    assert met["SV faster"], met
