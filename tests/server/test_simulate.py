@@ -17,7 +17,7 @@ def _digest(d):
     }
 
 
-def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path):
+def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path, capsys):
     args = [
         "simulate",
         "--participants",
@@ -34,6 +34,8 @@ def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path):
     ]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b"), "--jobs", "2"]) == 0
+    # The wall time is printed (issue 11's speed target), never written into the folder.
+    assert "simulated 2 trials in " in capsys.readouterr().out
     da, db = _digest(tmp_path / "a"), _digest(tmp_path / "b")
     assert set(da) >= {
         "trials.csv",

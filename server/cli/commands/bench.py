@@ -14,7 +14,7 @@ from server import benches as _benches_pkg
 from server.benches import report
 
 NAME = "bench"
-HELP = "Run a benchmark (sim, controller, trust, server, view, export), or with no name all of them into one report."
+HELP = "Run a benchmark (sim, controller, trust, sensitivity, server, view, export), or with no name the report (sim, controller, trust, server, export)."
 
 RUNNER_MODULES = {"report"}
 """Modules of ``server.benches`` that are not benchmarks of their own."""

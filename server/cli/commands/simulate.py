@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -320,6 +321,7 @@ def run(args: argparse.Namespace) -> int:
                 f"tgld simulate: error: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}", file=sys.stderr
             )
             return 2
+    t0 = time.perf_counter()
     try:
         summary = simulate(
             scenario,
@@ -340,9 +342,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
         return 2
+    wall_s = time.perf_counter() - t0
     for c, s in summary["controllers"].items():
         print(
             f"{c}: {s['trials']} trials, {s['merged']} merged, {s['collisions']} collisions, {s['timeouts']} timeouts"
         )
+    # The wall time is printed, not written: the folder stays the same byte for byte whatever the
+    # machine's load and --jobs (issue 11: 36 participants x 2 conditions x 2 trials in under a minute
+    # with --jobs 2, on a quiet machine).
+    print(f"simulated {summary['trials']} trials in {wall_s:.1f} s with --jobs {args.jobs} (figures and CSV included)")
     print(f"wrote {args.out}/trials.csv, samples.csv, decisions.csv, events.csv, summary.json, figures/")
     return 0
