@@ -16,7 +16,7 @@ lane change) are applied on the tick of the decision only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario, initial_world
 from tgld.sim import World, step
 from tgld.vehicle import BLINKER_LEFT, ROLE_HV, ROLE_SV, Command
+
+if TYPE_CHECKING:  # annotations only: the TGLD model record
+    from tgld.controllers.tgld import TgldParams
 
 EVENT_KINDS = ("start", "blinker_on", "lane_change_start", "lane_change_abort", "merge_done", "collision", "end")
 END_MERGED = "merged"
@@ -111,9 +114,12 @@ class EpisodeConfig:
         controller: str | None = None,
         hv_gamma: float = 0.5,
         trust_model: TrustModel | None = None,
+        tgld_params: TgldParams | None = None,
     ) -> EpisodeConfig:
-        """A config for ``scenario`` with the named controller (the scenario's own by default)."""
-        ctrl = make_controller(controller or scenario.controller)
+        """A config for ``scenario`` with the named controller (the scenario's own by default).
+
+        ``tgld_params``: the TGLD arms' model (``make_controller``; the shipped defaults when None)."""
+        ctrl = make_controller(controller or scenario.controller, tgld_params)
         return cls(scenario, ctrl, trust_model or ConstantTrust(), hv_gamma)
 
     @property

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,9 @@ from tgld.population import Population
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario
 from tgld.sim import World, follower_in_lane, leader_in_lane, share_lane
+
+if TYPE_CHECKING:  # annotations only: the TGLD model record
+    from tgld.controllers.tgld import TgldParams
 
 TRUST_HIGH_THRESHOLD = 0.5
 """Latent trust at or above which a synthetic trial counts as high trust."""
@@ -108,10 +111,17 @@ def run_trial(
     hv_gamma: float | None = None,
     sample_every: int = 1,
     randomise: bool = True,
+    tgld_params: TgldParams | None = None,
 ) -> TrialResult:
-    """Run one trial with a synthetic HV driver; returns its metrics and records."""
+    """Run one trial with a synthetic HV driver; returns its metrics and records.
+
+    ``tgld_params``: the TGLD arms' model (the shipped defaults when None)."""
     cfg = EpisodeConfig.from_scenario(
-        scenario, controller, hv_gamma=driver.gamma if hv_gamma is None else hv_gamma, trust_model=trust_model
+        scenario,
+        controller,
+        hv_gamma=driver.gamma if hv_gamma is None else hv_gamma,
+        trust_model=trust_model,
+        tgld_params=tgld_params,
     )
     # Separate streams for the start, the driver and the loop (trust estimator and controller),
     # so that two controllers on one trial seed see the same start and the same driver noise
@@ -239,8 +249,11 @@ def run_study_trial(
     trust_model: TrustModel | None = None,
     sample_every: int = 6,
     population: Population | None = None,
+    tgld_params: TgldParams | None = None,
 ) -> StudyTrial:
     """Run one cell of ``study_design`` (the caller chooses the order and the processes)."""
     driver = make_driver(participant.gamma, trust, population, np.random.default_rng(child_seed(seq, 4)))
-    res = run_trial(scenario, controller, driver, seq, trust_model=trust_model, sample_every=sample_every)
+    res = run_trial(
+        scenario, controller, driver, seq, trust_model=trust_model, sample_every=sample_every, tgld_params=tgld_params
+    )
     return StudyTrial(participant, controller, trial, trust, res)

@@ -90,3 +90,40 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     )
     assert main(["simulate", "--out", str(tmp_path), "--controllers", "nope"]) == 2
     assert "unknown controller" in capsys.readouterr().err
+
+
+def test_a_tgld_option_changes_the_model_and_is_recorded(tmp_path, capsys):
+    base = [
+        "simulate",
+        "--participants",
+        "3",
+        "--trials-per-condition",
+        "1",
+        "--controllers",
+        "tgld",
+        "--seed",
+        "1400",
+        "--no-progress",
+        "--trust",
+        "constant",
+        "--trust-value",
+        "0.9",
+    ]
+    assert main([*base, "--out", str(tmp_path / "shipped")]) == 0
+    # Round 4's model (docs/controller.md, "Round 6": the options' old values).
+    round4 = ["--tgld-option", "coalition_value=hv_disagreement", "--tgld-option", "hv_coop_on=lane_change"]
+    assert main([*base, *round4, "--out", str(tmp_path / "round4")]) == 0
+    shipped = json.loads((tmp_path / "shipped" / "summary.json").read_text())
+    old = json.loads((tmp_path / "round4" / "summary.json").read_text())
+    assert "tgld_options" not in shipped
+    assert old["tgld_options"] == {"coalition_value": "hv_disagreement", "hv_coop_on": "lane_change"}
+    decisions = [(tmp_path / d / "decisions.csv").read_bytes() for d in ("shipped", "round4")]
+    assert decisions[0] != decisions[1]
+
+
+def test_a_bad_tgld_option_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "x"
+    args = ["simulate", "--participants", "1", "--no-progress", "--out", str(out)]
+    assert main([*args, "--tgld-option", "coalition_value=bogus"]) == 2
+    assert "not one of" in capsys.readouterr().err
+    assert not out.exists()

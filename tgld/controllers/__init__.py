@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
 from tgld.sim import World
 from tgld.vehicle import Command
+
+if TYPE_CHECKING:  # tgld.controllers.tgld imports this module
+    from tgld.controllers.tgld import TgldParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,8 +204,12 @@ trust-aware TGLD, the no-trust baseline, p_j frozen at 0.5, p_j without the trus
 rule-based gap-acceptance SV."""
 
 
-def make_controller(name: str) -> Controller:
-    """The controller registered under ``name`` (one of ``CONTROLLER_NAMES``)."""
+def make_controller(name: str, tgld_params: TgldParams | None = None) -> Controller:
+    """The controller registered under ``name`` (one of ``CONTROLLER_NAMES``).
+
+    ``tgld_params``: the model of the TGLD arms (their arm fields are still the arm's; the shipped
+    defaults when None). The rule-based ``gap_acceptance`` has no TGLD model and ignores it.
+    """
     from tgld.errors import ParameterError
 
     if name == "gap_acceptance":
@@ -212,5 +219,5 @@ def make_controller(name: str) -> Controller:
     if name in CONTROLLER_NAMES:
         from tgld.controllers.tgld import make_tgld_arm
 
-        return make_tgld_arm(name)
+        return make_tgld_arm(name, tgld_params)
     raise ParameterError(f"controller: unknown name {name!r}; choose one of {', '.join(CONTROLLER_NAMES)}")

@@ -17,7 +17,9 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +31,15 @@ from questionnaires.scoring import score
 from server.analysis_source import csv_cell
 from tgld.analysis import METRICS
 from tgld.controllers import DECISION_COLUMNS
+from tgld.controllers.tgld import TgldParams
+from tgld.controllers.tgld_options import parse_tgld_options, tgld_params_with
 from tgld.episode import SAMPLE_COLUMNS
+from tgld.errors import ParameterError
 from tgld.metrics import TrialMetrics
 from tgld.population import DEFAULT_POPULATION, Population, PopulationError, load_population, population_names
 from tgld.responses import LikertSpec, likert_answers
 from tgld.scenario import CONTROLLERS, Scenario, load_scenario
-from tgld.study import StudyTrial, child_seed, run_study_trial, study_design
+from tgld.study import StudyTrial, SyntheticParticipant, child_seed, run_study_trial, study_design
 from tgld.trust import TRUST_MODELS, make_trust_model
 
 SYNTHETIC_PROTOCOL_PATH = Path(__file__).resolve().parents[3] / "data" / "protocols" / "synthetic_two_styles.yaml"
@@ -120,16 +125,49 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="protocol whose trust threshold and style cut points make the groups from the synthetic "
         "questionnaires (default: data/protocols/synthetic_two_styles.yaml, the paper's two styles)",
     )
+    parser.add_argument(
+        "--tgld-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a TGLD model option (a scalar field of TgldParams, e.g. coalition_value=hv_disagreement), for "
+        "the TGLD arms; repeatable; recorded in summary.json (docs/controller.md, 'Round 6')",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; output is the same)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
-def _run_cell(cell) -> StudyTrial:
-    scenario, p, c, k, seq, trust, sample_every, trust_name, population, trust_value = cell
+@dataclass(frozen=True, slots=True)
+class _Cell:
+    """One trial of the study as a worker runs it (picklable)."""
+
+    scenario: Scenario
+    participant: SyntheticParticipant
+    controller: str
+    trial: int
+    seq: np.random.SeedSequence
+    trust: float
+    sample_every: int
+    trust_name: str
+    population: Population
+    trust_value: float
+    tgld_params: TgldParams | None
+
+
+def _run_cell(cell: _Cell) -> StudyTrial:
     # The estimator knows the HV's style gamma, as the controller does (paper Sec. II-B).
-    tm = make_trust_model(trust_name, p.gamma, value=trust_value)
+    tm = make_trust_model(cell.trust_name, cell.participant.gamma, value=cell.trust_value)
     return run_study_trial(
-        scenario, p, c, k, seq, trust, trust_model=tm, sample_every=sample_every, population=population
+        cell.scenario,
+        cell.participant,
+        cell.controller,
+        cell.trial,
+        cell.seq,
+        cell.trust,
+        trust_model=tm,
+        sample_every=cell.sample_every,
+        population=cell.population,
+        tgld_params=cell.tgld_params,
     )
 
 
@@ -185,8 +223,13 @@ def simulate(
     trust_value: float = 0.5,
     population: Population | None = None,
     protocol: Protocol | None = None,
+    tgld_options: Mapping[str, str] | None = None,
 ) -> dict:
-    """Run the study and write its files; returns the summary."""
+    """Run the study and write its files; returns the summary.
+
+    ``tgld_options``: TGLD model options as text (``tgld.controllers.tgld_options``), checked before
+    any trial runs and recorded in summary.json; none (the shipped model) by default.
+    """
     if participants < 1 or trials_per_condition < 1:
         raise ValueError("--participants and --trials-per-condition must be >= 1")
     if sample_every < 1:
@@ -196,8 +239,9 @@ def simulate(
     make_trust_model(trust, 0.5, value=trust_value)  # fail fast on a bad name, value or weights
     pop = population if population is not None else load_population()
     proto = protocol if protocol is not None else load_protocol(SYNTHETIC_PROTOCOL_PATH)
+    tgld_params = tgld_params_with(tgld_options) if tgld_options else None  # fail fast on a bad option
     cells = [
-        (scenario, p, c, k, seq, tau, sample_every, trust, pop, trust_value)
+        _Cell(scenario, p, c, k, seq, tau, sample_every, trust, pop, trust_value, tgld_params)
         for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
     ]
     bar = tqdm(total=len(cells), desc="trials", unit="trial", file=sys.stderr, disable=not progress)
@@ -228,7 +272,7 @@ def simulate(
                         wd.writerow((trial_id, *(csv_cell(r[c]) for c in DECISION_COLUMNS)))
                 for e in res.events:
                     we.writerow((trial_id, csv_cell(e.t_s), e.kind, e.vid, e.detail))
-                seq = cells[trial_id][4]
+                seq = cells[trial_id].seq
                 row = {
                     "trial_id": trial_id,
                     "participant": st.participant.code,
@@ -263,6 +307,8 @@ def simulate(
     if trust == "constant":
         summary["trust_value"] = trust_value
     summary["population"] = pop.name
+    if tgld_options:
+        summary["tgld_options"] = dict(sorted(tgld_options.items()))  # as given; absent for the shipped model
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
     from server.export import write_simulate_dictionary
@@ -321,6 +367,13 @@ def run(args: argparse.Namespace) -> int:
                 f"tgld simulate: error: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}", file=sys.stderr
             )
             return 2
+    try:
+        tgld_options = parse_tgld_options(args.tgld_option)
+        if tgld_options:
+            tgld_params_with(tgld_options)  # a bad option is refused before anything runs
+    except ParameterError as err:
+        print(f"tgld simulate: error: {err}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     try:
         summary = simulate(
@@ -338,6 +391,7 @@ def run(args: argparse.Namespace) -> int:
             trust_value=args.trust_value,
             population=population,
             protocol=protocol,
+            tgld_options=tgld_options,
         )
     except ValueError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
