@@ -6,26 +6,20 @@ new value the documented one, in a constructed state (the HV 22 m behind the SV,
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pytest
 
+from tests.tgld.hv_gap_state import evaluate, hv_closing_in
 from tests.tgld.make_golden_decisions import GOLDEN_PARAMS
-from tgld.controllers import DecisionContext
-from tgld.controllers.gap_acceptance import mainline_gaps
 from tgld.controllers.tgld import (
     KIND_AV,
     KIND_HV,
-    Gap,
     SubGameEvaluation,
-    TgldController,
     TgldParams,
-    _hv_in_range,
     make_tgld_arm,
 )
-from tgld.scenario import Scenario, initial_world, load_scenario
-from tgld.sim import World, with_vehicle
+from tgld.scenario import Scenario, load_scenario
+from tgld.sim import World
 
 
 @pytest.fixture(scope="module")
@@ -33,37 +27,9 @@ def scenario() -> Scenario:
     return load_scenario()
 
 
-def _moved(world: World, vid: str, **kw: Any) -> World:
-    return with_vehicle(world, world.vehicle(vid)._replace(**kw))
-
-
 def _world(scenario: Scenario) -> World:
-    """SV in the acceleration lane at 12 m/s, the HV 22 m behind at 14 m/s, AV3 40 m behind the HV."""
-    w = initial_world(scenario)
-    w = _moved(w, "SV", x_m=160.0, speed_mps=12.0)
-    w = _moved(w, "HV1", x_m=138.0, speed_mps=14.0)
-    w = _moved(w, "AV2", x_m=200.0)
-    return _moved(w, "AV3", x_m=98.0)
-
-
-def _evaluate(
-    ctrl: TgldController, world: World, scenario: Scenario, trust: float, signalled: bool = False
-) -> SubGameEvaluation:
-    sv = world.vehicle("SV")
-    gaps = [Gap(*g) for g in mainline_gaps(world, sv, scenario.perception_range_m)]
-    hv = _hv_in_range(world, sv, scenario.perception_range_m)
-    leader = next((g.lead for g in gaps if g.lag is hv), None)
-    change_ok = np.array([g.lag is hv for g in gaps], dtype=bool)
-    ctx = DecisionContext(
-        world=world,
-        sv_vid="SV",
-        hv_trust=trust,
-        hv_gamma=0.3,
-        perception_range_m=scenario.perception_range_m,
-        lane_change_duration_s=scenario.sv_lane_change_duration_s,
-        decision_dt_s=0.1,
-    )
-    return ctrl._evaluate(ctx, sv, gaps, change_ok, hv, leader, signalled)
+    """The shared state with AV3 40 m behind the HV."""
+    return hv_closing_in(scenario, av3_x_m=98.0)
 
 
 def _gap(ev: SubGameEvaluation, kind: int) -> int:
@@ -90,7 +56,7 @@ def test_with_the_shipped_model_trust_raises_the_hv_gaps_keep_values(scenario):
     world = _world(scenario)
     ctrl = make_tgld_arm("tgld_no_reward")
     keep = ~ctrl._change
-    lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
+    lo, hi = evaluate(ctrl, world, scenario, 0.1), evaluate(ctrl, world, scenario, 0.9)
     gi = _gap(lo, KIND_HV)
     assert np.all(hi.value[gi, keep] - lo.value[gi, keep] > 0.3)
 
@@ -102,7 +68,7 @@ def test_eq1_as_printed_raises_every_hv_gap_candidate_by_the_weighted_hv_payoff(
     world = _world(scenario)
     ctrl = make_tgld_arm("tgld_no_reward", TgldParams(coalition_value="as_printed", hv_coop_on="lane_change"))
     keep = ~ctrl._change
-    lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
+    lo, hi = evaluate(ctrl, world, scenario, 0.1), evaluate(ctrl, world, scenario, 0.9)
     gi = _gap(lo, KIND_HV)
     assert np.allclose(lo.e_u_fv[gi, keep], hi.e_u_fv[gi, keep])
     rise = hi.value[gi, keep] - lo.value[gi, keep]
@@ -118,7 +84,7 @@ def test_the_old_eq1_keeps_the_hv_gap_keep_values_independent_of_trust(scenario)
     for params in (TgldParams(coalition_value="hv_disagreement", hv_coop_on="lane_change"), GOLDEN_PARAMS):
         ctrl = make_tgld_arm("tgld_no_reward", params)
         keep = ~ctrl._change
-        lo, hi = _evaluate(ctrl, world, scenario, 0.1), _evaluate(ctrl, world, scenario, 0.9)
+        lo, hi = evaluate(ctrl, world, scenario, 0.1), evaluate(ctrl, world, scenario, 0.9)
         gi = _gap(lo, KIND_HV)
         assert np.allclose(lo.value[gi, keep], hi.value[gi, keep])
 
@@ -127,7 +93,7 @@ def test_eq1_as_printed_at_no_trust_counts_no_hv_payoff(scenario):
     # The baseline (p_j = 0) still means "no trust": the HV's gap is valued by E[U_SV] alone.
     world = _world(scenario)
     base = make_tgld_arm("baseline", TgldParams(coalition_value="as_printed"))
-    ev = _evaluate(base, world, scenario, 0.9)
+    ev = evaluate(base, world, scenario, 0.9)
     gi = _gap(ev, KIND_HV)
     ok = np.isfinite(ev.value[gi])
     assert ev.p_j_coalition == 0.0
@@ -137,7 +103,7 @@ def test_eq1_as_printed_at_no_trust_counts_no_hv_payoff(scenario):
 def test_the_av_gap_reference_of_each_eq1_option(scenario):
     world = _world(scenario)
     evs = {
-        form: _evaluate(make_tgld_arm("tgld", TgldParams(coalition_value=form)), world, scenario, 0.5)
+        form: evaluate(make_tgld_arm("tgld", TgldParams(coalition_value=form)), world, scenario, 0.5)
         for form in ("hv_disagreement", "as_printed", "as_printed_hv")
     }
     gi = _gap(evs["as_printed"], KIND_AV)
@@ -154,17 +120,17 @@ def test_the_hv_answers_the_signalled_intention_only_once_the_blinker_is_on(scen
     ctrl = make_tgld_arm("tgld", TgldParams(hv_coop_on="signalled"))
     old = make_tgld_arm("tgld", TgldParams())
     n = ctrl._n_acc
-    gi = _gap(_evaluate(ctrl, world, scenario, 0.1), KIND_HV)
+    gi = _gap(evaluate(ctrl, world, scenario, 0.1), KIND_HV)
     # Before the blinker: the keep actions' predicted response does not depend on p_j (round 4).
-    lo, hi = (_evaluate(ctrl, world, scenario, p, signalled=False) for p in (0.1, 0.9))
+    lo, hi = (evaluate(ctrl, world, scenario, p, signalled=False) for p in (0.1, 0.9))
     assert np.allclose(lo.probs[gi, :n], hi.probs[gi, :n])
     # With the blinker on: the cooperative component answers keep actions too.
-    slo, shi = (_evaluate(ctrl, world, scenario, p, signalled=True) for p in (0.1, 0.9))
+    slo, shi = (evaluate(ctrl, world, scenario, p, signalled=True) for p in (0.1, 0.9))
     assert not np.allclose(slo.probs[gi, :n], shi.probs[gi, :n])
-    any_action = _evaluate(make_tgld_arm("tgld", TgldParams(hv_coop_on="any_action")), world, scenario, 0.9)
+    any_action = evaluate(make_tgld_arm("tgld", TgldParams(hv_coop_on="any_action")), world, scenario, 0.9)
     assert np.allclose(shi.probs[gi], any_action.probs[gi])
     # The default ignores the blinker: its keep responses are the same with and without it.
-    olo, ohi = (_evaluate(old, world, scenario, 0.9, signalled=s) for s in (False, True))
+    olo, ohi = (evaluate(old, world, scenario, 0.9, signalled=s) for s in (False, True))
     assert np.array_equal(olo.probs, ohi.probs)
 
 
@@ -176,10 +142,10 @@ def test_u_trust1_as_the_paper_models_it_does_not_fall_with_trust(scenario):
     paper = make_tgld_arm("tgld", TgldParams(trust1_response="payoff_fv"))
     mixture = make_tgld_arm("tgld", TgldParams())
     change = paper._change
-    lo, hi = (_evaluate(paper, world, scenario, p) for p in (0.1, 0.9))
+    lo, hi = (evaluate(paper, world, scenario, p) for p in (0.1, 0.9))
     gi = _gap(lo, KIND_HV)
     assert np.array_equal(lo.u_trust1, hi.u_trust1)
-    mlo, mhi = (_evaluate(mixture, world, scenario, p) for p in (0.1, 0.9))
+    mlo, mhi = (evaluate(mixture, world, scenario, p) for p in (0.1, 0.9))
     assert np.all(mhi.u_trust1[gi, change] <= mlo.u_trust1[gi, change] + 1e-12)
     assert np.any(mhi.u_trust1[gi, change] < mlo.u_trust1[gi, change] - 1e-3)
     # The other gaps keep the HV's status-quo response under both options.

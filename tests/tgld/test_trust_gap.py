@@ -7,27 +7,23 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 import pytest
 
-from tgld.controllers import DecisionContext
-from tgld.controllers.gap_acceptance import mainline_gaps
+from tests.tgld.hv_gap_state import decision_context, evaluate, hv_closing_in
 from tgld.controllers.safety import SafetyParams, lag_margin_m
 from tgld.controllers.tgld import (
     KIND_HV,
-    Gap,
     SubGameEvaluation,
     TgldController,
     TgldParams,
     TgldState,
-    _hv_in_range,
     make_tgld_arm,
     make_tgld_controller,
 )
-from tgld.scenario import Scenario, initial_world, load_scenario
-from tgld.sim import World, with_vehicle
+from tgld.scenario import Scenario, load_scenario
+from tgld.sim import World
 
 
 @pytest.fixture(scope="module")
@@ -35,41 +31,8 @@ def scenario() -> Scenario:
     return load_scenario()
 
 
-def _ctx(world: World, scenario: Scenario, trust: float) -> DecisionContext:
-    return DecisionContext(
-        world=world,
-        sv_vid="SV",
-        hv_trust=trust,
-        hv_gamma=0.3,
-        perception_range_m=scenario.perception_range_m,
-        lane_change_duration_s=scenario.sv_lane_change_duration_s,
-        decision_dt_s=0.1,
-    )
-
-
-def _moved(world: World, vid: str, **kw: Any) -> World:
-    return with_vehicle(world, world.vehicle(vid)._replace(**kw))
-
-
-def _hv_closing_in(scenario: Scenario) -> World:
-    """SV in the acceleration lane at 12 m/s, the HV 22 m behind it at 14 m/s, AV2 well ahead.
-
-    The fixed rule asks for a lag gap of 4 + 0.8 * 14 + 2 * 2.5 = 20.2 m; the bumper gap is 17.2 m.
-    """
-    w = initial_world(scenario)
-    w = _moved(w, "SV", x_m=160.0, speed_mps=12.0)
-    w = _moved(w, "HV1", x_m=138.0, speed_mps=14.0)
-    w = _moved(w, "AV2", x_m=200.0)
-    return _moved(w, "AV3", x_m=100.0)
-
-
 def _evaluate(ctrl: TgldController, world: World, scenario: Scenario, trust: float) -> tuple[int, SubGameEvaluation]:
-    sv = world.vehicle("SV")
-    gaps = [Gap(*g) for g in mainline_gaps(world, sv, scenario.perception_range_m)]
-    hv = _hv_in_range(world, sv, scenario.perception_range_m)
-    leader = next((g.lead for g in gaps if g.lag is hv), None)
-    change_ok = np.array([g.lag is hv for g in gaps], dtype=bool)
-    ev = ctrl._evaluate(_ctx(world, scenario, trust), sv, gaps, change_ok, hv, leader)
+    ev = evaluate(ctrl, world, scenario, trust)
     (gi,) = np.flatnonzero(ev.kinds == KIND_HV)
     return int(gi), ev
 
@@ -96,7 +59,7 @@ def test_a_yielding_lag_leaves_more_margin_than_one_that_keeps_its_speed():
 def test_the_noncooperating_hv_takes_no_part_in_the_merge(scenario):
     # Without trust (the baseline, p_j = 0) the HV is predicted as a non-participant: it answers
     # its own leader as if the SV stayed out, whatever the SV does.
-    world = _hv_closing_in(scenario)
+    world = hv_closing_in(scenario)
     gi, ev = _evaluate(make_tgld_controller(False), world, scenario, 0.9)
     assert ev.p_j_response == 0.0
     assert np.allclose(ev.probs[gi], ev.probs[gi, :1])
@@ -107,7 +70,7 @@ def test_the_noncooperating_hv_takes_no_part_in_the_merge(scenario):
 
 
 def test_trust_raises_the_predicted_lag_margin(scenario):
-    world = _hv_closing_in(scenario)
+    world = hv_closing_in(scenario)
     ctrl = make_tgld_arm("tgld")
     margins = []
     for trust in (0.0, 0.25, 0.5, 0.75, 1.0):
@@ -119,12 +82,12 @@ def test_trust_raises_the_predicted_lag_margin(scenario):
 
 
 def test_high_trust_accepts_a_gap_in_front_of_the_hv_that_low_trust_refuses(scenario, rng):
-    world = _hv_closing_in(scenario)
+    world = hv_closing_in(scenario)
     state = TgldState(blinker_on_t_s=-5.0)
 
     def decide(params: TgldParams, trust: float):
         ctrl = make_tgld_arm("tgld", params)
-        return ctrl.decide(_ctx(world, scenario, trust), state, rng)[0].record
+        return ctrl.decide(decision_context(world, scenario, trust), state, rng)[0].record
 
     lo, hi = decide(TgldParams(), 0.1), decide(TgldParams(), 0.9)
     assert hi.lane_change and hi.chosen_gap == "AV2|HV1"
@@ -133,6 +96,7 @@ def test_high_trust_accepts_a_gap_in_front_of_the_hv_that_low_trust_refuses(scen
     fixed = TgldParams(predicted_lag_check=False)
     for trust in (0.1, 0.9):
         rec = decide(fixed, trust)
+        # The fixed rule asks for a lag gap of 4 + 0.8 * 14 + 2 * 2.5 = 20.2 m; the bumper gap is 17.2 m.
         assert not rec.lane_change and "lag gap 17.2 m < 20.2 m" in rec.override
 
 
@@ -145,7 +109,7 @@ ROUND4 = TgldParams(hv_coop_on="lane_change", coalition_value="hv_disagreement")
 def test_the_hv_yields_to_a_lane_change_not_to_a_keep_action(scenario):
     # docs/controller.md, "Round 4": to a keep action the SV stays out of the HV's lane, so the
     # predicted response is the non-participant's at every p_j; to "left" it is the mixture.
-    world = _hv_closing_in(scenario)
+    world = hv_closing_in(scenario)
     ctrl = make_tgld_arm("tgld", ROUND4)
     n = ctrl._n_acc
     gi, lo = _evaluate(ctrl, world, scenario, 0.1)
@@ -165,7 +129,7 @@ def test_trust_favours_the_lane_change_over_waiting_in_the_hv_gap(scenario):
     # Cause 3 of registration 2: keeping gained value with p_j, so high trust made the SV wait.
     # Now the keep actions' value does not depend on p_j (no trust reward: the reward's observer
     # looks across actions), and the lead of the best "left" over the best keep grows with p_j.
-    world = _hv_closing_in(scenario)
+    world = hv_closing_in(scenario)
 
     def lead_of_left(params: TgldParams, trust: float) -> tuple[float, np.ndarray]:
         ctrl = make_tgld_arm("tgld_no_reward", params)
