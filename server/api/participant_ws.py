@@ -13,6 +13,7 @@ import logging
 import pydantic_core
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
+from starlette.websockets import WebSocketState
 
 from server import crud
 from server.api.origins import origin_allowed
@@ -183,13 +184,27 @@ async def participant_ws(websocket: WebSocket, token: str, manager: ManagerDep, 
     except RuntimeStoppedError as err:
         # The session's worker died: the page reconnects, and the new connection recovers the session.
         session_logger(logger, rt.session_id).error("%s", err)
-        await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
+        await close_for_restart(websocket)
     finally:
         pusher.cancel()
         SEATS.release(token, seat)
         # Called directly, not in a worker thread: a cancelled handler could not await it. It only
         # waits for the session lock, which a tick holds for about a millisecond.
         rt.disconnect()
+
+
+async def close_for_restart(websocket: WebSocket) -> None:
+    """Close with WS_CLOSE_RESTART (the page reconnects and the new connection recovers the session), once.
+
+    Both the state pusher (``rt.dead``) and the receive loop (``RuntimeStoppedError`` on the next input)
+    notice a dead worker, in either order; a second close would raise out of the handler ("Cannot call
+    send once a close message has been sent") and lose the first close's code for the client. Starlette
+    marks the socket disconnected before its close message is awaited, so the check and the close do
+    not interleave with the other task's.
+    """
+    if websocket.application_state == WebSocketState.DISCONNECTED:
+        return
+    await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
 
 
 def _close_reason(text: str) -> str:
@@ -237,7 +252,7 @@ async def _push_state(websocket: WebSocket, rt: Runtime) -> None:
         if rt.dead is not None:
             # The worker died (its pipe reached EOF) and the manager is recovering the session: close, so the
             # page reconnects and gets the recovered state instead of a frozen drive.
-            await websocket.close(code=WS_CLOSE_RESTART, reason=_close_reason("the session restarts"))
+            await close_for_restart(websocket)
             return
         now = loop.time()
         version = rt.version
