@@ -54,11 +54,12 @@ THRESHOLD_GRID_X_M = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 """Candidate delta_x = eps_x [m], nominal (at W = W0; the estimator scales them by sqrt(W / W0)).
 Extended to 5 and 6 m with the noise scaling: a typical driver's sqrt(W / W0) is about 0.6, so
 6 m nominal is about 3.6 m applied."""
-THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
+THRESHOLD_GRID_V_MPS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
 """Candidate delta_v = eps_v [m/s], nominal. Extended to 2.5 and 3 m/s (and delta_x = 3 m) when the
 best point of the first grid lay on its edge (2 m/s) after the drivers changed; 4 m/s added with
 the noise scaling, as for delta_x; 5, 6 and 8 m/s (and 8, 10 m) after the issue-11 drivers, when the
-best point lay on the edge again (docs/trust.md)."""
+best point lay on the edge again (docs/trust.md); 10 m/s in round 5, when the best, (8, 8), lay on
+the edge: beyond 8 m/s delta_v no longer binds (10, 12, 16 and 24 m/s all score 0.716 at 8 m)."""
 PRIOR_WEIGHT_GRID = (0.0, 5.0, 10.0, 20.0, 40.0)
 """Candidate n0 (the prior's weight in updates) scored by cross-validation beside each threshold pair
 (round 5, docs/trust.md). n0 does not change the replay (m and n are the same for every n0), only how
