@@ -234,12 +234,13 @@ def simulate(
         raise ValueError("--participants and --trials-per-condition must be >= 1")
     if sample_every < 1:
         raise ValueError("--sample-every must be >= 1")
+    # A bad TGLD option is refused before anything is written.
+    tgld_params = tgld_params_with(tgld_options) if tgld_options else None
     out.mkdir(parents=True, exist_ok=True)
     (out / "figures").mkdir(exist_ok=True)
     make_trust_model(trust, 0.5, value=trust_value)  # fail fast on a bad name, value or weights
     pop = population if population is not None else load_population()
     proto = protocol if protocol is not None else load_protocol(SYNTHETIC_PROTOCOL_PATH)
-    tgld_params = tgld_params_with(tgld_options) if tgld_options else None  # fail fast on a bad option
     cells = [
         _Cell(scenario, p, c, k, seq, tau, sample_every, trust, pop, trust_value, tgld_params)
         for p, c, k, seq, tau in study_design(participants, trials_per_condition, controllers, seed)
@@ -308,7 +309,7 @@ def simulate(
         summary["trust_value"] = trust_value
     summary["population"] = pop.name
     if tgld_options:
-        summary["tgld_options"] = dict(sorted(tgld_options.items()))  # as given; absent for the shipped model
+        summary["tgld_options"] = dict(tgld_options)  # as given; absent for the shipped model
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     from server.cli.sim_figures import write_first_figures
     from server.export import write_simulate_dictionary
@@ -369,8 +370,6 @@ def run(args: argparse.Namespace) -> int:
             return 2
     try:
         tgld_options = parse_tgld_options(args.tgld_option)
-        if tgld_options:
-            tgld_params_with(tgld_options)  # a bad option is refused before anything runs
     except ParameterError as err:
         print(f"tgld simulate: error: {err}", file=sys.stderr)
         return 2
