@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from tgld.scenario import Scenario
+
 GAP_DIFFERS_TARGET = 0.20
 """Share of trial pairs whose gap differs (issue 10) [-]."""
 SPEED_P_TARGET = 0.01
@@ -120,12 +122,17 @@ def _level(trials: Sequence[SensitivityTrial], limiter_mps3: float) -> LevelFigu
     )
 
 
+def executor_jerk_limit_mps3(scenario: Scenario) -> float:
+    """The SV executor's jerk bound (``limits.av.comfort_jerk_mps3``; no bound: inf) [m/s^3]."""
+    return scenario.sim.av_limits.comfort_jerk_mps3 or math.inf
+
+
 def sensitivity_figures(
     low: Sequence[SensitivityTrial], high: Sequence[SensitivityTrial], limiter_mps3: float
 ) -> SensitivityFigures:
     """The figures of a study run at two trust levels; ``low[i]`` and ``high[i]`` are the same cell.
 
-    ``limiter_mps3``: the SV executor's jerk bound (the scenario's ``limits.av.comfort_jerk_mps3``).
+    ``limiter_mps3``: the SV executor's jerk bound (``executor_jerk_limit_mps3``).
     """
     if len(low) != len(high) or not low:
         raise ValueError(f"the two levels must pair trial by trial: {len(low)} and {len(high)} trials")
@@ -192,6 +199,7 @@ __all__ = [
     "LevelFigures",
     "SensitivityFigures",
     "SensitivityTrial",
+    "executor_jerk_limit_mps3",
     "markdown_table",
     "sensitivity_figures",
 ]

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from tgld.episode import END_TIMEOUT
 from tgld.scenario import load_scenario
-from tgld.sensitivity import SensitivityTrial, markdown_table, sensitivity_figures
+from tgld.sensitivity import SensitivityTrial, executor_jerk_limit_mps3, markdown_table, sensitivity_figures
 
 
 def _rows(folder: Path) -> dict[tuple[str, str], dict[str, str]]:
@@ -44,7 +44,7 @@ def report(low: Path, high: Path) -> str:
     if set(lo) != set(hi):
         raise SystemExit("the two folders are not the same study (their trials differ)")
     keys = sorted(lo)
-    limiter = load_scenario().sim.av_limits.comfort_jerk_mps3 or float("inf")
+    limiter = executor_jerk_limit_mps3(load_scenario())
     fig = sensitivity_figures([_trial(lo[k]) for k in keys], [_trial(hi[k]) for k in keys], limiter)
     return markdown_table(fig, 0.1, 0.9)
 

@@ -16,9 +16,11 @@ import time
 from dataclasses import dataclass
 from multiprocessing import Pool
 
+import numpy as np
+
 from server.benches import Figure, at_least, at_most
 from tgld.episode import END_TIMEOUT, ConstantTrust
-from tgld.scenario import load_scenario
+from tgld.scenario import Scenario, load_scenario
 from tgld.sensitivity import (
     GAP_DIFFERS_TARGET,
     JERK_SHARE_TARGET,
@@ -26,10 +28,11 @@ from tgld.sensitivity import (
     STOP_JERK_TARGET_MPS3,
     SensitivityFigures,
     SensitivityTrial,
+    executor_jerk_limit_mps3,
     markdown_table,
     sensitivity_figures,
 )
-from tgld.study import run_study_trial, study_design
+from tgld.study import SyntheticParticipant, run_study_trial, study_design
 
 HELP = "Trust sensitivity: the TGLD study with p_j held low and high; gap changes, SV speed (Wilcoxon), safety, jerk."
 
@@ -86,17 +89,27 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 @dataclass(frozen=True, slots=True)
 class _Cell:
-    participants: int
-    trials: int
-    seed: int
-    index: int
+    """One TGLD trial of the study at one p_j, as a worker runs it (picklable)."""
+
+    scenario: Scenario
+    participant: SyntheticParticipant
+    trial: int
+    seq: np.random.SeedSequence
+    trust: float
     p_j: float
 
 
 def _run_cell(cell: _Cell) -> SensitivityTrial:
-    cells = list(study_design(cell.participants, cell.trials, ("tgld",), cell.seed))
-    p, c, k, seq, tau = cells[cell.index]
-    st = run_study_trial(load_scenario(), p, c, k, seq, tau, trust_model=ConstantTrust(cell.p_j), sample_every=10_000)
+    st = run_study_trial(
+        cell.scenario,
+        cell.participant,
+        "tgld",
+        cell.trial,
+        cell.seq,
+        cell.trust,
+        trust_model=ConstantTrust(cell.p_j),
+        sample_every=10_000,
+    )
     m = st.result.metrics
     return SensitivityTrial(
         gap_taken=m.gap_taken,
@@ -117,9 +130,10 @@ def measure(
         raise ValueError("participants and trials must be at least 1")
     if not (0.0 <= p_low <= 1.0 and 0.0 <= p_high <= 1.0 and p_low < p_high):
         raise ValueError(f"need 0 <= low < high <= 1, got low {p_low} and high {p_high}")
-    n = participants * trials
-    jobs_lo = [_Cell(participants, trials, seed, i, p_low) for i in range(n)]
-    jobs_hi = [_Cell(participants, trials, seed, i, p_high) for i in range(n)]
+    scenario = load_scenario()
+    design = list(study_design(participants, trials, ("tgld",), seed))
+    jobs_lo = [_Cell(scenario, p, k, seq, tau, p_low) for p, _, k, seq, tau in design]
+    jobs_hi = [_Cell(scenario, p, k, seq, tau, p_high) for p, _, k, seq, tau in design]
     t0 = time.perf_counter()
     if jobs > 1:
         with Pool(jobs) as pool:
@@ -129,8 +143,15 @@ def measure(
         lo = [_run_cell(c) for c in jobs_lo]
         hi = [_run_cell(c) for c in jobs_hi]
     seconds = time.perf_counter() - t0
-    limiter = load_scenario().sim.av_limits.comfort_jerk_mps3 or float("inf")
-    return SensitivityRun(sensitivity_figures(lo, hi, limiter), participants, trials, seed, p_low, p_high, seconds)
+    return SensitivityRun(
+        sensitivity_figures(lo, hi, executor_jerk_limit_mps3(scenario)),
+        participants,
+        trials,
+        seed,
+        p_low,
+        p_high,
+        seconds,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
