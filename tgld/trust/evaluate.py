@@ -220,8 +220,10 @@ def calibrate(
         states = [replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng) for tr, w, a in pre]
         m = np.array([s.evidence_mean for s in states])
         n = np.array([s.n_interaction for s in states])
-        rho, mae = cross_validated_calibration(m, n, taus, cfg.prior_weight)
-        by_n0 = tuple(PriorWeightScore(n0, *cross_validated_calibration(m, n, taus, n0)) for n0 in PRIOR_WEIGHT_GRID)
+        # One cross-validation per n0; the config's own n0 is scored once even when it is in the grid.
+        scores = {n0: cross_validated_calibration(m, n, taus, n0) for n0 in (*PRIOR_WEIGHT_GRID, cfg.prior_weight)}
+        rho, mae = scores[cfg.prior_weight]
+        by_n0 = tuple(PriorWeightScore(n0, *scores[n0]) for n0 in PRIOR_WEIGHT_GRID)
         rho_r = float(spearmanr(np.array([s.p_j for s in states]), taus)[0])
         results.append(GridPoint(x_m, v_mps, rho, mae, rho_r, by_n0))
     best = max(results, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
