@@ -233,6 +233,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         metavar="DX,DV",
         help="nominal intention thresholds delta = eps as 'x_m,v_mps' (default: the shipped ones)",
     )
+    parser.add_argument(
+        "--steadiness-weight",
+        type=float,
+        default=None,
+        metavar="LAMBDA",
+        help="weight of the HV's steadiness W0 / (W0 + W) beside eq. (15) in the evidence (default: the shipped one)",
+    )
 
 
 def _interaction_worlds(scenario, n_worlds: int):
@@ -423,7 +430,8 @@ def estimator_settings(cfg) -> str:
     t = cfg.thresholds
     return (
         f"nominal thresholds delta_x = eps_x {t.delta_x_m:g} m, delta_v = eps_v {t.delta_v_mps:g} m/s "
-        f"(x sqrt(W / W0): {cfg.noise_scaled_thresholds}), n0 {cfg.prior_weight:g}, response window "
+        f"(x sqrt(W / W0): {cfg.noise_scaled_thresholds}), n0 {cfg.prior_weight:g}, steadiness weight lambda "
+        f"{cfg.steadiness_weight:g}, response window "
         f"{cfg.response_window_s} s, W residual {cfg.noise_residual}, Z {cfg.z_samples}"
     )
 
@@ -448,6 +456,7 @@ def run(args: argparse.Namespace) -> int:
         thresholds=_thresholds(args.thresholds, base.thresholds),
         noise=base.noise,
         prior_weight=base.prior_weight,
+        steadiness_weight=base.steadiness_weight if args.steadiness_weight is None else args.steadiness_weight,
     )
     from tgld.trust import default_calibration
     from tgld.trust.calibration import fit_trust_calibration, load_calibration, save_calibration
@@ -493,6 +502,7 @@ def run(args: argparse.Namespace) -> int:
             target_name="latent trust tau (synthetic drivers)",
             scenario_sha256=scenario_sha,
             estimator=estimator_settings(cfg),
+            steadiness_weight=cfg.steadiness_weight,
         )
         save_calibration(cal, args.fit_calibration)
         print(
@@ -535,17 +545,24 @@ def run(args: argparse.Namespace) -> int:
         for g in grid:
             print(
                 f"  delta_x = {g.delta_x_m:.1f} m, delta_v = {g.delta_v_mps:.1f} m/s: calibrated p_j, 2-fold "
-                f"cross-validated: rho = {g.rho:+.3f}, mean |p_j - tau| = {g.mae:.3f}; uncalibrated running mean "
-                f"rho = {g.rho_running_mean:+.3f}"
+                f"cross-validated: rho = {g.rho:+.3f}, mean |p_j - tau| = {g.mae:.3f} (best lambda "
+                f"{g.steadiness_weight:g}); uncalibrated running mean rho = {g.rho_running_mean:+.3f}"
             )
         t = best.thresholds
         print(
-            f"  best: delta_x = {t.delta_x_m} m, delta_v = {t.delta_v_mps} m/s (shipped: {base.thresholds.delta_x_m} m, {base.thresholds.delta_v_mps} m/s)"
+            f"  best: delta_x = {t.delta_x_m} m, delta_v = {t.delta_v_mps} m/s, lambda = {best.steadiness_weight:g} "
+            f"(shipped: {base.thresholds.delta_x_m} m, {base.thresholds.delta_v_mps} m/s, lambda {base.steadiness_weight:g})"
         )
         best_point = next(g for g in grid if (g.delta_x_m, g.delta_v_mps) == (t.delta_x_m, t.delta_v_mps))
-        print(f"  prior weight n0 at the best thresholds (shipped n0 {cfg.prior_weight:g}), 2-fold cross-validated:")
+        print(f"  steadiness weight lambda at the best thresholds (n0 {cfg.prior_weight:g}), 2-fold cross-validated:")
+        for s in best_point.by_steadiness_weight:
+            print(f"    lambda = {s.value:g}: rho = {s.rho:+.3f}, mean |p_j - tau| = {s.mae:.3f}")
+        print(
+            f"  prior weight n0 at the best thresholds and lambda (shipped n0 {cfg.prior_weight:g}), 2-fold "
+            "cross-validated:"
+        )
         for s in best_point.by_prior_weight:
-            print(f"    n0 = {s.prior_weight:g}: rho = {s.rho:+.3f}, mean |p_j - tau| = {s.mae:.3f}")
+            print(f"    n0 = {s.value:g}: rho = {s.rho:+.3f}, mean |p_j - tau| = {s.mae:.3f}")
 
     if args.rho_trials > 0:
         from tqdm import tqdm

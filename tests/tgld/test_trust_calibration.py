@@ -122,3 +122,30 @@ def test_the_cross_validated_score_reads_rank_and_scale_out_of_sample():
     rho_prior, mae_prior = cross_validated_calibration(0.3 * tau, np.zeros(200), tau, prior_weight=20.0)
     assert np.isnan(rho_prior)  # a constant p_j has no rank
     assert mae_prior == pytest.approx(np.mean(np.abs(0.5 - tau)))
+
+
+def test_an_estimator_refuses_a_calibration_of_another_steadiness_weight() -> None:
+    """The map is fitted on the evidence of one lambda; applied to another lambda's evidence it would be wrong."""
+    from tgld.errors import ParameterError
+    from tgld.trust import OnlineTrustEstimator, TrustConfig, load_predictor
+    from tgld.trust.calibration import fit_trust_calibration
+
+    raw = np.linspace(0.0, 1.0, 30)
+    cal = fit_trust_calibration(raw, raw, source="test", fitted_at="", steadiness_weight=0.5)
+    assert cal.meta.steadiness_weight == 0.5
+    pred = load_predictor()
+    OnlineTrustEstimator(pred, TrustConfig(steadiness_weight=0.5), calibration=cal)
+    with pytest.raises(ParameterError, match="steadiness weight lambda = 0.5"):
+        OnlineTrustEstimator(pred, TrustConfig(steadiness_weight=1.0), calibration=cal)
+
+
+def test_a_calibration_file_without_a_steadiness_weight_mapped_eq15_alone(tmp_path) -> None:
+    """Files written before round 6 have no ``steadiness_weight``: they mapped m, so they read as lambda = 0."""
+    import json
+
+    from tgld.trust.calibration import calibration_from_json, calibration_to_json, fit_trust_calibration
+
+    raw = np.linspace(0.0, 1.0, 30)
+    doc = json.loads(calibration_to_json(fit_trust_calibration(raw, raw, source="test", fitted_at="")))
+    del doc["meta"]["steadiness_weight"]
+    assert calibration_from_json(json.dumps(doc)).meta.steadiness_weight == 0.0

@@ -107,10 +107,12 @@ def test_the_identity_calibration_gives_the_uncalibrated_running_mean(n, m) -> N
     cal = load_default_estimator(0.5).calibration
     assert cal is not None
     identity = TrustCalibration((0.0, 1.0), (0.0, 1.0), cal.meta)
-    n0 = TrustConfig().prior_weight
+    cfg = TrustConfig(steadiness_weight=0.0)
+    n0 = cfg.prior_weight
     st_ = TrustState(p_sum=n * m, n_interaction=n, p_j=(n0 * 0.5 + n * m) / (n0 + n))
-    assert calibrated_trust(identity, n0, st_) == pytest.approx(st_.p_j)
-    assert 0.0 <= calibrated_trust(cal, n0, st_) <= 1.0
+    assert calibrated_trust(identity, cfg, st_) == pytest.approx(st_.p_j)
+    assert calibrated_trust(None, cfg, st_) == pytest.approx(st_.p_j)
+    assert 0.0 <= calibrated_trust(cal, TrustConfig(), st_) <= 1.0
     assert st_.evidence_mean == pytest.approx(m if n else 0.5)
 
 
@@ -278,3 +280,39 @@ def test_w_ranks_the_drivers_by_their_noise(scenario, estimator) -> None:
         a = estimator.predictor.predict_batch(w)
         ws.append(replay(cfg, tr.gamma, tr.features, a, w, estimator.predictor.step_s, np.random.default_rng(0)).w_var)
     assert float(spearmanr(ws, [tr.trust for tr in tracks])[0]) <= -0.6
+
+
+@given(
+    n=st.integers(1, 300),
+    m=st.floats(0.0, 1.0),
+    w_lo=st.floats(1e-5, 0.05),
+    w_factor=st.floats(1.01, 100.0),
+    lam=st.one_of(st.just(0.0), st.floats(0.01, 10.0)),
+)
+@settings(max_examples=60, deadline=None)
+def test_the_evidence_lies_in_the_unit_interval_and_falls_with_the_drivers_noise(n, m, w_lo, w_factor, lam) -> None:
+    """e = (m + lambda u) / (1 + lambda) with u = W0 / (W0 + W): in [0, 1], m itself at lambda 0, and a noisier
+    posterior of W (same m) never gives more evidence of trust."""
+    from tgld.trust import TrustState
+    from tgld.trust.estimator import evidence
+
+    cfg = TrustConfig(steadiness_weight=lam)
+
+    def state_with_w(w: float) -> TrustState:
+        alpha = 5.0
+        return TrustState(alpha=alpha, beta=w * (alpha - 1.0), p_sum=n * m, n_interaction=n)
+
+    steady, noisy = state_with_w(w_lo), state_with_w(w_lo * w_factor)
+    assert steady.w_var == pytest.approx(w_lo)
+    e_steady, e_noisy = evidence(cfg, steady), evidence(cfg, noisy)
+    assert 0.0 <= e_noisy <= e_steady <= 1.0
+    if lam > 0.0:
+        assert e_noisy < e_steady
+    assert evidence(TrustConfig(steadiness_weight=0.0), noisy) == pytest.approx(m)
+    assert evidence(cfg, TrustState(alpha=5.0, beta=w_lo * 4.0)) == 0.5  # no interaction update yet: the prior
+
+
+def test_a_bad_steadiness_weight_is_a_clear_error() -> None:
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ParameterError, match="steadiness_weight"):
+            TrustConfig(steadiness_weight=bad)

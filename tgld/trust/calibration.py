@@ -14,7 +14,9 @@ we are sure of is monotonicity: a higher raw value never means less trust.
 Linear between knots so a small change in the raw value never jumps.
 
 What is mapped (format 2, round 4): the *evidence* of the running mean, m, the mean of eq. (15)
-over the interaction, not the running mean with its prior. The estimator weighs the calibrated
+over the interaction, not the running mean with its prior. Since round 6 the evidence may add the
+HV's steadiness, e = (m + lambda u) / (1 + lambda) (``tgld.trust.estimator.evidence``); the file
+records its lambda (``CalibrationMeta.steadiness_weight``, 0 when absent: an older file mapped m). The estimator weighs the calibrated
 evidence with the paper's prior 0.5 (``tgld.trust.estimator.calibrated_trust``), so p_j starts
 at 0.5. Format 1 mapped the whole running mean and sent the prior, raw 0.5, beyond the fitted
 range, to the top knot (every trial started at p_j = 0.96); a format-1 file is refused with the
@@ -65,6 +67,9 @@ class CalibrationMeta:
     """SHA-256 of the scenario file the fitted trials ran (empty when unknown, e.g. a live study's export)."""
     estimator: str = ""
     """The estimator settings the raw values came from (thresholds, n0, window), when known."""
+    steadiness_weight: float = 0.0
+    """lambda of the evidence e = (m + lambda u) / (1 + lambda) the raw values are (``TrustConfig.steadiness_weight``);
+    an estimator refuses a calibration of another lambda. Files written before round 6 lack it: they mapped m, i.e. 0."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,8 +150,10 @@ def fit_trust_calibration(
     n_min: int = 20,
     scenario_sha256: str = "",
     estimator: str = "",
+    steadiness_weight: float = 0.0,
 ) -> TrustCalibration:
-    """Fit the isotonic calibration of ``target`` (trust in [0, 1]) on ``raw`` (eq. 15 evidence means in [0, 1])."""
+    """Fit the isotonic calibration of ``target`` (trust in [0, 1]) on ``raw`` (the estimator's evidence in [0, 1],
+    computed with ``steadiness_weight``)."""
     r = np.asarray(raw, dtype=float).ravel()
     t = np.asarray(target, dtype=float).ravel()
     if r.size != t.size:
@@ -173,6 +180,7 @@ def fit_trust_calibration(
         target=target_name,
         scenario_sha256=scenario_sha256,
         estimator=estimator,
+        steadiness_weight=float(steadiness_weight),
     )
     return TrustCalibration(tuple(float(v) for v in kx), tuple(float(v) for v in ky), meta)
 

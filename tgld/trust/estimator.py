@@ -19,13 +19,16 @@ One update (at the trust rate, 10 Hz):
    interaction, while p_hat flickers with the phase of the manoeuvre
    (approach, response, following). p_j starts at 0.5 and holds outside
    the interaction.
-6. calibration (when one is loaded, ``tgld.trust.calibration``): the
+6. evidence (round 6): e = (m + lambda u) / (1 + lambda), with m = sum p_hat / n
+   the mean of eq. (15) over the interaction so far (``TrustState.evidence_mean``)
+   and u = W0 / (W0 + W) the steadiness of W's current posterior
+   (``evidence``; lambda = ``TrustConfig.steadiness_weight``, 0 gives m). It is the
+   "raw" value the estimator reports;
+7. calibration (when one is loaded, ``tgld.trust.calibration``): the
    evidence, not the prior, is mapped onto the trust scale,
-   p_j = (n0 * 0.5 + n * c(m)) / (n0 + n) with m = sum p_hat / n, the mean
-   of eq. (15) over the interaction so far (``TrustState.evidence_mean``,
-   the "raw" value the estimator reports). So p_j is the paper's 0.5 until
+   p_j = (n0 * 0.5 + n * c(e)) / (n0 + n). So p_j is the paper's 0.5 until
    evidence arrives and moves onto the calibrated value as it accumulates;
-   with c the identity it is the uncalibrated running mean of step 5.
+   with c the identity and lambda = 0 it is the uncalibrated running mean of step 5.
 
 The interaction is the time the SV's left blinker is on and the SV is
 within ``interaction_range_m`` of the HV: what the driver responds to,
@@ -58,6 +61,8 @@ from tgld.trust.noise import NoisePrior, ig_mean, ig_update
 
 INITIAL_TRUST = 0.5
 """p_j before any evidence (paper Sec. II-D)."""
+STEADINESS_WEIGHT_DEFAULT = 0.0
+"""lambda of ``TrustConfig.steadiness_weight`` (round 6, docs/trust.md)."""
 
 NOISE_RESIDUAL_CONSTANT_JERK = "constant_jerk"
 """W's residual against the local extrapolation 2 a_{t-1} - a_{t-2} (the default, round 3)."""
@@ -99,6 +104,12 @@ class TrustConfig:
     """Inverse-gamma prior of W and its forgetting factor."""
     prior_weight: float = 20.0
     """n0: weight of the initial 0.5 in the running mean, in updates (2 s of evidence at 10 Hz)."""
+    steadiness_weight: float = STEADINESS_WEIGHT_DEFAULT
+    """lambda: the weight of the HV's steadiness u = W0 / (W0 + W) beside the mean m of eq. (15) in the evidence
+    e = (m + lambda u) / (1 + lambda) that the calibration maps (``evidence``) [-]; 0 gives eq. (15) alone (rounds
+    1-5). Our choice (round 6, docs/trust.md): the paper updates W online "to capture behavioral uncertainty", and
+    eq. (15) counts uncertain behaviour against trust, but half the calibration trials never cross a threshold
+    (m = 0) and m cannot rank them; W does. Chosen on the calibration trials by cross-validation."""
     interaction_range_m: float = 150.0
     """The SV counts as interacting within this longitudinal distance of the HV [m] (the SV's perception range)."""
     response_window_s: float | None = 13.0
@@ -126,6 +137,8 @@ class TrustConfig:
             raise ParameterError(f"horizon_steps: must be >= 1, got {self.horizon_steps!r}")
         if not self.prior_weight >= 0.0:
             raise ParameterError(f"prior_weight: must be >= 0, got {self.prior_weight!r}")
+        if not (math.isfinite(self.steadiness_weight) and self.steadiness_weight >= 0.0):
+            raise ParameterError(f"steadiness_weight: must be a finite number >= 0, got {self.steadiness_weight!r}")
         if self.response_window_s is not None and not (
             math.isfinite(self.response_window_s) and self.response_window_s > 0.0
         ):
@@ -151,7 +164,8 @@ class TrustState:
     n_interaction: int = 0
     """Interaction updates so far."""
     p_j: float = INITIAL_TRUST
-    """Current trust estimate [-]."""
+    """The running mean of eq. (15) with the prior, (n0 * 0.5 + sum p_hat) / (n0 + n) [-]: the estimator's p_j
+    when it has no calibration and lambda = 0 (``OnlineTrustEstimator.trust`` gives p_j in every case)."""
     p_forward: float = float("nan")
     """P(forward) of the last interaction update [-], eq. (13)."""
     p_backward: float = float("nan")
@@ -174,6 +188,41 @@ class TrustState:
         return self.p_sum / self.n_interaction if self.n_interaction > 0 else INITIAL_TRUST
 
 
+def steadiness(w_var_mps2_sq: float | npt.ArrayLike, prior_var_mps2_sq: float) -> npt.NDArray[np.float64]:
+    """u = W0 / (W0 + W): 1/2 at the prior, towards 1 for a steady driver and 0 for a noisy one [-]."""
+    w = np.asarray(w_var_mps2_sq, dtype=np.float64)
+    return prior_var_mps2_sq / (prior_var_mps2_sq + w)
+
+
+def combine_evidence(
+    evidence_mean: npt.ArrayLike, steadiness_u: npt.ArrayLike, steadiness_weight: float
+) -> npt.NDArray[np.float64]:
+    """e = (m + lambda u) / (1 + lambda) in [0, 1]: eq. (15)'s mean m and the steadiness u weighed together."""
+    m = np.asarray(evidence_mean, dtype=np.float64)
+    u = np.asarray(steadiness_u, dtype=np.float64)
+    return (m + steadiness_weight * u) / (1.0 + steadiness_weight)
+
+
+def evidence_of_trials(
+    evidence_mean: npt.ArrayLike, steadiness_u: npt.ArrayLike, n_interaction: npt.ArrayLike, steadiness_weight: float
+) -> npt.NDArray[np.float64]:
+    """``evidence`` of many trials at once (the bench's cross-validation): e where n > 0, the prior 0.5 where n = 0."""
+    n = np.asarray(n_interaction)
+    return np.where(n > 0, combine_evidence(evidence_mean, steadiness_u, steadiness_weight), INITIAL_TRUST)
+
+
+def evidence(cfg: TrustConfig, state: TrustState) -> float:
+    """The trial's evidence e, what the calibration maps and the estimator reports as "raw"; 0.5 before any.
+
+    e = (m + lambda u) / (1 + lambda) with m the mean of eq. (15) over the interaction updates so far and
+    u = W0 / (W0 + W) the steadiness of the current posterior of W (``TrustConfig.steadiness_weight``);
+    lambda = 0 gives m, eq. (15) alone."""
+    if state.n_interaction == 0:
+        return INITIAL_TRUST
+    u = steadiness(state.w_var, cfg.noise.prior_var_mps2_sq)
+    return float(combine_evidence(state.evidence_mean, u, cfg.steadiness_weight))
+
+
 def weigh_with_prior(
     calibrated_evidence: npt.ArrayLike, n_interaction: npt.ArrayLike, prior_weight: float
 ) -> npt.NDArray[np.float64]:
@@ -184,8 +233,10 @@ def weigh_with_prior(
     return (prior_weight * INITIAL_TRUST + n * c) / (prior_weight + n)
 
 
-def calibrated_trust(calibration: TrustCalibration, prior_weight: float, state: TrustState) -> float:
-    """p_j on the trust scale: (n0 * 0.5 + n * c(m)) / (n0 + n), the running mean with its evidence calibrated.
+def calibrated_trust(calibration: TrustCalibration | None, cfg: TrustConfig, state: TrustState) -> float:
+    """p_j on the trust scale: (n0 * 0.5 + n * c(e)) / (n0 + n), the running mean with its evidence calibrated.
+
+    ``e`` is ``evidence`` (m itself when lambda = 0); ``calibration`` None is the identity map.
 
     Our choice (the paper is silent; docs/trust.md, "Round 4"): the prior is the paper's initial trust 0.5,
     already on the trust scale, and the calibration ``c`` maps only the evidence, the mean ``m`` of eq. (15)
@@ -197,7 +248,9 @@ def calibrated_trust(calibration: TrustCalibration, prior_weight: float, state: 
     n = state.n_interaction
     if n == 0:
         return INITIAL_TRUST
-    return float(weigh_with_prior(float(calibration.apply(state.evidence_mean)), n, prior_weight))
+    e = evidence(cfg, state)
+    c = e if calibration is None else float(calibration.apply(e))
+    return float(weigh_with_prior(c, n, cfg.prior_weight))
 
 
 def push_history(history: np.ndarray | None, feats: np.ndarray, length: int) -> np.ndarray:
@@ -304,6 +357,13 @@ class OnlineTrustEstimator:
             )
         if not 0.0 <= gamma <= 1.0:
             raise ParameterError(f"gamma: must be in [0, 1], got {gamma!r}")
+        if calibration is not None and calibration.meta.steadiness_weight != self.config.steadiness_weight:
+            raise ParameterError(
+                f"trust calibration: it maps the evidence with steadiness weight lambda = "
+                f"{calibration.meta.steadiness_weight:g}, but the estimator computes it with lambda = "
+                f"{self.config.steadiness_weight:g}; refit it (`tgld bench trust --fit-calibration` or "
+                "`tgld calibrate-trust`) or set TrustConfig.steadiness_weight to match"
+            )
         self.gamma = float(gamma)
 
     def with_gamma(self, gamma: float) -> OnlineTrustEstimator:
@@ -320,17 +380,17 @@ class OnlineTrustEstimator:
         return INITIAL_TRUST
 
     def raw_trust(self, state: TrustState) -> float:
-        """The raw value of ``state``: m, the mean of eq. (15) over the interaction (0.5 before any) [-].
+        """The raw value of ``state``: the evidence e (``evidence``; m, the mean of eq. (15) over the interaction,
+        when lambda = 0; 0.5 before any) [-].
 
         This is what the calibration maps and what ``tgld calibrate-trust`` refits it on (the exported
         ``p_j_raw`` / ``final_p_j_raw``); without a calibration p_j is the running mean with the prior."""
-        return state.evidence_mean
+        return evidence(self.config, state)
 
     def trust(self, state: TrustState) -> float:
-        """p_j of ``state``: the running mean (no calibration) or ``calibrated_trust`` [-]."""
-        if self.calibration is None:
-            return state.p_j
-        return calibrated_trust(self.calibration, self.config.prior_weight, state)
+        """p_j of ``state``: ``calibrated_trust`` (the evidence weighed with the prior; uncalibrated when no
+        calibration is loaded, which is the running mean of eq. (15), ``state.p_j``, when lambda = 0) [-]."""
+        return calibrated_trust(self.calibration, self.config, state)
 
     def update(self, state: TrustState, world: World, rng: np.random.Generator) -> tuple[float, TrustState]:
         """Observe ``world``; return the new (p_j, state)."""

@@ -34,7 +34,9 @@ from tgld.trust.estimator import (
     OnlineTrustEstimator,
     TrustConfig,
     TrustState,
+    evidence_of_trials,
     push_history,
+    steadiness,
     step_with_prediction,
     weigh_with_prior,
 )
@@ -60,6 +62,10 @@ best point of the first grid lay on its edge (2 m/s) after the drivers changed; 
 the noise scaling, as for delta_x; 5, 6 and 8 m/s (and 8, 10 m) after the issue-11 drivers, when the
 best point lay on the edge again (docs/trust.md); 10 m/s in round 5, when the best, (8, 8), lay on
 the edge: beyond 8 m/s delta_v no longer binds (10, 12, 16 and 24 m/s all score 0.716 at 8 m)."""
+STEADINESS_WEIGHT_GRID = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0)
+"""Candidate lambda (``TrustConfig.steadiness_weight``: the weight of the steadiness u = W0 / (W0 + W) beside
+eq. (15)'s mean m in the evidence), scored by cross-validation at each threshold pair (round 6, docs/trust.md).
+Like n0 it does not change the replay (m, u and n are the same for every lambda), so each costs one fit."""
 PRIOR_WEIGHT_GRID = (0.0, 5.0, 10.0, 20.0, 40.0)
 """Candidate n0 (the prior's weight in updates) scored by cross-validation beside each threshold pair
 (round 5, docs/trust.md). n0 does not change the replay (m and n are the same for every n0), only how
@@ -153,16 +159,20 @@ class GridPoint:
     """Mean |p_j - tau| of the same cross-validated p_j [-]."""
     rho_running_mean: float
     """Spearman rho of the uncalibrated running mean (rounds 1-3's criterion), for comparison."""
-    by_prior_weight: tuple[PriorWeightScore, ...] = ()
-    """The same cross-validated figures for each n0 of ``PRIOR_WEIGHT_GRID`` (``rho``/``mae`` are the config's n0)."""
+    by_prior_weight: tuple[CrossValidatedScore, ...] = ()
+    """The same cross-validated figures for each n0 of ``PRIOR_WEIGHT_GRID`` at ``steadiness_weight``."""
+    steadiness_weight: float = 0.0
+    """lambda of the evidence that ``rho``/``mae`` score: the best of ``STEADINESS_WEIGHT_GRID`` at this pair."""
+    by_steadiness_weight: tuple[CrossValidatedScore, ...] = ()
+    """The cross-validated figures for each lambda of ``STEADINESS_WEIGHT_GRID`` (at the config's n0)."""
 
 
 @dataclass(frozen=True, slots=True)
-class PriorWeightScore:
-    """Cross-validated figures of the calibrated end-of-trial p_j for one prior weight n0."""
+class CrossValidatedScore:
+    """Cross-validated figures of the calibrated end-of-trial p_j at one value of a parameter (n0 or lambda)."""
 
-    prior_weight: float
-    """n0 [updates]."""
+    value: float
+    """The parameter's value (n0 in updates, or lambda)."""
     rho: float
     """Spearman rho with tau, 2-fold cross-validated."""
     mae: float
@@ -170,7 +180,7 @@ class PriorWeightScore:
 
 
 def cross_validated_calibration(
-    evidence_mean: np.ndarray, n_interaction: np.ndarray, tau: np.ndarray, prior_weight: float, folds: int = 2
+    evidence: np.ndarray, n_interaction: np.ndarray, tau: np.ndarray, prior_weight: float, folds: int = 2
 ) -> tuple[float, float]:
     """(rho, mean |p_j - tau|) of the calibrated p_j when each fold's calibration is fitted on the other folds.
 
@@ -181,7 +191,7 @@ def cross_validated_calibration(
     """
     from tgld.trust.calibration import fit_trust_calibration
 
-    m = np.asarray(evidence_mean, dtype=float)
+    m = np.asarray(evidence, dtype=float)
     n = np.asarray(n_interaction, dtype=float)
     t = np.asarray(tau, dtype=float)
     idx = np.arange(m.size)
@@ -201,10 +211,13 @@ def calibrate(
     seed: int = 0,
     progress: Callable[[list[tuple[float, float]]], Iterable[tuple[float, float]]] | None = None,
 ) -> tuple[TrustConfig, list[GridPoint]]:
-    """Choose the symmetric thresholds (delta = eps) maximising the cross-validated rho of the calibrated p_j.
+    """Choose the symmetric thresholds (delta = eps) and the steadiness weight lambda maximising the
+    cross-validated rho of the calibrated p_j.
 
     Rounds 1-3 maximised rho of the uncalibrated running mean; since round 4 the controller gets the
     calibrated p_j (``calibrated_trust``), so that is what is scored (``cross_validated_calibration``).
+    Since round 6 each threshold pair is scored at every lambda of ``STEADINESS_WEIGHT_GRID`` (the replay does
+    not depend on lambda) and keeps its best; the n0 figures are at that lambda.
     """
     base = base or TrustConfig()
     pre = []
@@ -219,16 +232,26 @@ def calibrate(
         rng = np.random.default_rng(seed)
         states = [replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng) for tr, w, a in pre]
         m = np.array([s.evidence_mean for s in states])
+        u = steadiness(np.array([s.w_var for s in states]), cfg.noise.prior_var_mps2_sq)
         n = np.array([s.n_interaction for s in states])
-        # One cross-validation per n0; the config's own n0 is scored once even when it is in the grid.
-        scores = {n0: cross_validated_calibration(m, n, taus, n0) for n0 in (*PRIOR_WEIGHT_GRID, cfg.prior_weight)}
-        rho, mae = scores[cfg.prior_weight]
-        by_n0 = tuple(PriorWeightScore(n0, *scores[n0]) for n0 in PRIOR_WEIGHT_GRID)
+
+        by_lam = tuple(
+            CrossValidatedScore(
+                lam, *cross_validated_calibration(evidence_of_trials(m, u, n, lam), n, taus, cfg.prior_weight)
+            )
+            for lam in STEADINESS_WEIGHT_GRID
+        )
+        best_lam = max(by_lam, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
+        e = evidence_of_trials(m, u, n, best_lam.value)
+        # One cross-validation per n0; the config's own n0 is scored once (above) even when it is in the grid.
+        scores = {n0: cross_validated_calibration(e, n, taus, n0) for n0 in PRIOR_WEIGHT_GRID if n0 != cfg.prior_weight}
+        scores[cfg.prior_weight] = (best_lam.rho, best_lam.mae)
+        by_n0 = tuple(CrossValidatedScore(n0, *scores[n0]) for n0 in PRIOR_WEIGHT_GRID)
         rho_r = float(spearmanr(np.array([s.p_j for s in states]), taus)[0])
-        results.append(GridPoint(x_m, v_mps, rho, mae, rho_r, by_n0))
+        results.append(GridPoint(x_m, v_mps, best_lam.rho, best_lam.mae, rho_r, by_n0, best_lam.value, by_lam))
     best = max(results, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
     thresholds = IntentionThresholds(best.delta_x_m, best.delta_v_mps, best.delta_x_m, best.delta_v_mps)
-    return replace(base, thresholds=thresholds), results
+    return replace(base, thresholds=thresholds, steadiness_weight=best.steadiness_weight), results
 
 
 def evaluate_online(

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from server.analysis_source import load_database, load_folder
 from tgld.analysis import AnalysisInputError, calibration_pairs
-from tgld.trust import DEFAULT_CALIBRATION
+from tgld.trust import DEFAULT_CALIBRATION, TrustConfig
 from tgld.trust.calibration import fit_trust_calibration, save_calibration
 
 NAME = "calibrate-trust"
@@ -94,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         fitted_at=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         target_name=args.target,
         n_min=args.n_min,
+        # The exported raw values are the evidence of the estimator that ran the study: the shipped one.
+        steadiness_weight=TrustConfig().steadiness_weight,
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_calibration(cal, args.out)
