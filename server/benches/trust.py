@@ -495,7 +495,8 @@ def run(args: argparse.Namespace) -> int:
             source=(
                 f"tgld bench trust --fit-calibration: synthetic calibration trials {fit_idx.start}-{fit_idx.stop - 1}, "
                 f"controller {args.controller} fed the {in_loop} p_j, population {fit_pop.name}, scenario "
-                f"{Path(scenario_path).name}; raw = end-of-trial evidence mean m of eq. (15); "
+                f"{Path(scenario_path).name}; raw = end-of-trial evidence e = (m + lambda u) / (1 + lambda), m the mean of "
+                f"eq. (15), u = W0 / (W0 + W), lambda {cfg.steadiness_weight:g}; "
                 "target the latent trust tau of the synthetic drivers"
             ),
             fitted_at=dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),

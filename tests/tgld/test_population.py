@@ -86,3 +86,17 @@ def test_jerk_bound_is_drawn_per_driver_with_an_rng():
     drawn = {make_driver(0.7, 0.5, pop, np.random.default_rng(s)).comfort_jerk_mps3 for s in range(5)}
     assert fixed.comfort_jerk_mps3 == pytest.approx(pop.comfort_jerk_base_mps3 + 0.7 * pop.comfort_jerk_per_gamma_mps3)
     assert len(drawn) == 5
+
+
+def test_the_flat_noise_robustness_population_is_decisive_without_the_noise_link():
+    """docs/robustness/flat_noise.toml (docs/trust.md, "Round 6") differs from ``decisive`` only in the noise."""
+    from dataclasses import asdict
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    flat = load_population(root / "docs" / "robustness" / "flat_noise.toml")
+    dec = asdict(load_population("decisive"))
+    differ = {k for k, v in asdict(flat).items() if v != dec[k]}
+    assert differ == {"name", "description", "noise_base_mps2", "noise_distrust_mps2"}
+    assert flat.noise_distrust_mps2 == 0.0
+    assert make_driver(0.5, 0.05, flat).noise_sigma_mps2 == make_driver(0.5, 0.95, flat).noise_sigma_mps2

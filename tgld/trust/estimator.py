@@ -61,7 +61,7 @@ from tgld.trust.noise import NoisePrior, ig_mean, ig_update
 
 INITIAL_TRUST = 0.5
 """p_j before any evidence (paper Sec. II-D)."""
-STEADINESS_WEIGHT_DEFAULT = 0.0
+STEADINESS_WEIGHT_DEFAULT = 4.0
 """lambda of ``TrustConfig.steadiness_weight`` (round 6, docs/trust.md)."""
 
 NOISE_RESIDUAL_CONSTANT_JERK = "constant_jerk"
