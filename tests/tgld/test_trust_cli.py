@@ -91,10 +91,28 @@ def test_the_estimator_measures_trust() -> None:
 
     Measured 2026-12-18 (round 4: registration 4's start, thresholds (8 m, 4 m/s), calibrated evidence mean):
     rho = 0.646 behind the gap-acceptance SV (gamma 0.3 / 0.5 / 0.7: 0.35 / 0.81 / 0.79); a strict xfail at
-    0.462 in round 3. With TGLD in the loop see docs/trust.md 'Round 4' (held out: 0.604-0.620)."""
+    0.462 in round 3. With TGLD in the loop see docs/trust.md 'Round 6' (held out: 0.881-0.889) and the test
+    below."""
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
     from tgld.trust import load_default_estimator
     from tgld.trust.evaluate import trust_validity_report
 
     rep = trust_validity_report(load_scenario(DEFAULT_SCENARIO_PATH), load_default_estimator())
     assert rep["spearman_rho"] >= 0.6
+
+
+@pytest.mark.slow
+def test_the_estimator_meets_both_targets_with_tgld_in_the_loop() -> None:
+    """Issue 10 item 2's targets behind TGLD: rho >= 0.6 and mean |p_j - tau| <= 0.15 at the trial's end.
+
+    Trials 70000-70199 were registration 6's held-out range (docs/trust.md, "Round 6"; run once for the
+    registration, 2026-12-25: decisive rho 0.885, mean error 0.106). Now a regression guard, not an evaluation."""
+    from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
+    from tgld.trust import load_default_estimator
+    from tgld.trust.evaluate import evaluate_online
+
+    ev = evaluate_online(
+        load_scenario(DEFAULT_SCENARIO_PATH), load_default_estimator(), range(70_000, 70_200), controller="tgld"
+    )
+    assert ev.spearman_rho >= 0.6
+    assert ev.mean_abs_error <= 0.15
