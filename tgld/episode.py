@@ -20,7 +20,14 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
-from tgld.controllers import Controller, DecisionContext, DecisionRecord, make_controller
+from tgld.controllers import (
+    NO_TRUST_EVIDENCE,
+    Controller,
+    DecisionContext,
+    DecisionRecord,
+    TrustEvidence,
+    make_controller,
+)
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.scenario import Scenario, initial_world
 from tgld.sim import World, step
@@ -54,6 +61,9 @@ class TrustModel(Protocol):
     def raw_trust(self, state: Any) -> float:
         """The raw eq. (15) value behind the last p_j (before any calibration)."""
 
+    def evidence_parts(self, state: Any) -> TrustEvidence:
+        """The parts of the raw value (``TrustEvidence``); ``NO_TRUST_EVIDENCE`` for a model without them."""
+
 
 @dataclass(frozen=True, slots=True)
 class ConstantTrust:
@@ -78,6 +88,10 @@ class ConstantTrust:
     def raw_trust(self, state: None) -> float:
         """The constant (nothing is calibrated)."""
         return self.value
+
+    def evidence_parts(self, state: None) -> TrustEvidence:
+        """None: a constant has no evidence (``NO_TRUST_EVIDENCE``)."""
+        return NO_TRUST_EVIDENCE
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,6 +159,8 @@ class EpisodeState(NamedTuple):
     """Current trust estimate, calibrated when the trust model has a calibration [-]."""
     p_j_raw: float
     """The raw eq. (15) value behind ``p_j`` [-] (equal to it without a calibration)."""
+    trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
+    """The parts of ``p_j_raw`` (``TrustModel.evidence_parts``), taken with it."""
     held: tuple[tuple[str, Command], ...] = ()
     """Commands held from the last decision, by vehicle id."""
     blinker_on_t_s: float | None = None
@@ -181,14 +197,16 @@ def start_episode(
     w = world if world is not None else initial_world(cfg.scenario, rng)
     sv = next(v for v in w.vehicles if v.role == ROLE_SV)
     hv = next(v for v in w.vehicles if v.role == ROLE_HV)
+    trust_state = cfg.trust_model.init_state()
     return EpisodeState(
         world=w,
         sv_vid=sv.vid,
         hv_vid=hv.vid,
         ctrl_state=cfg.controller.init_state(),
-        trust_state=cfg.trust_model.init_state(),
+        trust_state=trust_state,
         p_j=cfg.trust_model.initial_trust(),
         p_j_raw=cfg.trust_model.initial_trust(),
+        trust_evidence=cfg.trust_model.evidence_parts(trust_state),
     )
 
 
@@ -207,10 +225,11 @@ def advance(
     world = ep.world
     tick = world.tick
 
-    p_j, p_j_raw, trust_state = ep.p_j, ep.p_j_raw, ep.trust_state
+    p_j, p_j_raw, trust_evidence, trust_state = ep.p_j, ep.p_j_raw, ep.trust_evidence, ep.trust_state
     if tick % rates.ticks_per_trust_update == 0:
         p_j, trust_state = cfg.trust_model.update(trust_state, world, rng)
         p_j_raw = cfg.trust_model.raw_trust(trust_state)
+        trust_evidence = cfg.trust_model.evidence_parts(trust_state)
 
     held = ep.held
     ctrl_state = ep.ctrl_state
@@ -221,6 +240,7 @@ def advance(
             sv_vid=ep.sv_vid,
             hv_trust=p_j,
             hv_trust_raw=p_j_raw,
+            hv_trust_evidence=trust_evidence,
             hv_gamma=cfg.hv_gamma,
             perception_range_m=cfg.scenario.perception_range_m,
             lane_change_duration_s=cfg.scenario.sv_lane_change_duration_s,
@@ -264,6 +284,7 @@ def advance(
         trust_state=trust_state,
         p_j=p_j,
         p_j_raw=p_j_raw,
+        trust_evidence=trust_evidence,
         held=held,
         blinker_on_t_s=bl_t,
         lane_change_t_s=lc_t,

@@ -30,6 +30,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import numpy.typing as npt
 
+from tgld.controllers import NO_TRUST_EVIDENCE, TrustEvidence
 from tgld.metrics import Track, TrialMetrics, first_lane_change_t_s, trial_metrics
 from tgld.road import MAIN_RIGHT_LANE
 from tgld.vehicle import ROLE_HV, ROLE_SV
@@ -62,6 +63,8 @@ class StoredDecision:
     """Trust estimate used [-] (paper eq. 1)."""
     p_j_raw: float | None
     """Estimator output before calibration [-] (paper eq. 15); None when the record has none."""
+    trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
+    """The parts of ``p_j_raw`` (m, u, n); NaN parts when the record has none."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +79,8 @@ class SampleMetrics:
     """The raw p_j of that decision; NaN when not recorded."""
     end_tick: int
     """Last tick counted (the drive's end; a pull-over after it is not part of the trial)."""
+    final_trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
+    """The parts of ``final_p_j_raw`` (m, u, n) from the same decision; NaN parts when not recorded."""
 
 
 def _occupancy(
@@ -216,4 +221,5 @@ def metrics_from_samples(
         final.p_j if final is not None else math.nan,
         final.p_j_raw if final is not None and final.p_j_raw is not None else math.nan,
         last_tick,
+        final.trust_evidence if final is not None else NO_TRUST_EVIDENCE,
     )

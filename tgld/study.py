@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from tgld.controllers import NO_TRUST_EVIDENCE, TrustEvidence
 from tgld.drivers import GAMMA_AGGRESSIVE, GAMMA_DEFENSIVE, DriverParams, DriverState, driver_step, make_driver
 from tgld.episode import EpisodeConfig, Event, TrustModel, advance, sample_rows, start_episode, start_events
 from tgld.metrics import Track, TrialMetrics, first_lane_change_t_s, trial_metrics
@@ -73,6 +74,8 @@ class TrialResult:
     """Ticks simulated."""
     final_p_j_raw: float = float("nan")
     """The raw eq. (15) value behind ``final_p_j`` (before calibration) [-]."""
+    final_trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
+    """The parts of ``final_p_j_raw`` (m, u, n), taken with it; NaN parts for a trust model without them."""
 
 
 def make_participants(n: int, seed: int) -> list[SyntheticParticipant]:
@@ -141,6 +144,7 @@ def run_trial(
     merge_x = None
     p_j_at_merge = None
     p_j_raw_at_merge = None
+    evidence_at_merge: TrustEvidence | None = None
 
     def record(world: World) -> None:
         ts.append(world.t_s)
@@ -169,6 +173,7 @@ def run_trial(
                 merge_x = sv.x_m
                 p_j_at_merge = ep.p_j
                 p_j_raw_at_merge = ep.p_j_raw
+                evidence_at_merge = ep.trust_evidence
     sv0 = ep.world.vehicles[i_sv]
     hv0 = ep.world.vehicles[i_hv]
     t_arr = np.asarray(ts)
@@ -196,6 +201,7 @@ def run_trial(
         ep.p_j if p_j_at_merge is None else p_j_at_merge,
         ep.world.tick,
         final_p_j_raw=ep.p_j_raw if p_j_raw_at_merge is None else p_j_raw_at_merge,
+        final_trust_evidence=ep.trust_evidence if evidence_at_merge is None else evidence_at_merge,
     )
 
 

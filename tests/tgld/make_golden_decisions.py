@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from tgld.controllers import Decision, DecisionContext
+from tgld.controllers import NO_TRUST_EVIDENCE, Decision, DecisionContext, TrustEvidence
 from tgld.controllers.tgld import TGLD_VARIANTS, TgldParams, make_tgld_arm
 from tgld.drivers import DriverState, driver_step, make_driver
 from tgld.episode import EpisodeConfig, advance, start_episode
@@ -112,6 +112,9 @@ class ScriptedTrust:
 
     def raw_trust(self, state: None) -> float:
         return float("nan")
+
+    def evidence_parts(self, state: None) -> TrustEvidence:
+        return NO_TRUST_EVIDENCE
 
 
 class _Recording:

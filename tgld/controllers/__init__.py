@@ -8,6 +8,7 @@ SV and, through a binding cooperative agreement, a partner AV.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
@@ -19,6 +20,32 @@ from tgld.vehicle import Command
 
 if TYPE_CHECKING:  # tgld.controllers.tgld imports this module
     from tgld.controllers.tgld import TgldParams
+
+
+class TrustEvidence(NamedTuple):
+    """The parts of the trust estimator's evidence e = (m + lambda u) / (1 + lambda) (``tgld.trust.estimator``).
+
+    Recorded beside the raw p_j so that a study's own questionnaire data can choose lambda afterwards
+    (``tgld calibrate-trust --steadiness-weight``). NaN parts (``NO_TRUST_EVIDENCE``) for a trust model that
+    has none (a constant p_j)."""
+
+    evidence_mean: float
+    """m, the mean of eq. (15)'s p_hat over the interaction updates so far [-]; 0.5 before any."""
+    steadiness: float
+    """u = W0 / (W0 + W), the steadiness of W's current posterior [-]; 0.5 before any interaction update."""
+    n_updates: int
+    """Interaction updates behind m (the weight of the evidence against the prior's n0)."""
+
+    @property
+    def recorded(self) -> bool:
+        """Whether the trust model gave the parts (False for ``NO_TRUST_EVIDENCE``)."""
+        return math.isfinite(self.evidence_mean) and math.isfinite(self.steadiness)
+
+
+NO_TRUST_EVIDENCE = TrustEvidence(math.nan, math.nan, 0)
+"""The evidence parts of a trust model that has none."""
+TRUST_EVIDENCE_QUANTITIES = ("trust_evidence_mean", "trust_steadiness", "trust_updates")
+"""Decision-level quantities of ``TrustEvidence``'s fields, in order, after ``p_j_raw`` (``decision_record``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +71,8 @@ class DecisionContext:
     """SV front position at which the lane-change intention forms [m] (scenario ``sv.intention_x_m``)."""
     hv_trust_raw: float | None = None
     """The raw eq. (15) value before calibration [-]; None when it equals ``hv_trust``."""
+    hv_trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
+    """The parts of the raw value (``TrustEvidence``); NaN parts when the trust model has none."""
 
     @property
     def raw_trust(self) -> float:
@@ -166,9 +195,17 @@ def decision_record(
     """The record of a decision taken in ``ctx``: time, tick, p_j and gamma from the context.
 
     The raw eq. (15) p_j leads the decision-level quantities (``p_j_raw``) so that the live trial's
-    ``final_p_j_raw`` can be read back from the stored decisions whatever the controller.
+    ``final_p_j_raw`` can be read back from the stored decisions whatever the controller; the parts of
+    that raw value (``TRUST_EVIDENCE_QUANTITIES``) follow it when the trust model gives them, so a
+    constant trust model's records are as before.
     """
     world = ctx.world
+    ev = ctx.hv_trust_evidence
+    parts = (
+        tuple(zip(TRUST_EVIDENCE_QUANTITIES, (ev.evidence_mean, ev.steadiness, float(ev.n_updates)), strict=True))
+        if ev.recorded
+        else ()
+    )
     return DecisionRecord(
         t_s=world.t_s,
         tick=world.tick,
@@ -182,7 +219,7 @@ def decision_record(
         blinker=blinker,
         override=override,
         candidates=tuple(candidates),
-        extra=(("p_j_raw", ctx.raw_trust), *extra),
+        extra=(("p_j_raw", ctx.raw_trust), *parts, *extra),
     )
 
 

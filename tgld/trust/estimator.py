@@ -50,6 +50,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from tgld.controllers import TrustEvidence
 from tgld.drivers import style_idm as _style_idm
 from tgld.errors import ParameterError
 from tgld.idm import IdmParams
@@ -211,6 +212,19 @@ def evidence_of_trials(
     return np.where(n > 0, combine_evidence(evidence_mean, steadiness_u, steadiness_weight), INITIAL_TRUST)
 
 
+def evidence_parts(cfg: TrustConfig, state: TrustState) -> TrustEvidence:
+    """The parts (m, u, n) of the trial's evidence: m the mean of eq. (15) over the n interaction updates so far,
+    u = W0 / (W0 + W) the steadiness of W's current posterior.
+
+    Before any interaction update both parts are the prior 0.5, so ``combine_evidence(m, u, lambda)`` is
+    ``evidence``'s 0.5 whatever lambda (u of the posterior is not evidence until the interaction starts)."""
+    n = state.n_interaction
+    if n == 0:
+        return TrustEvidence(INITIAL_TRUST, INITIAL_TRUST, 0)
+    u = float(steadiness(state.w_var, cfg.noise.prior_var_mps2_sq))
+    return TrustEvidence(state.evidence_mean, u, n)
+
+
 def evidence(cfg: TrustConfig, state: TrustState) -> float:
     """The trial's evidence e, what the calibration maps and the estimator reports as "raw"; 0.5 before any.
 
@@ -219,8 +233,8 @@ def evidence(cfg: TrustConfig, state: TrustState) -> float:
     lambda = 0 gives m, eq. (15) alone."""
     if state.n_interaction == 0:
         return INITIAL_TRUST
-    u = steadiness(state.w_var, cfg.noise.prior_var_mps2_sq)
-    return float(combine_evidence(state.evidence_mean, u, cfg.steadiness_weight))
+    parts = evidence_parts(cfg, state)
+    return float(combine_evidence(parts.evidence_mean, parts.steadiness, cfg.steadiness_weight))
 
 
 def weigh_with_prior(
@@ -386,6 +400,11 @@ class OnlineTrustEstimator:
         This is what the calibration maps and what ``tgld calibrate-trust`` refits it on (the exported
         ``p_j_raw`` / ``final_p_j_raw``); without a calibration p_j is the running mean with the prior."""
         return evidence(self.config, state)
+
+    def evidence_parts(self, state: TrustState) -> TrustEvidence:
+        """The parts m, u and n of ``raw_trust`` (``evidence_parts``; exported as ``final_trust_evidence_mean``,
+        ``final_trust_steadiness`` and ``final_trust_updates``, so a study can choose lambda afterwards)."""
+        return evidence_parts(self.config, state)
 
     def trust(self, state: TrustState) -> float:
         """p_j of ``state``: ``calibrated_trust`` (the evidence weighed with the prior; uncalibrated when no
