@@ -290,6 +290,12 @@ class TrialMetricsRow(Base):
     """p_j of the last SV decision at or before the merge (else before the end) [-]; None without decisions."""
     final_p_j_raw: Mapped[float | None] = mapped_column(Float, nullable=True)
     """The raw p_j (paper eq. 15) of that decision [-]; None when not recorded."""
+    final_trust_evidence_mean: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """m of that raw p_j: the mean of eq. (15) over the interaction so far [-]; None when not recorded."""
+    final_trust_steadiness: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """u of that raw p_j: the steadiness W0 / (W0 + W) of the HV's noise variance [-]; None when not recorded."""
+    final_trust_updates: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """n behind m: the interaction updates of the trust estimator so far; None when not recorded."""
     end_tick: Mapped[int] = mapped_column(Integer)
     """Last tick counted (the drive's end; the pull-over is not part of the trial)."""
     computed_at: Mapped[dt.datetime] = mapped_column(DateTime(timezone=True), default=utcnow)

@@ -26,6 +26,7 @@ from sqlalchemy import Connection, Engine, delete, insert, select
 
 from server.models import Decision, EventRow, Sample, SessionRow, Study, Trial, TrialMetricsRow, utcnow
 from server.persistence import BatchWriter
+from tgld.controllers import NO_TRUST_EVIDENCE, TRUST_EVIDENCE_QUANTITIES, TrustEvidence
 from tgld.episode import SAMPLE_COLUMNS
 from tgld.metrics import FROM_BLINKER_COLUMNS, LANE_CHANGE_WINDOW_COLUMN, TrialMetrics
 from tgld.sample_metrics import SampleMetrics, StoredDecision, StoredEvent, metrics_from_samples
@@ -39,6 +40,8 @@ END_EVENT_KINDS = ("end", "pull_over", "interrupt")
 """Events that mark the end of a drive, first match wins (the ``end`` of the library, else the runtime's)."""
 P_J_RAW_QUANTITY = "p_j_raw"
 """Decision-level quantity of the raw p_j (paper eq. 15), when the controller records it."""
+TRUST_EVIDENCE_COLUMNS = ("final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates")
+"""``trial_metrics`` columns of the final raw p_j's parts (``tgld.controllers.TRUST_EVIDENCE_QUANTITIES``)."""
 
 
 def encode_value(v: Any) -> Any:
@@ -91,7 +94,7 @@ def compute(conn: Connection, trial_id: str, scenario: Scenario, *, end_tick: in
         )
     ]
     decisions = [
-        StoredDecision(int(t), float(p), _raw_p_j(rows))
+        StoredDecision(int(t), float(p), _raw_p_j(rows), _trust_evidence(rows))
         for t, p, rows in conn.execute(
             select(Decision.tick, Decision.p_j, Decision.rows)
             .where(Decision.trial_id == trial_id)
@@ -116,17 +119,37 @@ def _raw_p_j(rows: list[list[Any]] | None) -> float | None:
     return None
 
 
+def _trust_evidence(rows: list[list[Any]] | None) -> TrustEvidence:
+    """The parts of the raw p_j a decision recorded (``TRUST_EVIDENCE_QUANTITIES``); NaN parts when it has none."""
+    found: dict[str, float] = {}
+    for candidate_action, _gap, quantity, value in rows or ():
+        if candidate_action == "" and quantity in TRUST_EVIDENCE_QUANTITIES and value is not None:
+            found.setdefault(quantity, float(decode_value(value)))
+    if len(found) < len(TRUST_EVIDENCE_QUANTITIES):
+        return NO_TRUST_EVIDENCE
+    m, u, n = (found[q] for q in TRUST_EVIDENCE_QUANTITIES)
+    return TrustEvidence(m, u, int(n))
+
+
+def _nullable(v: float) -> float | None:
+    return None if math.isnan(v) else v
+
+
 def store(engine: Engine, *, trial_id: str, scenario: Scenario, end_tick: int | None = None) -> SampleMetrics:
     """Compute and store (replacing) the metrics of ``trial_id``; returns them."""
     with engine.begin() as conn:
         sm = compute(conn, trial_id, scenario, end_tick=end_tick)
         conn.execute(delete(TrialMetricsRow).where(TrialMetricsRow.trial_id == trial_id))
+        ev = sm.final_trust_evidence
         conn.execute(
             insert(TrialMetricsRow).values(
                 trial_id=trial_id,
                 metrics={k: encode_value(v) for k, v in sm.metrics.as_row().items()},
                 final_p_j=None if math.isnan(sm.final_p_j) else sm.final_p_j,
-                final_p_j_raw=None if math.isnan(sm.final_p_j_raw) else sm.final_p_j_raw,
+                final_p_j_raw=_nullable(sm.final_p_j_raw),
+                final_trust_evidence_mean=_nullable(ev.evidence_mean),
+                final_trust_steadiness=_nullable(ev.steadiness),
+                final_trust_updates=ev.n_updates if ev.recorded else None,
                 end_tick=sm.end_tick,
                 computed_at=utcnow(),
             )

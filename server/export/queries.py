@@ -142,6 +142,9 @@ def _trials_q() -> AnySelect:
         TrialMetricsRow.metrics,
         TrialMetricsRow.final_p_j,
         TrialMetricsRow.final_p_j_raw,
+        TrialMetricsRow.final_trust_evidence_mean,
+        TrialMetricsRow.final_trust_steadiness,
+        TrialMetricsRow.final_trust_updates,
     ).outerjoin(TrialMetricsRow, TrialMetricsRow.trial_id == Trial.id)
     return q.order_by(SessionRow.id, Trial.index, Trial.started_at)
 
@@ -171,6 +174,9 @@ def _trials_rows(r: Any, lk: _Lookups) -> Iterable[tuple[Any, ...]]:
         m["end_reason"],
         m["final_p_j"],
         m["final_p_j_raw"],
+        m["final_trust_evidence_mean"],
+        m["final_trust_steadiness"],
+        m["final_trust_updates"],
         metrics is not None,
         study,
         sid,

@@ -132,10 +132,30 @@ TRIAL_COLUMNS: tuple[Column, ...] = (
     ),
     Column(
         "final_p_j_raw",
-        "raw p_j of that decision: the mean of paper eq. 15 over the interaction so far, before the calibration "
-        "and the prior (docs/trust.md, Round 4; the running mean with its prior before round 4) [-]; empty when the "
+        "raw p_j of that decision: the estimator's evidence before the calibration and the prior, since round 6 "
+        "(m + lambda u) / (1 + lambda) of the two columns below (docs/trust.md, Round 6; rounds 4-5 the mean m of "
+        "paper eq. 15 over the interaction, before round 4 the running mean with its prior) [-]; empty when the "
         "controller does not record it",
         "float",
+    ),
+    Column(
+        "final_trust_evidence_mean",
+        "m, the part of final_p_j_raw from paper eq. 15: its mean over the interaction so far [-] (0.5 before any "
+        "interaction update); final_p_j_raw = (m + lambda u) / (1 + lambda) with the estimator's steadiness weight "
+        "lambda (docs/trust.md, Round 6); empty when not recorded (a constant trust model, or data from before)",
+        "float",
+    ),
+    Column(
+        "final_trust_steadiness",
+        "u, the other part of final_p_j_raw: the steadiness W0 / (W0 + W) of the HV's acceleration noise variance W "
+        "[-] (0.5 before any interaction update); empty when not recorded",
+        "float",
+    ),
+    Column(
+        "final_trust_updates",
+        "n, the trust estimator's interaction updates behind final_trust_evidence_mean (the evidence's weight "
+        "against the prior's n0); empty when not recorded",
+        "int",
     ),
     Column("metrics_computed", "1 when the tgld.metrics columns were computed for this trial", "bool"),
     Column("study", "study name"),

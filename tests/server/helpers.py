@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 from questionnaires import Protocol, Step, load_protocol
 from server.clock import FakeClock
 from server.persistence import BatchWriter
-from server.runtime.params import RuntimeParams
+from server.runtime.params import RuntimeParams, TrustFactory
 from server.runtime.render_pump import ViewFactory
 from server.runtime.session import SessionRuntime
 from tgld.scenario import Scenario, load_scenario
@@ -47,6 +47,7 @@ def session_runtime(
     protocol: Protocol | None = None,
     params: RuntimeParams | None = None,
     view_factory: ViewFactory | None = None,
+    trust_factory: TrustFactory | None = None,
 ) -> tuple[SessionRuntime, BatchWriter]:
     """A runtime of a new session (``seed_session``) over ``steps`` on ``clock``, and its writer (not started)."""
     writer = BatchWriter(engine, flush_interval_s=0.5, clock=clock)
@@ -61,6 +62,7 @@ def session_runtime(
         clock=clock,
         params=params or RuntimeParams(),
         view_factory=view_factory,
+        trust_factory=trust_factory,
     )
     return rt, writer
 

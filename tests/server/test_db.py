@@ -71,3 +71,38 @@ def test_migration_renders_for_postgresql() -> None:
         assert f"CREATE TABLE {name} (" in ddl
     samples = ddl[ddl.index("CREATE TABLE samples (") :]
     assert samples.splitlines()[1].strip().startswith("id BIGSERIAL"), "64-bit sample keys on PostgreSQL"
+
+
+def test_migration_0008_adds_the_trust_evidence_columns_and_downgrades(tmp_path: Path) -> None:
+    from alembic import command
+
+    from server.db import alembic_config
+
+    eng = make_engine(f"sqlite:///{tmp_path / 'm.db'}")
+    cfg = alembic_config(eng.url.render_as_string(hide_password=False))
+    parts = {"final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates"}
+
+    def migrate(fn, rev: str) -> set[str]:
+        with eng.begin() as conn:
+            cfg.attributes["connection"] = conn
+            fn(cfg, rev)
+        return {c["name"] for c in inspect(eng).get_columns("trial_metrics")}
+
+    assert not parts & migrate(command.upgrade, "0006_input_connections")
+    with eng.begin() as conn:
+        conn.execute(text("PRAGMA foreign_keys = OFF"))  # a metrics row alone, without its trial
+        conn.execute(
+            text(
+                "INSERT INTO trial_metrics (trial_id, metrics, final_p_j, final_p_j_raw, end_tick, computed_at) "
+                "VALUES ('t1', '{}', 0.5, 0.6, 10, '2026-01-01')"
+            )
+        )
+    assert parts <= migrate(command.upgrade, "head")
+    with eng.connect() as conn:
+        row = conn.execute(text("SELECT final_p_j_raw, final_trust_evidence_mean FROM trial_metrics")).one()
+    assert tuple(row) == (0.6, None), "older trials keep their raw p_j and have no parts"
+    assert not parts & migrate(command.downgrade, "0006_input_connections")
+    with eng.connect() as conn:
+        assert conn.execute(text("SELECT final_p_j_raw FROM trial_metrics")).scalar_one() == 0.6
+    assert parts <= migrate(command.upgrade, "head")
+    eng.dispose()

@@ -117,6 +117,9 @@ def _trial(conn, tid: str, sid: int, *, seed: int = 2**62 + 7, evil: str = "") -
                 ["", "", "p_fv_a=-1.0", 0.25],
                 ["", "", "p_fv_a=+1.0", 0.75],
                 ["", "", "p_j_raw", 0.61],
+                ["", "", "trust_evidence_mean", 0.25],
+                ["", "", "trust_steadiness", 0.7],
+                ["", "", "trust_updates", 40.0],
                 ["a=+0.0,c=keep", "HV|AV1", "u_total", 1.5],
                 ["a=-1.0,c=keep", evil or "HV|AV1", "u_total", None],
             ],
@@ -164,7 +167,15 @@ def _trial(conn, tid: str, sid: int, *, seed: int = 2**62 + 7, evil: str = "") -
     }
     conn.execute(
         insert(TrialMetricsRow).values(
-            trial_id=tid, metrics=metrics, final_p_j=0.5, final_p_j_raw=0.61, end_tick=1, computed_at=t0
+            trial_id=tid,
+            metrics=metrics,
+            final_p_j=0.5,
+            final_p_j_raw=0.61,
+            final_trust_evidence_mean=0.25,
+            final_trust_steadiness=0.7,
+            final_trust_updates=40,
+            end_tick=1,
+            computed_at=t0,
         )
     )
 
@@ -262,6 +273,11 @@ def test_trials_use_simulates_names_and_codes_and_add_live_columns(dataset: Engi
     assert r["seed"] == str(2**62 + 7), "63-bit seeds are exact strings"
     assert r["min_thw_s"] == "inf" and r["merge_time_s"] == "nan" and r["merge_completed"] == "1"
     assert r["final_p_j_raw"] == "0.61" and r["metrics_computed"] == "1"
+    assert (r["final_trust_evidence_mean"], r["final_trust_steadiness"], r["final_trust_updates"]) == (
+        "0.25",
+        "0.7",
+        "40",
+    )
     assert r["style_score"] == "0.4", "the style scale's normalised score"
     assert r["condition_order"] in ("AB", "BA") and r["study"] == "pilot" and r["demo"] == "0"
     assert r["started_at"] == "2026-12-01T09:30:00.000000Z" and r["ended_at"].endswith("Z")
@@ -323,7 +339,9 @@ def test_decisions_are_tidy(dataset: Engine) -> None:
     assert decisions[0]["decision_id"] and decisions[0]["lane_change"] == "1"
     values = _csv(dataset, "decision_values", f)
     assert all(v["quantity"] for v in values), "no empty quantity: a decision without quantities has its own row"
-    assert len(values) == 5
+    assert len(values) == 8
+    parts = {v["quantity"]: v["value"] for v in values if v["quantity"].startswith("trust_")}
+    assert parts == {"trust_evidence_mean": "0.25", "trust_steadiness": "0.7", "trust_updates": "40"}
     resp = [
         (v["quantity"], float(v["response_accel_mps2"]), float(v["value"])) for v in values if v["response_accel_mps2"]
     ]

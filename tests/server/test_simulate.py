@@ -6,6 +6,8 @@ import csv
 import hashlib
 import json
 
+import pytest
+
 from server.cli import main
 
 
@@ -51,6 +53,28 @@ def test_simulate_twice_with_one_seed_gives_identical_files(tmp_path, capsys):
     assert len(rows) == 2 and {r["group"][0] for r in rows} == {"D", "A"}
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["controllers"]["gap_acceptance"]["trials"] == 2
+
+
+def test_trials_csv_holds_the_parts_of_the_raw_p_j_with_the_online_estimator(tmp_path):
+    """m and u of final_p_j_raw are in trials.csv, in [0, 1], and give it back with the estimator's lambda."""
+    from tgld.trust import load_default_estimator
+    from tgld.trust.estimator import combine_evidence
+
+    args = ["simulate", "--participants", "2", "--trials-per-condition", "1", "--controllers", "gap_acceptance"]
+    assert main([*args, "--seed", "5", "--no-progress", "--out", str(tmp_path)]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "trials.csv")))
+    assert len(rows) == 2
+    lam = load_default_estimator(0.5).config.steadiness_weight
+    for r in rows:
+        m, u, n = (
+            float(r["final_trust_evidence_mean"]),
+            float(r["final_trust_steadiness"]),
+            int(r["final_trust_updates"]),
+        )
+        assert 0.0 <= m <= 1.0 and 0.0 <= u <= 1.0 and n > 0
+        assert float(r["final_p_j_raw"]) == pytest.approx(float(combine_evidence(m, u, lam)), abs=1e-12)
+    dictionary = {d["column"] for d in csv.DictReader(open(tmp_path / "dictionary.csv")) if d["table"] == "trials"}
+    assert {"final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates"} <= dictionary
 
 
 def test_a_different_seed_gives_different_trials(tmp_path):

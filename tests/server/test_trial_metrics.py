@@ -13,7 +13,8 @@ from sqlalchemy.orm import Session
 from server import trial_metrics
 from server.clock import FakeClock
 from server.models import EventRow, Sample, Trial, TrialMetricsRow
-from tests.server.test_runtime import DT_S, _runtime, _start
+from tests.server.helpers import session_runtime
+from tests.server.test_runtime import DT_S, TWO_DRIVES, _runtime, _start
 from tgld.metrics import TrialMetrics
 from tgld.scenario import load_scenario
 
@@ -58,6 +59,40 @@ def test_a_live_trial_gets_its_metrics_when_it_ends(engine) -> None:
             assert m["window_end_s"] == pytest.approx(end * DT_S)
             assert m["collision"] is False
             assert row.final_p_j == pytest.approx(0.5), "constant trust"
+
+
+def test_a_live_trial_with_the_online_estimator_stores_the_parts_of_its_raw_p_j(engine) -> None:
+    """m and u of the final raw p_j reach trial_metrics from the stored decisions, and give it back."""
+    from tgld.trust import load_default_estimator
+    from tgld.trust.estimator import combine_evidence
+
+    scenario = dataclasses.replace(load_scenario(), timeout_s=9.0)  # the blinker is on from about 4.3 s
+    clock = FakeClock()
+    rt, writer = session_runtime(
+        engine, clock, steps=TWO_DRIVES[:1] + TWO_DRIVES[2:], scenario=scenario, trust_factory=load_default_estimator
+    )
+    _start(rt)
+    rt.run(until_s=9.0 + 0.5 * DT_S)
+    assert rt.phase == "pull_over"
+    writer.flush()
+    lam = load_default_estimator(0.5).config.steadiness_weight
+    with Session(engine) as db:
+        (row,) = db.scalars(select(TrialMetricsRow)).all()
+    assert row.final_trust_updates is not None and row.final_trust_updates > 0, "the interaction was reached"
+    m, u = row.final_trust_evidence_mean, row.final_trust_steadiness
+    assert m is not None and u is not None and 0.0 <= m <= 1.0 and 0.0 <= u <= 1.0
+    assert row.final_p_j_raw == pytest.approx(float(combine_evidence(m, u, lam)), abs=1e-12)
+
+
+def test_a_live_trial_with_constant_trust_records_no_parts(engine) -> None:
+    _two_live_trials(engine)
+    with Session(engine) as db:
+        for row in db.scalars(select(TrialMetricsRow)):
+            assert (row.final_trust_evidence_mean, row.final_trust_steadiness, row.final_trust_updates) == (
+                None,
+                None,
+                None,
+            )
 
 
 def test_recompute_fills_trials_stored_before_and_replaces_stale_rows(engine) -> None:

@@ -45,6 +45,7 @@ def test_stored_samples_give_the_simulated_metrics(controller: str) -> None:
         # Constant trust: every decision's p_j is the estimator's p_j at the merge.
         assert got.final_p_j == pytest.approx(res.final_p_j)
         assert math.isnan(got.final_p_j_raw)
+        assert not got.final_trust_evidence.recorded and not res.final_trust_evidence.recorded
         assert got.end_tick == res.ticks
     assert merged > 0, "some trials merge, so the gap taken and the merge facts are compared too"
 

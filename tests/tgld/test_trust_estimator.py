@@ -316,3 +316,48 @@ def test_a_bad_steadiness_weight_is_a_clear_error() -> None:
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ParameterError, match="steadiness_weight"):
             TrustConfig(steadiness_weight=bad)
+
+
+@given(
+    n=st.integers(0, 300),
+    m=st.floats(0.0, 1.0),
+    w=st.floats(1e-6, 10.0),
+    lam=st.one_of(st.just(0.0), st.floats(0.01, 10.0)),
+)
+@settings(max_examples=60, deadline=None)
+def test_the_evidence_parts_lie_in_the_unit_interval_and_give_the_evidence_at_every_lambda(n, m, w, lam) -> None:
+    """``evidence_parts``: m and u in [0, 1], n the interaction updates, and (m + lambda u) / (1 + lambda) is
+    ``evidence`` whatever lambda, the prior 0.5 included (both parts 0.5 before any interaction update)."""
+    from tgld.trust import TrustState
+    from tgld.trust.estimator import combine_evidence, evidence, evidence_parts
+
+    cfg = TrustConfig(steadiness_weight=lam)
+    state = TrustState(alpha=5.0, beta=w * 4.0, p_sum=n * m, n_interaction=n)
+    parts = evidence_parts(cfg, state)
+    assert 0.0 <= parts.evidence_mean <= 1.0 and 0.0 <= parts.steadiness <= 1.0
+    assert parts.n_updates == n and parts.recorded
+    assert float(combine_evidence(parts.evidence_mean, parts.steadiness, lam)) == pytest.approx(evidence(cfg, state))
+    assert evidence_parts(TrustConfig(steadiness_weight=0.0), state) == parts, "the parts do not depend on lambda"
+
+
+def test_a_trial_reports_the_parts_of_its_final_raw_p_j(scenario) -> None:
+    """``TrialResult.final_trust_evidence`` is taken with ``final_p_j_raw`` and gives it back; a constant has none."""
+    from tgld.controllers import NO_TRUST_EVIDENCE
+    from tgld.episode import ConstantTrust
+    from tgld.study import trial_seed
+    from tgld.trust.estimator import combine_evidence
+
+    est = load_default_estimator(0.3)
+    res = run_trial(scenario, "gap_acceptance", make_driver(0.3, 0.6), trial_seed(5, 0, 0), trust_model=est)
+    ev = res.final_trust_evidence
+    assert ev.n_updates > 0 and 0.0 <= ev.evidence_mean <= 1.0 and 0.0 <= ev.steadiness <= 1.0
+    assert res.final_p_j_raw == pytest.approx(
+        float(combine_evidence(ev.evidence_mean, ev.steadiness, est.config.steadiness_weight)), abs=1e-12
+    )
+    parts = [r for r in res.decisions if r["candidate_action"] == "" and r["quantity"].startswith("trust_")]
+    assert {r["quantity"] for r in parts} == {"trust_evidence_mean", "trust_steadiness", "trust_updates"}
+    const = run_trial(
+        scenario, "gap_acceptance", make_driver(0.3, 0.6), trial_seed(5, 0, 0), trust_model=ConstantTrust()
+    )
+    assert const.final_trust_evidence is NO_TRUST_EVIDENCE
+    assert not any(r["quantity"].startswith("trust_") for r in const.decisions), "a constant's records are as before"

@@ -66,6 +66,9 @@ TRIAL_COLUMNS = (
     "end_reason",
     "final_p_j",
     "final_p_j_raw",
+    "final_trust_evidence_mean",
+    "final_trust_steadiness",
+    "final_trust_updates",
     "ticks",
     *TrialMetrics.__dataclass_fields__.keys(),
 )
@@ -287,6 +290,11 @@ def simulate(
                     "end_reason": res.end_reason,
                     "final_p_j": res.final_p_j,
                     "final_p_j_raw": res.final_p_j_raw,
+                    "final_trust_evidence_mean": res.final_trust_evidence.evidence_mean,
+                    "final_trust_steadiness": res.final_trust_evidence.steadiness,
+                    "final_trust_updates": res.final_trust_evidence.n_updates
+                    if res.final_trust_evidence.recorded
+                    else None,
                     "ticks": res.ticks,
                     **res.metrics.as_row(),
                 }
