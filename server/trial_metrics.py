@@ -40,8 +40,6 @@ END_EVENT_KINDS = ("end", "pull_over", "interrupt")
 """Events that mark the end of a drive, first match wins (the ``end`` of the library, else the runtime's)."""
 P_J_RAW_QUANTITY = "p_j_raw"
 """Decision-level quantity of the raw p_j (paper eq. 15), when the controller records it."""
-TRUST_EVIDENCE_COLUMNS = ("final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates")
-"""``trial_metrics`` columns of the final raw p_j's parts (``tgld.controllers.TRUST_EVIDENCE_QUANTITIES``)."""
 
 
 def encode_value(v: Any) -> Any:

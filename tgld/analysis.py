@@ -632,6 +632,71 @@ def calibration_pairs(
     return CalibrationPairs(x[ok], y[ok], n)
 
 
+TRUST_EVIDENCE_COLUMNS = ("final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates")
+"""The parts m, u and n of ``final_p_j_raw`` (``tgld.controllers.TrustEvidence``), for ``calibration_evidence``."""
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationEvidence:
+    """The parts of the raw p_j and the target trust of the finished trials of a study, for
+    ``tgld calibrate-trust --steadiness-weight``."""
+
+    evidence_mean: npt.NDArray[np.float64]
+    """m, the mean of eq. (15) over the interaction [-]."""
+    steadiness: npt.NDArray[np.float64]
+    """u = W0 / (W0 + W) [-]."""
+    n_updates: npt.NDArray[np.float64]
+    """n, the interaction updates behind m."""
+    target: npt.NDArray[np.float64]
+    """The trust the calibration maps onto [-]."""
+    n_trials: int
+    """Finished trials read (those with a missing target included)."""
+
+
+def calibration_evidence(
+    rows: Sequence[Mapping[str, Any]], *, source: str, target: str = "trust_score"
+) -> CalibrationEvidence:
+    """The parts m, u, n (``TRUST_EVIDENCE_COLUMNS``) and ``target`` of the finished trials of ``rows`` that
+    have a target.
+
+    Raises ``AnalysisInputError`` for no rows, a missing column (older data: the parts were not recorded),
+    a finished trial with a target but without its parts (a constant trust model, or trials stored before
+    the parts were: recomputing lambda for some trials only would fit on a different set), or no pair.
+    """
+    if not rows:
+        raise AnalysisInputError(f"{source} holds no trials")
+    missing = [c for c in ("trial_id", *TRUST_EVIDENCE_COLUMNS, target) if c not in rows[0]]
+    if missing:
+        raise AnalysisInputError(
+            f"{source} lacks column(s) {', '.join(missing)}: recorded since the parts of final_p_j_raw are "
+            "(older data); --steadiness-weight shipped fits on final_p_j_raw as it is"
+        )
+    parts: list[tuple[float, float, float, float]] = []
+    n, lacking = 0, 0
+    for r in rows:
+        if str(r.get("kind", "trial") or "trial") != "trial" or str(r.get("status", "") or "") in _NOT_FINISHED:
+            continue
+        n += 1
+        t = _to_float(r[target])
+        if not math.isfinite(t):
+            continue
+        m, u, k = (_to_float(r[c]) for c in TRUST_EVIDENCE_COLUMNS)
+        if not (math.isfinite(m) and math.isfinite(u) and math.isfinite(k)):
+            lacking += 1
+            continue
+        parts.append((m, u, k, t))
+    if lacking:
+        raise AnalysisInputError(
+            f"{source}: {lacking} of its {n} finished trials with {target} have no {', '.join(TRUST_EVIDENCE_COLUMNS)} "
+            "(a constant trust model, or trials recorded before the parts of final_p_j_raw were); "
+            "--steadiness-weight shipped fits on final_p_j_raw as it is"
+        )
+    if not parts:
+        raise AnalysisInputError(f"{source}: none of its {n} finished trials has {target}")
+    a = np.array(parts, dtype=float)
+    return CalibrationEvidence(a[:, 0], a[:, 1], a[:, 2], a[:, 3], n)
+
+
 @dataclass(frozen=True, slots=True)
 class Analysis:
     """Every table of the analysis."""

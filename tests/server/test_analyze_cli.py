@@ -177,3 +177,101 @@ def test_calibrate_trust_writes_the_fit_with_its_metadata(sim, tmp_path, capsys)
     assert cal.meta.n == 9 and cal.meta.target == "trust_latent" and str(sim) in cal.meta.source
     assert cal.meta.fitted_at.endswith("Z") and cal.meta.rmse >= 0.0
     assert f"wrote {out}" in capsys.readouterr().out
+
+
+def _parts_folder(folder: Path, *, target_of: str, n_trials: int = 160) -> Path:
+    """A trials.csv whose trust_latent is a known function of u (``target_of="u"``) or of m (``"m"``) alone."""
+    import numpy as np
+
+    from tgld.trust.estimator import combine_evidence
+
+    rng = np.random.default_rng(11)
+    m, u = rng.uniform(0.0, 1.0, n_trials), rng.uniform(0.2, 0.95, n_trials)
+    target = (u - 0.2) / 0.75 if target_of == "u" else m**2
+    folder.mkdir()
+    with open(folder / "trials.csv", "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "trial_id",
+                "final_p_j_raw",
+                "final_trust_evidence_mean",
+                "final_trust_steadiness",
+                "final_trust_updates",
+                "trust_latent",
+            ]
+        )
+        for i in range(n_trials):
+            raw = float(combine_evidence(m[i], u[i], 4.0))
+            w.writerow([i, repr(raw), repr(float(m[i])), repr(float(u[i])), 100, repr(float(target[i]))])
+    return folder
+
+
+def _chosen_lambda(out: str) -> float:
+    (line,) = [ln for ln in out.splitlines() if ln.startswith("lambda = ")]
+    return float(line.removeprefix("lambda = "))
+
+
+def test_calibrate_trust_auto_lets_the_data_choose_the_steadiness_weight(tmp_path, capsys) -> None:
+    from tgld.trust.evaluate import STEADINESS_WEIGHT_GRID
+
+    chosen = {}
+    for target_of in ("u", "m"):
+        folder = _parts_folder(tmp_path / target_of, target_of=target_of)
+        out = tmp_path / f"cal_{target_of}.json"
+        args = ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", "auto"]
+        assert main([*args, "--out", str(out)]) == 0
+        printed = capsys.readouterr().out
+        scored = [ln for ln in printed.splitlines() if ln.strip().startswith("lambda ") and "Spearman rho" in ln]
+        assert len(scored) == len(STEADINESS_WEIGHT_GRID), "every grid value scored"
+        chosen[target_of] = _chosen_lambda(printed)
+        assert load_calibration(out).meta.steadiness_weight == chosen[target_of]
+    assert chosen["u"] > 0.0, "a target of the steadiness needs it"
+    assert chosen["m"] < chosen["u"], "a target of eq. (15)'s mean alone needs less of it"
+
+
+def test_calibrate_trust_with_a_lambda_recomputes_the_evidence_and_the_estimator_runs_with_it(tmp_path, capsys) -> None:
+    from tgld.trust import load_default_estimator, make_trust_model
+
+    folder = _parts_folder(tmp_path / "u", target_of="u")
+    out = tmp_path / "cal.json"
+    args = ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", "0.5"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "lambda 0.5" in capsys.readouterr().out
+    cal = load_calibration(out)
+    assert cal.meta.steadiness_weight == 0.5 and "lambda 0.5" in cal.meta.source
+    est = load_default_estimator(0.5, calibration=cal)
+    assert est.config.steadiness_weight == 0.5 and est.with_gamma(0.3).config.steadiness_weight == 0.5
+    # The shipped calibration keeps the shipped lambda; an explicit config of another lambda stays an error.
+    assert load_default_estimator(0.5).config.steadiness_weight == 4.0
+    assert make_trust_model("mc_lstm", 0.5).config.steadiness_weight == 4.0
+    from tgld.errors import ParameterError
+    from tgld.trust import TrustConfig
+
+    with pytest.raises(ParameterError, match="steadiness weight"):
+        load_default_estimator(0.5, config=TrustConfig(), calibration=cal)
+    # The shipped choice fits on final_p_j_raw as it is, with the shipped lambda.
+    assert main(["calibrate-trust", str(folder), "--target", "trust_latent", "--out", str(out)]) == 0
+    assert load_calibration(out).meta.steadiness_weight == 4.0
+
+
+def test_calibrate_trust_without_the_parts_is_a_clear_error(sim, tmp_path, capsys) -> None:
+    old = tmp_path / "old"
+    old.mkdir()
+    with open(sim / "trials.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    keep = [c for c in rows[0] if not c.startswith("final_trust_")]
+    with open(old / "trials.csv", "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, keep, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    base = ["calibrate-trust", "--target", "trust_latent", "--out", str(tmp_path / "c.json")]
+    assert main([*base, str(old), "--steadiness-weight", "auto"]) == 2
+    err = capsys.readouterr().err
+    assert "final_trust_evidence_mean, final_trust_steadiness, final_trust_updates" in err and "older data" in err
+    # The sim's trials ran with constant trust: the columns are there, their values are not.
+    assert main([*base, str(sim), "--steadiness-weight", "1"]) == 2
+    assert "have no final_trust_evidence_mean" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, str(sim), "--steadiness-weight", "-1"])
+    assert "must be auto, shipped or a finite number >= 0" in capsys.readouterr().err

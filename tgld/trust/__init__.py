@@ -10,6 +10,7 @@ when the predictor is loaded (``tgld.trust.predictor``).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -64,9 +65,14 @@ def load_default_estimator(
     """The online estimator with the shipped weights for an HV of style ``gamma``; ModelWeightsError if they are bad.
 
     ``calibration``: True for the shipped calibration (if present), False for none (p_j is the
-    raw eq. 15 value), or a ``TrustCalibration``.
+    raw eq. 15 value), or a ``TrustCalibration``. Without ``config`` the estimator's config is the shipped one
+    with the calibration's steadiness weight lambda (``CalibrationMeta.steadiness_weight``), so a calibration
+    that ``tgld calibrate-trust --steadiness-weight`` refitted with another lambda runs with it; an explicit
+    ``config`` of another lambda is refused (``OnlineTrustEstimator``).
     """
     cal = default_calibration() if calibration is True else None if calibration is False else calibration
+    if config is None and cal is not None:
+        config = replace(TrustConfig(), steadiness_weight=cal.meta.steadiness_weight)
     return OnlineTrustEstimator(load_predictor(weights), config, gamma, cal)
 
 

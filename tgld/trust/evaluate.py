@@ -204,6 +204,34 @@ def cross_validated_calibration(
     return rho, float(np.mean(np.abs(p - t)))
 
 
+def choose_steadiness_weight(
+    evidence_mean: np.ndarray,
+    steadiness_u: np.ndarray,
+    n_interaction: np.ndarray,
+    target: np.ndarray,
+    prior_weight: float,
+    grid: tuple[float, ...] = STEADINESS_WEIGHT_GRID,
+) -> tuple[float, tuple[CrossValidatedScore, ...]]:
+    """lambda of ``grid`` whose evidence e = (m + lambda u) / (1 + lambda), calibrated and weighed with the prior
+    (``cross_validated_calibration``, folds by position i % 2), ranks ``target`` best (Spearman rho), and the
+    score of every grid value. Ties go to the first, the smallest lambda of the ascending grid; a lambda whose
+    p_j is constant (no rank) scores NaN and is chosen only when all do.
+
+    ``tgld calibrate-trust --steadiness-weight auto``: a study's trials' end-of-interaction parts m, u and n
+    (``final_trust_evidence_mean``, ``final_trust_steadiness``, ``final_trust_updates``) against its trust scores.
+    """
+    m = np.asarray(evidence_mean, dtype=float)
+    u = np.asarray(steadiness_u, dtype=float)
+    n = np.asarray(n_interaction, dtype=float)
+    t = np.asarray(target, dtype=float)
+    scores = tuple(
+        CrossValidatedScore(lam, *cross_validated_calibration(evidence_of_trials(m, u, n, lam), n, t, prior_weight))
+        for lam in grid
+    )
+    best = max(scores, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
+    return best.value, scores
+
+
 def calibrate(
     predictor: Predictor,
     tracks: list[TrialTrack],
