@@ -90,7 +90,7 @@ class ConstantTrust:
         return self.value
 
     def evidence_parts(self, state: None) -> TrustEvidence:
-        """None: a constant has no evidence (``NO_TRUST_EVIDENCE``)."""
+        """``NO_TRUST_EVIDENCE``: a constant has no evidence."""
         return NO_TRUST_EVIDENCE
 
 
