@@ -361,3 +361,32 @@ def test_a_trial_reports_the_parts_of_its_final_raw_p_j(scenario) -> None:
     )
     assert const.final_trust_evidence is NO_TRUST_EVIDENCE
     assert not any(r["quantity"].startswith("trust_") for r in const.decisions), "a constant's records are as before"
+
+
+def test_a_prior_from_an_earlier_drive_starts_the_trial_and_keeps_its_weight(scenario, estimator) -> None:
+    """``with_prior(p0)``: p_j is p0 until the first interaction update, then (n0 p0 + n c(e)) / (n0 + n);
+    0.5 gives back the estimator's own figures exactly."""
+    from tgld.trust.estimator import calibrated_trust
+
+    est = estimator.with_gamma(0.7)
+    assert est.with_prior(0.5).initial_trust() == est.initial_trust() == 0.5
+    high = est.with_prior(0.9)
+    assert high.initial_trust() == 0.9 and high.init_state().p_j == 0.9 and high.gamma == 0.7
+    assert high.with_gamma(0.3).prior_trust == 0.9
+    trace_5, _ = _trace(scenario, est.with_prior(0.5), 0.7, 0.6, 11)
+    trace_0, _ = _trace(scenario, est, 0.7, 0.6, 11)
+    assert trace_5 == trace_0
+    trace_9, _ = _trace(scenario, high, 0.7, 0.6, 11)
+    assert trace_9[0] == 0.9
+    from tgld.trust import TrustState
+
+    n0, n = high.config.prior_weight, 40
+
+    def after(prior: float) -> float:
+        return calibrated_trust(None, high.config, TrustState(p_sum=n * 0.2, n_interaction=n, prior_trust=prior))
+
+    # The evidence is weighed the same whatever the prior; only the prior's share n0 / (n0 + n) moves.
+    assert after(0.9) - after(0.1) == pytest.approx(n0 * (0.9 - 0.1) / (n0 + n))
+    for bad in (-0.1, 1.1, float("nan")):
+        with pytest.raises(ParameterError, match="prior_trust"):
+            est.with_prior(bad)

@@ -164,6 +164,9 @@ class TrustState:
     """Sum of p_hat over the interaction updates so far [-]."""
     n_interaction: int = 0
     """Interaction updates so far."""
+    prior_trust: float = INITIAL_TRUST
+    """p_j before any evidence, the prior of the running mean, on the trust scale [-]: the paper's 0.5, or what an
+    earlier drive of the same driver left (``OnlineTrustEstimator.with_prior``)."""
     p_j: float = INITIAL_TRUST
     """The running mean of eq. (15) with the prior, (n0 * 0.5 + sum p_hat) / (n0 + n) [-]: the estimator's p_j
     when it has no calibration and lambda = 0 (``OnlineTrustEstimator.trust`` gives p_j in every case)."""
@@ -238,13 +241,17 @@ def evidence(cfg: TrustConfig, state: TrustState) -> float:
 
 
 def weigh_with_prior(
-    calibrated_evidence: npt.ArrayLike, n_interaction: npt.ArrayLike, prior_weight: float
+    calibrated_evidence: npt.ArrayLike,
+    n_interaction: npt.ArrayLike,
+    prior_weight: float,
+    prior_trust: float = INITIAL_TRUST,
 ) -> npt.NDArray[np.float64]:
-    """(n0 * 0.5 + n * c(m)) / (n0 + n): the calibrated evidence ``c(m)`` of ``n`` updates weighed with the
-    prior 0.5 of weight ``n0`` (``calibrated_trust``; elementwise, as the bench's cross-validation scores it)."""
+    """(n0 * p0 + n * c(e)) / (n0 + n): the calibrated evidence ``c(e)`` of ``n`` updates weighed with the
+    prior p0 (0.5 unless given) of weight ``n0`` (``calibrated_trust``; elementwise, as the bench's
+    cross-validation scores it)."""
     c = np.asarray(calibrated_evidence, dtype=np.float64)
     n = np.asarray(n_interaction, dtype=np.float64)
-    return (prior_weight * INITIAL_TRUST + n * c) / (prior_weight + n)
+    return (prior_weight * prior_trust + n * c) / (prior_weight + n)
 
 
 def calibrated_trust(calibration: TrustCalibration | None, cfg: TrustConfig, state: TrustState) -> float:
@@ -261,10 +268,10 @@ def calibrated_trust(calibration: TrustCalibration | None, cfg: TrustConfig, sta
     """
     n = state.n_interaction
     if n == 0:
-        return INITIAL_TRUST
+        return state.prior_trust
     e = evidence(cfg, state)
     c = e if calibration is None else float(calibration.apply(e))
-    return float(weigh_with_prior(c, n, cfg.prior_weight))
+    return float(weigh_with_prior(c, n, cfg.prior_weight, state.prior_trust))
 
 
 def push_history(history: np.ndarray | None, feats: np.ndarray, length: int) -> np.ndarray:
@@ -341,7 +348,7 @@ def step_with_prediction(
     p_hat = p_f + p_b  # eq. (15)
     p_sum = state.p_sum + p_hat
     n = state.n_interaction + 1
-    p_j = (cfg.prior_weight * INITIAL_TRUST + p_sum) / (cfg.prior_weight + n)
+    p_j = (cfg.prior_weight * state.prior_trust + p_sum) / (cfg.prior_weight + n)
     return replace(new, p_sum=p_sum, n_interaction=n, p_j=p_j, p_forward=p_f, p_backward=p_b)
 
 
@@ -360,6 +367,7 @@ class OnlineTrustEstimator:
         config: TrustConfig | None = None,
         gamma: float = 0.5,
         calibration: TrustCalibration | None = None,
+        prior_trust: float = INITIAL_TRUST,
     ) -> None:
         self.predictor = predictor
         self.calibration = calibration
@@ -379,19 +387,28 @@ class OnlineTrustEstimator:
                 "`tgld calibrate-trust`) or set TrustConfig.steadiness_weight to match"
             )
         self.gamma = float(gamma)
+        if not (math.isfinite(prior_trust) and 0.0 <= prior_trust <= 1.0):
+            raise ParameterError(f"prior_trust: must be in [0, 1], got {prior_trust!r}")
+        self.prior_trust = float(prior_trust)
+        """p_j before any evidence of a trial (the paper's 0.5 unless ``with_prior`` set another) [-]."""
 
     def with_gamma(self, gamma: float) -> OnlineTrustEstimator:
         """The same estimator for an HV of style ``gamma`` (the predictor is shared, not copied)."""
-        return OnlineTrustEstimator(self.predictor, self.config, gamma, self.calibration)
+        return OnlineTrustEstimator(self.predictor, self.config, gamma, self.calibration, self.prior_trust)
+
+    def with_prior(self, prior_trust: float) -> OnlineTrustEstimator:
+        """The same estimator starting each trial from ``prior_trust`` instead of 0.5, e.g. the p_j an earlier
+        drive of the same driver ended with (the prior keeps its weight n0 against the new evidence)."""
+        return OnlineTrustEstimator(self.predictor, self.config, self.gamma, self.calibration, prior_trust)
 
     def init_state(self) -> TrustState:
-        """State at the start of a trial: the prior of W, no history, p_j = 0.5."""
+        """State at the start of a trial: the prior of W, no history, p_j at the prior (0.5 unless ``with_prior``)."""
         prior = self.config.noise
-        return TrustState(alpha=prior.alpha, beta=prior.beta)
+        return TrustState(alpha=prior.alpha, beta=prior.beta, prior_trust=self.prior_trust, p_j=self.prior_trust)
 
     def initial_trust(self) -> float:
-        """0.5, the paper's initial value, with or without a calibration (the prior is on the trust scale)."""
-        return INITIAL_TRUST
+        """The prior: 0.5, the paper's initial value, unless ``with_prior`` set another (on the trust scale)."""
+        return self.prior_trust
 
     def raw_trust(self, state: TrustState) -> float:
         """The raw value of ``state``: the evidence e (``evidence``; m, the mean of eq. (15) over the interaction,
