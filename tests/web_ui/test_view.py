@@ -621,7 +621,10 @@ def test_clients_get_their_roles_camera_and_only_main_counts(view: SessionView, 
     async def scenario() -> None:
         socks = [await connect(p) for p in ("/", ROLE_PATH_PREFIX + "rear", ROLE_PATH_PREFIX + SPECTATOR_ROLE)]
         deadline = asyncio.get_running_loop().time() + 10.0
-        while view.client_count() < 3:
+        # viser lists a client before its connect callback (which records the role) has run on viser's
+        # thread pool: wait until all three are registered with their roles, not only connected.
+        roles = (None, "rear", SPECTATOR_ROLE)
+        while view.client_count() < 3 or sum(view.role_count(r) for r in roles) < 3:
             assert asyncio.get_running_loop().time() < deadline, "clients did not connect"
             await asyncio.sleep(0.05)
         assert view.main_client_count() == 0, "no role, a mirror and a spectator are not the main view"
