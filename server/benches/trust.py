@@ -9,11 +9,11 @@ Figures, all on held-out synthetic seed ranges (``tgld.trust.evaluate``):
   one torch thread, over real worlds of a trial during the interaction,
   with the split into features + LSTM and Monte Carlo;
 - Spearman rho between end-of-interaction p_j and the drivers' latent tau,
-  and the mean |p_j - tau| (p_j's scale), on the raw eq. (15) value and on
+  and the mean |p_j - tau| (p_j's scale), on the raw evidence e and on
   the calibrated one, with the style known to the estimator and, as an
   ablation, without;
 - with ``--fit-calibration OUT``: first fits the isotonic calibration of the
-  raw value (the evidence mean m of eq. 15) onto tau on the calibration trials
+  raw value (the evidence e = (m + lambda u) / (1 + lambda), m the mean of eq. 15) onto tau on the calibration trials
   (10000-10199, ``--fit-trials``), with the chosen ``--controller`` in the loop
   fed the uncalibrated p_j (``--fit-loop raw``) or the ``--calibration`` one,
   writes it to OUT with its metadata (trials, scenario SHA-256, estimator
@@ -136,7 +136,7 @@ class TrustResult:
         if (sc := self.scale) is not None:
             where = f"{sc.controller} SV, population {sc.population}, trials {sc.trials.start}-{sc.trials.stop - 1}"
             out.append(at_least("Spearman rho(p_j at merge, latent tau), calibrated", sc.rho, "", TARGET_RHO, where))
-            out.append(at_least("Spearman rho, raw eq. (15) p_j", sc.rho_raw, "", TARGET_RHO))
+            out.append(at_least("Spearman rho, raw evidence e", sc.rho_raw, "", TARGET_RHO))
             out.append(at_most("mean |p_j - tau| at the trial's end, calibrated", sc.mae, "", TARGET_MAE))
             if sc.rho_classified_style is not None:
                 out.append(Figure("rho, style classified from a practice trial", sc.rho_classified_style, ""))
@@ -238,7 +238,8 @@ def register(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="LAMBDA",
-        help="weight of the HV's steadiness W0 / (W0 + W) beside eq. (15) in the evidence (default: the shipped one)",
+        help="weight of the HV's steadiness W0 / (W0 + W) beside eq. (15) in the evidence (default: the loaded "
+        "calibration's, else the shipped one)",
     )
 
 
@@ -449,15 +450,6 @@ def run(args: argparse.Namespace) -> int:
     sc = load_scenario(scenario_path)
     scenario_sha = hashlib.sha256(Path(scenario_path).read_bytes()).hexdigest()
     print(f"scenario {scenario_path} (sha256 {scenario_sha[:12]})")
-    base = TrustConfig()
-    cfg = TrustConfig(
-        z_samples=args.z,
-        horizon_steps=base.horizon_steps,
-        thresholds=_thresholds(args.thresholds, base.thresholds),
-        noise=base.noise,
-        prior_weight=base.prior_weight,
-        steadiness_weight=base.steadiness_weight if args.steadiness_weight is None else args.steadiness_weight,
-    )
     from tgld.trust import default_calibration
     from tgld.trust.calibration import fit_trust_calibration, load_calibration, save_calibration
     from tgld.trust.evaluate import CALIBRATION_TRIALS
@@ -468,6 +460,22 @@ def run(args: argparse.Namespace) -> int:
         cal = None
     else:
         cal = load_calibration(Path(args.calibration))
+    base = TrustConfig()
+    # lambda: as given, else the loaded calibration's (a refitted file may carry another), else the shipped one.
+    if args.steadiness_weight is not None:
+        lam = args.steadiness_weight
+    elif cal is not None and cal.meta.steadiness_weight is not None:
+        lam = cal.meta.steadiness_weight
+    else:
+        lam = base.steadiness_weight
+    cfg = TrustConfig(
+        z_samples=args.z,
+        horizon_steps=base.horizon_steps,
+        thresholds=_thresholds(args.thresholds, base.thresholds),
+        noise=base.noise,
+        prior_weight=base.prior_weight,
+        steadiness_weight=lam,
+    )
     est = load_default_estimator(0.5, config=cfg, calibration=cal if cal is not None else False)
     if args.fit_calibration is not None:
         from tqdm import tqdm
@@ -508,9 +516,9 @@ def run(args: argparse.Namespace) -> int:
         save_calibration(cal, args.fit_calibration)
         print(
             f"calibration fitted on trials {fit_idx.start}-{fit_idx.stop - 1} ({args.controller} in the loop, "
-            f"{in_loop} p_j): n = {cal.meta.n}, {len(cal.knots_raw)} knots, MAE of c(m) {cal.meta.mae:.3f} "
+            f"{in_loop} p_j): n = {cal.meta.n}, {len(cal.knots_raw)} knots, MAE of c(e) {cal.meta.mae:.3f} "
             f"(identity RMSE {cal.meta.rmse_identity:.3f}, fitted RMSE {cal.meta.rmse:.3f}); raw rho "
-            f"{fit_ev.spearman_rho_raw:+.3f}, raw mean |m - tau| {fit_ev.mean_abs_error_raw:.3f}; in the loop: "
+            f"{fit_ev.spearman_rho_raw:+.3f}, raw mean |e - tau| {fit_ev.mean_abs_error_raw:.3f}; in the loop: "
             f"rho {fit_ev.spearman_rho:+.3f}, mean |p_j - tau| {fit_ev.mean_abs_error:.3f}; wrote {args.fit_calibration}"
         )
         est = load_default_estimator(0.5, config=cfg, calibration=cal)

@@ -139,13 +139,25 @@ def test_an_estimator_refuses_a_calibration_of_another_steadiness_weight() -> No
         OnlineTrustEstimator(pred, TrustConfig(steadiness_weight=1.0), calibration=cal)
 
 
-def test_a_calibration_file_without_a_steadiness_weight_mapped_eq15_alone(tmp_path) -> None:
-    """Files written before round 6 have no ``steadiness_weight``: they mapped m, so they read as lambda = 0."""
+def test_a_calibration_file_without_a_steadiness_weight_is_refused_unless_lambda_0_is_asked_for(tmp_path) -> None:
+    """Files written before round 6 have no ``steadiness_weight``: they mapped m (lambda 0) at their round's
+    thresholds. The shipped estimator (lambda 4) refuses one, also through ``load_default_estimator``; an explicit
+    lambda-0 config (a comparison with an older round) takes it. A bad recorded lambda is a clear error."""
     import json
 
+    from tgld.errors import ParameterError
+    from tgld.trust import TrustConfig, load_default_estimator
     from tgld.trust.calibration import calibration_from_json, calibration_to_json, fit_trust_calibration
 
     raw = np.linspace(0.0, 1.0, 30)
     doc = json.loads(calibration_to_json(fit_trust_calibration(raw, raw, source="test", fitted_at="")))
     del doc["meta"]["steadiness_weight"]
-    assert calibration_from_json(json.dumps(doc)).meta.steadiness_weight == 0.0
+    old = calibration_from_json(json.dumps(doc))
+    assert old.meta.steadiness_weight is None
+    with pytest.raises(ParameterError, match="predates trust round 6"):
+        load_default_estimator(0.5, calibration=old)
+    assert load_default_estimator(0.5, config=TrustConfig(steadiness_weight=0.0), calibration=old).calibration is old
+    for bad in ("4", -1.0, True, float("nan")):
+        doc["meta"]["steadiness_weight"] = bad
+        with pytest.raises(ParameterError, match="steadiness_weight"):
+            calibration_from_json(json.dumps(doc))

@@ -294,22 +294,21 @@ def test_the_evidence_lies_in_the_unit_interval_and_falls_with_the_drivers_noise
     """e = (m + lambda u) / (1 + lambda) with u = W0 / (W0 + W): in [0, 1], m itself at lambda 0, and a noisier
     posterior of W (same m) never gives more evidence of trust."""
     from tgld.trust import TrustState
-    from tgld.trust.estimator import evidence
+    from tgld.trust.estimator import evidence, steadiness
 
     cfg = TrustConfig(steadiness_weight=lam)
+    w0 = cfg.noise.prior_var_mps2_sq
 
     def state_with_w(w: float) -> TrustState:
-        alpha = 5.0
-        return TrustState(alpha=alpha, beta=w * (alpha - 1.0), p_sum=n * m, n_interaction=n)
+        return TrustState(p_sum=n * m, n_interaction=n, steadiness_u=float(steadiness(w, w0)))
 
     steady, noisy = state_with_w(w_lo), state_with_w(w_lo * w_factor)
-    assert steady.w_var == pytest.approx(w_lo)
     e_steady, e_noisy = evidence(cfg, steady), evidence(cfg, noisy)
     assert 0.0 <= e_noisy <= e_steady <= 1.0
     if lam > 0.0:
         assert e_noisy < e_steady
     assert evidence(TrustConfig(steadiness_weight=0.0), noisy) == pytest.approx(m)
-    assert evidence(cfg, TrustState(alpha=5.0, beta=w_lo * 4.0)) == 0.5  # no interaction update yet: the prior
+    assert evidence(cfg, TrustState(steadiness_u=0.9)) == 0.5  # no interaction update yet: the prior
 
 
 def test_a_bad_steadiness_weight_is_a_clear_error() -> None:
@@ -329,15 +328,16 @@ def test_the_evidence_parts_lie_in_the_unit_interval_and_give_the_evidence_at_ev
     """``evidence_parts``: m and u in [0, 1], n the interaction updates, and (m + lambda u) / (1 + lambda) is
     ``evidence`` whatever lambda, the prior 0.5 included (both parts 0.5 before any interaction update)."""
     from tgld.trust import TrustState
-    from tgld.trust.estimator import combine_evidence, evidence, evidence_parts
+    from tgld.trust.estimator import combine_evidence, evidence, evidence_parts, steadiness
 
     cfg = TrustConfig(steadiness_weight=lam)
-    state = TrustState(alpha=5.0, beta=w * 4.0, p_sum=n * m, n_interaction=n)
-    parts = evidence_parts(cfg, state)
+    u = float(steadiness(w, cfg.noise.prior_var_mps2_sq))
+    state = TrustState(alpha=5.0, beta=w * 4.0, p_sum=n * m, n_interaction=n, steadiness_u=u)
+    parts = evidence_parts(state)
     assert 0.0 <= parts.evidence_mean <= 1.0 and 0.0 <= parts.steadiness <= 1.0
     assert parts.n_updates == n and parts.recorded
     assert float(combine_evidence(parts.evidence_mean, parts.steadiness, lam)) == pytest.approx(evidence(cfg, state))
-    assert evidence_parts(TrustConfig(steadiness_weight=0.0), state) == parts, "the parts do not depend on lambda"
+    assert parts.steadiness == (u if n else 0.5)
 
 
 def test_a_trial_reports_the_parts_of_its_final_raw_p_j(scenario) -> None:
@@ -390,3 +390,28 @@ def test_a_prior_from_an_earlier_drive_starts_the_trial_and_keeps_its_weight(sce
     for bad in (-0.1, 1.1, float("nan")):
         with pytest.raises(ParameterError, match="prior_trust"):
             est.with_prior(bad)
+
+
+def test_the_evidence_holds_after_the_interaction_while_w_keeps_learning(scenario, estimator) -> None:
+    """u is frozen at the last interaction update with m: after the interaction (the blinker off, or the response
+    window over) W's posterior still moves, but the evidence, the raw value and p_j hold (docs/trust.md, Round 6)."""
+    from tgld.trust.estimator import evidence
+
+    est = estimator.with_gamma(0.5)
+    cfg = EpisodeConfig.from_scenario(scenario, "gap_acceptance", hv_gamma=0.5, trust_model=est)
+    rng = np.random.default_rng(3)
+    ep = start_episode(cfg, rng)
+    drv, ds = make_driver(0.5, 0.4), DriverState()
+    after: list[tuple[float, float, float, float]] = []
+    last_n = 0
+    while not ep.ended:
+        cmd, ds = driver_step(drv, ds, ep.world, cfg.dt_s, rng)
+        ep, _ = advance(ep, cfg, cmd, rng)
+        st_ = ep.trust_state
+        if st_.n_interaction > last_n:
+            last_n, after = st_.n_interaction, []
+        elif last_n > 0:
+            after.append((st_.w_var, evidence(est.config, st_), ep.p_j_raw, ep.p_j))
+    assert last_n > 0 and len(after) > 10, "the trial must interact and go on after its interaction"
+    assert len({a[0] for a in after}) > 1, "W keeps learning after the interaction"
+    assert len({a[1:] for a in after}) == 1, "the evidence, the raw value and p_j hold"

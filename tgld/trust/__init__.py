@@ -3,7 +3,8 @@
 ``load_default_estimator(gamma)`` gives the estimator with the shipped
 LSTM weights as a ``tgld.episode.TrustModel``, with the shipped trust
 calibration (``data/models/trust_calibration.json``, ``tgld.trust.calibration``)
-applied to its raw eq. (15) value when that file exists; ``make_trust_model(name,
+applied to its raw evidence e (eq. 15's mean and the HV's steadiness, ``tgld.trust.estimator.evidence``)
+when that file exists; ``make_trust_model(name,
 gamma)`` picks it or a constant (0.5 by default) by name. torch is imported only
 when the predictor is loaded (``tgld.trust.predictor``).
 """
@@ -71,7 +72,7 @@ def load_default_estimator(
     ``config`` of another lambda is refused (``OnlineTrustEstimator``).
     """
     cal = default_calibration() if calibration is True else None if calibration is False else calibration
-    if config is None and cal is not None:
+    if config is None and cal is not None and cal.meta.steadiness_weight is not None:
         config = replace(TrustConfig(), steadiness_weight=cal.meta.steadiness_weight)
     return OnlineTrustEstimator(load_predictor(weights), config, gamma, cal)
 

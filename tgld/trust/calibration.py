@@ -16,7 +16,8 @@ Linear between knots so a small change in the raw value never jumps.
 What is mapped (format 2, round 4): the *evidence* of the running mean, m, the mean of eq. (15)
 over the interaction, not the running mean with its prior. Since round 6 the evidence may add the
 HV's steadiness, e = (m + lambda u) / (1 + lambda) (``tgld.trust.estimator.evidence``); the file
-records its lambda (``CalibrationMeta.steadiness_weight``, 0 when absent: an older file mapped m). The estimator weighs the calibrated
+records its lambda (``CalibrationMeta.steadiness_weight``; None when absent: a file of rounds 4-5, which
+mapped m at its own thresholds, and which an estimator of round 6 refuses). The estimator weighs the calibrated
 evidence with the paper's prior 0.5 (``tgld.trust.estimator.calibrated_trust``), so p_j starts
 at 0.5. Format 1 mapped the whole running mean and sent the prior, raw 0.5, beyond the fitted
 range, to the top knot (every trial started at p_j = 0.96); a format-1 file is refused with the
@@ -41,7 +42,7 @@ import numpy.typing as npt
 from tgld.errors import ParameterError
 
 CALIBRATION_FORMAT = "tgld-trust-calibration/2"
-"""Format tag written into, and required from, a calibration file (2: the map of the evidence mean m)."""
+"""Format tag written into, and required from, a calibration file (2: the map of the evidence, m in rounds 4-5, e since round 6)."""
 _FORMAT_1 = "tgld-trust-calibration/1"
 
 
@@ -67,9 +68,10 @@ class CalibrationMeta:
     """SHA-256 of the scenario file the fitted trials ran (empty when unknown, e.g. a live study's export)."""
     estimator: str = ""
     """The estimator settings the raw values came from (thresholds, n0, window), when known."""
-    steadiness_weight: float = 0.0
+    steadiness_weight: float | None = None
     """lambda of the evidence e = (m + lambda u) / (1 + lambda) the raw values are (``TrustConfig.steadiness_weight``);
-    an estimator refuses a calibration of another lambda. Files written before round 6 lack it: they mapped m, i.e. 0."""
+    an estimator refuses a calibration of another lambda. None: the file predates round 6 (it mapped m, at the
+    thresholds of its round, which the shipped ones are not), and an estimator refuses it too."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,6 +213,11 @@ def calibration_from_json(text: str) -> TrustCalibration:
     if not isinstance(doc, dict) or doc.get("format") != CALIBRATION_FORMAT:
         raise ParameterError(f"trust calibration: expected format {CALIBRATION_FORMAT!r}")
     try:
+        lam = doc["meta"].get("steadiness_weight")
+        if lam is not None and not (
+            isinstance(lam, int | float) and not isinstance(lam, bool) and math.isfinite(lam) and lam >= 0.0
+        ):
+            raise ParameterError(f"trust calibration: meta.steadiness_weight must be a number >= 0, got {lam!r}")
         meta = CalibrationMeta(**doc["meta"])
         return TrustCalibration(
             tuple(float(v) for v in doc["knots_raw"]), tuple(float(v) for v in doc["knots_trust"]), meta

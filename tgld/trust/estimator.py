@@ -13,20 +13,21 @@ One update (at the trust rate, 10 Hz):
    sqrt(W / W0), i.e. in units of the driver's own noise, giving
    p_hat = P(forward) + P(backward) (eq. 15);
 5. smoothing: p_j is the running mean of p_hat over the interaction with
-   the paper's initial value 0.5 as a prior worth ``prior_weight`` updates,
-   p_j = (n0 * 0.5 + sum p_hat) / (n0 + n). A running mean, not an
+   the paper's initial value 0.5 (or an earlier drive's p_j, ``with_prior``)
+   as a prior p0 worth ``prior_weight`` updates,
+   p_j = (n0 * p0 + sum p_hat) / (n0 + n). A running mean, not an
    exponential filter, because trust is the driver's attitude over the
    interaction, while p_hat flickers with the phase of the manoeuvre
-   (approach, response, following). p_j starts at 0.5 and holds outside
+   (approach, response, following). p_j starts at p0 and holds outside
    the interaction.
 6. evidence (round 6): e = (m + lambda u) / (1 + lambda), with m = sum p_hat / n
    the mean of eq. (15) over the interaction so far (``TrustState.evidence_mean``)
-   and u = W0 / (W0 + W) the steadiness of W's current posterior
-   (``evidence``; lambda = ``TrustConfig.steadiness_weight``, 0 gives m). It is the
+   and u = W0 / (W0 + W) the steadiness of W's posterior at the last
+   interaction update, frozen with m when the interaction ends (``evidence``; lambda = ``TrustConfig.steadiness_weight``, 0 gives m). It is the
    "raw" value the estimator reports;
 7. calibration (when one is loaded, ``tgld.trust.calibration``): the
    evidence, not the prior, is mapped onto the trust scale,
-   p_j = (n0 * 0.5 + n * c(e)) / (n0 + n). So p_j is the paper's 0.5 until
+   p_j = (n0 * p0 + n * c(e)) / (n0 + n). So p_j is the prior (the paper's 0.5) until
    evidence arrives and moves onto the calibrated value as it accumulates;
    with c the identity and lambda = 0 it is the uncalibrated running mean of step 5.
 
@@ -162,6 +163,9 @@ class TrustState:
     """a*_{t+1} predicted at the last update, compared with the next observation [m/s^2]."""
     p_sum: float = 0.0
     """Sum of p_hat over the interaction updates so far [-]."""
+    steadiness_u: float = INITIAL_TRUST
+    """u = W0 / (W0 + W) at the last interaction update [-] (0.5 before any): the evidence's steadiness part,
+    frozen with m when the interaction ends, so p_j holds outside the interaction as it always did."""
     n_interaction: int = 0
     """Interaction updates so far."""
     prior_trust: float = INITIAL_TRUST
@@ -188,7 +192,7 @@ class TrustState:
     def evidence_mean(self) -> float:
         """m, the mean of eq. (15)'s p_hat over the interaction updates so far; 0.5 before any [-].
 
-        The value the calibration maps (``calibrated_trust``) and the estimator's "raw" trust."""
+        One part of the evidence (``evidence``), which the calibration maps; the whole of it when lambda = 0."""
         return self.p_sum / self.n_interaction if self.n_interaction > 0 else INITIAL_TRUST
 
 
@@ -215,28 +219,28 @@ def evidence_of_trials(
     return np.where(n > 0, combine_evidence(evidence_mean, steadiness_u, steadiness_weight), INITIAL_TRUST)
 
 
-def evidence_parts(cfg: TrustConfig, state: TrustState) -> TrustEvidence:
+def evidence_parts(state: TrustState) -> TrustEvidence:
     """The parts (m, u, n) of the trial's evidence: m the mean of eq. (15) over the n interaction updates so far,
-    u = W0 / (W0 + W) the steadiness of W's current posterior.
+    u = W0 / (W0 + W) the steadiness of W's posterior at the last of them (``TrustState.steadiness_u``).
 
     Before any interaction update both parts are the prior 0.5, so ``combine_evidence(m, u, lambda)`` is
-    ``evidence``'s 0.5 whatever lambda (u of the posterior is not evidence until the interaction starts)."""
+    ``evidence``'s 0.5 whatever lambda (W is not evidence until the interaction starts). After the interaction
+    both hold: W's posterior keeps learning the driver's noise, but the evidence, like m, is of the interaction."""
     n = state.n_interaction
     if n == 0:
         return TrustEvidence(INITIAL_TRUST, INITIAL_TRUST, 0)
-    u = float(steadiness(state.w_var, cfg.noise.prior_var_mps2_sq))
-    return TrustEvidence(state.evidence_mean, u, n)
+    return TrustEvidence(state.evidence_mean, state.steadiness_u, n)
 
 
 def evidence(cfg: TrustConfig, state: TrustState) -> float:
     """The trial's evidence e, what the calibration maps and the estimator reports as "raw"; 0.5 before any.
 
     e = (m + lambda u) / (1 + lambda) with m the mean of eq. (15) over the interaction updates so far and
-    u = W0 / (W0 + W) the steadiness of the current posterior of W (``TrustConfig.steadiness_weight``);
+    u = W0 / (W0 + W) the steadiness of W's posterior at the last of them (``TrustConfig.steadiness_weight``);
     lambda = 0 gives m, eq. (15) alone."""
     if state.n_interaction == 0:
         return INITIAL_TRUST
-    parts = evidence_parts(cfg, state)
+    parts = evidence_parts(state)
     return float(combine_evidence(parts.evidence_mean, parts.steadiness, cfg.steadiness_weight))
 
 
@@ -251,13 +255,16 @@ def weigh_with_prior(
     cross-validation scores it)."""
     c = np.asarray(calibrated_evidence, dtype=np.float64)
     n = np.asarray(n_interaction, dtype=np.float64)
-    return (prior_weight * prior_trust + n * c) / (prior_weight + n)
+    w = prior_weight + n
+    # n0 = 0 with no update yet: no evidence and a weightless prior; p_j is the prior, as ``calibrated_trust`` gives.
+    return np.where(w > 0.0, (prior_weight * prior_trust + n * c) / np.where(w > 0.0, w, 1.0), prior_trust)
 
 
 def calibrated_trust(calibration: TrustCalibration | None, cfg: TrustConfig, state: TrustState) -> float:
-    """p_j on the trust scale: (n0 * 0.5 + n * c(e)) / (n0 + n), the running mean with its evidence calibrated.
+    """p_j on the trust scale: (n0 * p0 + n * c(e)) / (n0 + n), the running mean with its evidence calibrated.
 
-    ``e`` is ``evidence`` (m itself when lambda = 0); ``calibration`` None is the identity map.
+    ``e`` is ``evidence`` (m itself when lambda = 0); ``calibration`` None is the identity map; p0 is the state's
+    ``prior_trust`` (0.5 unless ``OnlineTrustEstimator.with_prior``).
 
     Our choice (the paper is silent; docs/trust.md, "Round 4"): the prior is the paper's initial trust 0.5,
     already on the trust scale, and the calibration ``c`` maps only the evidence, the mean ``m`` of eq. (15)
@@ -349,7 +356,8 @@ def step_with_prediction(
     p_sum = state.p_sum + p_hat
     n = state.n_interaction + 1
     p_j = (cfg.prior_weight * state.prior_trust + p_sum) / (cfg.prior_weight + n)
-    return replace(new, p_sum=p_sum, n_interaction=n, p_j=p_j, p_forward=p_f, p_backward=p_b)
+    u = float(steadiness(w, cfg.noise.prior_var_mps2_sq))
+    return replace(new, p_sum=p_sum, n_interaction=n, steadiness_u=u, p_j=p_j, p_forward=p_f, p_backward=p_b)
 
 
 class OnlineTrustEstimator:
@@ -371,7 +379,7 @@ class OnlineTrustEstimator:
     ) -> None:
         self.predictor = predictor
         self.calibration = calibration
-        """Monotone map of the raw eq. (15) value onto the trust scale (None: p_j is the raw value)."""
+        """Monotone map of the evidence e onto the trust scale (None: p_j is e weighed with the prior)."""
         self.config = config or TrustConfig()
         if self.config.horizon_steps > predictor.horizon:
             raise ParameterError(
@@ -379,13 +387,20 @@ class OnlineTrustEstimator:
             )
         if not 0.0 <= gamma <= 1.0:
             raise ParameterError(f"gamma: must be in [0, 1], got {gamma!r}")
-        if calibration is not None and calibration.meta.steadiness_weight != self.config.steadiness_weight:
-            raise ParameterError(
-                f"trust calibration: it maps the evidence with steadiness weight lambda = "
-                f"{calibration.meta.steadiness_weight:g}, but the estimator computes it with lambda = "
-                f"{self.config.steadiness_weight:g}; refit it (`tgld bench trust --fit-calibration` or "
-                "`tgld calibrate-trust`) or set TrustConfig.steadiness_weight to match"
-            )
+        if calibration is not None:
+            recorded = calibration.meta.steadiness_weight
+            if recorded is None and self.config.steadiness_weight != 0.0:
+                raise ParameterError(
+                    "trust calibration: it predates trust round 6 (no steadiness weight recorded: it maps the mean "
+                    "of eq. (15), lambda 0, at its round's thresholds); refit it (`tgld calibrate-trust` or `tgld "
+                    "bench trust --fit-calibration`), or give a TrustConfig with steadiness_weight 0 and its thresholds"
+                )
+            if recorded is not None and recorded != self.config.steadiness_weight:
+                raise ParameterError(
+                    f"trust calibration: it maps the evidence with steadiness weight lambda = {recorded:g}, but the "
+                    f"estimator computes it with lambda = {self.config.steadiness_weight:g}; refit it (`tgld bench "
+                    "trust --fit-calibration` or `tgld calibrate-trust`) or set TrustConfig.steadiness_weight to match"
+                )
         self.gamma = float(gamma)
         if not (math.isfinite(prior_trust) and 0.0 <= prior_trust <= 1.0):
             raise ParameterError(f"prior_trust: must be in [0, 1], got {prior_trust!r}")
@@ -421,7 +436,7 @@ class OnlineTrustEstimator:
     def evidence_parts(self, state: TrustState) -> TrustEvidence:
         """The parts m, u and n of ``raw_trust`` (``evidence_parts``; exported as ``final_trust_evidence_mean``,
         ``final_trust_steadiness`` and ``final_trust_updates``, so a study can choose lambda afterwards)."""
-        return evidence_parts(self.config, state)
+        return evidence_parts(state)
 
     def trust(self, state: TrustState) -> float:
         """p_j of ``state``: ``calibrated_trust`` (the evidence weighed with the prior; uncalibrated when no

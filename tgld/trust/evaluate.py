@@ -36,7 +36,6 @@ from tgld.trust.estimator import (
     TrustState,
     evidence_of_trials,
     push_history,
-    steadiness,
     step_with_prediction,
     weigh_with_prior,
 )
@@ -260,7 +259,7 @@ def calibrate(
         rng = np.random.default_rng(seed)
         states = [replay(cfg, tr.gamma, tr.features, a, w, predictor.step_s, rng) for tr, w, a in pre]
         m = np.array([s.evidence_mean for s in states])
-        u = steadiness(np.array([s.w_var for s in states]), cfg.noise.prior_var_mps2_sq)
+        u = np.array([s.steadiness_u for s in states])
         n = np.array([s.n_interaction for s in states])
 
         by_lam = tuple(
