@@ -124,6 +124,37 @@ def test_the_cross_validated_score_reads_rank_and_scale_out_of_sample():
     assert mae_prior == pytest.approx(np.mean(np.abs(0.5 - tau)))
 
 
+def test_participant_folds_keep_each_participant_on_one_side():
+    from tgld.trust.evaluate import participant_folds
+
+    # Two trials per participant in a row: position folds (i % 2) would split every one of them.
+    who = ["A", "A", "B", "B", "C", "C", "A", "D"]
+    folds = participant_folds(who)
+    assert folds.tolist() == [0, 0, 1, 1, 0, 0, 0, 1]
+    for p in set(who):
+        assert len({int(f) for f, q in zip(folds, who, strict=True) if q == p}) == 1
+    with pytest.raises(ValueError, match="at least 2 participants, got 1"):
+        participant_folds(["A", "A", "A"])
+
+
+def test_the_cross_validated_score_takes_a_fold_assignment_and_keeps_its_default():
+    from tgld.trust.evaluate import cross_validated_calibration
+
+    rng = np.random.default_rng(2)
+    tau = rng.uniform(0.0, 1.0, 60)
+    e, n = np.clip(0.3 * tau + rng.normal(0.0, 0.02, 60), 0.0, 1.0), np.full(60, 100.0)
+    by_position = np.arange(60) % 2
+    assert cross_validated_calibration(e, n, tau, 20.0, fold_of=by_position) == cross_validated_calibration(
+        e, n, tau, 20.0
+    )
+    blocks = np.repeat([0, 1], 30)
+    assert cross_validated_calibration(e, n, tau, 20.0, fold_of=blocks) != cross_validated_calibration(e, n, tau, 20.0)
+    with pytest.raises(ValueError, match="every fold a trial"):
+        cross_validated_calibration(e, n, tau, 20.0, fold_of=np.zeros(60, dtype=int))
+    with pytest.raises(ValueError, match="59 folds for 60 trials"):
+        cross_validated_calibration(e, n, tau, 20.0, fold_of=by_position[:59])
+
+
 def test_an_estimator_refuses_a_calibration_of_another_steadiness_weight() -> None:
     """The map is fitted on the evidence of one lambda; applied to another lambda's evidence it would be wrong."""
     from tgld.errors import ParameterError

@@ -17,7 +17,7 @@ Two paths share the estimator's pure core:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -83,11 +83,11 @@ class TrustEvaluation:
     p_j: np.ndarray
     """p_j at merge completion (or at the end) [-], calibrated when the estimator has a calibration."""
     p_j_raw: np.ndarray | None = None
-    """The raw eq. (15) value behind ``p_j`` [-] (None: the same as ``p_j``)."""
+    """The evidence e behind ``p_j``, before calibration [-] (None: the same as ``p_j``)."""
 
     @property
     def raw(self) -> np.ndarray:
-        """The raw eq. (15) values (``p_j`` when no separate raw values were kept) [-]."""
+        """The evidence e of each trial, before calibration (``p_j`` when no separate raw values were kept) [-]."""
         return self.p_j if self.p_j_raw is None else self.p_j_raw
 
     @property
@@ -180,28 +180,57 @@ class CrossValidatedScore:
 
 
 def cross_validated_calibration(
-    evidence: np.ndarray, n_interaction: np.ndarray, tau: np.ndarray, prior_weight: float, folds: int = 2
+    evidence: np.ndarray,
+    n_interaction: np.ndarray,
+    tau: np.ndarray,
+    prior_weight: float,
+    folds: int = 2,
+    fold_of: np.ndarray | None = None,
 ) -> tuple[float, float]:
     """(rho, mean |p_j - tau|) of the calibrated p_j when each fold's calibration is fitted on the other folds.
 
-    The calibration is the shipped procedure (isotonic fit of tau on the end-of-trial evidence mean,
+    The calibration is the shipped procedure (isotonic fit of tau on the end-of-trial evidence e,
     ``fit_trust_calibration``), and p_j weighs it with the prior as the estimator does
-    (``calibrated_trust``). Folds are by position (i % folds), so the result is deterministic. Cross-validated
-    because a grid point scored on a calibration fitted to the same trials would be scored in sample.
+    (``calibrated_trust``). Folds are by position (i % folds) unless ``fold_of`` gives each trial's fold in
+    0..folds-1 (``participant_folds``: a live study's trials of one participant are not independent, so they
+    must not sit on both sides), so the result is deterministic. Cross-validated because a grid point scored
+    on a calibration fitted to the same trials would be scored in sample.
     """
     from tgld.trust.calibration import fit_trust_calibration
 
     m = np.asarray(evidence, dtype=float)
     n = np.asarray(n_interaction, dtype=float)
     t = np.asarray(tau, dtype=float)
-    idx = np.arange(m.size)
+    if fold_of is None:
+        fold = np.arange(m.size) % folds
+    else:
+        fold = np.asarray(fold_of)
+        if fold.shape != m.shape:
+            raise ValueError(f"fold_of: {fold.size} folds for {m.size} trials")
+        empty = [k for k in range(folds) if not np.any(fold == k)]
+        if empty or not np.all((fold >= 0) & (fold < folds)):
+            raise ValueError(
+                f"fold_of: every trial needs a fold in 0..{folds - 1} and every fold a trial (empty: {empty})"
+            )
     p = np.empty(m.size)
     for k in range(folds):
-        train, test = idx % folds != k, idx % folds == k
+        train, test = fold != k, fold == k
         cal = fit_trust_calibration(m[train], t[train], source="cross-validation", fitted_at="", n_min=2)
         p[test] = weigh_with_prior(cal.apply_array(m[test]), n[test], prior_weight)
     rho = float(spearmanr(p, t)[0]) if np.ptp(p) > 0.0 else float("nan")  # a constant p_j has no rank
     return rho, float(np.mean(np.abs(p - t)))
+
+
+def participant_folds(participants: Sequence[str], folds: int = 2) -> np.ndarray:
+    """Fold (0..folds-1) of each trial such that all trials of a participant share one: participants take the
+    folds in turn, in the order they first appear (deterministic). ValueError for fewer participants than folds.
+    """
+    order: dict[str, int] = {}
+    for p in participants:
+        order.setdefault(p, len(order))
+    if len(order) < folds:
+        raise ValueError(f"{folds} folds by participant need at least {folds} participants, got {len(order)}")
+    return np.array([order[p] % folds for p in participants], dtype=int)
 
 
 def choose_steadiness_weight(
@@ -211,9 +240,11 @@ def choose_steadiness_weight(
     target: np.ndarray,
     prior_weight: float,
     grid: tuple[float, ...] = STEADINESS_WEIGHT_GRID,
+    fold_of: np.ndarray | None = None,
 ) -> tuple[float, tuple[CrossValidatedScore, ...]]:
     """lambda of ``grid`` whose evidence e = (m + lambda u) / (1 + lambda), calibrated and weighed with the prior
-    (``cross_validated_calibration``, folds by position i % 2), ranks ``target`` best (Spearman rho), and the
+    (``cross_validated_calibration`` with 2 folds: ``fold_of``, e.g. ``participant_folds``, or by position
+    i % 2 when None), ranks ``target`` best (Spearman rho), and the
     score of every grid value. Ties go to the first, the smallest lambda of the ascending grid; a lambda whose
     p_j is constant (no rank) scores NaN and is chosen only when all do.
 
@@ -225,7 +256,9 @@ def choose_steadiness_weight(
     n = np.asarray(n_interaction, dtype=float)
     t = np.asarray(target, dtype=float)
     scores = tuple(
-        CrossValidatedScore(lam, *cross_validated_calibration(evidence_of_trials(m, u, n, lam), n, t, prior_weight))
+        CrossValidatedScore(
+            lam, *cross_validated_calibration(evidence_of_trials(m, u, n, lam), n, t, prior_weight, fold_of=fold_of)
+        )
         for lam in grid
     )
     best = max(scores, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
