@@ -634,11 +634,165 @@ def calibration_pairs(
 
 TRUST_EVIDENCE_COLUMNS = ("final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates")
 """The parts m, u and n of ``final_p_j_raw`` (``tgld.controllers.TrustEvidence``), for ``calibration_evidence``."""
+LAMBDA_INFORMATIVE_GAP = 1e-9
+"""|u - e| above which a trial's parts tell the lambda that made its evidence e ([-]; ``recorded_evidence``)."""
+LAMBDA_AGREEMENT = 1e-6
+"""How close the lambda of two trials must be to count as one (and the precision the inferred lambda is kept to)."""
+_RECOMPUTE_HINT = "--steadiness-weight auto or a number recomputes e from the parts with one lambda"
+
+
+def _finished(r: Mapping[str, Any]) -> bool:
+    return str(r.get("kind", "trial") or "trial") == "trial" and str(r.get("status", "") or "") not in _NOT_FINISHED
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedEvidence:
+    """The raw values of a study's finished trials as recorded, with the lambda that produced them, for
+    ``tgld calibrate-trust --steadiness-weight recorded``."""
+
+    raw: npt.NDArray[np.float64]
+    """The raw value of each trial fitted on (``final_p_j_raw`` or ``final_p_j``) [-]."""
+    target: npt.NDArray[np.float64]
+    """The trust the calibration maps onto [-]."""
+    steadiness_weight: float
+    """lambda of the evidence e = (m + lambda u) / (1 + lambda) that ``raw`` holds (0: raw is m)."""
+    basis: str
+    """How ``steadiness_weight`` was found, one line for the output."""
+    n_trials: int
+    """Finished trials read (pairs with a missing value and trials without interaction included)."""
+    n_idle: int
+    """Finished trials with both values left out because they had no interaction update (n = 0: e is the prior
+    0.5)."""
+    note: str | None = None
+    """A line the output should print beside the fit (data recorded before the parts were), or None."""
+
+
+def _lambda_groups(values: Sequence[float]) -> list[list[float]]:
+    """``values`` sorted and grouped: a new group where a value lies more than ``LAMBDA_AGREEMENT`` above its
+    group's first."""
+    groups: list[list[float]] = []
+    for v in sorted(values):
+        if groups and v - groups[-1][0] <= LAMBDA_AGREEMENT:
+            groups[-1].append(v)
+        else:
+            groups.append([v])
+    return groups
+
+
+def recorded_evidence(
+    rows: Sequence[Mapping[str, Any]], *, source: str, raw_column: str = "final_p_j_raw", target: str = "trust_score"
+) -> RecordedEvidence:
+    """The finite (``raw_column``, ``target``) pairs of the finished trials of ``rows`` with an interaction, and
+    the lambda their raw values were recorded with.
+
+    Since trust round 6 ``final_p_j_raw`` is the evidence e = (m + lambda u) / (1 + lambda) (m in rounds 4-5, i.e.
+    lambda 0), with lambda that of the calibration the estimator ran with. Where the parts (m, u, n;
+    ``TRUST_EVIDENCE_COLUMNS``) are recorded, each trial with n > 0 and |u - e| > ``LAMBDA_INFORMATIVE_GAP`` gives
+    lambda = (e - m) / (u - e), and all must agree within ``LAMBDA_AGREEMENT``; when none can tell, e must equal m
+    (lambda 0). Trials without parts (recorded before them: rounds 4-5, raw m) count as lambda 0, and data without
+    any parts records lambda 0 with a note. ``raw_column="final_p_j"`` (data recorded before any calibration
+    existed) is lambda 0. Trials with n = 0 are left out wherever n is known: their e is the prior convention 0.5,
+    a point the online estimator never maps.
+
+    Raises ``AnalysisInputError`` for no rows, a missing column, no pair, or raw values that no single lambda
+    >= 0 explains (trials recorded with different lambda values: the message lists them).
+    """
+    if not rows:
+        raise AnalysisInputError(f"{source} holds no trials")
+    missing = [c for c in ("trial_id", raw_column, target) if c not in rows[0]]
+    if missing:
+        hint = ""
+        if target == "trust_score" and "trust_latent" in rows[0]:
+            hint = " (a synthetic study: --target trust_latent fits on the ground truth)"
+        raise AnalysisInputError(f"{source} lacks column(s) {', '.join(missing)}{hint}")
+    has_parts = all(c in rows[0] for c in TRUST_EVIDENCE_COLUMNS)
+    kept: list[tuple[float, float]] = []
+    informative: list[float] = []  # lambda of each trial whose parts tell it
+    uninformative_gap = 0.0  # largest |e - m| of the trials with parts that cannot tell lambda
+    n, idle, without_parts = 0, 0, 0
+    for r in rows:
+        if not _finished(r):
+            continue
+        n += 1
+        e, t = _to_float(r[raw_column]), _to_float(r[target])
+        m, u, k = (_to_float(r[c]) for c in TRUST_EVIDENCE_COLUMNS) if has_parts else (math.nan,) * 3
+        parts = math.isfinite(m) and math.isfinite(u) and math.isfinite(k)
+        if not (math.isfinite(e) and math.isfinite(t)):
+            continue
+        if parts and k == 0:
+            idle += 1
+            continue
+        kept.append((e, t))
+        if not parts:
+            without_parts += 1
+        elif abs(u - e) > LAMBDA_INFORMATIVE_GAP:
+            informative.append((e - m) / (u - e))
+        else:
+            uninformative_gap = max(uninformative_gap, abs(e - m))
+    if not kept:
+        left = f" ({idle} left out with no interaction update, n = 0)" if idle else ""
+        raise AnalysisInputError(f"{source}: none of its {n} finished trials has both {raw_column} and {target}{left}")
+    x, y = np.array(kept, dtype=float).T
+    note = None
+    if raw_column != "final_p_j_raw":
+        lam, basis = 0.0, f"{raw_column}: recorded before any calibration existed, when it was the raw m (lambda 0)"
+    elif without_parts == len(kept):
+        lam, basis = 0.0, "no trial records the parts of final_p_j_raw"
+        note = (
+            f"{source}: no trial records {', '.join(TRUST_EVIDENCE_COLUMNS)}: data of an estimator of trust rounds "
+            "4-5, whose raw value was m; recording lambda 0"
+        )
+    else:
+        lam, basis = _recorded_lambda(source, informative, without_parts, uninformative_gap, len(kept))
+    return RecordedEvidence(x, y, lam, basis, n, idle, note)
+
+
+def _recorded_lambda(
+    source: str, informative: list[float], without_parts: int, uninformative_gap: float, n_kept: int
+) -> tuple[float, str]:
+    """(lambda, how it was found) for ``recorded_evidence``; AnalysisInputError when no single lambda >= 0 fits."""
+    groups = _lambda_groups(informative)
+    if without_parts:
+        zero = next((g for g in groups if abs(g[0]) <= LAMBDA_AGREEMENT), None)
+        if zero is None:
+            groups.append([0.0] * without_parts)
+        else:
+            zero.extend([0.0] * without_parts)
+        groups.sort(key=lambda g: g[0])
+    if len(groups) > 1:
+
+        def item(g: list[float]) -> str:
+            return f"{float(np.median(g)):.6g} ({len(g)} trials)"
+
+        extra = (
+            f"; the {without_parts} trials without parts count as lambda 0 (trust rounds 4-5, or a constant trust model)"
+            if without_parts
+            else ""
+        )
+        raise AnalysisInputError(
+            f"{source}: its trials were recorded with different lambda values: {', '.join(map(item, groups))}"
+            f"{extra}; one calibration cannot map them all: {_RECOMPUTE_HINT}"
+        )
+    if not groups:
+        if uninformative_gap > LAMBDA_INFORMATIVE_GAP:
+            raise AnalysisInputError(
+                f"{source}: final_p_j_raw is not (m + lambda u) / (1 + lambda) of its parts for any lambda "
+                f"(u = e but e - m up to {uninformative_gap:.3g}): {_RECOMPUTE_HINT}"
+            )
+        return 0.0, f"no trial's parts tell lambda (u = e in each), and e = m in all {n_kept}: lambda 0"
+    lam = round(float(np.median(groups[0])), 6) + 0.0  # + 0.0: no -0
+    if lam < 0.0:
+        raise AnalysisInputError(
+            f"{source}: final_p_j_raw is not the evidence of its parts for any lambda >= 0 (they give {lam:g}): "
+            f"{_RECOMPUTE_HINT}"
+        )
+    told = len(informative)
+    return lam, f"inferred from the parts, lambda = (e - m) / (u - e), of {told} of {n_kept} trials"
 
 
 @dataclass(frozen=True, slots=True)
 class CalibrationEvidence:
-    """The parts of the raw p_j and the target trust of the finished trials of a study, for
+    """The parts of the raw p_j and the target trust of the finished trials of a study with an interaction, for
     ``tgld calibrate-trust --steadiness-weight``."""
 
     evidence_mean: npt.NDArray[np.float64]
@@ -646,18 +800,23 @@ class CalibrationEvidence:
     steadiness: npt.NDArray[np.float64]
     """u = W0 / (W0 + W) [-]."""
     n_updates: npt.NDArray[np.float64]
-    """n, the interaction updates behind m."""
+    """n > 0, the interaction updates behind m."""
     target: npt.NDArray[np.float64]
     """The trust the calibration maps onto [-]."""
     n_trials: int
-    """Finished trials read (those with a missing target included)."""
+    """Finished trials read (those with a missing target or without interaction included)."""
+    n_idle: int = 0
+    """Finished trials with a target left out because they had no interaction update (n = 0)."""
+    participant: tuple[str, ...] | None = None
+    """The participant of each trial, None when the rows have no (or an empty) ``participant``."""
 
 
 def calibration_evidence(
     rows: Sequence[Mapping[str, Any]], *, source: str, target: str = "trust_score"
 ) -> CalibrationEvidence:
-    """The parts m, u, n (``TRUST_EVIDENCE_COLUMNS``) and ``target`` of the finished trials of ``rows`` that
-    have a target.
+    """The parts m, u, n (``TRUST_EVIDENCE_COLUMNS``), ``target`` and participant of the finished trials of
+    ``rows`` that have a target and an interaction (n > 0: with n = 0 the evidence is the prior convention 0.5,
+    a point the online estimator never maps; they are counted in ``n_idle``).
 
     Raises ``AnalysisInputError`` for no rows, a missing column (older data: the parts were not recorded),
     a finished trial with a target but without its parts (a constant trust model, or trials stored before
@@ -669,12 +828,13 @@ def calibration_evidence(
     if missing:
         raise AnalysisInputError(
             f"{source} lacks column(s) {', '.join(missing)}: recorded since the parts of final_p_j_raw are "
-            "(older data); --steadiness-weight shipped fits on final_p_j_raw as it is"
+            "(older data); the default --steadiness-weight recorded fits on final_p_j_raw as it is, with lambda 0"
         )
     parts: list[tuple[float, float, float, float]] = []
-    n, lacking = 0, 0
+    who: list[str] = []
+    n, lacking, idle = 0, 0, 0
     for r in rows:
-        if str(r.get("kind", "trial") or "trial") != "trial" or str(r.get("status", "") or "") in _NOT_FINISHED:
+        if not _finished(r):
             continue
         n += 1
         t = _to_float(r[target])
@@ -684,17 +844,23 @@ def calibration_evidence(
         if not (math.isfinite(m) and math.isfinite(u) and math.isfinite(k)):
             lacking += 1
             continue
+        if k == 0:
+            idle += 1
+            continue
         parts.append((m, u, k, t))
+        who.append(str(r.get("participant") or ""))
     if lacking:
         raise AnalysisInputError(
             f"{source}: {lacking} of its {n} finished trials with {target} have no {', '.join(TRUST_EVIDENCE_COLUMNS)} "
             "(a constant trust model, or trials recorded before the parts of final_p_j_raw were); "
-            "--steadiness-weight shipped fits on final_p_j_raw as it is"
+            "the default --steadiness-weight recorded fits on final_p_j_raw as it is"
         )
     if not parts:
-        raise AnalysisInputError(f"{source}: none of its {n} finished trials has {target}")
+        left = f" and an interaction ({idle} have n = 0)" if idle else ""
+        raise AnalysisInputError(f"{source}: none of its {n} finished trials has {target}{left}")
     a = np.array(parts, dtype=float)
-    return CalibrationEvidence(a[:, 0], a[:, 1], a[:, 2], a[:, 3], n)
+    participant = tuple(who) if "participant" in rows[0] and all(who) else None
+    return CalibrationEvidence(a[:, 0], a[:, 1], a[:, 2], a[:, 3], n, idle, participant)
 
 
 @dataclass(frozen=True, slots=True)
@@ -800,12 +966,15 @@ __all__ = [
     "Analysis",
     "AnalysisInputError",
     "BootstrapParams",
+    "CalibrationEvidence",
     "CalibrationPairs",
     "PairedValues",
     "Pairing",
     "PreparedTrials",
+    "RecordedEvidence",
     "ablation",
     "analyse",
+    "calibration_evidence",
     "calibration_pairs",
     "describe",
     "group_summary",
@@ -818,6 +987,7 @@ __all__ = [
     "parse_trials",
     "pj_over_time",
     "prepare_trials",
+    "recorded_evidence",
     "spearman_ci",
     "spearman_rows",
     "trust_trajectories",

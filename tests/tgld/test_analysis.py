@@ -18,6 +18,7 @@ from tgld.analysis import (
     Pairing,
     ablation,
     analyse,
+    calibration_evidence,
     calibration_pairs,
     describe,
     group_summary,
@@ -28,6 +29,7 @@ from tgld.analysis import (
     parse_trials,
     pj_over_time,
     prepare_trials,
+    recorded_evidence,
     spearman_ci,
     spearman_rows,
     trust_trajectories,
@@ -317,3 +319,90 @@ def test_calibration_pairs_keep_finished_trials_with_both_values():
         calibration_pairs([{"trial_id": "1", "final_p_j_raw": 0.1, "trust_latent": 0.2}], source="x")
     with pytest.raises(AnalysisInputError, match="none of its 1 finished"):
         calibration_pairs(rows[1:2], source="x")
+
+
+def _evidence_rows(lams, *, n_updates=100, seed=3):
+    """Finished trials whose final_p_j_raw is e = (m + lambda u) / (1 + lambda) of their parts, one lambda per row."""
+    from tgld.trust.estimator import combine_evidence
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for i, lam in enumerate(lams):
+        m, u = float(rng.uniform(0.0, 0.6)), float(rng.uniform(0.3, 0.95))
+        rows.append(
+            {
+                "trial_id": str(i),
+                "participant": f"P{i // 4}",
+                "final_p_j_raw": repr(float(combine_evidence(m, u, lam))),
+                "final_trust_evidence_mean": repr(m),
+                "final_trust_steadiness": repr(u),
+                "final_trust_updates": str(n_updates),
+                "trust_score": repr(float(rng.uniform())),
+            }
+        )
+    return rows
+
+
+def test_recorded_evidence_infers_the_lambda_that_made_the_raw_values():
+    rec = recorded_evidence(_evidence_rows([0.5] * 30), source="x")
+    assert rec.steadiness_weight == 0.5 and rec.raw.size == 30 and rec.n_idle == 0 and rec.note is None
+    assert "of 30 of 30 trials" in rec.basis
+    assert recorded_evidence(_evidence_rows([0.0] * 10), source="x").steadiness_weight == 0.0
+    assert recorded_evidence(_evidence_rows([4.0] * 10), source="x").steadiness_weight == 4.0
+
+
+def test_recorded_evidence_of_trials_with_different_lambdas_is_a_clear_error():
+    with pytest.raises(AnalysisInputError, match=r"different lambda values: 0\.5 \(10 trials\), 4 \(5 trials\)") as e:
+        recorded_evidence(_evidence_rows([0.5] * 10 + [4.0] * 5), source="x")
+    assert "--steadiness-weight auto or a number" in str(e.value)
+    # Trials without parts (recorded by trust rounds 4-5, raw m) count as lambda 0 beside the others.
+    rows = _evidence_rows([4.0] * 5)
+    rows[0] = {**rows[0], "final_trust_evidence_mean": "", "final_trust_steadiness": "", "final_trust_updates": ""}
+    with pytest.raises(AnalysisInputError, match=r"0 \(1 trials\), 4 \(4 trials\); the 1 trials without parts"):
+        recorded_evidence(rows, source="x")
+
+
+def test_recorded_evidence_without_parts_records_lambda_zero_with_a_note():
+    rows = [{k: v for k, v in r.items() if not k.startswith("final_trust_")} for r in _evidence_rows([0.0] * 8)]
+    rec = recorded_evidence(rows, source="x")
+    assert rec.steadiness_weight == 0.0 and rec.raw.size == 8
+    assert rec.note is not None and "rounds 4-5" in rec.note and "recording lambda 0" in rec.note
+    # Columns present but empty (trials stored before migration 0008, or a constant trust model): the same.
+    empty = [{**r, "final_trust_updates": ""} for r in _evidence_rows([0.0] * 8)]
+    assert recorded_evidence(empty, source="x").note is not None
+    # final_p_j (before any calibration existed) is lambda 0 whatever the parts.
+    rec = recorded_evidence(_evidence_rows([4.0] * 8), source="x", raw_column="final_p_j_raw")
+    assert rec.steadiness_weight == 4.0
+    rows = [{**r, "final_p_j": r["final_trust_evidence_mean"]} for r in _evidence_rows([4.0] * 8)]
+    rec = recorded_evidence(rows, source="x", raw_column="final_p_j")
+    assert rec.steadiness_weight == 0.0 and rec.note is None and "final_p_j" in rec.basis
+
+
+def test_recorded_evidence_when_no_trial_tells_lambda():
+    # u = e in every trial: e = m means lambda 0; e != m fits no lambda.
+    rows = _evidence_rows([0.0] * 6)
+    same = [{**r, "final_trust_steadiness": r["final_p_j_raw"]} for r in rows]
+    rec = recorded_evidence(same, source="x")
+    assert rec.steadiness_weight == 0.0 and "e = m in all 6" in rec.basis
+    bad = [{**r, "final_trust_evidence_mean": "0.9"} for r in same]
+    with pytest.raises(AnalysisInputError, match="not \\(m \\+ lambda u\\) / \\(1 \\+ lambda\\) of its parts"):
+        recorded_evidence(bad, source="x")
+
+
+def test_trials_without_interaction_are_left_out_of_the_fit_where_n_is_known():
+    rows = _evidence_rows([0.5] * 12)
+    for r in rows[:3]:
+        r.update(final_p_j_raw="0.5", final_trust_evidence_mean="0.5", final_trust_steadiness="0.5")
+        r["final_trust_updates"] = "0"
+    rec = recorded_evidence(rows, source="x")
+    assert rec.n_idle == 3 and rec.raw.size == 9 and rec.n_trials == 12 and rec.steadiness_weight == 0.5
+    ev = calibration_evidence(rows, source="x")
+    assert ev.n_idle == 3 and ev.n_updates.size == 9 and bool(np.all(ev.n_updates > 0))
+    assert ev.participant == tuple(r["participant"] for r in rows[3:])
+    # n unknown (no parts): such trials stay.
+    bare = [{k: v for k, v in r.items() if not k.startswith("final_trust_")} for r in rows]
+    assert recorded_evidence(bare, source="x").raw.size == 12
+    with pytest.raises(AnalysisInputError, match="3 have n = 0"):
+        calibration_evidence(rows[:3], source="x")
+    no_names = [{k: v for k, v in r.items() if k != "participant"} for r in rows]
+    assert calibration_evidence(no_names, source="x").participant is None
