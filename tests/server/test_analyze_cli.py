@@ -179,21 +179,36 @@ def test_calibrate_trust_writes_the_fit_with_its_metadata(sim, tmp_path, capsys)
     assert f"wrote {out}" in capsys.readouterr().out
 
 
-def _parts_folder(folder: Path, *, target_of: str, n_trials: int = 160) -> Path:
-    """A trials.csv whose trust_latent is a known function of u (``target_of="u"``) or of m (``"m"``) alone."""
+def _parts_folder(
+    folder: Path,
+    *,
+    target_of: str,
+    n_trials: int = 160,
+    lam: float | list[float] = 4.0,
+    participants: list[str] | None = None,
+    updates: list[int] | None = None,
+) -> Path:
+    """A trials.csv whose trust_latent is a known function of u (``target_of="u"``) or of m (``"m"``) alone,
+    its final_p_j_raw the evidence of lambda ``lam`` (one for all trials, or one per trial); with a
+    ``participant`` column when ``participants`` names each trial's, and n = ``updates`` (100 by default)."""
     import numpy as np
 
-    from tgld.trust.estimator import combine_evidence
+    from tgld.trust.estimator import evidence_of_trials
 
     rng = np.random.default_rng(11)
     m, u = rng.uniform(0.0, 1.0, n_trials), rng.uniform(0.2, 0.95, n_trials)
     target = (u - 0.2) / 0.75 if target_of == "u" else m**2
+    n = np.array(updates if updates is not None else [100] * n_trials)
+    lams = lam if isinstance(lam, list) else [lam] * n_trials
+    m, u = np.where(n > 0, m, 0.5), np.where(n > 0, u, 0.5)  # the estimator's parts before any update
     folder.mkdir()
     with open(folder / "trials.csv", "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
+        who = ["participant"] if participants is not None else []
         w.writerow(
             [
                 "trial_id",
+                *who,
                 "final_p_j_raw",
                 "final_trust_evidence_mean",
                 "final_trust_steadiness",
@@ -202,8 +217,9 @@ def _parts_folder(folder: Path, *, target_of: str, n_trials: int = 160) -> Path:
             ]
         )
         for i in range(n_trials):
-            raw = float(combine_evidence(m[i], u[i], 4.0))
-            w.writerow([i, repr(raw), repr(float(m[i])), repr(float(u[i])), 100, repr(float(target[i]))])
+            raw = float(evidence_of_trials(m[i], u[i], n[i], lams[i]))
+            name = [participants[i]] if participants is not None else []
+            w.writerow([i, *name, repr(raw), repr(float(m[i])), repr(float(u[i])), int(n[i]), repr(float(target[i]))])
     return folder
 
 
@@ -226,6 +242,7 @@ def test_calibrate_trust_auto_lets_the_data_choose_the_steadiness_weight(tmp_pat
         assert len(scored) == len(STEADINESS_WEIGHT_GRID), "every grid value scored"
         chosen[target_of] = _chosen_lambda(printed)
         assert load_calibration(out).meta.steadiness_weight == chosen[target_of]
+        assert "no participant column: folds by position" in printed and "(by position)" in printed
     assert chosen["u"] > 0.0, "a target of the steadiness needs it"
     assert chosen["m"] < chosen["u"], "a target of eq. (15)'s mean alone needs less of it"
 
@@ -250,9 +267,10 @@ def test_calibrate_trust_with_a_lambda_recomputes_the_evidence_and_the_estimator
 
     with pytest.raises(ParameterError, match="steadiness weight"):
         load_default_estimator(0.5, config=TrustConfig(), calibration=cal)
-    # The shipped choice fits on final_p_j_raw as it is, with the shipped lambda.
+    # The default (recorded) fits on final_p_j_raw as it is, with the lambda that made it: 4 here.
     assert main(["calibrate-trust", str(folder), "--target", "trust_latent", "--out", str(out)]) == 0
     assert load_calibration(out).meta.steadiness_weight == 4.0
+    assert "lambda = 4" in capsys.readouterr().out
 
 
 def test_calibrate_trust_without_the_parts_is_a_clear_error(sim, tmp_path, capsys) -> None:
@@ -274,4 +292,90 @@ def test_calibrate_trust_without_the_parts_is_a_clear_error(sim, tmp_path, capsy
     assert "have no final_trust_evidence_mean" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*base, str(sim), "--steadiness-weight", "-1"])
-    assert "must be auto, shipped or a finite number >= 0" in capsys.readouterr().err
+    assert "must be auto, recorded or a finite number >= 0" in capsys.readouterr().err
+    # The default records lambda 0 for such data, and says why.
+    assert main([*base, str(old), "--n-min", "5"]) == 0
+    printed = capsys.readouterr().out
+    assert "no trial records final_trust_evidence_mean" in printed and "rounds 4-5" in printed
+    assert "lambda = 0" in printed.splitlines()
+    assert load_calibration(tmp_path / "c.json").meta.steadiness_weight == 0.0
+
+
+def test_calibrate_trust_records_the_lambda_that_produced_the_raw_values(tmp_path, capsys) -> None:
+    """Data recorded after a refitted calibration of lambda 0.5 was installed: the fit records 0.5, not 4."""
+    folder = _parts_folder(tmp_path / "half", target_of="u", lam=0.5)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate-trust", str(folder), "--target", "trust_latent", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "lambda = 0.5" in printed.splitlines() and "inferred from the parts" in printed
+    assert load_calibration(out).meta.steadiness_weight == 0.5
+    # shipped, the deprecated alias, behaves the same and says so.
+    args = ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", "shipped"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "shipped is deprecated" in capsys.readouterr().out
+    assert load_calibration(out).meta.steadiness_weight == 0.5
+    # final_p_j holds data from before any calibration existed: lambda 0.
+    rows = _rows(folder / "trials.csv")
+    _write(tmp_path / "early" / "trials.csv", [{**r, "final_p_j": r["final_trust_evidence_mean"]} for r in rows])
+    args = ["calibrate-trust", str(tmp_path / "early"), "--target", "trust_latent", "--raw-column", "final_p_j"]
+    assert main([*args, "--out", str(out)]) == 0
+    assert "lambda = 0" in capsys.readouterr().out.splitlines()
+    assert load_calibration(out).meta.steadiness_weight == 0.0
+
+
+def test_calibrate_trust_of_trials_recorded_with_different_lambdas_is_a_clear_error(tmp_path, capsys) -> None:
+    folder = _parts_folder(tmp_path / "mixed", target_of="u", lam=[4.0] * 100 + [0.5] * 60)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate-trust", str(folder), "--target", "trust_latent", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "recorded with different lambda values: 0.5 (60 trials), 4 (100 trials)" in err, err
+    assert "--steadiness-weight auto or a number" in err and err.count("\n") == 1
+    assert not out.exists()
+    # A number recomputes e from the parts with one lambda, so it fits.
+    assert (
+        main(
+            ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", "1", "--out", str(out)]
+        )
+        == 0
+    )
+
+
+def test_calibrate_trust_leaves_out_trials_without_interaction(tmp_path, capsys) -> None:
+    updates = [0] * 7 + [100] * 153
+    folder = _parts_folder(tmp_path / "idle", target_of="u", updates=updates)
+    out = tmp_path / "cal.json"
+    for mode in ("recorded", "auto", "2"):
+        args = ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", mode]
+        assert main([*args, "--out", str(out)]) == 0
+        printed = capsys.readouterr().out
+        assert "left out 7 finished trials with no interaction update" in printed, mode
+        assert "fitted on 153 of 160 finished trials" in printed, mode
+        assert load_calibration(out).meta.n == 153
+
+
+def test_calibrate_trust_auto_never_splits_a_participant_across_folds(tmp_path, capsys, monkeypatch) -> None:
+    from server.cli.commands import calibrate_trust
+
+    # Four trials per participant in a row: folds by position (i % 2) would put each one on both sides.
+    participants = [f"P{i // 4:02d}" for i in range(160)]
+    folder = _parts_folder(tmp_path / "live", target_of="u", participants=participants)
+    seen = {}
+    real = calibrate_trust.choose_steadiness_weight
+
+    def spy(*args, fold_of=None, **kwargs):
+        seen["fold_of"] = fold_of
+        return real(*args, fold_of=fold_of, **kwargs)
+
+    monkeypatch.setattr(calibrate_trust, "choose_steadiness_weight", spy)
+    args = ["calibrate-trust", str(folder), "--target", "trust_latent", "--steadiness-weight", "auto"]
+    assert main([*args, "--out", str(tmp_path / "cal.json")]) == 0
+    assert "(by participant)" in capsys.readouterr().out
+    folds = seen["fold_of"]
+    assert folds is not None and sorted(set(folds.tolist())) == [0, 1]
+    for p in set(participants):
+        assert len({int(f) for f, q in zip(folds, participants, strict=True) if q == p}) == 1, p
+    assert 60 <= int((folds == 0).sum()) <= 100, "the participants share the folds"
+    # One participant cannot be cross-validated by participant: a clear error.
+    one = _parts_folder(tmp_path / "one", target_of="u", participants=["P00"] * 160)
+    assert main(["calibrate-trust", str(one), *args[2:], "--out", str(tmp_path / "c1.json")]) == 2
+    assert "at least 2 participants, got 1" in capsys.readouterr().err

@@ -1,22 +1,26 @@
-"""``tgld calibrate-trust``: refit the calibration of the raw online trust estimate (eq. 15) from a study.
+"""``tgld calibrate-trust``: refit the calibration of the online trust estimate's raw evidence from a study.
 
 Reads the trials of a study (a simulate folder, an export folder, or ``--database-url`` with
-``--study``: the same sources as ``tgld analyze``), pairs each finished trial's raw estimate
-(``final_p_j_raw``: since round 4 the evidence mean m of eq. 15 over the interaction, the value the
-calibration maps; docs/trust.md) with its questionnaire score (``trust_score``; ``--target trust_latent`` fits a
-synthetic study on its ground truth), fits ``tgld.trust.calibration.fit_trust_calibration``
-(isotonic, monotone) and writes it with its metadata (source, n, date, fit error) to ``--out``
-(default ``data/models/trust_calibration.json``, the file the trust model loads when present).
+``--study``: the same sources as ``tgld analyze``), pairs each finished trial's raw value
+(``final_p_j_raw``: since trust round 6 the evidence e = (m + lambda u) / (1 + lambda), m in rounds 4-5; the
+value the calibration maps, docs/trust.md) with its questionnaire score (``trust_score``; ``--target
+trust_latent`` fits a synthetic study on its ground truth), fits ``tgld.trust.calibration.fit_trust_calibration``
+(isotonic, monotone) and writes it with its metadata (source, n, date, fit error, lambda) to ``--out``
+(default ``data/models/trust_calibration.json``, the file the trust model loads when present). Trials without
+any interaction update (n = 0: e is the prior convention 0.5, which the estimator never maps) are left out
+wherever n is recorded.
 
-``--steadiness-weight`` chooses lambda of the evidence e = (m + lambda u) / (1 + lambda) the calibration
-maps (round 6, docs/trust.md): ``shipped`` (default) fits on ``final_p_j_raw`` as it is, with the shipped
-config's lambda; a number, or ``auto``, recomputes e per trial from its recorded parts
-(``final_trust_evidence_mean`` m, ``final_trust_steadiness`` u, ``final_trust_updates`` n; 0.5 where n = 0,
-as the estimator does) with ``tgld.trust.estimator.combine_evidence``. ``auto`` takes the lambda of
-``tgld.trust.evaluate.STEADINESS_WEIGHT_GRID`` whose calibrated p_j, weighed with the prior as the
-estimator weighs it (n0 of the shipped config, against the trial's n), ranks the target best under 2-fold
-cross-validation (Spearman rho; ``choose_steadiness_weight``). The calibration records its lambda, and the
-server and ``tgld simulate`` run the estimator with it (``tgld.trust.load_default_estimator``).
+``--steadiness-weight`` chooses lambda (round 6, docs/trust.md): ``recorded`` (default; ``shipped`` is its
+deprecated alias) fits on ``final_p_j_raw`` as it is, with the lambda that produced it, inferred from the
+recorded parts (``final_trust_evidence_mean`` m, ``final_trust_steadiness`` u, ``final_trust_updates`` n;
+``tgld.analysis.recorded_evidence``: lambda = (e - m) / (u - e), one value for all trials, else an error), or
+0 for data recorded before the parts were (rounds 4-5) and for ``--raw-column final_p_j``. A number, or
+``auto``, recomputes e per trial from its parts with ``tgld.trust.estimator.combine_evidence``. ``auto`` takes
+the lambda of ``tgld.trust.evaluate.STEADINESS_WEIGHT_GRID`` whose calibrated p_j, weighed with the prior as
+the estimator weighs it (n0 of the shipped config, against the trial's n), ranks the target best under 2-fold
+cross-validation with folds by participant (by position when the rows name no participant; Spearman rho;
+``choose_steadiness_weight``). The calibration records its lambda, and the server and ``tgld simulate`` run
+the estimator with it (``tgld.trust.load_default_estimator``).
 """
 
 from __future__ import annotations
@@ -26,34 +30,39 @@ import math
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+
 from server.analysis_source import TrialSource, load_database, load_folder
-from tgld.analysis import TRUST_EVIDENCE_COLUMNS, AnalysisInputError, calibration_evidence, calibration_pairs
+from tgld.analysis import TRUST_EVIDENCE_COLUMNS, AnalysisInputError, calibration_evidence, recorded_evidence
 from tgld.trust import DEFAULT_CALIBRATION, TrustConfig
 from tgld.trust.calibration import fit_trust_calibration, save_calibration
 from tgld.trust.estimator import evidence_of_trials
-from tgld.trust.evaluate import STEADINESS_WEIGHT_GRID, choose_steadiness_weight
+from tgld.trust.evaluate import STEADINESS_WEIGHT_GRID, choose_steadiness_weight, participant_folds
 
 NAME = "calibrate-trust"
-HELP = "Refit the calibration of raw p_j (eq. 15) onto a study's questionnaire trust scores, and write it."
+HELP = "Refit the calibration of the raw trust evidence e onto a study's questionnaire trust scores, and write it."
 DEFAULT_OUT = DEFAULT_CALIBRATION
 """data/models/trust_calibration.json; named by ``tgld.trust``, not by its predictor module, whose import
 (torch, about 200 MB) would otherwise reach every ``tgld`` command, ``tgld serve`` included."""
 TARGETS = ("trust_score", "trust_latent")
 RAW_COLUMNS = ("final_p_j_raw", "final_p_j")
 STEADINESS_AUTO = "auto"
+STEADINESS_RECORDED = "recorded"
 STEADINESS_SHIPPED = "shipped"
+"""Deprecated alias of ``recorded``: it used to stamp the shipped lambda whatever lambda produced the data."""
 
 
 def steadiness_weight_choice(text: str) -> str | float:
-    """``--steadiness-weight``: ``auto``, ``shipped`` or lambda, a finite number >= 0."""
-    if text in (STEADINESS_AUTO, STEADINESS_SHIPPED):
+    """``--steadiness-weight``: ``auto``, ``recorded`` (``shipped``, its deprecated alias) or lambda, a finite
+    number >= 0."""
+    if text in (STEADINESS_AUTO, STEADINESS_RECORDED, STEADINESS_SHIPPED):
         return text
     try:
         lam = float(text)
     except ValueError:
         lam = math.nan
     if not (math.isfinite(lam) and lam >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be auto, shipped or a finite number >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be auto, recorded or a finite number >= 0, got {text!r}")
     return lam
 
 
@@ -88,14 +97,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--steadiness-weight",
         type=steadiness_weight_choice,
-        default=STEADINESS_SHIPPED,
-        metavar="{auto,shipped,LAMBDA}",
-        help="lambda of the evidence e = (m + lambda u) / (1 + lambda) the calibration maps: shipped (default) fits "
-        f"on final_p_j_raw as it is, with the shipped lambda ({TrustConfig().steadiness_weight:g}); a number "
-        "recomputes e per trial from final_trust_evidence_mean (m) and final_trust_steadiness (u); auto takes "
-        f"the lambda of {{{grid}}} whose calibrated p_j (weighed with the prior against final_trust_updates, as "
-        "the estimator does) has the best 2-fold cross-validated Spearman rho with the target, and prints every "
-        "score. The file records lambda; the estimator runs with it",
+        default=STEADINESS_RECORDED,
+        metavar="{auto,recorded,LAMBDA}",
+        help="lambda of the evidence e = (m + lambda u) / (1 + lambda) the calibration maps: recorded (default; "
+        "shipped is a deprecated alias) fits on the raw column as it is, with the lambda that produced it, inferred "
+        "from final_trust_evidence_mean (m), final_trust_steadiness (u) and final_trust_updates (n) as "
+        "(e - m) / (u - e), or 0 for data without them (trust rounds 4-5) and for --raw-column final_p_j; a number "
+        f"recomputes e per trial from m and u; auto takes the lambda of {{{grid}}} whose calibrated p_j (weighed "
+        "with the prior against n, as the estimator does) has the best 2-fold cross-validated Spearman rho with "
+        "the target, folds by participant, and prints every score. Trials with n = 0 are left out. The file "
+        "records lambda; the estimator runs with it",
     )
     parser.add_argument("--n-min", type=int, default=20, help="fewest trials to fit on (default 20)")
     parser.add_argument(
@@ -131,16 +142,31 @@ def _load(args: argparse.Namespace) -> tuple[TrialSource, str]:
     return source, label
 
 
+def _auto_folds(participant: tuple[str, ...] | None) -> np.ndarray | None:
+    """Folds of ``auto``'s cross-validation: by participant (one participant's trials are not independent), or
+    None (by position) with a line saying so when the rows name no participant."""
+    if participant is None:
+        print("no participant column: folds by position (i % 2), so one participant's trials may sit in both")
+        return None
+    try:
+        return participant_folds(participant)
+    except ValueError as err:
+        raise AnalysisInputError(f"--steadiness-weight auto: {err}") from None
+
+
 def run(args: argparse.Namespace) -> int:
-    """Read the study, choose lambda, fit, write; print the fit's figures (and every lambda's score with auto)."""
+    """Read the study, find or choose lambda, fit, write; print the fit's figures (and every lambda's score with
+    auto)."""
     source, label = _load(args)
     choice = args.steadiness_weight
     fitted_at = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-    if choice == STEADINESS_SHIPPED:
-        pairs = calibration_pairs(source.rows, source=source.label, raw_column=args.raw_column, target=args.target)
-        raw, target, n_trials = pairs.raw, pairs.target, pairs.n_trials
-        # The exported raw values are the evidence of the estimator that ran the study: the shipped one.
-        lam = TrustConfig().steadiness_weight
+    if choice in (STEADINESS_RECORDED, STEADINESS_SHIPPED):
+        if choice == STEADINESS_SHIPPED:
+            print("--steadiness-weight shipped is deprecated: it is recorded (the lambda that produced the data)")
+        rec = recorded_evidence(source.rows, source=source.label, raw_column=args.raw_column, target=args.target)
+        raw, target, n_trials, n_idle, lam = rec.raw, rec.target, rec.n_trials, rec.n_idle, rec.steadiness_weight
+        print(rec.note if rec.note is not None else f"recorded lambda: {rec.basis}")
+        print(f"lambda = {lam:g}")
         what = args.raw_column
     else:
         if args.raw_column != "final_p_j_raw":
@@ -150,10 +176,12 @@ def run(args: argparse.Namespace) -> int:
             )
         ev = calibration_evidence(source.rows, source=source.label, target=args.target)
         if choice == STEADINESS_AUTO:
+            folds = _auto_folds(ev.participant)
             lam, scores = choose_steadiness_weight(
-                ev.evidence_mean, ev.steadiness, ev.n_updates, ev.target, TrustConfig().prior_weight
+                ev.evidence_mean, ev.steadiness, ev.n_updates, ev.target, TrustConfig().prior_weight, fold_of=folds
             )
-            print(f"steadiness weight lambda, 2-fold cross-validated calibrated p_j against {args.target}:")
+            by = "by position" if folds is None else "by participant"
+            print(f"steadiness weight lambda, 2-fold cross-validated ({by}) calibrated p_j against {args.target}:")
             for sc in scores:
                 mark = "  <- chosen" if sc.value == lam else ""
                 print(f"  lambda {sc.value:g}: Spearman rho {sc.rho:.3f}, mean |p_j - target| {sc.mae:.3f}{mark}")
@@ -161,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
             lam = float(choice)
         print(f"lambda = {lam:g}")
         raw = evidence_of_trials(ev.evidence_mean, ev.steadiness, ev.n_updates, lam)
-        target, n_trials = ev.target, ev.n_trials
+        target, n_trials, n_idle = ev.target, ev.n_trials, ev.n_idle
         what = f"evidence of {', '.join(TRUST_EVIDENCE_COLUMNS)} at lambda {lam:g}"
     cal = fit_trust_calibration(
         raw,
@@ -175,6 +203,11 @@ def run(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_calibration(cal, args.out)
     m = cal.meta
+    if n_idle:
+        print(
+            f"left out {n_idle} finished trials with no interaction update (n = 0: their evidence is the prior 0.5, "
+            "a point the estimator never maps)"
+        )
     print(
         f"{source.label}: fitted on {m.n} of {n_trials} finished trials, {len(cal.knots_raw)} knots, "
         f"lambda {m.steadiness_weight:g}; RMSE {m.rmse:.3f} (uncalibrated {m.rmse_identity:.3f}), MAE {m.mae:.3f}"
