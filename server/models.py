@@ -289,7 +289,8 @@ class TrialMetricsRow(Base):
     final_p_j: Mapped[float | None] = mapped_column(Float, nullable=True)
     """p_j of the last SV decision at or before the merge (else before the end) [-]; None without decisions."""
     final_p_j_raw: Mapped[float | None] = mapped_column(Float, nullable=True)
-    """The raw p_j (paper eq. 15) of that decision [-]; None when not recorded."""
+    """The evidence e before calibration of that decision [-] (since trust round 6 e = (m + lambda u) / (1 + lambda),
+    m in rounds 4-5); None when not recorded."""
     final_trust_evidence_mean: Mapped[float | None] = mapped_column(Float, nullable=True)
     """m of that raw p_j: the mean of eq. (15) over the interaction so far [-]; None when not recorded."""
     final_trust_steadiness: Mapped[float | None] = mapped_column(Float, nullable=True)

@@ -39,7 +39,7 @@ METRIC_FIELDS = tuple(f.name for f in fields(TrialMetrics))
 END_EVENT_KINDS = ("end", "pull_over", "interrupt")
 """Events that mark the end of a drive, first match wins (the ``end`` of the library, else the runtime's)."""
 P_J_RAW_QUANTITY = "p_j_raw"
-"""Decision-level quantity of the raw p_j (paper eq. 15), when the controller records it."""
+"""Decision-level quantity of the raw evidence e before calibration, when the controller records it."""
 
 
 def encode_value(v: Any) -> Any:

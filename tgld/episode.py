@@ -59,7 +59,8 @@ class TrustModel(Protocol):
         """New (p_j, state) after observing ``world``."""
 
     def raw_trust(self, state: Any) -> float:
-        """The raw eq. (15) value behind the last p_j (before any calibration)."""
+        """The raw evidence (before calibration) behind the last p_j: since trust round 6 e = (m + lambda u) /
+        (1 + lambda), m in rounds 4-5."""
 
     def evidence_parts(self, state: Any) -> TrustEvidence:
         """The parts of the raw value (``TrustEvidence``); ``NO_TRUST_EVIDENCE`` for a model without them."""
@@ -158,7 +159,7 @@ class EpisodeState(NamedTuple):
     p_j: float
     """Current trust estimate, calibrated when the trust model has a calibration [-]."""
     p_j_raw: float
-    """The raw eq. (15) value behind ``p_j`` [-] (equal to it without a calibration)."""
+    """The raw evidence (before calibration) behind ``p_j`` [-] (equal to it without a calibration)."""
     trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
     """The parts of ``p_j_raw`` (``TrustModel.evidence_parts``), taken with it."""
     held: tuple[tuple[str, Command], ...] = ()

@@ -73,7 +73,8 @@ class TrialResult:
     ticks: int
     """Ticks simulated."""
     final_p_j_raw: float = float("nan")
-    """The raw eq. (15) value behind ``final_p_j`` (before calibration) [-]."""
+    """The raw evidence (before calibration) behind ``final_p_j`` [-]: since trust round 6 e = (m + lambda u) /
+    (1 + lambda), m in rounds 4-5."""
     final_trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
     """The parts of ``final_p_j_raw`` (m, u, n), taken with it; NaN parts for a trust model without them."""
 

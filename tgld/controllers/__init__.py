@@ -70,13 +70,13 @@ class DecisionContext:
     intention_x_m: float | None = None
     """SV front position at which the lane-change intention forms [m] (scenario ``sv.intention_x_m``)."""
     hv_trust_raw: float | None = None
-    """The raw eq. (15) value before calibration [-]; None when it equals ``hv_trust``."""
+    """The raw evidence (before calibration) [-]; None when it equals ``hv_trust``."""
     hv_trust_evidence: TrustEvidence = NO_TRUST_EVIDENCE
     """The parts of the raw value (``TrustEvidence``); NaN parts when the trust model has none."""
 
     @property
     def raw_trust(self) -> float:
-        """The raw eq. (15) p_j (``hv_trust`` when no separate raw value was given) [-]."""
+        """The raw evidence before calibration (``hv_trust`` when no separate raw value was given) [-]."""
         return self.hv_trust if self.hv_trust_raw is None else self.hv_trust_raw
 
 
@@ -194,7 +194,7 @@ def decision_record(
 ) -> DecisionRecord:
     """The record of a decision taken in ``ctx``: time, tick, p_j and gamma from the context.
 
-    The raw eq. (15) p_j leads the decision-level quantities (``p_j_raw``) so that the live trial's
+    The raw evidence (before calibration) leads the decision-level quantities (``p_j_raw``) so that the live trial's
     ``final_p_j_raw`` can be read back from the stored decisions whatever the controller; the parts of
     that raw value (``TRUST_EVIDENCE_QUANTITIES``) follow it when the trust model gives them, so a
     constant trust model's records are as before.

@@ -2,7 +2,7 @@
 
 Revision ID: 0008_trust_evidence_parts
 Revises: 0006_input_connections
-Create Date: 2026-12-18 10:00:00
+Create Date: 2026-12-25 10:00:00
 
 Beside ``final_p_j_raw``, the evidence e = (m + lambda u) / (1 + lambda) of the trust estimator, its
 parts: ``final_trust_evidence_mean`` (m, the mean of eq. 15 over the interaction), ``final_trust_steadiness``
