@@ -49,20 +49,21 @@ from tgld.idm import IdmParams, idm_accel_mps2
 class IntentionThresholds:
     """Thresholds of eqs. (11)-(12) against the nominal reference."""
 
-    # Defaults (round 6, docs/trust.md): (10 m, 8 m/s), the best of the same grid scored with the evidence that
-    # weighs the HV's steadiness (lambda 4, TrustConfig.steadiness_weight): cross-validated rho 0.942; (10, 10)
-    # 0.941, (8, 8) 0.926. Round 5 (eq. 15 alone), for the record: the best of the symmetric grid (tgld bench trust --calibrate) on
+    # Defaults (round 6, docs/trust.md, section 7): (8 m, 8 m/s), the best of the same grid scored with the evidence
+    # that weighs the HV's steadiness frozen at the last interaction update (lambda 4, TrustConfig.steadiness_weight):
+    # cross-validated rho 0.876, (10, 8) 0.876 (tied at three decimals; the first maximum in grid order is kept), (8, 10) 0.874. Round 6's first fit, with
+    # the steadiness read after the interaction too, chose (10, 8). Round 5 (eq. 15 alone), for the record: the best of the symmetric grid (tgld bench trust --calibrate) on
     # replays of the TGLD calibration trials 10000-10199 (registration 5's controller, the predictor retrained
     # on the shipped scenario), scored by the 2-fold cross-validated rho of the calibrated p_j: (8 m, 8 m/s),
     # 0.718; (8, 6) 0.713, (6, 6) 0.712, (6, 8) 0.698; round 4's (8, 4) 0.596. Round 4 had (8 m, 4 m/s),
     # round 3 (8 m, 6 m/s), round 2 (6 m, 6 m/s). Nominal values: the estimator multiplies them by
     # sqrt(W / W0), about 0.2-0.5 with the extrapolation's W.
     # Asymmetric thresholds (delta != eps) gained nothing on the earlier drivers, so delta = eps.
-    delta_x_m: float = 10.0
+    delta_x_m: float = 8.0
     """delta_x: forward position deviation at W = W0 [m]."""
     delta_v_mps: float = 8.0
     """delta_v: forward speed deviation at W = W0 [m/s]."""
-    eps_x_m: float = 10.0
+    eps_x_m: float = 8.0
     """epsilon_x: backward position deviation at W = W0 [m]."""
     eps_v_mps: float = 8.0
     """epsilon_v: backward speed deviation at W = W0 [m/s]."""
