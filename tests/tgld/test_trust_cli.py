@@ -105,8 +105,9 @@ def test_the_estimator_measures_trust() -> None:
 def test_the_estimator_meets_both_targets_with_tgld_in_the_loop() -> None:
     """Issue 10 item 2's targets behind TGLD: rho >= 0.6 and mean |p_j - tau| <= 0.15 at the trial's end.
 
-    Trials 70000-70199 were registration 6's held-out range (docs/trust.md, "Round 6"; run once for the
-    registration, 2026-12-25: decisive rho 0.885, mean error 0.106). Now a regression guard, not an evaluation."""
+    Trials 70000-70199 were registration 6's held-out range (docs/trust.md, "Round 6"; registration 6's estimator
+    gave decisive rho 0.885, mean error 0.106 there); the shipped, corrected estimator was evaluated on 80000-80199
+    (registration 7: 0.851, 0.122). Here a regression guard on the spent range 70000-70199, not an evaluation."""
     from tgld.scenario import DEFAULT_SCENARIO_PATH, load_scenario
     from tgld.trust import load_default_estimator
     from tgld.trust.evaluate import evaluate_online
