@@ -592,46 +592,6 @@ def pj_over_time(
     return out
 
 
-@dataclass(frozen=True, slots=True)
-class CalibrationPairs:
-    """(raw p_j, target trust) of the finished trials of a study, for ``tgld calibrate-trust``."""
-
-    raw: npt.NDArray[np.float64]
-    target: npt.NDArray[np.float64]
-    n_trials: int
-    """Finished trials read (pairs with a missing value included)."""
-
-
-def calibration_pairs(
-    rows: Sequence[Mapping[str, Any]], *, source: str, raw_column: str = "final_p_j_raw", target: str = "trust_score"
-) -> CalibrationPairs:
-    """The finite (``raw_column``, ``target``) pairs of the finished trials of ``rows``.
-
-    Raises ``AnalysisInputError`` for no rows, a missing column or no pair with both values.
-    """
-    if not rows:
-        raise AnalysisInputError(f"{source} holds no trials")
-    missing = [c for c in ("trial_id", raw_column, target) if c not in rows[0]]
-    if missing:
-        hint = ""
-        if target == "trust_score" and "trust_latent" in rows[0]:
-            hint = " (a synthetic study: --target trust_latent fits on the ground truth)"
-        raise AnalysisInputError(f"{source} lacks column(s) {', '.join(missing)}{hint}")
-    raw, tgt = [], []
-    n = 0
-    for r in rows:
-        if str(r.get("kind", "trial") or "trial") != "trial" or str(r.get("status", "") or "") in _NOT_FINISHED:
-            continue
-        n += 1
-        raw.append(_to_float(r[raw_column]))
-        tgt.append(_to_float(r[target]))
-    x, y = np.array(raw, dtype=float), np.array(tgt, dtype=float)
-    ok = np.isfinite(x) & np.isfinite(y)
-    if not ok.any():
-        raise AnalysisInputError(f"{source}: none of its {n} finished trials has both {raw_column} and {target}")
-    return CalibrationPairs(x[ok], y[ok], n)
-
-
 TRUST_EVIDENCE_COLUMNS = ("final_trust_evidence_mean", "final_trust_steadiness", "final_trust_updates")
 """The parts m, u and n of ``final_p_j_raw`` (``tgld.controllers.TrustEvidence``), for ``calibration_evidence``."""
 LAMBDA_INFORMATIVE_GAP = 1e-9
@@ -967,7 +927,6 @@ __all__ = [
     "AnalysisInputError",
     "BootstrapParams",
     "CalibrationEvidence",
-    "CalibrationPairs",
     "PairedValues",
     "Pairing",
     "PreparedTrials",
@@ -975,7 +934,6 @@ __all__ = [
     "ablation",
     "analyse",
     "calibration_evidence",
-    "calibration_pairs",
     "describe",
     "group_summary",
     "groups_present",

@@ -19,7 +19,6 @@ from tgld.analysis import (
     ablation,
     analyse,
     calibration_evidence,
-    calibration_pairs,
     describe,
     group_summary,
     online_vs_reported,
@@ -306,19 +305,20 @@ def test_analyse_makes_every_table_and_says_what_it_could_not_compute():
     assert latent and latent[0]["rho"] > 0.9
 
 
-def test_calibration_pairs_keep_finished_trials_with_both_values():
+def test_recorded_evidence_keeps_finished_trials_with_both_values():
+    """(Formerly ``calibration_pairs``'s test: ``recorded_evidence`` replaced it in ``tgld calibrate-trust``.)"""
     rows = [
         {"trial_id": "1", "final_p_j_raw": "0.2", "trust_score": "0.4", "kind": "trial", "status": "completed"},
         {"trial_id": "2", "final_p_j_raw": "0.3", "trust_score": "", "kind": "trial", "status": "completed"},
         {"trial_id": "3", "final_p_j_raw": "0.3", "trust_score": "0.5", "kind": "trial", "status": "interrupted"},
         {"trial_id": "4", "final_p_j_raw": "0.3", "trust_score": "0.5", "kind": "practice", "status": "completed"},
     ]
-    p = calibration_pairs(rows, source="x")
+    p = recorded_evidence(rows, source="x")
     assert list(p.raw) == [0.2] and list(p.target) == [0.4] and p.n_trials == 2
     with pytest.raises(AnalysisInputError, match="trust_latent"):
-        calibration_pairs([{"trial_id": "1", "final_p_j_raw": 0.1, "trust_latent": 0.2}], source="x")
+        recorded_evidence([{"trial_id": "1", "final_p_j_raw": 0.1, "trust_latent": 0.2}], source="x")
     with pytest.raises(AnalysisInputError, match="none of its 1 finished"):
-        calibration_pairs(rows[1:2], source="x")
+        recorded_evidence(rows[1:2], source="x")
 
 
 def _evidence_rows(lams, *, n_updates=100, seed=3):

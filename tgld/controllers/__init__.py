@@ -32,7 +32,7 @@ class TrustEvidence(NamedTuple):
     evidence_mean: float
     """m, the mean of eq. (15)'s p_hat over the interaction updates so far [-]; 0.5 before any."""
     steadiness: float
-    """u = W0 / (W0 + W), the steadiness of W's current posterior [-]; 0.5 before any interaction update."""
+    """u = W0 / (W0 + W), the steadiness of W's posterior at the last interaction update [-]; 0.5 before any."""
     n_updates: int
     """Interaction updates behind m (the weight of the evidence against the prior's n0)."""
 

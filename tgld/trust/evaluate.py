@@ -295,13 +295,8 @@ def calibrate(
         u = np.array([s.steadiness_u for s in states])
         n = np.array([s.n_interaction for s in states])
 
-        by_lam = tuple(
-            CrossValidatedScore(
-                lam, *cross_validated_calibration(evidence_of_trials(m, u, n, lam), n, taus, cfg.prior_weight)
-            )
-            for lam in STEADINESS_WEIGHT_GRID
-        )
-        best_lam = max(by_lam, key=lambda r: r.rho if np.isfinite(r.rho) else -np.inf)
+        best_value, by_lam = choose_steadiness_weight(m, u, n, taus, cfg.prior_weight)
+        best_lam = next(s for s in by_lam if s.value == best_value)
         e = evidence_of_trials(m, u, n, best_lam.value)
         # One cross-validation per n0; the config's own n0 is scored once (above) even when it is in the grid.
         scores = {n0: cross_validated_calibration(e, n, taus, n0) for n0 in PRIOR_WEIGHT_GRID if n0 != cfg.prior_weight}
