@@ -109,7 +109,16 @@ def test_the_sv_is_in_a_view_throughout_the_interaction_window_with_the_throttle
 
 def _mirror_drive(tmp_path: Path, page, artifacts_dir: Path, answer_first_pages) -> None:
     scenario_path = write_scenario(tmp_path / "scenario.toml", timeout_s=DRIVE_TIMEOUT_S)
-    gen = serve(tmp_path, protocol_path=write_protocol(tmp_path / "protocol.yaml"), scenario_path=scenario_path)
+    # The deadman at its largest (5 s): this test's own bounding boxes and screenshots block the page's main thread,
+    # and with it the 10 Hz input heartbeat, for about a second (CI, 2026-12-25: boxes 1.0 s, then a deadman release
+    # at 1.2 s, the held throttle let go, a collision at 6 s before the SV signalled). The deadman has its own tests
+    # (tests/server); here the throttle must stay held while the views are checked.
+    gen = serve(
+        tmp_path,
+        protocol_path=write_protocol(tmp_path / "protocol.yaml"),
+        scenario_path=scenario_path,
+        deadman_timeout_s=5.0,
+    )
     server = next(gen)
     shots_dir = tmp_path / "mirror-shots"
     shots_dir.mkdir()
