@@ -231,6 +231,16 @@ class TgldParams:
     predicted response (the trust-weighted mixture, in expectation) instead of a lag that keeps
     its speed; False: the fixed rule for every lag (docs/controller.md, "The critical gap
     against the HV")."""
+    lag_check_response: Literal["expected", "plausible"] = "expected"
+    """How the predicted critical lag gap against the HV (``predicted_lag_check``) reads the HV's
+    predicted response: its margin in expectation under the trust-weighted mixture
+    (``"expected"``, rounds 3-7), or the smallest margin over every response at least
+    ``plausible_prob`` likely (``"plausible"``, a development measurement after registration 8):
+    the critical gap must then hold in every response the prediction cannot rule out, as the
+    collision check (``min_predicted_gap_m``) already must. The non-cooperative component weighs
+    1 - p_j, so at low trust more of its responses count ("This lack of trust can lead to
+    uncertain human responses", Sec. I; "low-trust human drivers tend to induce more defensive
+    behaviors from AVs", Sec. IV). docs/controller.md, "Round 8"."""
     lead_urgency_check: bool = True
     """True (round 7): a lane change may start only if the SV's IDM acceleration behind the gap's
     lead (the lane-following IDM of the safety layer) is no harsher than ``-urgent_decel_mps2``,
@@ -854,7 +864,11 @@ class TgldController:
             speed[:, 0] = v0
             speed[:, 1:] = pr.fv_plan.speed_mps[gi, :, :k]
             margin = lag_margin_m(rear0 - x0, sv.speed_mps, t, travel, speed, p.safety)  # (F,)
-            out[gi] = probs[gi] @ margin
+            if p.lag_check_response == "plausible":
+                # The smallest margin over the responses that are not ruled out, per SV action.
+                out[gi] = np.min(np.where(probs[gi] >= p.plausible_prob, margin[None, :], np.inf), axis=1)
+            else:
+                out[gi] = probs[gi] @ margin
         return out
 
     def _hv_status_quo(self, hv: Vehicle, hv_leader: Vehicle | None, gamma: float) -> FloatArray:
