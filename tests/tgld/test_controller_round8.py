@@ -1,7 +1,7 @@
-"""Round 8 (docs/controller.md, "Round 8", a development measurement): the HV's critical lag gap read
-under every plausible response instead of in expectation (``TgldParams.lag_check_response``).
-The default keeps the expectation; both values are checked here on the constructed state of
-``hv_gap_state``."""
+"""Round 8 (docs/controller.md, "Round 8", development measurements): the HV's critical lag gap read
+under every plausible response instead of in expectation (``TgldParams.lag_check_response``), and
+no game before the lane-change intention (``TgldParams.game_before_intention``). The defaults keep
+rounds 1-7's model; both values of each are checked here on constructed states."""
 
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tests.tgld.hv_gap_state import decision_context, evaluate, hv_closing_in
+from tests.tgld.hv_gap_state import decision_context, evaluate, hv_closing_in, moved
+from tgld.controllers.safety import lane_accel_mps2, ramp_end_accel_mps2
 from tgld.controllers.tgld import KIND_HV, TgldParams, TgldState, make_tgld_arm
-from tgld.scenario import Scenario, load_scenario
+from tgld.scenario import Scenario, initial_world, load_scenario
 
 PLAUSIBLE = TgldParams(lag_check_response="plausible")
 
@@ -61,3 +62,37 @@ def test_read_under_every_plausible_response_even_a_trusted_hv_must_leave_room(s
     for trust in (0.1, 0.9):
         rec = decide(PLAUSIBLE, trust)
         assert not rec.lane_change and "predicted margin" in rec.override
+
+
+def _approach_context(scenario: Scenario, sv_x_m: float):
+    """The start world with the SV's front at ``sv_x_m``, the intention at the acceleration lane's start."""
+    world = moved(initial_world(scenario), "SV", x_m=sv_x_m)
+    ctx = decision_context(world, scenario, 0.5)
+    return replace(ctx, intention_x_m=scenario.road.merge_start_m), world
+
+
+@pytest.mark.parametrize("before", [True, False])
+def test_without_the_game_before_the_intention_the_sv_follows_the_ramp(scenario, rng, before):
+    params = TgldParams(game_before_intention=before)
+    ctrl = make_tgld_arm("tgld", params)
+    ctx, world = _approach_context(scenario, 40.0)
+    sv = world.vehicle("SV")
+    assert sv.front_x_m < scenario.road.merge_start_m  # before the intention point
+    dec, state = ctrl.decide(ctx, TgldState(), rng)
+    rec = dec.record
+    assert state.blinker_on_t_s is None and rec.blinker == 0 and not rec.lane_change
+    if before:
+        assert rec.candidates and rec.chosen_gap  # the game already aims at a gap
+    else:
+        # Only the ramp lane's IDM, followed within the comfort jerk; no gap, no candidate.
+        assert rec.chosen_action == "approach" and not rec.candidates and rec.chosen_gap == ""
+        assert set(dec.commands) == {"SV"}
+        a_lane = min(lane_accel_mps2(world, sv, params.safety), ramp_end_accel_mps2(world, sv, params.safety))
+        cmd = dec.commands["SV"]
+        a_next = cmd.accel_mps2 + cmd.accel_rate_mps3 * ctx.decision_dt_s
+        step = params.follow_jerk_mps3 * ctx.decision_dt_s
+        assert abs(a_next - a_lane) <= 1e-9 or abs(a_next - sv.accel_mps2) == pytest.approx(step)
+    # At the intention point the game runs under either setting, and the blinker comes on.
+    ctx2, _ = _approach_context(scenario, scenario.road.merge_start_m + 1.0 - 0.5 * sv.length_m)
+    dec2, state2 = ctrl.decide(ctx2, TgldState(), rng)
+    assert state2.blinker_on_t_s is not None and dec2.record.candidates

@@ -241,6 +241,11 @@ class TgldParams:
     1 - p_j, so at low trust more of its responses count ("This lack of trust can lead to
     uncertain human responses", Sec. I; "low-trust human drivers tend to induce more defensive
     behaviors from AVs", Sec. IV). docs/controller.md, "Round 8"."""
+    game_before_intention: bool = True
+    """True (rounds 1-8): the game chooses the gap and the SV's action from the first decision on the
+    ramp, before the intention forms. False (a development measurement): before the intention the
+    SV follows the ramp lane (its IDM) and the game starts with the blinker, in the order of the
+    design: the SV "signals left when it forms its lane-change intention, chooses a gap and a time"."""
     lead_urgency_check: bool = True
     """True (round 7): a lane change may start only if the SV's IDM acceleration behind the gap's
     lead (the lane-following IDM of the safety layer) is no harsher than ``-urgent_decel_mps2``,
@@ -973,6 +978,13 @@ class TgldController:
         if blinker_t is None and reach_x_m >= (road.merge_start_m if ctx.intention_x_m is None else ctx.intention_x_m):
             blinker_t = t
         blinker = BLINKER_LEFT if blinker_t is not None else BLINKER_OFF
+        if blinker_t is None and not p.game_before_intention:
+            # No lane-change decision before the intention: the SV follows the ramp lane.
+            a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
+            a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
+            cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
+            dec = Decision({sv.vid: cmd}, record("approach", "", a + rate * dt, False, BLINKER_OFF))
+            return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
 
         gaps = [Gap(*g) for g in mainline_gaps(world, sv, ctx.perception_range_m)]
         beside_label = gap_beside(world, sv).label
