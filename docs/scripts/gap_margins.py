@@ -392,6 +392,9 @@ def main(argv: list[str]) -> None:
         )
         n = len(fr)
         need_n = math.ceil(FLIP_SHARE * n)
+        if need_n == 0:  # no trial has this decision (e.g. no blinker decision on the paired trajectory)
+            print(f"- {wname}: no trials")
+            continue
         up = np.sort(-fr.margin_lo[fr.margin_lo < 0].to_numpy())
         down = np.sort(fr.margin_lo[fr.margin_lo > 0].to_numpy())
         x_up = up[need_n - 1] if up.size >= need_n else math.inf
