@@ -20,7 +20,8 @@ docs/controller.md and a method of ``TgldController``:
 7. **Sub-games and choice** (``_solve``): the coalition value eq. (1) of every (gap, action);
    the highest is chosen. Only the plan's first decision interval is executed (receding horizon).
 8. **Safety layer** (``tgld.controllers.safety``): critical-gap check (against the HV, its lag
-   gap under the predicted response, ``_lag_margin``), blinker lead time, abort rule, and an IDM
+   gap under the predicted response, in expectation or over its plausible responses,
+   ``_lag_margin``), blinker lead time, abort rule, and an IDM
    bound on the executed acceleration (stop line before the ramp end).
 
 Arms (``TGLD_VARIANTS``), all the same game and safety layer:
@@ -240,7 +241,9 @@ class TgldParams:
     collision check (``min_predicted_gap_m``) already must. The non-cooperative component weighs
     1 - p_j, so at low trust more of its responses count ("This lack of trust can lead to
     uncertain human responses", Sec. I; "low-trust human drivers tend to induce more defensive
-    behaviors from AVs", Sec. IV). docs/controller.md, "Round 8"."""
+    behaviors from AVs", Sec. IV). docs/controller.md, "Round 8". No effect when
+    ``predicted_lag_check`` is False. The most likely response always counts (it is the only one
+    when ``plausible_prob`` exceeds every response's probability)."""
     game_before_intention: bool = True
     """True (rounds 1-8): the game chooses the gap and the SV's action from the first decision on the
     ramp, before the intention forms. False (a development measurement): before the intention the
@@ -844,14 +847,17 @@ class TgldController:
         )
 
     def _lag_margin(self, sv: Vehicle, sc: Scene, pr: Prediction, probs: FloatArray) -> FloatArray:
-        """The critical lag gap against the HV under its predicted response: E_P[margin] per (gap, action).
+        """The critical lag gap against the HV under its predicted response, per (gap, action).
 
         The safety layer's rule takes the lag to keep its speed over the closing horizon. Against
         the HV the game predicts how it answers each SV action (the trust-weighted mixture of a
         cooperating and a non-participating HV), so the check uses that prediction: the margin of
-        ``safety.lag_margin_m`` under each planned response, weighted by its probability. With
-        a non-participant that keeps its speed it is the rule exactly. NaN where the follower is
-        not the HV. docs/controller.md, "The critical gap against the HV".
+        ``safety.lag_margin_m`` under each planned response, weighted by its probability (E_P,
+        ``lag_check_response = "expected"``), or its smallest value over the responses at least
+        ``plausible_prob`` likely and the most likely one (``"plausible"``). With a
+        non-participant that keeps its speed the expectation is the rule exactly. NaN where the
+        follower is not the HV.
+        docs/controller.md, "The critical gap against the HV" and "Round 8".
         """
         p = self.params
         out = np.full(probs.shape[:2], np.nan)
@@ -870,8 +876,11 @@ class TgldController:
             speed[:, 1:] = pr.fv_plan.speed_mps[gi, :, :k]
             margin = lag_margin_m(rear0 - x0, sv.speed_mps, t, travel, speed, p.safety)  # (F,)
             if p.lag_check_response == "plausible":
-                # The smallest margin over the responses that are not ruled out, per SV action.
-                out[gi] = np.min(np.where(probs[gi] >= p.plausible_prob, margin[None, :], np.inf), axis=1)
+                # The smallest margin over the responses that are not ruled out, per SV action; the
+                # most likely response always counts, so the minimum is never over an empty set.
+                p_resp = probs[gi]
+                counted = (p_resp >= p.plausible_prob) | (p_resp == p_resp.max(axis=1, keepdims=True))
+                out[gi] = np.min(np.where(counted, margin[None, :], np.inf), axis=1)
             else:
                 out[gi] = probs[gi] @ margin
         return out
