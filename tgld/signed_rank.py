@@ -8,6 +8,12 @@ whose real differences (2 pairs) went the other way (docs/analysis.md, "Registra
 whose values differ by at most ``TIE_TOLERANCE`` in absolute value is therefore a tie, dropped as
 ``zero_method="wilcox"`` drops zeros. 1e-9 is far below any physical resolution of the metrics
 (m, s, m/s, m/s^3) and far above the rounding of double arithmetic on them.
+
+The ties are dropped *before* the call. ``scipy.stats.wilcoxon``'s ``method="auto"`` falls back to
+its normal approximation whenever zeros are present, even when only one or two pairs differ;
+without zeros it uses the exact null distribution up to 50 pairs (a permutation distribution when
+|d| itself has ties) and the normal approximation above. Dropping the zeros first is the same test
+(``zero_method="wilcox"`` drops them anyway), with an exact p wherever the sample is small.
 """
 
 from __future__ import annotations
@@ -34,10 +40,12 @@ def paired_differences(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.flo
 def signed_rank(a: npt.ArrayLike, b: npt.ArrayLike, alternative: Alternative = "two-sided") -> tuple[float, float]:
     """(statistic, p) of the paired Wilcoxon signed-rank test of a against b, ties dropped.
 
+    Exact for up to 50 differing pairs, the normal approximation above (module docstring).
     (nan, nan) when no pair differs by more than ``TIE_TOLERANCE`` (the test is undefined).
     """
     d = paired_differences(a, b)
-    if not np.any(d != 0.0):
+    d = d[d != 0.0]
+    if d.size == 0:
         return math.nan, math.nan
     w = stats.wilcoxon(d, zero_method="wilcox", alternative=alternative)
     return float(w.statistic), float(w.pvalue)

@@ -55,3 +55,38 @@ def test_differences_just_beyond_the_tolerance_are_ranked():
     d = paired_differences(a, b)
     assert np.count_nonzero(d) == 12
     assert signed_rank(a, b, "greater")[1] < 0.01
+
+
+def test_with_ties_present_a_small_sample_gets_the_exact_p():
+    # 30 ties and 3 real differences: scipy's "auto" on the whole sample uses the normal
+    # approximation (0.59); the exact two-sided p of 3 differences with ranks 3, 2, 1 is 6/8.
+    a = np.r_[np.ones(30), [1.5, 0.7, 1.2]]
+    b = np.ones(33)
+    assert stats.wilcoxon(a - b, zero_method="wilcox").pvalue < 0.6
+    assert signed_rank(a, b)[1] == 0.75
+    # One real difference: the exact two-sided p is 1, one-sided 1/2.
+    c = np.r_[np.ones(20), 2.0]
+    assert signed_rank(c, np.ones(21))[1] == 1.0
+    assert signed_rank(c, np.ones(21), "greater")[1] == 0.5
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.lists(st.floats(min_value=-5.0, max_value=5.0).map(lambda x: round(x, 1)), min_size=3, max_size=60),
+    st.integers(min_value=0, max_value=30),
+    st.sampled_from(["two-sided", "greater", "less"]),
+)
+def test_it_is_scipys_test_of_the_differing_pairs(diffs, n_ties, alternative):
+    # Rounded differences: ties in |d| too; zeros (ties) added; up to 90 pairs (both of scipy's methods).
+    d = np.r_[np.asarray(diffs), np.zeros(n_ties)]
+    a = 10.0 + d
+    b = np.full(d.size, 10.0)
+    nz = paired_differences(a, b)
+    nz = nz[nz != 0.0]
+    stat, p = signed_rank(a, b, alternative)
+    if nz.size == 0:
+        assert math.isnan(p)
+        return
+    want = stats.wilcoxon(nz, zero_method="wilcox", alternative=alternative)
+    assert (stat, p) == (float(want.statistic), float(want.pvalue))
+    assert 0.0 <= p <= 1.0
