@@ -217,8 +217,9 @@ def write_protocol(path: Path, *, practice_condition: str = "gap_acceptance", tr
     return path
 
 
-def write_scenario(path: Path, *, timeout_s: float) -> Path:
-    """The shipped scenario with a shorter trial timeout (drives run at real time)."""
+def write_scenario(path: Path, *, timeout_s: float, lv_x_m: float | None = None) -> Path:
+    """The shipped scenario with a shorter trial timeout (drives run at real time), and the leading AV2's
+    start moved to ``lv_x_m`` when given."""
     import re
 
     from tgld.scenario import DEFAULT_SCENARIO_PATH
@@ -226,6 +227,9 @@ def write_scenario(path: Path, *, timeout_s: float) -> Path:
     text = DEFAULT_SCENARIO_PATH.read_text()
     new, n = re.subn(r"(?m)^timeout_s = [0-9.]+", f"timeout_s = {timeout_s}", text)
     assert n == 1, "the scenario file has one timeout_s"
+    if lv_x_m is not None:
+        new, n = re.subn(r'(vid = "AV2"\nrole = "lv"\nlane = 1\nx_m = )[0-9.]+', rf"\g<1>{lv_x_m}", new)
+        assert n == 1, "the scenario file has one AV2 (the leading vehicle) with its x_m"
     path.write_text(new)
     return path
 

@@ -23,6 +23,8 @@ pytestmark = pytest.mark.e2e
 PAGE_READY_TIMEOUT_MS = 60_000
 DRIVE_TIMEOUT_S = 20.0
 """Trial timeout of the mirror test's scenario [s]: long enough for the SV's whole interaction window."""
+LV_X_M = 100.0
+"""The mirror test's start of the leading AV2 [m] (the shipped scenario: 60 m); see ``_mirror_drive``."""
 SIGHT_RANGE_M = 80.0
 """The SV must be in some view whenever it is this close (issue 14.1) [m]."""
 SHOT_EVERY_S = 1.0
@@ -108,7 +110,11 @@ def test_the_sv_is_in_a_view_throughout_the_interaction_window_with_the_throttle
 
 
 def _mirror_drive(tmp_path: Path, page, artifacts_dir: Path, answer_first_pages) -> None:
-    scenario_path = write_scenario(tmp_path / "scenario.toml", timeout_s=DRIVE_TIMEOUT_S)
+    # AV2 starts 40 m further ahead. With the throttle held from the start, the HV closes on AV2, and in the
+    # shipped start (AV2 23 m ahead of HV1, every start jittered by +-6 m and +-1.5 m/s) it ran into AV2
+    # before the SV signalled in 34 of 40 headless starts at full throttle (CI, 2026-12-25: a collision at 4.2 s,
+    # no blinker). With AV2 at 100 m: 0 of 40; blinker 3.7-4.5 s, collision 5.4-6.8 s at the earliest.
+    scenario_path = write_scenario(tmp_path / "scenario.toml", timeout_s=DRIVE_TIMEOUT_S, lv_x_m=LV_X_M)
     # The deadman at its largest (5 s): this test's own bounding boxes and screenshots block the page's main thread,
     # and with it the 10 Hz input heartbeat, for about a second (CI, 2026-12-25: boxes 1.0 s, then a deadman release
     # at 1.2 s, the held throttle let go, a collision at 6 s before the SV signalled). The deadman has its own tests
