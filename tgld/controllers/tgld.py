@@ -926,6 +926,11 @@ class TgldController:
         rate = min(max((a_target - a0) / dt, -rate_mps3), rate_mps3)
         return a0, rate
 
+    def _ramp_bound_mps2(self, world: World, sv: Vehicle) -> float:
+        """The safety layer's IDM bound on the ramp: the ramp lane and the stop line before its end [m/s^2]."""
+        p = self.params
+        return min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
+
     # -- the decision -----------------------------------------------------------------------
 
     def decide(self, ctx: DecisionContext, state: TgldState, rng: np.random.Generator) -> tuple[Decision, TgldState]:
@@ -960,12 +965,17 @@ class TgldController:
                 extra=extra,
             )
 
+        def follow_only(action: str, a_target: float) -> tuple[Decision, TgldState]:
+            """Follow the lane towards the IDM bound ``a_target``, blinker off, no game."""
+            a, rate = self._follow(sv, a_target, dt, p.follow_jerk_mps3)
+            a_next = a + rate * dt
+            cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
+            rec = record(action, "", a_next, False, BLINKER_OFF)
+            return Decision({sv.vid: cmd}, rec), TgldState(state.blinker_on_t_s, state.abort_t_s, a_next)
+
         # Merged: follow the lane.
         if sv.lane != RAMP_LANE and sv.plan is None:
-            a, rate = self._follow(sv, lane_accel_mps2(world, sv, p.safety), dt, p.follow_jerk_mps3)
-            cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
-            dec = Decision({sv.vid: cmd}, record("follow", "", a + rate * dt, False, 0))
-            return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
+            return follow_only("follow", lane_accel_mps2(world, sv, p.safety))
 
         # Changing lanes: carry on, or abort and return when the gap closes (safety layer).
         if sv.plan is not None:
@@ -989,11 +999,7 @@ class TgldController:
         blinker = BLINKER_LEFT if blinker_t is not None else BLINKER_OFF
         if blinker_t is None and not p.game_before_intention:
             # No lane-change decision before the intention: the SV follows the ramp lane.
-            a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
-            a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
-            cmd = Command(accel_mps2=a, blinker=BLINKER_OFF, accel_rate_mps3=rate)
-            dec = Decision({sv.vid: cmd}, record("approach", "", a + rate * dt, False, BLINKER_OFF))
-            return dec, TgldState(state.blinker_on_t_s, state.abort_t_s, a + rate * dt)
+            return follow_only("approach", self._ramp_bound_mps2(world, sv))
 
         gaps = [Gap(*g) for g in mainline_gaps(world, sv, ctx.perception_range_m)]
         beside_label = gap_beside(world, sv).label
@@ -1031,7 +1037,7 @@ class TgldController:
         # within the rate bound, and never above the safety layer's IDM bound.
         i_acc = ai % self._n_acc
         a_plan = plan_accel_at_mps2(ev.sv_plan, i_acc, sv.accel_mps2, dt)
-        a_lane = min(lane_accel_mps2(world, sv, p.safety), ramp_end_accel_mps2(world, sv, p.safety))
+        a_lane = self._ramp_bound_mps2(world, sv)
         if a_lane < a_plan - 1e-9:
             a, rate = self._follow(sv, a_lane, dt, p.follow_jerk_mps3)
             if not override:
